@@ -1,0 +1,351 @@
+"""The separation folder: a job's binary separations on disk.
+
+A separation folder is what the halftoner produces, what the device driver sends and what
+the simulated printer records, so that the three can be compared bit for bit::
+
+    job/
+      job.json        manifest (written last: its presence means the folder is complete)
+      silver.tif      one 1-bit TIFF per physical ink, named <ink>.tif
+      cyan.tif
+      ...
+
+``job.json``::
+
+    {
+      "format": "printerd-separations",
+      "version": 1,
+      "width": 5100, "height": 6600,          # dots
+      "dpi": [600, 600],                      # x, y
+      "print_order": ["silver", "cyan", ...], # physical inks, first printed first
+      "inks": {"silver": "silver.tif", ...},  # file of each ink's plane
+      "metadata": {...}                       # free-form (job name, ink set, ...)
+    }
+
+Each TIFF is single-channel, 1 bit per sample, MinIsBlack, zip-compressed: a set bit is a
+dot of that ink. Planes are read and written through OpenImageIO.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import OpenImageIO as oiio
+
+__all__ = [
+    "FORMAT",
+    "VERSION",
+    "SeparationFolderError",
+    "SeparationFolder",
+    "write_separations",
+    "read_separations",
+    "read_job",
+    "iter_bands",
+]
+
+FORMAT = "printerd-separations"
+VERSION = 1
+MANIFEST = "job.json"
+_INK_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$")
+# A plane larger than this many dots is refused before anything is allocated (a 1 m wide
+# roll at 1200 dpi is ~47,000 dots across; this allows ~5 m of it).
+MAX_DOTS = 47_244 * 236_220
+
+
+class SeparationFolderError(ValueError):
+    """A separation folder or its manifest is malformed; the message names file and field."""
+
+
+@dataclass(frozen=True)
+class SeparationFolder:
+    """A job's separations: one boolean plane (height, width) per physical ink.
+
+    Attributes
+    ----------
+    planes
+        Physical ink name -> bool array (height, width), in print order.
+    dpi
+        Resolution (x, y) in dots per inch.
+    print_order
+        Physical inks in the order they are printed.
+    metadata
+        Free-form information carried with the job.
+    path
+        The folder it was read from, if any.
+    """
+
+    planes: dict[str, np.ndarray]
+    dpi: tuple[float, float]
+    print_order: tuple[str, ...]
+    metadata: dict[str, Any] = field(default_factory=dict)
+    path: Path | None = None
+
+    @property
+    def height(self) -> int:
+        return int(next(iter(self.planes.values())).shape[0]) if self.planes else 0
+
+    @property
+    def width(self) -> int:
+        return int(next(iter(self.planes.values())).shape[1]) if self.planes else 0
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.height, self.width
+
+
+@dataclass(frozen=True)
+class JobInfo:
+    """The manifest of a separation folder, without its planes."""
+
+    path: Path
+    width: int
+    height: int
+    dpi: tuple[float, float]
+    print_order: tuple[str, ...]
+    files: dict[str, Path]
+    metadata: dict[str, Any]
+
+
+def _check_ink_name(name: object, where: str) -> str:
+    if not isinstance(name, str) or not _INK_NAME.match(name):
+        raise SeparationFolderError(
+            f"{where}: ink name {name!r} must be 1-64 letters, digits, '_' or '-' "
+            "(it names a file)")
+    return name
+
+
+def _resolve_order(planes: Mapping[str, np.ndarray], inkset: Any,
+                   print_order: Any) -> tuple[str, ...]:
+    if print_order is None and inkset is not None:
+        print_order = [ink for ink in inkset.physical if ink in planes]
+        unknown = sorted(set(planes) - set(inkset.physical))
+        if unknown:
+            raise SeparationFolderError(
+                f"planes: inks {unknown} are not physical inks of the ink set "
+                f"({', '.join(inkset.physical)})")
+    if print_order is None:
+        print_order = list(planes)
+    order = tuple(print_order)
+    if len(set(order)) != len(order):
+        raise SeparationFolderError(f"print_order: duplicate inks in {list(order)}")
+    if set(order) != set(planes):
+        raise SeparationFolderError(
+            f"print_order {list(order)} does not name exactly the planes {sorted(planes)}")
+    return order
+
+
+def write_separations(planes: Mapping[str, np.ndarray], folder: str | os.PathLike,
+                      inkset: Any = None, *, dpi: float | tuple[float, float] = (600, 600),
+                      print_order: Any = None,
+                      metadata: Mapping[str, Any] | None = None) -> Path:
+    """Write ``planes`` as a separation folder.
+
+    Parameters
+    ----------
+    planes
+        Physical ink name -> boolean plane (height, width); all the same shape.
+    folder
+        Destination folder (created; existing ink files in it are replaced).
+    inkset
+        Optional ink set (anything with ``.physical``): gives the print order.
+    dpi
+        Resolution, one number or (x, y).
+    print_order
+        Explicit print order (default: the ink set's, else the mapping's order).
+    metadata
+        JSON-serialisable extras stored in ``job.json``.
+
+    Returns
+    -------
+    Path
+        The folder.
+    """
+    if not planes:
+        raise SeparationFolderError("planes: no ink planes to write")
+    for name in planes:
+        _check_ink_name(name, "planes")
+    order = _resolve_order(planes, inkset, print_order)
+    shapes = {name: np.shape(plane) for name, plane in planes.items()}
+    first = shapes[order[0]]
+    for name, shape in shapes.items():
+        if len(shape) != 2 or shape != first or 0 in shape:
+            raise SeparationFolderError(
+                f"planes[{name!r}]: shape {shape}, expected a non-empty 2-D plane like "
+                f"{order[0]!r}'s {first}")
+    dpi_xy = (float(dpi), float(dpi)) if np.isscalar(dpi) else tuple(float(d) for d in dpi)
+    if len(dpi_xy) != 2 or not all(np.isfinite(d) and d > 0 for d in dpi_xy):
+        raise SeparationFolderError(f"dpi: {dpi!r} must be one or two positive numbers")
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    manifest_path = folder / MANIFEST
+    if manifest_path.exists():  # the folder is incomplete until the new manifest lands
+        manifest_path.unlink()
+    height, width = first
+    for name in order:
+        _write_plane(folder / f"{name}.tif", np.asarray(planes[name]))
+    manifest = {
+        "format": FORMAT,
+        "version": VERSION,
+        "width": int(width),
+        "height": int(height),
+        "dpi": list(dpi_xy),
+        "print_order": list(order),
+        "inks": {name: f"{name}.tif" for name in order},
+        "metadata": dict(metadata or {}),
+    }
+    tmp = folder / (MANIFEST + ".tmp")
+    tmp.write_text(json.dumps(manifest, indent=2) + "\n")
+    os.replace(tmp, manifest_path)
+    return folder
+
+
+def _write_plane(path: Path, plane: np.ndarray) -> None:
+    height, width = plane.shape
+    spec = oiio.ImageSpec(width, height, 1, oiio.UINT8)
+    spec.attribute("oiio:BitsPerSample", 1)
+    spec.attribute("compression", "zip")
+    out = oiio.ImageOutput.create(str(path))
+    if out is None or not out.open(str(path), spec):
+        raise OSError(f"{path}: cannot write: {oiio.geterror()}")
+    try:
+        rows = np.where(np.asarray(plane, dtype=bool), np.uint8(255), np.uint8(0))
+        # One scanline per call: OpenImageIO 3.x's TIFF writer packs multi-row 1-bit
+        # writes wrongly (and can crash on wide images); single rows are packed correctly.
+        for y in range(height):
+            if not out.write_scanline(y, 0, rows[y]):
+                raise OSError(f"{path}: writing row {y} failed: {out.geterror()}")
+    finally:
+        out.close()
+
+
+def read_job(folder: str | os.PathLike) -> JobInfo:
+    """Read and validate ``job.json`` of a separation folder (planes are not read)."""
+    folder = Path(folder)
+    manifest_path = folder / MANIFEST
+    where = str(manifest_path)
+    if not folder.is_dir():
+        raise SeparationFolderError(f"{folder}: not a folder")
+    if not manifest_path.is_file():
+        raise SeparationFolderError(f"{where}: missing (an incomplete or foreign folder)")
+    try:
+        manifest = json.loads(manifest_path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise SeparationFolderError(f"{where}: not valid JSON: {exc}") from None
+    if not isinstance(manifest, dict):
+        raise SeparationFolderError(f"{where}: top level must be an object")
+    if manifest.get("format") != FORMAT:
+        raise SeparationFolderError(f"{where}: format: {manifest.get('format')!r}, "
+                                    f"expected {FORMAT!r}")
+    if manifest.get("version") != VERSION:
+        raise SeparationFolderError(f"{where}: version: {manifest.get('version')!r} is not "
+                                    f"supported (this reader knows version {VERSION})")
+    dims = {}
+    for key in ("width", "height"):
+        value = manifest.get(key)
+        if not isinstance(value, int) or isinstance(value, bool) or value <= 0:
+            raise SeparationFolderError(f"{where}: {key}: {value!r} must be a positive integer")
+        dims[key] = value
+    if dims["width"] * dims["height"] > MAX_DOTS:
+        raise SeparationFolderError(
+            f"{where}: width x height = {dims['width']} x {dims['height']} exceeds the "
+            f"limit of {MAX_DOTS} dots")
+    dpi = manifest.get("dpi")
+    if (not isinstance(dpi, list) or len(dpi) != 2
+            or not all(isinstance(d, (int, float)) and not isinstance(d, bool) and d > 0
+                       for d in dpi)):
+        raise SeparationFolderError(f"{where}: dpi: {dpi!r} must be [x, y], positive numbers")
+    order = manifest.get("print_order")
+    if not isinstance(order, list) or not order:
+        raise SeparationFolderError(f"{where}: print_order: must be a non-empty list")
+    for i, name in enumerate(order):
+        _check_ink_name(name, f"{where}: print_order[{i}]")
+    if len(set(order)) != len(order):
+        raise SeparationFolderError(f"{where}: print_order: duplicate inks in {order}")
+    inks = manifest.get("inks")
+    if not isinstance(inks, dict) or set(inks) != set(order):
+        raise SeparationFolderError(
+            f"{where}: inks: must map exactly the inks of print_order {order} to files")
+    files = {}
+    for name in order:
+        member = inks[name]
+        if (not isinstance(member, str) or "/" in member or "\\" in member
+                or member.startswith(".")):
+            raise SeparationFolderError(
+                f"{where}: inks[{name!r}]: {member!r} must be a plain file name in the folder")
+        files[name] = folder / member
+    metadata = manifest.get("metadata", {})
+    if not isinstance(metadata, dict):
+        raise SeparationFolderError(f"{where}: metadata: must be an object")
+    return JobInfo(path=folder, width=dims["width"], height=dims["height"],
+                   dpi=(float(dpi[0]), float(dpi[1])), print_order=tuple(order),
+                   files=files, metadata=metadata)
+
+
+def _open_plane(path: Path, job: JobInfo) -> oiio.ImageInput:
+    if not path.is_file():
+        raise SeparationFolderError(f"{path}: missing plane file")
+    inp = oiio.ImageInput.open(str(path))
+    if inp is None:
+        raise SeparationFolderError(f"{path}: not a readable image: {oiio.geterror()}")
+    spec = inp.spec()
+    if (spec.width, spec.height) != (job.width, job.height) or spec.nchannels != 1:
+        inp.close()
+        raise SeparationFolderError(
+            f"{path}: {spec.width} x {spec.height} with {spec.nchannels} channel(s), "
+            f"expected {job.width} x {job.height} with 1 channel (job.json)")
+    return inp
+
+
+def _read_rows(inp: oiio.ImageInput, path: Path, y0: int, y1: int) -> np.ndarray:
+    data = inp.read_scanlines(0, 0, y0, y1, 0, 0, 1, oiio.UINT8)
+    if data is None:
+        raise SeparationFolderError(f"{path}: rows {y0}-{y1 - 1} unreadable "
+                                    f"(truncated?): {inp.geterror()}")
+    return np.asarray(data).reshape(y1 - y0, -1) > 127
+
+
+def read_separations(folder: str | os.PathLike) -> SeparationFolder:
+    """Read a whole separation folder into memory."""
+    job = read_job(folder)
+    planes = {}
+    for name in job.print_order:
+        inp = _open_plane(job.files[name], job)
+        try:
+            planes[name] = _read_rows(inp, job.files[name], 0, job.height)
+        finally:
+            inp.close()
+    return SeparationFolder(planes=planes, dpi=job.dpi, print_order=job.print_order,
+                            metadata=job.metadata, path=job.path)
+
+
+def iter_bands(source: SeparationFolder | Mapping[str, np.ndarray] | str | os.PathLike,
+               rows: int = 256) -> Iterator[tuple[int, dict[str, np.ndarray]]]:
+    """Yield ``(first_row, {ink: bool (n, width)})`` bands of ``rows`` rows, in print order.
+
+    ``source`` is a folder path (read band by band from disk, so memory stays bounded by
+    one band of every ink), a :class:`SeparationFolder`, or a mapping of planes.
+    """
+    if rows <= 0:
+        raise ValueError(f"rows: {rows} must be positive")
+    if isinstance(source, (str, os.PathLike)):
+        job = read_job(source)
+        inputs = {name: _open_plane(job.files[name], job) for name in job.print_order}
+        try:
+            for y0 in range(0, job.height, rows):
+                y1 = min(job.height, y0 + rows)
+                yield y0, {name: _read_rows(inp, job.files[name], y0, y1)
+                           for name, inp in inputs.items()}
+        finally:
+            for inp in inputs.values():
+                inp.close()
+        return
+    planes = source.planes if isinstance(source, SeparationFolder) else dict(source)
+    height = next(iter(planes.values())).shape[0] if planes else 0
+    for y0 in range(0, height, rows):
+        yield y0, {name: plane[y0:y0 + rows] for name, plane in planes.items()}

@@ -1,0 +1,125 @@
+"""The separation folder: 1-bit TIFFs per ink plus job.json, read back bit for bit."""
+
+import json
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from halftone import (SeparationFolderError, iter_bands, read_job, read_separations,
+                      write_separations)
+
+
+def random_planes(inks, shape, seed=0):
+    rng = np.random.default_rng(seed)
+    return {ink: rng.random(shape) < rng.uniform(0.05, 0.95) for ink in inks}
+
+
+@dataclass
+class Inks:
+    physical: tuple
+
+
+@pytest.mark.parametrize("shape", [(1, 1), (3, 7), (37, 53), (65, 1029)])
+def test_round_trip_is_bit_exact(tmp_path, shape):
+    planes = random_planes(["silver", "cyan", "gloss"], shape, seed=shape[1])
+    write_separations(planes, tmp_path / "job", dpi=(600, 300), metadata={"job": "t"})
+    got = read_separations(tmp_path / "job")
+    assert got.print_order == ("silver", "cyan", "gloss")
+    assert got.dpi == (600.0, 300.0) and got.metadata == {"job": "t"}
+    assert got.shape == shape
+    for ink, plane in planes.items():
+        assert got.planes[ink].dtype == bool
+        np.testing.assert_array_equal(got.planes[ink], plane)
+
+
+def test_planes_are_real_bilevel_tiffs(tmp_path):
+    # An independent reader (Pillow) sees 1-bit images with the same dots.
+    planes = random_planes(["black"], (40, 77), seed=3)
+    write_separations(planes, tmp_path)
+    with Image.open(tmp_path / "black.tif") as img:
+        assert img.mode == "1"
+        np.testing.assert_array_equal(np.array(img).astype(bool), planes["black"])
+
+
+def test_print_order_comes_from_the_ink_set(tmp_path):
+    planes = random_planes(["yellow", "white", "gold"], (4, 9))
+    inks = Inks(physical=("silver", "gold", "white", "cyan", "yellow"))
+    write_separations(planes, tmp_path, inks)
+    assert read_job(tmp_path).print_order == ("gold", "white", "yellow")
+    with pytest.raises(SeparationFolderError, match="not physical inks"):
+        write_separations({"magenta": planes["gold"]}, tmp_path / "b", inks)
+
+
+def test_bands_from_disk_match_planes(tmp_path):
+    planes = random_planes(["silver", "cyan"], (100, 33), seed=5)
+    write_separations(planes, tmp_path)
+    seen = 0
+    for y0, band in iter_bands(tmp_path, rows=32):
+        assert list(band) == ["silver", "cyan"]
+        for ink, rows in band.items():
+            np.testing.assert_array_equal(rows, planes[ink][y0:y0 + 32])
+        seen += next(iter(band.values())).shape[0]
+    assert seen == 100
+    in_memory = [y0 for y0, _ in iter_bands(read_separations(tmp_path), rows=32)]
+    assert in_memory == [0, 32, 64, 96]
+
+
+def test_bad_planes_are_refused(tmp_path):
+    with pytest.raises(SeparationFolderError, match="no ink planes"):
+        write_separations({}, tmp_path)
+    with pytest.raises(SeparationFolderError, match=r"planes\['m'\]: shape \(4, 5\)"):
+        write_separations({"c": np.zeros((4, 4), bool), "m": np.zeros((4, 5), bool)}, tmp_path)
+    with pytest.raises(SeparationFolderError, match="names a file"):
+        write_separations({"../evil": np.zeros((2, 2), bool)}, tmp_path)
+
+
+def _good(tmp_path):
+    write_separations(random_planes(["cyan", "black"], (8, 8)), tmp_path)
+    return json.loads((tmp_path / "job.json").read_text())
+
+
+@pytest.mark.parametrize("field,value,message", [
+    ("format", "other", "format"),
+    ("version", 99, "version: 99"),
+    ("width", 0, "width"),
+    ("height", "8", "height"),
+    ("dpi", [600], "dpi"),
+    ("print_order", ["cyan", "cyan"], "duplicate"),
+    ("inks", {"cyan": "cyan.tif"}, "inks"),
+    ("inks", {"cyan": "../cyan.tif", "black": "black.tif"}, "plain file name"),
+    ("width", 10**6, "exceeds the limit"),
+])
+def test_bad_manifest_names_field(tmp_path, field, value, message):
+    manifest = _good(tmp_path)
+    manifest[field] = value
+    if field == "width" and value == 10**6:
+        manifest["height"] = 10**6
+    (tmp_path / "job.json").write_text(json.dumps(manifest))
+    with pytest.raises(SeparationFolderError, match=message) as err:
+        read_separations(tmp_path)
+    assert "job.json" in str(err.value)
+
+
+def test_missing_manifest_and_wrong_plane_size(tmp_path):
+    with pytest.raises(SeparationFolderError, match="job.json: missing"):
+        read_job(tmp_path)
+    manifest = _good(tmp_path)
+    manifest["width"] = 9
+    (tmp_path / "job.json").write_text(json.dumps(manifest))
+    with pytest.raises(SeparationFolderError, match=r"cyan.tif: 8 x 8 .* expected 9 x 8"):
+        read_separations(tmp_path)
+    (tmp_path / "job.json").write_text("{not json")
+    with pytest.raises(SeparationFolderError, match="not valid JSON"):
+        read_separations(tmp_path)
+
+
+def test_missing_or_garbage_plane_file(tmp_path):
+    _good(tmp_path)
+    (tmp_path / "black.tif").write_bytes(b"this is not a tiff")
+    with pytest.raises(SeparationFolderError, match="black.tif"):
+        read_separations(tmp_path)
+    (tmp_path / "black.tif").unlink()
+    with pytest.raises(SeparationFolderError, match="black.tif: missing plane file"):
+        read_separations(tmp_path)
