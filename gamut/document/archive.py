@@ -1,0 +1,198 @@
+"""The document container: a zip archive read and written defensively.
+
+Reading refuses, before any member is decompressed: files that are not zip archives,
+encrypted members, symbolic links, member names that are absolute or contain ``..`` (or
+anything but a plain relative POSIX path, see
+:func:`~gamut.document.manifest.check_member_name`), duplicate names (also ignoring case,
+since a case-insensitive file system would merge them), and more than
+:data:`MAX_MEMBERS` members. Members are decompressed in chunks against a byte budget the
+caller derives from the manifest, so a member whose header lies about its size cannot
+exhaust memory or disk (a "zip bomb").
+
+Members are never extracted under their own names: :meth:`Archive.extract_to` writes to a
+path the caller chooses, so a hostile name cannot escape a directory either way.
+
+References
+----------
+.. [APPNOTE] PKWARE, ".ZIP File Format Specification", version 6.3.10.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import stat
+import tempfile
+import zipfile
+import zlib
+from collections.abc import Iterable
+from pathlib import Path
+
+from .errors import DocumentError
+from .manifest import MANIFEST_MEMBER, MAX_MANIFEST_BYTES, check_member_name
+
+__all__ = ["MAX_MEMBERS", "Archive", "write_archive"]
+
+MAX_MEMBERS = 1024
+_CHUNK = 1 << 20
+
+
+class Archive:
+    """A document archive open for reading, its member table already checked.
+
+    Parameters
+    ----------
+    path : str or Path
+        The document file.
+    source : str, optional
+        Name used in messages (default: ``path`` as given).
+
+    Raises
+    ------
+    DocumentError
+        Naming the file and the offending member.
+    """
+
+    def __init__(self, path: str | os.PathLike, source: str | None = None) -> None:
+        self.path = Path(path)
+        self.source = source if source is not None else str(path)
+        if not self.path.is_file():
+            raise DocumentError(self.source, "", "no such file" if not self.path.exists() else "not a regular file")
+        try:
+            self._zip = zipfile.ZipFile(self.path, "r")
+        except zipfile.BadZipFile:
+            raise DocumentError(self.source, "", "not an svBRDF document: not a zip archive "
+                                                 "(or truncated: no central directory)") from None
+        except (OSError, ValueError, EOFError) as exc:
+            raise DocumentError(self.source, "", f"cannot open as a zip archive: {exc}") from None
+        try:
+            self.members = self._check_members()
+        except BaseException:
+            self._zip.close()
+            raise
+
+    def _check_members(self) -> dict[str, zipfile.ZipInfo]:
+        infos = self._zip.infolist()
+        if len(infos) > MAX_MEMBERS:
+            raise DocumentError(self.source, "", f"{len(infos)} archive members, at most {MAX_MEMBERS}")
+        members: dict[str, zipfile.ZipInfo] = {}
+        folded: dict[str, str] = {}
+        for info in infos:
+            # zipfile rewrites some names (backslashes on Windows); check the raw name too.
+            raw = info.orig_filename
+            is_dir = raw.endswith("/")
+            name = raw[:-1] if is_dir else raw
+            try:
+                check_member_name(name)
+            except ValueError as exc:
+                raise DocumentError(self.source, raw[:80] or "<empty>", f"unsafe member name: {exc}") from None
+            if name.casefold() in folded:
+                other = folded[name.casefold()]
+                raise DocumentError(self.source, raw, "duplicate archive member" if other == name
+                                    else f"duplicate archive member (same name as {other!r} ignoring case)")
+            folded[name.casefold()] = name
+            mode = info.external_attr >> 16
+            if stat.S_ISLNK(mode):
+                raise DocumentError(self.source, raw, "symbolic links are not allowed in a document")
+            if info.flag_bits & 0x1:
+                raise DocumentError(self.source, raw, "encrypted members are not supported")
+            if not is_dir:
+                members[name] = info
+        if MANIFEST_MEMBER not in members:
+            raise DocumentError(self.source, MANIFEST_MEMBER, "missing: not an svBRDF document")
+        return members
+
+    def close(self) -> None:
+        self._zip.close()
+
+    def __enter__(self) -> "Archive":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def info(self, member: str, role: str) -> zipfile.ZipInfo:
+        """The member's header; ``DocumentError`` naming ``role`` when it is absent."""
+        try:
+            return self.members[member]
+        except KeyError:
+            raise DocumentError(self.source, member, f"missing from the archive (needed by {role})") from None
+
+    def _chunks(self, member: str, role: str, max_bytes: int) -> Iterable[bytes]:
+        info = self.info(member, role)
+        if info.file_size > max_bytes:
+            raise DocumentError(self.source, member, f"declares {info.file_size} bytes uncompressed, "
+                                                     f"more than the {max_bytes} its role ({role}) can need")
+        total = 0
+        try:
+            with self._zip.open(info) as fh:
+                while chunk := fh.read(_CHUNK):
+                    total += len(chunk)
+                    if total > max_bytes:
+                        raise DocumentError(self.source, member, f"decompresses to more than {max_bytes} bytes")
+                    yield chunk
+        except DocumentError:
+            raise
+        except (zipfile.BadZipFile, zlib.error, EOFError, OSError, NotImplementedError, ValueError) as exc:
+            raise DocumentError(self.source, member, f"corrupt archive member: {exc}") from None
+
+    def read_bytes(self, member: str, role: str, max_bytes: int) -> bytes:
+        """The member's bytes, refusing more than ``max_bytes``."""
+        return b"".join(self._chunks(member, role, max_bytes))
+
+    def read_manifest(self) -> bytes:
+        return self.read_bytes(MANIFEST_MEMBER, "the document", MAX_MANIFEST_BYTES)
+
+    def extract_to(self, member: str, role: str, dest: Path, max_bytes: int) -> Path:
+        """Decompress ``member`` to the file ``dest`` (a path the caller chose)."""
+        with open(dest, "wb") as out:
+            for chunk in self._chunks(member, role, max_bytes):
+                out.write(chunk)
+        return dest
+
+
+def write_archive(path: str | os.PathLike, members: Iterable[tuple[str, bytes | Path]]) -> None:
+    """Write a document archive atomically (a temporary file renamed over ``path``).
+
+    Parameters
+    ----------
+    path : str or Path
+        Destination.
+    members : iterable of (name, bytes or Path)
+        ``manifest.json`` first, by convention. Image members (already compressed by their
+        format) are stored; other members are deflated.
+
+    Raises
+    ------
+    ValueError
+        On an unsafe or duplicate member name.
+    """
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=".svbrdf-", dir=path.parent if str(path.parent) else ".")
+    os.close(fd)
+    seen: set[str] = set()
+    try:
+        with zipfile.ZipFile(tmp, "w", allowZip64=True) as zf:
+            for name, content in members:
+                check_member_name(name)
+                if name.casefold() in seen:
+                    raise ValueError(f"duplicate archive member {name!r}")
+                seen.add(name.casefold())
+                stored = name.lower().endswith((".exr", ".png", ".tif", ".tiff"))
+                method = zipfile.ZIP_STORED if stored else zipfile.ZIP_DEFLATED
+                if isinstance(content, Path):
+                    info = zipfile.ZipInfo(name, date_time=(1980, 1, 1, 0, 0, 0))
+                    info.compress_type = method
+                    info.external_attr = 0o644 << 16
+                    with open(content, "rb") as src, zf.open(info, "w", force_zip64=True) as dst:
+                        shutil.copyfileobj(src, dst, _CHUNK)
+                else:
+                    info = zipfile.ZipInfo(name, date_time=(1980, 1, 1, 0, 0, 0))
+                    info.compress_type = method
+                    info.external_attr = 0o644 << 16
+                    zf.writestr(info, content)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
