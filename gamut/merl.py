@@ -1,0 +1,250 @@
+"""MERL measured isotropic BRDFs: readers and their reduction to theta_h curves.
+
+Two file formats are read:
+
+- the original MERL BRDF database ``.binary`` files (Matusik et al. 2003): a header of three
+  little-endian int32 ``(90, 90, 180)`` = the table's dimensions (theta_h, theta_d, phi_d),
+  then ``3 * 90 * 90 * 180`` little-endian float64, channel-major (all red, then green, then
+  blue); inside a channel, sample ``(i_h, i_d, i_p)`` is at
+  ``i_p + 180 * i_d + 180 * 90 * i_h`` (MERL's ``BRDFRead.cpp``). Values are multiplied by the
+  colour scales ``1/1500, 1.15/1500, 1.66/1500``; negative values mark missing samples.
+- ``.slice`` files: raw little-endian float32 of shape (90, 90, 3), index
+  ``[theta_d][theta_h][channel]``, one fixed phi_d, colour scales already applied.
+
+Both are reduced to curves on the project's grid (:mod:`gamut.reflectance`) by one rule,
+:func:`merl_curves`: the mean over phi_d and over the theta_d bins ``0`` and ``1``
+(``theta_d < 2`` degrees) of the valid (non-negative) samples of each MERL theta_h bin, then the
+mean over each of our uniform bins of that piecewise-constant function of theta_h. See
+``docs/reflectance.md``.
+
+MERL's bins are those of ``BRDFRead.cpp``'s lookup: theta_d bin ``i`` holds
+``i <= theta_d / 1 degree < i + 1``; theta_h bin ``j`` holds
+``j <= 90 sqrt(theta_h / 90 degrees) < j + 1``, i.e. ``theta_h`` in
+``[90 (j/90)^2, 90 ((j+1)/90)^2)`` degrees (non-linear: fine near the highlight).
+
+References
+----------
+.. [MPBM03] W. Matusik, H. Pfister, M. Brand, L. McMillan, "A Data-Driven Reflectance Model",
+   ACM Transactions on Graphics 22(3), 2003. The database's reader: ``BRDFRead.cpp``.
+.. [Rus98] S. Rusinkiewicz, "A New Change of Variables for Efficient BRDF Representation",
+   Eurographics Rendering Workshop 1998 (the half/difference angles).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from gamut.reflectance import N_THETA, check_curves, theta_h_edges
+
+__all__ = [
+    "MERL_THETA_H_BINS",
+    "MERL_THETA_D_BINS",
+    "MERL_PHI_D_BINS",
+    "MERL_COLOUR_SCALES",
+    "THETA_D_BINS_AVERAGED",
+    "merl_theta_h_edges",
+    "merl_curves",
+    "read_merl_slice_table",
+    "read_merl_slice",
+    "read_merl_binary_table",
+    "read_merl_binary",
+]
+
+MERL_THETA_H_BINS = 90
+MERL_THETA_D_BINS = 90
+MERL_PHI_D_BINS = 180
+MERL_COLOUR_SCALES = (1.0 / 1500.0, 1.15 / 1500.0, 1.66 / 1500.0)
+"""Red, green, blue factors from stored ``.binary`` values to BRDF values in 1/sr."""
+
+THETA_D_BINS_AVERAGED = 2
+"""The curves average MERL's theta_d bins ``0 .. THETA_D_BINS_AVERAGED - 1`` (theta_d < 2 deg)."""
+
+_SLICE_SHAPE = (MERL_THETA_D_BINS, MERL_THETA_H_BINS, 3)
+_SLICE_BYTES = 4 * int(np.prod(_SLICE_SHAPE))
+_BINARY_DIMS = (MERL_THETA_H_BINS, MERL_THETA_D_BINS, MERL_PHI_D_BINS)
+_BINARY_HEADER_BYTES = 12
+_BINARY_BYTES = _BINARY_HEADER_BYTES + 8 * 3 * int(np.prod(_BINARY_DIMS))
+
+
+def merl_theta_h_edges() -> NDArray[np.float64]:
+    """Edges of MERL's theta_h bins, radians: ``(j / 90)^2 * pi / 2`` for ``j = 0 .. 90``."""
+    j = np.arange(MERL_THETA_H_BINS + 1, dtype=np.float64)
+    return (j / MERL_THETA_H_BINS) ** 2 * (np.pi / 2)
+
+
+def _overlaps(n_theta: int) -> NDArray[np.float64]:
+    """Length of the overlap of our bin k with MERL's bin j, shape (n_theta, 90), radians."""
+    ours = theta_h_edges(n_theta)
+    merl = merl_theta_h_edges()
+    lo = np.maximum(ours[:-1, None], merl[None, :-1])
+    hi = np.minimum(ours[1:, None], merl[None, 1:])
+    return np.clip(hi - lo, 0.0, None)
+
+
+def merl_curves(table: ArrayLike, n_theta: int = N_THETA, name: str = "MERL table") -> NDArray[np.float64]:
+    """Reduce a MERL table to theta_h curves on the uniform grid.
+
+    Parameters
+    ----------
+    table : array_like, shape (n_theta_d, 90, n_phi_d, 3)
+        BRDF values in 1/sr indexed ``[theta_d][theta_h][phi_d][channel]`` on MERL's bins
+        (``n_theta_d >= THETA_D_BINS_AVERAGED``; a ``.slice`` has ``n_phi_d = 1``). Negative
+        values mark missing samples.
+    n_theta : int
+        Number of bins of the output grid.
+    name : str
+        What the table is (e.g. its file name), for the error messages.
+
+    Returns
+    -------
+    ndarray, shape (n_theta, 3)
+        For each channel, ``v_j`` = mean of the valid samples of MERL theta_h bin ``j`` with
+        theta_d bin ``< THETA_D_BINS_AVERAGED`` over all phi_d; then bin ``k`` is the mean over
+        ``[k, k+1] * 90 / n_theta`` degrees of the piecewise-constant function equal to ``v_j``
+        on MERL bin ``j``, taken over the part of the bin where ``v`` is defined.
+
+    Raises
+    ------
+    ValueError
+        Naming ``name``: a wrong shape, NaN or infinite values, no valid sample at all, or an
+        output bin (quoted in degrees, with its channel) that overlaps no MERL bin with a valid
+        sample.
+    """
+    arr = np.asarray(table, dtype=np.float64)
+    if arr.ndim != 4 or arr.shape[1] != MERL_THETA_H_BINS or arr.shape[3] != 3 or arr.shape[0] < THETA_D_BINS_AVERAGED:
+        raise ValueError(
+            f"{name}: expected a table of shape (n_theta_d >= {THETA_D_BINS_AVERAGED}, {MERL_THETA_H_BINS}, "
+            f"n_phi_d, 3), got shape {arr.shape}"
+        )
+    if arr.shape[2] == 0:
+        raise ValueError(f"{name}: empty table of shape {arr.shape}")
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        first = tuple(int(i) for i in np.unravel_index(int(np.argmax(bad)), arr.shape))
+        raise ValueError(f"{name}: {int(bad.sum())} non-finite value(s), first at [theta_d, theta_h, phi_d, channel] {first}")
+    near = arr[:THETA_D_BINS_AVERAGED]
+    valid = near >= 0
+    if not valid.any():
+        raise ValueError(
+            f"{name}: no valid (non-negative) sample at theta_d < {THETA_D_BINS_AVERAGED} degrees"
+        )
+    # per MERL theta_h bin and channel: sum and count of the valid samples, shape (90, 3)
+    sums = np.where(valid, near, 0.0).sum(axis=(0, 2))
+    counts = valid.sum(axis=(0, 2))
+    has_data = counts > 0
+    means = np.where(has_data, sums / np.maximum(counts, 1), 0.0)
+    overlap = _overlaps(n_theta)
+    covered = overlap @ has_data.astype(np.float64)  # (n_theta, 3): length of bin with data
+    empty = covered <= 0
+    if empty.any():
+        k, c = (int(i) for i in np.argwhere(empty)[0])
+        width = 90.0 / n_theta
+        raise ValueError(
+            f"{name}: no valid sample at theta_d < {THETA_D_BINS_AVERAGED} degrees for theta_h in "
+            f"[{k * width:g}, {(k + 1) * width:g}] degrees, channel {'RGB'[c]} "
+            f"({int(empty.sum())} empty curve bin(s))"
+        )
+    curves = (overlap @ means) / covered
+    return check_curves(curves, name=name, n_theta=n_theta)
+
+
+def _read_bytes(path: str | os.PathLike) -> tuple[bytes, str]:
+    p = Path(path)
+    name = p.name
+    if not p.exists():
+        raise ValueError(f"{name}: no such file")
+    if not p.is_file():
+        raise ValueError(f"{name}: not a regular file")
+    return p.read_bytes(), name
+
+
+def read_merl_slice_table(path: str | os.PathLike) -> NDArray[np.float64]:
+    """Read a ``.slice`` file: the validated table, shape (90, 90, 3), float64.
+
+    Parameters
+    ----------
+    path : path-like
+        Raw little-endian float32 of shape (90, 90, 3), index ``[theta_d][theta_h][channel]``.
+
+    Returns
+    -------
+    ndarray, shape (90, 90, 3)
+        BRDF values in 1/sr as stored (negative values, if any, are missing samples).
+
+    Raises
+    ------
+    ValueError
+        Naming the file: missing, the wrong size, NaN or infinite values (count, first index
+        and byte offset).
+    """
+    data, name = _read_bytes(path)
+    if len(data) != _SLICE_BYTES:
+        raise ValueError(f"{name}: {len(data)} bytes, expected {_SLICE_BYTES} (90x90x3 float32)")
+    table = np.frombuffer(data, dtype="<f4").reshape(_SLICE_SHAPE).astype(np.float64)
+    bad = ~np.isfinite(table)
+    if bad.any():
+        flat = int(np.argmax(bad.ravel()))
+        first = tuple(int(i) for i in np.unravel_index(flat, table.shape))
+        raise ValueError(
+            f"{name}: {int(bad.sum())} non-finite value(s), first at [theta_d, theta_h, channel] {first} "
+            f"(byte offset {4 * flat})"
+        )
+    return table
+
+
+def read_merl_slice(path: str | os.PathLike, n_theta: int = N_THETA) -> NDArray[np.float64]:
+    """Read a ``.slice`` file and reduce it to curves (:func:`merl_curves`), shape (n_theta, 3)."""
+    table = read_merl_slice_table(path)
+    return merl_curves(table[:, :, None, :], n_theta=n_theta, name=Path(path).name)
+
+
+def read_merl_binary_table(path: str | os.PathLike) -> NDArray[np.float64]:
+    """Read a MERL ``.binary`` file: the validated, colour-scaled table.
+
+    Parameters
+    ----------
+    path : path-like
+        The database's format (see the module docstring).
+
+    Returns
+    -------
+    ndarray, shape (90, 90, 180, 3), float64
+        Indexed ``[theta_h][theta_d][phi_d][channel]``, multiplied by
+        :data:`MERL_COLOUR_SCALES`; negative values are missing samples.
+
+    Raises
+    ------
+    ValueError
+        Naming the file: missing, shorter than its header, header dimensions other than
+        ``(90, 90, 180)``, the wrong size, NaN or infinite values (count and byte offset of the
+        first).
+    """
+    data, name = _read_bytes(path)
+    if len(data) < _BINARY_HEADER_BYTES:
+        raise ValueError(f"{name}: {len(data)} bytes, shorter than the 12-byte header (3 int32)")
+    dims = tuple(int(d) for d in np.frombuffer(data, dtype="<i4", count=3))
+    if dims != _BINARY_DIMS:
+        raise ValueError(f"{name}: header dims {dims}, expected {_BINARY_DIMS} (theta_h, theta_d, phi_d)")
+    if len(data) != _BINARY_BYTES:
+        raise ValueError(
+            f"{name}: {len(data)} bytes, expected {_BINARY_BYTES} (12-byte header + 3x90x90x180 float64)"
+        )
+    raw = np.frombuffer(data, dtype="<f8", offset=_BINARY_HEADER_BYTES).reshape((3,) + _BINARY_DIMS)
+    bad = ~np.isfinite(raw)
+    if bad.any():
+        flat = int(np.argmax(bad.ravel()))
+        raise ValueError(
+            f"{name}: {int(bad.sum())} non-finite value(s), first at byte offset {_BINARY_HEADER_BYTES + 8 * flat}"
+        )
+    scales = np.asarray(MERL_COLOUR_SCALES).reshape(3, 1, 1, 1)
+    return np.moveaxis(raw * scales, 0, -1)
+
+
+def read_merl_binary(path: str | os.PathLike, n_theta: int = N_THETA) -> NDArray[np.float64]:
+    """Read a MERL ``.binary`` file and reduce it to curves (:func:`merl_curves`), shape (n_theta, 3)."""
+    table = read_merl_binary_table(path)
+    return merl_curves(np.swapaxes(table, 0, 1), n_theta=n_theta, name=Path(path).name)

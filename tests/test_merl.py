@@ -1,0 +1,287 @@
+"""Tests of gamut.merl: readers of MERL slices and .binary files, and the curve reduction.
+
+Real slices are read a second time here with a plain ``np.fromfile``; the expected curve values
+are written out by hand from MERL's bin edges theta_j = j^2 / 90 degrees. A synthetic
+``.binary`` file is written from an analytic BRDF with MERL's index formula, and its expected
+curve is computed by brute-force sampling of MERL's own lookup rule (``BRDFRead.cpp``).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gamut.merl import (
+    MERL_COLOUR_SCALES,
+    merl_curves,
+    merl_theta_h_edges,
+    read_merl_binary,
+    read_merl_binary_table,
+    read_merl_slice,
+    read_merl_slice_table,
+)
+from gamut.reflectance import N_THETA
+
+N_H, N_D, N_P = 90, 90, 180
+SCALES = np.array([1 / 1500, 1.15 / 1500, 1.66 / 1500])
+
+
+def _raw_slice(merl_dir: Path, material: str) -> np.ndarray:
+    return np.fromfile(merl_dir / f"{material}.slice", dtype="<f4").reshape(90, 90, 3).astype(np.float64)
+
+
+# ----------------------------------------------------------------------------------------------
+# real slices
+
+
+def test_merl_bin_edges():
+    edges_deg = np.rad2deg(merl_theta_h_edges())
+    np.testing.assert_allclose(edges_deg, np.arange(91) ** 2 / 90, rtol=1e-13)
+
+
+def test_slice_table_is_the_file(merl_dir):
+    table = read_merl_slice_table(merl_dir / "chrome.slice")
+    assert table.shape == (90, 90, 3) and table.dtype == np.float64
+    np.testing.assert_array_equal(table, _raw_slice(merl_dir, "chrome"))
+
+
+@pytest.mark.parametrize("material", ["chrome", "gold-metallic-paint", "beige-fabric"])
+def test_slice_curve_matches_hand_computed_bins(merl_dir, material):
+    raw = _raw_slice(merl_dir, material)
+    v = raw[:2].mean(axis=0)  # theta_d bins 0 and 1, per MERL theta_h bin: (90, 3)
+    rho = read_merl_slice(merl_dir / f"{material}.slice")
+    assert rho.shape == (N_THETA, 3)
+    # bin 0 = [0, 1] deg: MERL bins j = 0..8 whole (widths (2j+1)/90 deg), then j = 9 from 0.9 deg
+    bin0 = (sum((2 * j + 1) * v[j] for j in range(9)) + 9 * v[9]) / 90
+    np.testing.assert_allclose(rho[0], bin0, rtol=1e-12)
+    # bin 45 = [45, 46] deg: j = 63 covers [44.1, 45.5111], j = 64 covers [45.5111, 46.9444]
+    bin45 = (64**2 / 90 - 45) * v[63] + (46 - 64**2 / 90) * v[64]
+    np.testing.assert_allclose(rho[45], bin45, rtol=1e-12)
+    # bins 88 and 89: j = 89 covers [88.0111, 90] deg
+    np.testing.assert_allclose(rho[89], v[89], rtol=1e-12)
+    np.testing.assert_allclose(rho[88], (89**2 / 90 - 88) * v[88] + (89 - 89**2 / 90) * v[89], rtol=1e-12)
+
+
+def test_slice_curve_preserves_the_integral_over_theta_h(merl_dir):
+    # bin means of a piecewise-constant function keep its integral over [0, 90] degrees
+    raw = _raw_slice(merl_dir, "gray-plastic")
+    v = raw[:2].mean(axis=0)
+    widths = (2 * np.arange(90) + 1) / 90  # MERL bin widths in degrees
+    for n in (90, 45, 30):
+        rho = read_merl_slice(merl_dir / "gray-plastic.slice", n_theta=n)
+        np.testing.assert_allclose(rho.sum(axis=0) * 90 / n, (widths[:, None] * v).sum(axis=0), rtol=1e-12)
+
+
+def test_chrome_peaks_in_the_first_bin_far_above_its_tail(merl_dir):
+    rho = read_merl_slice(merl_dir / "chrome.slice")
+    assert np.all(np.argmax(rho, axis=0) == 0)
+    assert np.all(rho[0] > 1e4 * rho[-10:].mean(axis=0))
+
+
+@pytest.mark.parametrize("material", ["pink-fabric", "white-fabric"])
+def test_diffuse_fabrics_are_nearly_flat_away_from_grazing(merl_dir, material):
+    rho = read_merl_slice(merl_dir / f"{material}.slice")[:60]
+    assert np.all(rho.max(axis=0) < 1.25 * rho.min(axis=0))
+
+
+def test_every_real_slice_reduces_to_valid_curves(merl_dir):
+    slices = sorted(merl_dir.glob("*.slice"))
+    assert len(slices) >= 10
+    for path in slices:
+        rho = read_merl_slice(path, n_theta=30)
+        assert rho.shape == (30, 3) and np.all(rho > 0), path.name
+
+
+# ----------------------------------------------------------------------------------------------
+# synthetic .binary from an analytic BRDF
+
+
+def _analytic(theta_h: np.ndarray) -> np.ndarray:
+    """Lambert + Gaussian lobe in theta_h (radians), RGB: (..., 3)."""
+    lobe = np.exp(-0.5 * (theta_h / np.deg2rad(4.0)) ** 2)[..., None]
+    return np.array([0.2, 0.3, 0.1]) / np.pi + np.array([5.0, 3.0, 1.0]) * lobe
+
+
+def _write_binary(path: Path, physical: np.ndarray, dims=(N_H, N_D, N_P)) -> None:
+    """Write a [theta_h][theta_d][phi_d][channel] table of 1/sr values in MERL's format."""
+    stored = physical / SCALES  # undo the colour scales
+    with open(path, "wb") as f:
+        np.asarray(dims, dtype="<i4").tofile(f)
+        for c in range(3):
+            # C order of [theta_h][theta_d][phi_d] is index phi_d + 180 theta_d + 180 * 90 theta_h
+            np.ascontiguousarray(stored[..., c], dtype="<f8").tofile(f)
+
+
+def _analytic_merl_bins() -> np.ndarray:
+    """The analytic BRDF's mean over each MERL theta_h bin (a binned measurement), (90, 3)."""
+    edges = np.deg2rad(np.arange(N_H + 1) ** 2 / 90)
+    u = (np.arange(1000) + 0.5) / 1000
+    t = edges[:-1, None] + np.diff(edges)[:, None] * u[None, :]
+    return _analytic(t).mean(axis=1)
+
+
+def _synthetic_table() -> np.ndarray:
+    """The analytic BRDF binned on MERL's bins; theta_d >= 2 deg and missing samples marked."""
+    table = np.broadcast_to(_analytic_merl_bins()[:, None, None, :], (N_H, N_D, N_P, 3)).copy()
+    # phi_d dependence at theta_d bin 1 with zero mean over phi_d
+    phi = np.arange(N_P) * np.pi / N_P
+    table[:, 1, :, :] *= (1 + 0.3 * np.cos(2 * phi))[None, :, None]
+    # theta_d >= 2 degrees must not be used: make it absurd
+    table[:, 2:, :, :] = 1e6
+    # missing samples (negative): half the phi_d of one bin, and a whole MERL bin (j = 30)
+    table[20, 0, ::2, :] = -1.0 * SCALES
+    table[30, :2, :, :] = -1.0 * SCALES
+    return table
+
+
+@pytest.fixture(scope="module")
+def synthetic_binary(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("merl") / "synthetic.binary"
+    _write_binary(path, _synthetic_table())
+    return path
+
+
+def _merl_lookup_mean(n_theta: int, samples_per_bin: int = 4000) -> np.ndarray:
+    """Bin means of BRDFRead.cpp's piecewise-constant lookup at theta_d = 0, by sampling.
+
+    MERL's lookup j = floor(sqrt(theta_h / (pi/2)) * 90); its bin 30 is missing, so samples
+    falling there are left out, as the reduction rule says.
+    """
+    values = _analytic_merl_bins()
+    edges = np.linspace(0, np.pi / 2, n_theta + 1)
+    out = np.empty((n_theta, 3))
+    for k in range(n_theta):
+        t = edges[k] + (edges[k + 1] - edges[k]) * (np.arange(samples_per_bin) + 0.5) / samples_per_bin
+        j = np.clip(np.floor(np.sqrt(t / (np.pi / 2)) * 90).astype(int), 0, 89)
+        keep = j != 30
+        out[k] = values[j[keep]].mean(axis=0)
+    return out
+
+
+def test_binary_table_layout_and_scales(synthetic_binary):
+    table = read_merl_binary_table(synthetic_binary)
+    assert table.shape == (90, 90, 180, 3)
+    np.testing.assert_allclose(table, _synthetic_table(), rtol=1e-14)
+    # the raw bytes, by MERL's index formula, for one sample of the green channel
+    raw = np.fromfile(synthetic_binary, dtype="<f8", offset=12)
+    i_h, i_d, i_p = 7, 1, 33
+    index = i_p + i_d * 180 + i_h * 180 * 90 + 1 * 90 * 90 * 180
+    assert table[i_h, i_d, i_p, 1] == pytest.approx(raw[index] * MERL_COLOUR_SCALES[1], rel=1e-15)
+
+
+def test_binary_is_reduced_to_the_analytic_curve(synthetic_binary):
+    rho = read_merl_binary(synthetic_binary)
+    assert rho.shape == (N_THETA, 3)
+    want = _merl_lookup_mean(N_THETA)
+    np.testing.assert_allclose(rho, want, rtol=2e-3)
+    # and, up to MERL's binning, the analytic BRDF's own bin means
+    theta = np.linspace(0, np.pi / 2, 90 * 200 + 1)
+    fine = _analytic(0.5 * (theta[1:] + theta[:-1])).reshape(90, 200, 3).mean(axis=1)
+    # (bin 10, [10, 11] degrees, is left out: MERL bin 30, [10, 10.68] degrees, is missing)
+    keep = np.arange(90) != 10
+    # partial overlaps of MERL bins with ours on the 4-degree lobe's flanks cost up to ~3 %
+    np.testing.assert_allclose(rho[keep], fine[keep], rtol=0.04)
+
+
+def test_slice_and_binary_reduce_alike(tmp_path):
+    # one phi_d-independent BRDF written in both formats gives the same curve
+    table = np.broadcast_to(_analytic_merl_bins()[:, None, None, :], (N_H, N_D, N_P, 3)).copy()
+    table[:, 1] *= 0.9  # theta_d bin 1 differs from bin 0: both are averaged
+    _write_binary(tmp_path / "same.binary", table)
+    np.swapaxes(table[:, :, 0, :], 0, 1).astype("<f4").tofile(tmp_path / "same.slice")
+    from_binary = read_merl_binary(tmp_path / "same.binary")
+    np.testing.assert_allclose(read_merl_slice(tmp_path / "same.slice"), from_binary, rtol=1e-6)
+    np.testing.assert_allclose(from_binary[0], 0.95 * _merl_lookup_mean(90, 20000)[0], rtol=1e-3)
+
+
+# ----------------------------------------------------------------------------------------------
+# bad files
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(ValueError, match=r"^nothing\.slice: no such file$"):
+        read_merl_slice(tmp_path / "nothing.slice")
+    with pytest.raises(ValueError, match=r"^nothing\.binary: no such file$"):
+        read_merl_binary(tmp_path / "nothing.binary")
+
+
+def test_truncated_slice(tmp_path, merl_dir):
+    path = tmp_path / "chrome.slice"
+    path.write_bytes((merl_dir / "chrome.slice").read_bytes()[:64800])
+    with pytest.raises(ValueError, match=r"^chrome\.slice: 64800 bytes, expected 97200 \(90x90x3 float32\)$"):
+        read_merl_slice(path)
+
+
+def test_slice_with_nan_names_index_and_byte_offset(tmp_path):
+    table = np.full((90, 90, 3), 0.1, dtype="<f4")
+    table[3, 10, 2] = np.nan
+    table[50, 0, 0] = np.inf
+    path = tmp_path / "garbage.slice"
+    table.tofile(path)
+    offset = 4 * ((3 * 90 + 10) * 3 + 2)
+    with pytest.raises(
+        ValueError,
+        match=rf"garbage\.slice: 2 non-finite value\(s\), first at \[theta_d, theta_h, channel\] \(3, 10, 2\) \(byte offset {offset}\)",
+    ):
+        read_merl_slice(path)
+
+
+def test_binary_with_wrong_header_dims(tmp_path):
+    path = tmp_path / "wrong.binary"
+    np.asarray([90, 90, 360], dtype="<i4").tofile(path)
+    with pytest.raises(ValueError, match=r"wrong\.binary: header dims \(90, 90, 360\), expected \(90, 90, 180\) \(theta_h, theta_d, phi_d\)"):
+        read_merl_binary(path)
+
+
+def test_binary_shorter_than_header(tmp_path):
+    path = tmp_path / "short.binary"
+    path.write_bytes(b"\x5a\x00\x00\x00\x5a\x00")
+    with pytest.raises(ValueError, match=r"short\.binary: 6 bytes, shorter than the 12-byte header"):
+        read_merl_binary(path)
+
+
+def test_truncated_binary(tmp_path, synthetic_binary):
+    path = tmp_path / "cut.binary"
+    path.write_bytes(synthetic_binary.read_bytes()[:1_000_012])
+    with pytest.raises(ValueError, match=r"cut\.binary: 1000012 bytes, expected 34992012 \(12-byte header \+ 3x90x90x180 float64\)"):
+        read_merl_binary(path)
+
+
+def test_binary_with_nan_names_byte_offset(tmp_path):
+    table = np.full((N_H, N_D, N_P, 3), 0.1)
+    table[5, 6, 7, 2] = np.nan
+    path = tmp_path / "nan.binary"
+    _write_binary(path, table)
+    offset = 12 + 8 * (2 * 90 * 90 * 180 + 5 * 90 * 180 + 6 * 180 + 7)
+    with pytest.raises(ValueError, match=rf"nan\.binary: 1 non-finite value\(s\), first at byte offset {offset}$"):
+        read_merl_binary(path)
+
+
+def test_binary_with_no_valid_sample(tmp_path):
+    path = tmp_path / "empty.binary"
+    table = np.full((N_H, N_D, N_P, 3), -1.0)
+    table[:, 2:] = 0.5  # valid only where the reduction does not look
+    _write_binary(path, table)
+    with pytest.raises(ValueError, match=r"empty\.binary: no valid \(non-negative\) sample at theta_d < 2 degrees"):
+        read_merl_binary(path)
+
+
+def test_curve_bin_without_data_is_refused():
+    # MERL bin 89 alone covers our bins 88 and 89 ([88.01, 90] degrees)
+    table = np.full((2, 90, 4, 3), 0.2)
+    table[:, 89, :, 1] = -1.0
+    with pytest.raises(ValueError, match=r"t: no valid sample at theta_d < 2 degrees for theta_h in \[89, 90\] degrees, channel G"):
+        merl_curves(table, name="t")
+
+
+def test_merl_curves_rejects_bad_tables():
+    with pytest.raises(ValueError, match=r"t: expected a table of shape .*got shape \(90, 90, 3\)"):
+        merl_curves(np.zeros((90, 90, 3)), name="t")
+    with pytest.raises(ValueError, match=r"t: expected a table of shape .*got shape \(1, 90, 1, 3\)"):
+        merl_curves(np.zeros((1, 90, 1, 3)), name="t")
+    bad = np.zeros((2, 90, 1, 3))
+    bad[1, 4, 0, 0] = np.nan
+    with pytest.raises(ValueError, match=r"t: 1 non-finite value\(s\), first at \[theta_d, theta_h, phi_d, channel\] \(1, 4, 0, 0\)"):
+        merl_curves(bad, name="t")
