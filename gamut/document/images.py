@@ -173,7 +173,7 @@ class BandReader:
     def _checked(self, data: object, y0: int, y1: int) -> NDArray:
         h = self.header
         if data is None or not isinstance(data, np.ndarray):
-            err = self._inp.geterror() or oiio.geterror() or "read failed"
+            err = " ".join(e for e in (self._inp.geterror(), oiio.geterror()) if e) or "read failed"
             raise DocumentError(self.source, self.member,
                                 f"rows {y0}-{y1 - 1} cannot be read (truncated or corrupt?): {_short(err, self.path)}")
         data = data.reshape(y1 - y0, h.width, h.nchannels)
