@@ -61,6 +61,9 @@ its first bin stays finite.
 #: the GGX grazing bin, where 24 nodes give a relative error near 1e-8 (8 nodes: 5e-3).
 _LOBE_NODES = 24
 
+#: Distinct alpha values integrated at once (temporaries of _ALPHA_CHUNK x n_theta floats).
+_ALPHA_CHUNK = 4096
+
 #: Fresnel reflectance at normal incidence of the glTF dielectric (ior = 1.5).
 _GLTF_DIELECTRIC_F0 = 0.04
 
@@ -204,7 +207,12 @@ def _lobe_bin_mean(alpha: NDArray[np.float64], n_theta: int, lobe) -> NDArray[np
     if alpha.ndim == 0:
         return _lobe_bin_mean_each(alpha, n_theta, lobe)
     distinct, inverse = np.unique(alpha, return_inverse=True)
-    return _lobe_bin_mean_each(distinct, n_theta, lobe)[inverse.reshape(alpha.shape)]
+    table = np.empty((distinct.size, n_theta), dtype=np.float64)
+    # chunks keep the quadrature's temporaries small whatever the number of distinct values
+    for start in range(0, distinct.size, _ALPHA_CHUNK):
+        stop = start + _ALPHA_CHUNK
+        table[start:stop] = _lobe_bin_mean_each(distinct[start:stop], n_theta, lobe)
+    return table[inverse.reshape(alpha.shape)]
 
 
 def _lobe_bin_mean_each(alpha: NDArray[np.float64], n_theta: int, lobe) -> NDArray[np.float64]:
