@@ -29,6 +29,7 @@ References
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
@@ -60,9 +61,6 @@ its first bin stays finite.
 #: smooth; the hardest cases are the narrowest lobes (alpha = ALPHA_MIN): Ward's first bin and
 #: the GGX grazing bin, where 24 nodes give a relative error near 1e-8 (8 nodes: 5e-3).
 _LOBE_NODES = 24
-
-#: Distinct alpha values integrated at once (temporaries of _ALPHA_CHUNK x n_theta floats).
-_ALPHA_CHUNK = 4096
 
 #: Fresnel reflectance at normal incidence of the glTF dielectric (ior = 1.5).
 _GLTF_DIELECTRIC_F0 = 0.04
@@ -197,68 +195,65 @@ def _lead_shape(*shapes: tuple[int, ...]) -> tuple[int, ...]:
 # ----------------------------------------------------------------------------------------------
 # lobe integration
 
+#: Lobe kinds of :func:`_lobe_table`.
+_WARD = 0
+_GGX = 1
 
-def _lobe_bin_mean(alpha: NDArray[np.float64], n_theta: int, lobe) -> NDArray[np.float64]:
-    """Mean over each theta_h bin of ``lobe(cos_h, tan_h, alpha)``, shape ``alpha.shape + (n,)``.
+
+def _lobe_bin_mean(alpha: NDArray[np.float64], n_theta: int, kind: int) -> NDArray[np.float64]:
+    """Mean over each theta_h bin of a unit lobe of width ``alpha``: ``alpha.shape + (n,)``.
 
     The lobe depends on ``alpha`` alone, and per-pixel maps hold few distinct values (an 8-bit
-    roughness texture at most 256), so it is computed once per distinct ``alpha``.
+    roughness texture at most 256), so it is computed once per distinct ``alpha``; the only
+    temporaries are that table and the result.
     """
-    if alpha.ndim == 0:
-        return _lobe_bin_mean_each(alpha, n_theta, lobe)
     distinct, inverse = np.unique(alpha, return_inverse=True)
-    table = np.empty((distinct.size, n_theta), dtype=np.float64)
-    # chunks keep the quadrature's temporaries small whatever the number of distinct values
-    for start in range(0, distinct.size, _ALPHA_CHUNK):
-        stop = start + _ALPHA_CHUNK
-        table[start:stop] = _lobe_bin_mean_each(distinct[start:stop], n_theta, lobe)
+    nodes, weights = np.polynomial.legendre.leggauss(_LOBE_NODES)
+    table = _lobe_table(distinct, theta_h_edges(n_theta), nodes, weights, kind)
     return table[inverse.reshape(alpha.shape)]
 
 
-def _lobe_bin_mean_each(alpha: NDArray[np.float64], n_theta: int, lobe) -> NDArray[np.float64]:
-    """:func:`_lobe_bin_mean` computed for every element of ``alpha``.
+@njit(cache=True, nogil=True)
+def _lobe_table(alpha, edges, nodes, weights, kind):  # pragma: no cover - compiled
+    """Bin means of the lobe for each ``alpha`` (1-D), shape ``(alpha.size, edges.size - 1)``.
 
-    A lobe of width ``alpha`` is a function of ``tan(theta_h) / alpha``; in the variable
-    ``phi = atan(tan(theta_h) / alpha)`` a lobe narrower than a bin is spread over the whole
-    ``[0, pi/2)`` range and the integrand (lobe times ``d theta / d phi``) is smooth, so a
-    fixed Gauss-Legendre rule per bin is accurate for every ``alpha``.
-    Temporaries have the output's size: the nodes are visited one at a time.
+    A lobe of width ``alpha`` is a function of ``tan(theta_h) / alpha``. In the variable
+    ``phi = atan(tan(theta_h) / alpha)`` a lobe narrower than a bin spreads over the whole of
+    ``[0, pi/2)``, and the integrand, the lobe times ``d theta / d phi = alpha / q`` with
+    ``q = cos^2 phi + alpha^2 sin^2 phi``, is smooth: a fixed Gauss-Legendre rule per bin is
+    accurate for every ``alpha``. With ``c = cos theta_h = cos phi / sqrt(q)``:
+
+    - Ward (rho_s = 1): ``exp(-tan^2 phi) / (4 pi alpha^2 c)`` times ``alpha / q`` is
+      ``exp(-tan^2 phi) / (4 pi alpha cos phi sqrt(q))``;
+    - GGX ``D V`` (separable Smith, F0 = 1): ``D = q^2 / (pi alpha^2)`` and
+      ``V = q / (cos phi + sqrt(cos^2 phi + alpha^4 sin^2 phi))^2``, so the integrand is
+      ``q^2 / (pi alpha (cos phi + sqrt(cos^2 phi + alpha^4 sin^2 phi))^2)``.
     """
-    a = alpha[..., None]
-    edges = theta_h_edges(n_theta)
-    phi_edges = np.arctan2(np.sin(edges), a * np.cos(edges))  # alpha.shape + (n+1,)
-    phi_lo = phi_edges[..., :-1]
-    half_width = 0.5 * (phi_edges[..., 1:] - phi_lo)
-    del phi_edges
-    nodes, weights = np.polynomial.legendre.leggauss(_LOBE_NODES)
-    total = np.zeros(np.broadcast_shapes(alpha.shape + (n_theta,)), dtype=np.float64)
-    for x, w in zip(nodes, weights):
-        phi = phi_lo + half_width * (1.0 + x)
-        cos_phi = np.cos(phi)
-        sin_phi = np.sin(phi)
-        # theta = atan(alpha tan phi); d theta / d phi = alpha / (cos^2 phi + alpha^2 sin^2 phi)
-        denom = cos_phi**2 + (a * sin_phi) ** 2
-        cos_h = cos_phi / np.sqrt(denom)
-        tan_h = a * sin_phi / cos_phi
-        total += (w * a / denom) * lobe(cos_h, tan_h, a)
-    total *= half_width
-    return total / (np.pi / (2 * n_theta))
-
-
-def _ward_lobe(cos_h, tan_h, a):
-    # Ward 1992 isotropic specular lobe with rho_s = 1 at theta_i = theta_o = theta_h.
-    return np.exp(-((tan_h / a) ** 2)) / (4.0 * np.pi * a**2 * cos_h)
-
-
-def _ggx_lobe(cos_h, tan_h, a):
-    # GGX D times the separable Smith visibility V = G1(l) G1(v) / (4 n.l n.v) with
-    # n.l = n.v = cos_h and G1(c) = 2c / (c + sqrt(a^2 + (1 - a^2) c^2)); the factors of c cancel,
-    # which keeps V finite (1/a^2) at grazing.
-    a2 = a**2
-    c2 = cos_h**2
-    d = a2 / (np.pi * (c2 * (a2 - 1.0) + 1.0) ** 2)
-    v = 1.0 / (cos_h + np.sqrt(a2 + (1.0 - a2) * c2)) ** 2
-    return d * v
+    n = edges.size - 1
+    out = np.empty((alpha.size, n))
+    for i in range(alpha.size):
+        a = alpha[i]
+        a2 = a * a
+        phi_lo = np.arctan2(np.sin(edges[0]), a * np.cos(edges[0]))
+        for k in range(n):
+            phi_hi = np.arctan2(np.sin(edges[k + 1]), a * np.cos(edges[k + 1]))
+            half = 0.5 * (phi_hi - phi_lo)
+            total = 0.0
+            for j in range(nodes.size):
+                phi = phi_lo + half * (1.0 + nodes[j])
+                cp = np.cos(phi)
+                sp = np.sin(phi)
+                q = cp * cp + a2 * sp * sp
+                if kind == _WARD:
+                    if cp > 0.0:  # exp(-tan^2 phi) vanishes first at phi = pi/2
+                        t = sp / cp
+                        total += weights[j] * np.exp(-t * t) / (4.0 * np.pi * a * cp * np.sqrt(q))
+                else:
+                    r = cp + np.sqrt(cp * cp + a2 * a2 * sp * sp)
+                    total += weights[j] * q * q / (np.pi * a * r * r)
+            out[i, k] = total * half / (edges[k + 1] - edges[k])
+            phi_lo = phi_hi
+    return out
 
 
 # ----------------------------------------------------------------------------------------------
@@ -312,7 +307,7 @@ def ward(rho_d: ArrayLike, rho_s: ArrayLike, alpha: ArrayLike, n_theta: int = N_
     rs = _param(rho_s, "rho_s", 0.0, np.inf, rgb=True)
     a = _param(alpha, "alpha", 0.0, np.inf, rgb=False)
     lead = _lead_shape(rd.shape[:-1], rs.shape[:-1], a.shape)
-    lobe = _lobe_bin_mean(np.maximum(np.broadcast_to(a, lead), ALPHA_MIN), n, _ward_lobe)
+    lobe = _lobe_bin_mean(np.maximum(np.broadcast_to(a, lead), ALPHA_MIN), n, _WARD)
     out = lobe[..., None] * rs[..., None, :]
     out += rd[..., None, :] / np.pi
     return out
@@ -320,7 +315,7 @@ def ward(rho_d: ArrayLike, rho_s: ArrayLike, alpha: ArrayLike, n_theta: int = N_
 
 def _ggx(diffuse: NDArray, f0: NDArray, alpha: NDArray, n: int) -> NDArray[np.float64]:
     lead = _lead_shape(diffuse.shape[:-1], f0.shape[:-1], alpha.shape)
-    lobe = _lobe_bin_mean(np.maximum(np.broadcast_to(alpha, lead), ALPHA_MIN), n, _ggx_lobe)
+    lobe = _lobe_bin_mean(np.maximum(np.broadcast_to(alpha, lead), ALPHA_MIN), n, _GGX)
     out = lobe[..., None] * f0[..., None, :]
     out += diffuse[..., None, :] / np.pi
     return out
