@@ -317,13 +317,16 @@ class _Fields:
         if isinstance(value, bool) or not isinstance(value, int):
             raise self.fail(where, f"expected an integer, got {_kind(value)}")
         if not lo <= value <= hi:
-            raise self.fail(where, f"{value} is outside [{lo}, {hi}]")
+            raise self.fail(where, f"{value if abs(value) < 10**12 else 'a huge integer'} is outside [{lo}, {hi}]")
         return value
 
     def number(self, value: Any, where: str, lo: float, hi: float, lo_open: bool = False) -> float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise self.fail(where, f"expected a number, got {_kind(value)}")
-        x = float(value)
+        try:
+            x = float(value)
+        except OverflowError:  # an integer literal beyond the float range
+            x = math.inf
         if not math.isfinite(x):
             raise self.fail(where, f"{value!r} is not finite")
         if x < lo or x > hi or (lo_open and x == lo):
@@ -370,6 +373,8 @@ def _kind(value: Any) -> str:
         return "null"
     if isinstance(value, bool):
         return f"boolean {value}"
+    if isinstance(value, int) and abs(value) > 10**12:
+        return "a very large integer"
     if isinstance(value, (int, float)):
         return f"number {value!r}"
     if isinstance(value, str):
@@ -455,6 +460,8 @@ def parse_manifest_bytes(data: bytes, source: str = "<manifest>") -> Manifest:
                             f"malformed JSON at line {exc.lineno} column {exc.colno}: {exc.msg}") from None
     except RecursionError:
         raise DocumentError(source, MANIFEST_MEMBER, "JSON nested too deeply") from None
+    except ValueError as exc:  # e.g. an integer literal over Python's digit limit
+        raise DocumentError(source, MANIFEST_MEMBER, f"malformed JSON: {str(exc)[:120]}") from None
     return parse_manifest(obj, source)
 
 

@@ -242,7 +242,7 @@ class Document:
             if bad.any():
                 y, x, c = np.unravel_index(int(np.argmax(bad)), bad.shape)
                 raise DocumentError(self.source, wm.member, f"weight of {wm.materials[c]!r} at pixel "
-                                                            f"(x={x}, y={y0 + y}) is {values[y, x, c]!r}: "
+                                                            f"(x={x}, y={y0 + y}) is {float(values[y, x, c])!r}: "
                                                             "weights must be finite and non-negative")
             for c, name in enumerate(wm.materials):
                 out[..., order[name]] = values[..., c]

@@ -57,7 +57,7 @@ def check_unit_range(values: NDArray[np.float64], source: str, member: str, what
     bad = ~((values >= 0.0) & (values <= 1.0))  # NaN compares false: caught here too
     if bad.any():
         idx = np.unravel_index(int(np.argmax(bad)), bad.shape)
-        v = values[idx]
+        v = float(values[idx])
         kind = "not finite" if not np.isfinite(v) else "outside [0, 1]"
         raise DocumentError(source, member, f"{what} at pixel (x={idx[1]}, y={y0 + idx[0]}) is {v!r}: {kind}")
 
