@@ -247,6 +247,21 @@ def test_ward_alpha_zero_is_clamped_and_finite():
     assert zero[0, 0] > 100 * zero[1, 0]
 
 
+def test_ward_broadcasts_and_rejects_bad_parameters():
+    alpha = np.array([[0.05, 0.2], [0.4, 0.6]])
+    rho = ward([0.1, 0.2, 0.3], [[0.04, 0.04, 0.04]], alpha, n_theta=12)
+    assert rho.shape == (2, 2, 12, 3)
+    np.testing.assert_allclose(rho[1, 0], ward([0.1, 0.2, 0.3], 0.04, 0.4, n_theta=12), rtol=1e-14)
+    with pytest.raises(ValueError, match=r"rho_s: 1 value\(s\) outside \[0, inf\], first at index \(2,\): -0\.1"):
+        ward(0.1, [0.1, 0.1, -0.1], 0.2)
+    with pytest.raises(ValueError, match=r"alpha: 1 value\(s\) outside \[0, inf\]"):
+        ward(0.1, 0.1, -0.2)
+    with pytest.raises(ValueError, match=r"alpha: 1 non-finite"):
+        ward(0.1, 0.1, np.inf)
+    with pytest.raises(ValueError, match=r"rho_d: expected real numbers, got dtype"):
+        ward("red", 0.1, 0.2)
+
+
 # ----------------------------------------------------------------------------------------------
 # Cook-Torrance GGX
 
