@@ -1,0 +1,197 @@
+"""Vector error diffusion over composite inks: weights (H, W, N) -> composite index per dot.
+
+At each printer dot the composite with the largest (weight + accumulated error) is printed and
+the vector error (weight + error - one-hot) is diffused to unprocessed neighbours, with a
+serpentine scan. Methods differ by their diffusion coefficients and are registered by name in
+``DIFFUSION_METHODS``:
+
+``"floyd-steinberg"``
+    Fixed weights 7/16, 3/16, 5/16, 1/16 (Floyd and Steinberg 1976).
+``"ostromoukhov"``
+    Ostromoukhov's (2001) variable coefficients, chosen per dot by the level
+    round(255 * max_i w_i): the weight of the dominant composite, which is the density of the
+    pattern that composite forms (for two composites at 1/2 the mid-grey coefficients, for
+    eight at 1/8 those of a 1/8 tone). It removes the worm and regular-texture artefacts of
+    Floyd-Steinberg at the tones where they are worst.
+
+The result is deterministic (no random numbers; ties go to the lowest composite index).
+
+References
+----------
+Floyd, R. W. and Steinberg, L. (1976). An adaptive algorithm for spatial greyscale. Proc. SID
+17(2), 75-77.
+Ostromoukhov, V. (2001). A simple and efficient error-diffusion algorithm. SIGGRAPH 2001.
+Shaked, D., Arad, N., Fitzhugh, A. and Sobel, I. (1996). Color diffusion: error diffusion for
+color halftones. HP Labs technical report HPL-96-128R1 (vector error diffusion).
+Morovic, J., Lammens, J. et al. (2011). HANS: Halftone area Neugebauer separation (halftoning
+over Neugebauer primaries rather than per colorant).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import kernels
+from .validate import DEFAULT_TOLERANCE, check_shape, raise_invalid
+
+__all__ = ["DiffusionMethod", "DIFFUSION_METHODS", "Diffuser", "diffuse", "index_dtype"]
+
+
+@dataclass(frozen=True)
+class DiffusionMethod:
+    """One registered error-diffusion scheme.
+
+    Attributes
+    ----------
+    name : str
+        Registry key.
+    coefficients : ndarray (256, 4)
+        (right, down-left, down, down-right) shares per level, relative to the scan direction.
+    variable : bool
+        Whether the coefficient row is chosen per dot by the dominant weight's level.
+    reference : str
+        Where the scheme comes from.
+    """
+
+    name: str
+    coefficients: np.ndarray = field(repr=False)
+    variable: bool
+    reference: str
+
+
+DIFFUSION_METHODS: dict[str, DiffusionMethod] = {
+    "floyd-steinberg": DiffusionMethod(
+        "floyd-steinberg", kernels.coefficient_table("floyd-steinberg"), False,
+        "Floyd and Steinberg (1976), Proc. SID 17(2)"),
+    "ostromoukhov": DiffusionMethod(
+        "ostromoukhov", kernels.coefficient_table("ostromoukhov"), True,
+        "Ostromoukhov (2001), SIGGRAPH, variable coefficients by dominant weight"),
+}
+
+
+def index_dtype(n_inks: int) -> np.dtype:
+    """Smallest unsigned dtype holding composite indices 0..n_inks-1 (uint8 or uint16)."""
+    if n_inks <= 256:
+        return np.dtype(np.uint8)
+    if n_inks <= 65536:
+        return np.dtype(np.uint16)
+    raise ValueError(f"n_inks = {n_inks}: at most 65536 composites")
+
+
+def _method(method: str) -> DiffusionMethod:
+    try:
+        return DIFFUSION_METHODS[method]
+    except KeyError:
+        raise ValueError(f"unknown method {method!r}; known: {', '.join(DIFFUSION_METHODS)}") from None
+
+
+class Diffuser:
+    """Streaming vector error diffusion: feed row bands of one page top to bottom.
+
+    The error state (two rows of N values) is carried across bands, so feeding a page in bands
+    of any heights gives exactly the whole-page result with memory bounded by one band.
+
+    Parameters
+    ----------
+    n_inks : int
+        Number of composites N.
+    width : int
+        Page width in dots.
+    method : str
+        A key of ``DIFFUSION_METHODS``.
+    tol : float
+        Tolerance of the weight checks (see ``halftone.validate.check_weights``).
+
+    Examples
+    --------
+    >>> d = Diffuser(3, 4)
+    >>> d.process(np.full((2, 4, 3), 1 / 3)).shape
+    (2, 4)
+    """
+
+    def __init__(self, n_inks: int, width: int, method: str = "ostromoukhov", *,
+                 tol: float = DEFAULT_TOLERANCE) -> None:
+        if int(n_inks) < 1:
+            raise ValueError(f"n_inks must be >= 1; got {n_inks}")
+        if int(width) < 1:
+            raise ValueError(f"width must be >= 1; got {width}")
+        self.method = _method(method)
+        self.n_inks = int(n_inks)
+        self.width = int(width)
+        self.tol = float(tol)
+        self.dtype = index_dtype(self.n_inks)
+        self._padded = kernels.padded(self.n_inks)
+        self._carry = np.zeros((self.width, self._padded), dtype=np.float32)
+        self._scratch = np.zeros((self.width, self._padded), dtype=np.float32)
+        self._band = np.empty((0, self.width, self._padded), dtype=np.float32)
+        self.row = 0  # page row of the next band's first row
+
+    def process(self, band: np.ndarray) -> np.ndarray:
+        """Diffuse the next band (h, width, N) of weights; return its indices (h, width)."""
+        band = check_shape(band, self.n_inks)
+        if band.shape[1] != self.width:
+            raise ValueError(f"band must have shape (h, {self.width}, {self.n_inks}); got {band.shape}")
+        h = band.shape[0]
+        out = np.empty((h, self.width), dtype=self.dtype)
+        if h == 0:
+            return out
+        if band.dtype not in (np.float32, np.float64):
+            band = band.astype(np.float64)
+        if self._band.shape[0] < h:
+            self._band = np.empty((h, self.width, self._padded), dtype=np.float32)
+        work = self._band[:h]
+        raise_invalid(*kernels.prepare_band(band, work, self.tol), tol=self.tol,
+                      row_offset=self.row, name="weights")
+        swapped = kernels.diffuse_rows(work, self._carry, self._scratch, out, self.row,
+                                       self.method.coefficients, self.method.variable,
+                                       self.n_inks)
+        if swapped:
+            self._carry, self._scratch = self._scratch, self._carry
+        self.row += band.shape[0]
+        return out
+
+    @property
+    def error(self) -> np.ndarray:
+        """Copy of the error (width, N) that will arrive at the next row."""
+        return self._carry[:, :self.n_inks].copy()
+
+
+def diffuse(weights: np.ndarray, method: str = "ostromoukhov", *, band_rows: int = 64,
+            tol: float = DEFAULT_TOLERANCE) -> np.ndarray:
+    """Halftone a whole page of composite weights into one composite index per dot.
+
+    Parameters
+    ----------
+    weights : ndarray (H, W, N)
+        Convex per-pixel weights at printer resolution (>= 0, summing to 1 within ``tol``).
+    method : str
+        ``"ostromoukhov"`` (default) or ``"floyd-steinberg"``; see ``DIFFUSION_METHODS``.
+    band_rows : int
+        Rows converted to float32 and diffused at a time (bounds the temporary copy).
+    tol : float
+        Allowed |sum - 1| and negative excursion per pixel.
+
+    Returns
+    -------
+    ndarray (H, W), uint8 (N <= 256) or uint16
+        Index of the composite printed at each dot.
+
+    Raises
+    ------
+    ValueError
+        Unknown method, wrong shape, NaN, negative or non-convex weights (naming the first
+        offending pixel).
+    """
+    weights = np.asarray(weights)
+    if weights.ndim != 3:
+        raise ValueError(f"weights must have shape (H, W, N); got shape {weights.shape}")
+    if band_rows < 1:
+        raise ValueError(f"band_rows must be >= 1; got {band_rows}")
+    h, w, n = weights.shape
+    diffuser = Diffuser(n, w, method, tol=tol)
+    out = np.empty((h, w), dtype=diffuser.dtype)
+    for y0 in range(0, h, band_rows):
+        out[y0:y0 + band_rows] = diffuser.process(weights[y0:y0 + band_rows])
+    return out

@@ -1,0 +1,119 @@
+"""Resampling composite weights from document resolution to printer resolution, band by band.
+
+A document at, say, 150 ppi is printed at 600 dpi: each output dot takes its weights from the
+document pixels around it. Both rules offered keep weights convex, so the halftoner's input
+stays on the simplex:
+
+``"bilinear"`` (default)
+    Each output dot is a convex combination of the four nearest document pixels, with the
+    usual tent weights (non-negative, summing to 1); a convex combination of points of the
+    simplex is in the simplex. Smooth, so no 4x4 blocks appear when upsampling 150 -> 600.
+``"nearest"``
+    Each output dot copies the document pixel whose area contains its centre: exact weights,
+    blocky when upsampling.
+
+Pixel centres are aligned (output dot j sits at input coordinate (j + 0.5) * H_in / H_out -
+0.5); samples beyond the border repeat the edge pixel. Any ratio works, in both directions
+(for strong downsampling, where area averaging would be wanted, bilinear aliases).
+
+References
+----------
+Burger, W. and Burge, M. J. (2009). Principles of Digital Image Processing: Core Algorithms,
+ch. 10 (interpolation as convolution with non-negative kernels of unit sum).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from typing import Any
+
+import numpy as np
+
+__all__ = ["RESAMPLE_METHODS", "printer_shape", "resample_bands", "source_rows"]
+
+RESAMPLE_METHODS = ("bilinear", "nearest")
+
+
+def printer_shape(shape: tuple[int, int], document_ppi: float, printer_dpi: float) -> tuple[int, int]:
+    """(H, W) in printer dots of a document of ``shape`` pixels at ``document_ppi``."""
+    if document_ppi <= 0 or printer_dpi <= 0:
+        raise ValueError(f"document_ppi and printer_dpi must be > 0; got {document_ppi}, {printer_dpi}")
+    scale = printer_dpi / document_ppi
+    return max(1, round(shape[0] * scale)), max(1, round(shape[1] * scale))
+
+
+def _taps(n_in: int, n_out: int, method: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per output index: first tap, second tap and the second tap's weight (in [0, 1])."""
+    u = (np.arange(n_out) + 0.5) * (n_in / n_out) - 0.5
+    if method == "nearest":
+        i = np.clip(np.floor(u + 0.5).astype(np.int64), 0, n_in - 1)
+        return i, i, np.zeros(n_out)
+    i0 = np.floor(u).astype(np.int64)
+    f = u - i0
+    lo = np.clip(i0, 0, n_in - 1)
+    hi = np.clip(i0 + 1, 0, n_in - 1)
+    return lo, hi, np.where(lo == hi, 0.0, f)
+
+
+def source_rows(out_rows: tuple[int, int], n_in: int, n_out: int,
+                method: str = "bilinear") -> tuple[int, int]:
+    """Input rows [r0, r1) that output rows [y0, y1) need."""
+    lo, hi, _ = _taps(n_in, n_out, method)
+    y0, y1 = out_rows
+    return int(lo[y0:y1].min()), int(hi[y0:y1].max()) + 1
+
+
+def resample_bands(source: Any, out_shape: tuple[int, int], *, band_rows: int = 64,
+                   method: str = "bilinear", dtype: Any = np.float64) -> Iterator[np.ndarray]:
+    """Yield consecutive output row bands (h, W_out, N) of ``source`` resampled to ``out_shape``.
+
+    Parameters
+    ----------
+    source : array-like (H_in, W_in, N)
+        Anything with ``.shape`` whose row slices ``source[r0:r1]`` give arrays: a NumPy array,
+        a memory map, or a lazy reader. Only the rows each band needs are sliced.
+    out_shape : (int, int)
+        Output (H_out, W_out) in printer dots (see ``printer_shape``).
+    band_rows : int
+        Output rows per band (the last band may be shorter).
+    method : {"bilinear", "nearest"}
+        Interpolation rule; both keep weights convex.
+    dtype : dtype
+        Floating dtype of the output bands.
+
+    Yields
+    ------
+    ndarray (h, W_out, N)
+        Bands covering output rows 0, band_rows, 2 * band_rows, ...
+
+    Raises
+    ------
+    ValueError
+        Unknown method, bad shapes or band size.
+    """
+    if method not in RESAMPLE_METHODS:
+        raise ValueError(f"unknown method {method!r}; known: {', '.join(RESAMPLE_METHODS)}")
+    shape = tuple(getattr(source, "shape", ()))
+    if len(shape) != 3 or shape[0] < 1 or shape[1] < 1 or shape[2] < 1:
+        raise ValueError(f"source must have a shape (H, W, N) with H, W, N >= 1; got {shape}")
+    h_out, w_out = (int(v) for v in out_shape)
+    if h_out < 1 or w_out < 1:
+        raise ValueError(f"out_shape must be positive; got {out_shape}")
+    if band_rows < 1:
+        raise ValueError(f"band_rows must be >= 1; got {band_rows}")
+    h_in, w_in, _ = shape
+    ry0, ry1, fy = _taps(h_in, h_out, method)
+    cx0, cx1, fx = _taps(w_in, w_out, method)
+    fx = fx[None, :, None].astype(dtype)
+    for y0 in range(0, h_out, band_rows):
+        y1 = min(h_out, y0 + band_rows)
+        r0 = int(ry0[y0:y1].min())
+        r1 = int(ry1[y0:y1].max()) + 1
+        rows = np.asarray(source[r0:r1], dtype=dtype)
+        if rows.shape != (r1 - r0, w_in, shape[2]):
+            raise ValueError(f"source[{r0}:{r1}] has shape {rows.shape}; expected "
+                             f"{(r1 - r0, w_in, shape[2])}")
+        f = fy[y0:y1, None, None].astype(dtype)
+        # Rows first (on the narrower document width), then columns.
+        vert = (1 - f) * rows[ry0[y0:y1] - r0] + f * rows[ry1[y0:y1] - r0]
+        yield (1 - fx) * vert[:, cx0] + fx * vert[:, cx1]

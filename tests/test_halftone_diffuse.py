@@ -1,0 +1,205 @@
+"""Vector error diffusion: exactness against a plain-Python reference, streaming, coverage."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+import halftone
+from halftone import DIFFUSION_METHODS, Diffuser, diffuse
+from halftone.diffuse import index_dtype
+
+METHODS = sorted(DIFFUSION_METHODS)
+
+
+@dataclass(frozen=True)
+class Stacks:
+    names: tuple[str, ...]
+    stacks: tuple[tuple[str, ...], ...]
+    physical: tuple[str, ...] = ("silver", "gold", "white", "cyan", "magenta", "yellow", "black",
+                                 "gloss")
+
+
+def reference_diffuse(weights: np.ndarray, method: str) -> np.ndarray:
+    """Textbook scatter implementation in plain Python on float32 scalars (no numba, no
+    vectorisation): serpentine scan, argmax of weight + error (first on ties), the error
+    (value - one-hot) pushed to right, down-left, down, down-right of the scan direction."""
+    spec = DIFFUSION_METHODS[method]
+    table = [[np.float32(c) for c in row] for row in spec.coefficients]
+    f32 = np.float32
+    w32 = np.asarray(weights, dtype=np.float32)
+    h, w, n = w32.shape
+    out = np.zeros((h, w), dtype=np.int64)
+    cur = [[f32(0.0)] * n for _ in range(w)]
+    for y in range(h):
+        nxt = [[f32(0.0)] * n for _ in range(w)]
+        step = 1 if y % 2 == 0 else -1
+        xs = range(w) if step == 1 else range(w - 1, -1, -1)
+        for x in xs:
+            row = 0
+            if spec.variable:
+                row = min(255, int(max(w32[y, x]) * f32(255.0) + f32(0.5)))
+            r, dl, d, dr = table[row]
+            v = [w32[y, x, i] + cur[x][i] for i in range(n)]
+            k = 0
+            for i in range(1, n):
+                if v[i] > v[k]:
+                    k = i
+            out[y, x] = k
+            e = list(v)
+            e[k] = v[k] - f32(1.0)
+            for i in range(n):
+                if 0 <= x + step < w:
+                    cur[x + step][i] = cur[x + step][i] + r * e[i]
+                if 0 <= x - step < w:
+                    nxt[x - step][i] = nxt[x - step][i] + dl * e[i]
+                nxt[x][i] = nxt[x][i] + d * e[i]
+                if 0 <= x + step < w:
+                    nxt[x + step][i] = nxt[x + step][i] + dr * e[i]
+        cur = nxt
+    return out
+
+
+def random_weights(rng: np.random.Generator, shape: tuple[int, int], n: int,
+                   sparse: bool = False) -> np.ndarray:
+    w = rng.dirichlet(np.full(n, 0.3 if sparse else 1.0), size=shape)
+    return w
+
+
+@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("seed,shape,n", [(0, (7, 9, 3), 3), (1, (6, 11, 8), 8),
+                                          (2, (5, 4, 13), 13), (3, (4, 1, 5), 5),
+                                          (4, (1, 6, 2), 2), (5, (5, 6, 1), 1)])
+def test_numba_equals_plain_python_reference(method, seed, shape, n):
+    rng = np.random.default_rng(seed)
+    w = random_weights(rng, shape[:2], n, sparse=seed % 2 == 1)
+    np.testing.assert_array_equal(diffuse(w, method), reference_diffuse(w, method))
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_ties_and_exact_fractions_match_reference(method):
+    # Uniform weights: every composite ties at the first dot, so tie-breaking is exercised.
+    w = np.full((6, 8, 4), 0.25)
+    w[3, 2] = [0.5, 0.5, 0.0, 0.0]
+    np.testing.assert_array_equal(diffuse(w, method), reference_diffuse(w, method))
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_band_streaming_equals_whole_page(method):
+    rng = np.random.default_rng(7)
+    w = random_weights(rng, (37, 23), 6)
+    whole = diffuse(w, method, band_rows=1000)
+    for bands in ([1] * 37, [5, 1, 8, 3, 20], [2, 0, 35]):
+        d = Diffuser(6, 23, method)
+        parts, y = [], 0
+        for b in bands:
+            parts.append(d.process(w[y:y + b]))
+            y += b
+        np.testing.assert_array_equal(np.concatenate(parts), whole)
+        assert d.row == 37
+
+
+def test_deterministic_and_float32_input_same_as_float64():
+    rng = np.random.default_rng(8)
+    w = random_weights(rng, (20, 30), 5)
+    a = diffuse(w, "ostromoukhov")
+    np.testing.assert_array_equal(a, diffuse(w.copy(), "ostromoukhov"))
+    np.testing.assert_array_equal(a, diffuse(w.astype(np.float32), "ostromoukhov"))
+
+
+def test_methods_differ_and_pure_composites_print_exactly():
+    rng = np.random.default_rng(9)
+    w = random_weights(rng, (16, 16), 4)
+    assert (diffuse(w, "floyd-steinberg") != diffuse(w, "ostromoukhov")).any()
+    idx = rng.integers(0, 4, size=(12, 10))
+    onehot = np.eye(4)[idx]
+    for method in METHODS:
+        np.testing.assert_array_equal(diffuse(onehot, method), idx)
+
+
+def test_output_dtype():
+    assert diffuse(np.full((2, 2, 3), 1 / 3)).dtype == np.uint8
+    assert index_dtype(256) == np.uint8 and index_dtype(257) == np.uint16
+    assert diffuse(np.full((1, 3, 300), 1 / 300)).dtype == np.uint16
+
+
+# Rows at the top left out of the coverage windows (start-up of the error state). Measured
+# worst deviations are below 0.75/64 even with no margin; 4 rows keeps the test about
+# steady state, not the first row.
+BURN_IN = 4
+
+
+def window_fractions(idx: np.ndarray, n: int, size: int = 32) -> np.ndarray:
+    """Dot fraction of each composite over every size x size window: (H-size+1, W-size+1, n)."""
+    onehot = (idx[..., None] == np.arange(n)).astype(np.int64)
+    c = np.zeros((idx.shape[0] + 1, idx.shape[1] + 1, n), dtype=np.int64)
+    c[1:, 1:] = onehot.cumsum(0).cumsum(1)
+    counts = c[size:, size:] - c[:-size, size:] - c[size:, :-size] + c[:-size, :-size]
+    return counts / (size * size)
+
+
+CONSTANT_CASES = [(seed, 8) for seed in range(4)] + [(10, 57)]
+
+
+@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("seed,n", CONSTANT_CASES)
+def test_coverage_of_every_window_of_a_constant_page(method, seed, n):
+    rng = np.random.default_rng(seed)
+    weights = rng.dirichlet(np.ones(n))
+    page = np.broadcast_to(weights, (256, 256, n))
+    idx = diffuse(page, method)
+    frac = window_fractions(idx[BURN_IN:], n)
+    worst = np.abs(frac - weights).max()
+    assert worst <= 1 / 64, f"worst window deviation {worst:.4f} > 1/64"
+
+
+def test_coverage_reference_inkset():
+    from gamut.inks import load_inkset
+
+    inkset = load_inkset("alps-reference")
+    n = len(inkset.names)
+    rng = np.random.default_rng(57)
+    weights = rng.dirichlet(np.full(n, 0.5))
+    idx = diffuse(np.broadcast_to(weights, (256, 256, n)), "ostromoukhov")
+    assert np.abs(window_fractions(idx[BURN_IN:], n) - weights).max() <= 1 / 64
+    planes = halftone.separations(idx, inkset)
+    assert tuple(planes) == tuple(inkset.physical)
+    member = halftone.stack_membership(inkset).astype(float)
+    for p, ink in enumerate(inkset.physical):
+        assert abs(planes[ink].mean() - member[p] @ weights) < 0.01
+
+
+@pytest.mark.parametrize("bad,message", [
+    (lambda w: w.__setitem__((3, 4, 1), np.nan), r"not finite .*row 3, column 4\), ink 1"),
+    (lambda w: w.__setitem__((2, 5, 0), -0.1), r"negative at pixel \(row 2, column 5\), ink 0"),
+    (lambda w: w.__setitem__((1, 2), w[1, 2] * 1.1), r"do not sum to 1 at pixel \(row 1, column 2\)"),
+    (lambda w: w.__setitem__((4, 0, 2), np.inf), r"not finite .*row 4, column 0\)"),
+])
+def test_bad_weights_name_the_first_pixel(bad, message):
+    w = np.full((6, 7, 3), 1 / 3)
+    bad(w)
+    with pytest.raises(ValueError, match=message):
+        diffuse(w)
+
+
+def test_bad_shapes_and_methods():
+    with pytest.raises(ValueError, match="shape"):
+        diffuse(np.full((4, 4), 1.0))
+    with pytest.raises(ValueError, match="unknown method 'blue-noise'"):
+        diffuse(np.full((2, 2, 2), 0.5), method="blue-noise")
+    d = Diffuser(3, 5)
+    with pytest.raises(ValueError, match="4 inks on its last axis; the ink set has 3"):
+        d.process(np.full((2, 5, 4), 0.25))
+    with pytest.raises(ValueError, match=r"shape \(h, 5, 3\)"):
+        d.process(np.full((2, 6, 3), 1 / 3))
+
+
+def test_band_error_names_page_row():
+    d = Diffuser(2, 4)
+    d.process(np.full((10, 4, 2), 0.5))
+    band = np.full((3, 4, 2), 0.5)
+    band[2, 1] = [0.7, 0.7]
+    with pytest.raises(ValueError, match=r"row 12, column 1"):
+        d.process(band)
