@@ -125,7 +125,9 @@ def merl_curves(table: ArrayLike, n_theta: int = N_THETA, name: str = "MERL tabl
     bad = ~np.isfinite(arr)
     if bad.any():
         first = tuple(int(i) for i in np.unravel_index(int(np.argmax(bad)), arr.shape))
-        raise ValueError(f"{name}: {int(bad.sum())} non-finite value(s), first at [theta_d, theta_h, phi_d, channel] {first}")
+        raise ValueError(
+            f"{name}: {int(bad.sum())} non-finite value(s), first at [theta_d, theta_h, phi_d, channel] {first}"
+        )
     near = arr[:THETA_D_BINS_AVERAGED]
     valid = near >= 0
     if not valid.any():

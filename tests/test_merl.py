@@ -223,7 +223,8 @@ def test_slice_with_nan_names_index_and_byte_offset(tmp_path):
     offset = 4 * ((3 * 90 + 10) * 3 + 2)
     with pytest.raises(
         ValueError,
-        match=rf"garbage\.slice: 2 non-finite value\(s\), first at \[theta_d, theta_h, channel\] \(3, 10, 2\) \(byte offset {offset}\)",
+        match=rf"garbage\.slice: 2 non-finite value\(s\), first at \[theta_d, theta_h, channel\] "
+        rf"\(3, 10, 2\) \(byte offset {offset}\)",
     ):
         read_merl_slice(path)
 
@@ -231,7 +232,8 @@ def test_slice_with_nan_names_index_and_byte_offset(tmp_path):
 def test_binary_with_wrong_header_dims(tmp_path):
     path = tmp_path / "wrong.binary"
     np.asarray([90, 90, 360], dtype="<i4").tofile(path)
-    with pytest.raises(ValueError, match=r"wrong\.binary: header dims \(90, 90, 360\), expected \(90, 90, 180\) \(theta_h, theta_d, phi_d\)"):
+    pattern = r"wrong\.binary: header dims \(90, 90, 360\), expected \(90, 90, 180\) \(theta_h, theta_d, phi_d\)"
+    with pytest.raises(ValueError, match=pattern):
         read_merl_binary(path)
 
 
@@ -245,7 +247,8 @@ def test_binary_shorter_than_header(tmp_path):
 def test_truncated_binary(tmp_path, synthetic_binary):
     path = tmp_path / "cut.binary"
     path.write_bytes(synthetic_binary.read_bytes()[:1_000_012])
-    with pytest.raises(ValueError, match=r"cut\.binary: 1000012 bytes, expected 34992012 \(12-byte header \+ 3x90x90x180 float64\)"):
+    pattern = r"cut\.binary: 1000012 bytes, expected 34992012 \(12-byte header \+ 3x90x90x180 float64\)"
+    with pytest.raises(ValueError, match=pattern):
         read_merl_binary(path)
 
 
@@ -272,7 +275,8 @@ def test_curve_bin_without_data_is_refused():
     # MERL bin 89 alone covers our bins 88 and 89 ([88.01, 90] degrees)
     table = np.full((2, 90, 4, 3), 0.2)
     table[:, 89, :, 1] = -1.0
-    with pytest.raises(ValueError, match=r"t: no valid sample at theta_d < 2 degrees for theta_h in \[89, 90\] degrees, channel G"):
+    pattern = r"t: no valid sample at theta_d < 2 degrees for theta_h in \[89, 90\] degrees, channel G"
+    with pytest.raises(ValueError, match=pattern):
         merl_curves(table, name="t")
 
 
@@ -283,5 +287,6 @@ def test_merl_curves_rejects_bad_tables():
         merl_curves(np.zeros((1, 90, 1, 3)), name="t")
     bad = np.zeros((2, 90, 1, 3))
     bad[1, 4, 0, 0] = np.nan
-    with pytest.raises(ValueError, match=r"t: 1 non-finite value\(s\), first at \[theta_d, theta_h, phi_d, channel\] \(1, 4, 0, 0\)"):
+    pattern = r"t: 1 non-finite value\(s\), first at \[theta_d, theta_h, phi_d, channel\] \(1, 4, 0, 0\)"
+    with pytest.raises(ValueError, match=pattern):
         merl_curves(bad, name="t")
