@@ -1,0 +1,240 @@
+"""The linear image metric: curves -> image samples (linear) -> colour -> weighted L_p.
+
+Every BRDF metric of this package has the same structure (Pereira and Rusinkiewicz 2012,
+section 4, equation 1): a *linear* operator renders an image of a sphere (or any set of
+samples) from the theta_h curves, each sample's colour is mapped to a perceptual space, and the
+distance is a weighted L_p norm of the per-sample colour differences:
+
+    image[..., s, c] = sum_t operator[c or 0, s, t] * rho[..., t, c]
+    d(rho1, rho2) = ( sum_s w_s * dE(P(image1[s]), P(image2[s]))^p )^(1/p)
+
+with P = CIELAB (D50) or the identity (``colour_space="rgb"``), dE the Euclidean distance in
+that space (CIE76 for CIELAB). Because the image is linear in rho, the image of a convex
+combination of inks is the same combination of the inks' images: callers (projection,
+svBRDF mapping) may precompute images and call :meth:`LinearImageMetric.distance_images`.
+
+References
+----------
+.. [1] T. Pereira and S. Rusinkiewicz, Gamut mapping spatially varying reflectance with an
+   improved BRDF similarity metric, Computer Graphics Forum 31(4), 2012, section 4.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from gamut.colour import LAB_EPSILON, XYZN_D50_FROM_LINEAR_SRGB
+from gamut.reflectance import check_curves
+
+__all__ = ["COLOUR_SPACES", "LinearImageMetric", "lab_from_xyzn"]
+
+#: Perceptual spaces a metric can compare samples in.
+COLOUR_SPACES = ("lab", "rgb")
+
+# Rows of pairs processed at once by distance(): bounds memory, keeps arrays cache-sized.
+_CHUNK = 2048
+_SLOPE = (29.0 / 6.0) ** 2 / 3.0
+_OFFSET = 4.0 / 29.0
+
+
+def _f(t: NDArray) -> NDArray:
+    """In-place-friendly CIE f (same as :func:`gamut.colour.lab_f`)."""
+    return np.where(t > LAB_EPSILON, np.cbrt(np.maximum(t, LAB_EPSILON)), t * _SLOPE + _OFFSET)
+
+
+def lab_from_xyzn(xyzn: NDArray, axis: int = -1) -> NDArray:
+    """CIELAB from white-normalised XYZ (X/Xw, Y/Yw, Z/Zw) along ``axis``."""
+    fx, fy, fz = np.moveaxis(_f(xyzn), axis, 0)
+    return np.stack([116.0 * fy - 16.0, 500.0 * (fx - fy), 200.0 * (fy - fz)], axis=axis)
+
+
+class LinearImageMetric:
+    """A BRDF metric given by a linear image operator, a colour space, weights and p.
+
+    Parameters
+    ----------
+    operator : array_like, shape (C, S, n_theta), C in {1, 3}
+        ``image[..., s, c] = sum_t operator[c if C == 3 else 0, s, t] * rho[..., t, c]``.
+    sample_weights : array_like, shape (S,)
+        Non-negative quadrature weights of the samples (e.g. projected area).
+    p : float
+        Exponent of the L_p norm over samples, ``p >= 1``.
+    colour_space : {"lab", "rgb"}
+        Where sample colours are compared: CIELAB (D50) with CIE76, or linear sRGB.
+    name : str
+        Registry name, for messages and tables.
+
+    Attributes
+    ----------
+    operator, sample_weights, p, colour_space, name
+        As given (arrays read-only, float64).
+    n_theta : int
+        Number of theta_h bins the metric accepts.
+    n_samples : int
+        S.
+    """
+
+    def __init__(
+        self,
+        operator: ArrayLike,
+        sample_weights: ArrayLike,
+        p: float,
+        colour_space: str = "lab",
+        name: str = "",
+    ) -> None:
+        op = np.array(operator, dtype=np.float64)
+        if op.ndim != 3 or op.shape[0] not in (1, 3):
+            raise ValueError(f"operator: expected shape (C, S, n_theta) with C in (1, 3), got {op.shape}")
+        if not np.all(np.isfinite(op)):
+            raise ValueError("operator: contains NaN or infinite values")
+        w = np.array(sample_weights, dtype=np.float64)
+        if w.shape != (op.shape[1],):
+            raise ValueError(f"sample_weights: expected shape ({op.shape[1]},), got {w.shape}")
+        if not np.all(np.isfinite(w)) or np.any(w < 0):
+            raise ValueError("sample_weights: must be finite and non-negative")
+        p = float(p)
+        if not (np.isfinite(p) and p >= 1.0):
+            raise ValueError(f"p: expected a finite exponent >= 1, got {p}")
+        if colour_space not in COLOUR_SPACES:
+            raise ValueError(f"colour_space: expected one of {COLOUR_SPACES}, got {colour_space!r}")
+        op.setflags(write=False)
+        w.setflags(write=False)
+        self.operator: NDArray[np.float64] = op
+        self.sample_weights: NDArray[np.float64] = w
+        self.p: float = p
+        self.colour_space: str = colour_space
+        self.name: str = name
+        # Transposed copies for the batched products: rho (B, n) @ op.T (n, S).
+        self._op_t = np.ascontiguousarray(np.swapaxes(op, 1, 2))
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def n_theta(self) -> int:
+        """Number of theta_h bins of the curves this metric accepts."""
+        return int(self.operator.shape[2])
+
+    @property
+    def n_samples(self) -> int:
+        """Number of image samples S."""
+        return int(self.operator.shape[1])
+
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}(name={self.name!r}, n_theta={self.n_theta}, S={self.n_samples}, "
+            f"C={self.operator.shape[0]}, p={self.p:g}, colour_space={self.colour_space!r})"
+        )
+
+    # ------------------------------------------------------------------ evaluation
+    def _curves(self, rho: ArrayLike, name: str) -> NDArray[np.float64]:
+        return check_curves(rho, name=name, n_theta=self.n_theta)
+
+    def _image_cs(self, rho: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Image of validated curves (B, n, 3) -> (B, S, 3) by one matrix product per channel."""
+        op_t = self._op_t
+        if op_t.shape[0] == 1:
+            # (B, 3, n) @ (n, S) -> (B, 3, S): one GEMM over all rows and channels.
+            img = np.matmul(np.swapaxes(rho, -1, -2), op_t[0])
+            return np.swapaxes(img, -1, -2)
+        out = np.empty(rho.shape[:-2] + (op_t.shape[2], 3))
+        for c in range(3):
+            out[..., c] = rho[..., c] @ op_t[c]
+        return out
+
+    def image(self, rho: ArrayLike) -> NDArray[np.float64]:
+        """Image samples (linear sRGB) of curves ``rho``.
+
+        Parameters
+        ----------
+        rho : array_like, shape (..., n_theta, 3)
+
+        Returns
+        -------
+        ndarray, shape (..., S, 3)
+        """
+        arr = self._curves(rho, "rho")
+        lead = arr.shape[:-2]
+        flat = arr.reshape((-1,) + arr.shape[-2:])
+        return self._image_cs(flat).reshape(lead + (self.n_samples, 3))
+
+    def perceptual_from_image(self, image: ArrayLike) -> NDArray[np.float64]:
+        """Perceptual coordinates of image samples (..., S, 3): CIELAB (D50) or RGB itself."""
+        img = np.asarray(image, dtype=np.float64)
+        if img.ndim < 1 or img.shape[-1] != 3:
+            raise ValueError(f"image: expected shape (..., 3), got {img.shape}")
+        if self.colour_space == "rgb":
+            return img
+        return lab_from_xyzn(img @ XYZN_D50_FROM_LINEAR_SRGB.T)
+
+    def perceptual(self, rho: ArrayLike) -> NDArray[np.float64]:
+        """Perceptual image (..., S, 3) of curves ``rho``: CIELAB, or linear sRGB for "rgb"."""
+        return self.perceptual_from_image(self.image(rho))
+
+    def _reduce(self, d2: NDArray[np.float64]) -> NDArray[np.float64]:
+        """(sum_s w_s * d2_s^(p/2))^(1/p) over the last axis, d2 = squared colour differences."""
+        p = self.p
+        if p == 2.0:
+            return np.sqrt(d2 @ self.sample_weights)
+        if p == 4.0:
+            return np.sqrt(np.sqrt(np.square(d2) @ self.sample_weights))
+        return (d2 ** (0.5 * p) @ self.sample_weights) ** (1.0 / p)
+
+    def distance_perceptual(self, per1: ArrayLike, per2: ArrayLike) -> NDArray[np.float64]:
+        """Distance between perceptual images (..., S, 3), broadcasting over leading axes."""
+        a = np.asarray(per1, dtype=np.float64)
+        b = np.asarray(per2, dtype=np.float64)
+        for nm, x in (("per1", a), ("per2", b)):
+            if x.ndim < 2 or x.shape[-2:] != (self.n_samples, 3):
+                raise ValueError(f"{nm}: expected shape (..., {self.n_samples}, 3), got {x.shape}")
+        diff = a - b
+        return self._reduce(np.einsum("...sc,...sc->...s", diff, diff))
+
+    def distance_images(self, image1: ArrayLike, image2: ArrayLike) -> NDArray[np.float64]:
+        """Distance between linear images (..., S, 3) (e.g. convex combinations of ink images)."""
+        return self.distance_perceptual(self.perceptual_from_image(image1), self.perceptual_from_image(image2))
+
+    def _perceptual_cs(self, rho: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Validated curves (B, n, 3) -> perceptual samples, channel-first (B, 3, S)."""
+        op_t = self._op_t
+        if op_t.shape[0] == 1 and self.colour_space == "lab":
+            # The colour matrix commutes with the (channel-shared) operator: apply it to the
+            # curves (B*n*9 flops) and then a single GEMM gives white-normalised XYZ images.
+            xyzn = np.matmul(XYZN_D50_FROM_LINEAR_SRGB, np.swapaxes(rho, -1, -2)) @ op_t[0]
+            return lab_from_xyzn(xyzn, axis=-2)
+        img = np.swapaxes(self._image_cs(rho), -1, -2)
+        if self.colour_space == "rgb":
+            return img
+        return lab_from_xyzn(np.matmul(XYZN_D50_FROM_LINEAR_SRGB, img), axis=-2)
+
+    def distance(self, rho1: ArrayLike, rho2: ArrayLike) -> NDArray[np.float64]:
+        """Distance between curves, broadcasting over leading axes.
+
+        Parameters
+        ----------
+        rho1, rho2 : array_like, shape (..., n_theta, 3)
+            Curves; leading shapes broadcast against each other.
+
+        Returns
+        -------
+        ndarray, shape (...)
+            ``(sum_s w_s * dE_s^p)^(1/p)``; a 0-d array for two single curves.
+        """
+        a = self._curves(rho1, "rho1")
+        b = self._curves(rho2, "rho2")
+        la, lb = a.shape[:-2], b.shape[:-2]
+        lead = np.broadcast_shapes(la, lb)
+        if la == lb:
+            fa = a.reshape((-1,) + a.shape[-2:])
+            fb = b.reshape((-1,) + b.shape[-2:])
+            out = np.empty(fa.shape[0])
+            for i in range(0, fa.shape[0], _CHUNK):
+                pa = self._perceptual_cs(fa[i : i + _CHUNK])
+                pb = self._perceptual_cs(fb[i : i + _CHUNK])
+                diff = pa - pb
+                out[i : i + _CHUNK] = self._reduce(np.einsum("bcs,bcs->bs", diff, diff))
+            return out.reshape(lead)
+        # Different leading shapes: perceptual images of each once, then broadcast.
+        pa = self._perceptual_cs(a.reshape((-1,) + a.shape[-2:])).reshape(la + (3, self.n_samples))
+        pb = self._perceptual_cs(b.reshape((-1,) + b.shape[-2:])).reshape(lb + (3, self.n_samples))
+        diff = pa - pb
+        return self._reduce(np.einsum("...cs,...cs->...s", diff, diff))
