@@ -306,17 +306,16 @@ def ward(rho_d: ArrayLike, rho_s: ArrayLike, alpha: ArrayLike, n_theta: int = N_
     rd = _param(rho_d, "rho_d", 0.0, np.inf, rgb=True)
     rs = _param(rho_s, "rho_s", 0.0, np.inf, rgb=True)
     a = _param(alpha, "alpha", 0.0, np.inf, rgb=False)
-    lead = _lead_shape(rd.shape[:-1], rs.shape[:-1], a.shape)
-    lobe = _lobe_bin_mean(np.maximum(np.broadcast_to(a, lead), ALPHA_MIN), n, _WARD)
-    out = lobe[..., None] * rs[..., None, :]
-    out += rd[..., None, :] / np.pi
-    return out
+    return _lobe_plus_diffuse(rd, rs, a, n, _WARD)
 
 
-def _ggx(diffuse: NDArray, f0: NDArray, alpha: NDArray, n: int) -> NDArray[np.float64]:
-    lead = _lead_shape(diffuse.shape[:-1], f0.shape[:-1], alpha.shape)
-    lobe = _lobe_bin_mean(np.maximum(np.broadcast_to(alpha, lead), ALPHA_MIN), n, _GGX)
-    out = lobe[..., None] * f0[..., None, :]
+def _lobe_plus_diffuse(diffuse: NDArray, colour: NDArray, alpha: NDArray, n: int, kind: int) -> NDArray[np.float64]:
+    """``diffuse / pi + colour * lobe(alpha)`` as curves of the broadcast leading shape."""
+    lead = _lead_shape(diffuse.shape[:-1], colour.shape[:-1], alpha.shape)
+    # the lobe at alpha's own shape: broadcasting happens in the product, not in the integral
+    lobe = _lobe_bin_mean(np.maximum(alpha, ALPHA_MIN), n, kind)
+    out = np.empty(lead + (n, 3), dtype=np.float64)
+    np.multiply(lobe[..., None], colour[..., None, :], out=out)
     out += diffuse[..., None, :] / np.pi
     return out
 
@@ -357,7 +356,7 @@ def cook_torrance_ggx(
     d = _param(diffuse, "diffuse", 0.0, np.inf, rgb=True)
     f = _param(f0, "f0", 0.0, 1.0, rgb=True)
     r = _param(roughness, "roughness", 0.0, 1.0, rgb=False)
-    return _ggx(d, f, r**2, n)
+    return _lobe_plus_diffuse(d, f, r**2, n, _GGX)
 
 
 def gltf_metallic_roughness(
@@ -370,8 +369,8 @@ def gltf_metallic_roughness(
     ``dielectric_brdf = mix(base / pi, specular_brdf, 0.04 + 0.96 (1 - v.h)^5)``. At ``v.h = 1``
     this is exactly ``(1 - metallic) 0.96 base / pi + F0 D V`` with
     ``F0 = mix(0.04, base, metallic)``; ``specular_brdf = D V`` (GGX D, separable Smith V, as
-    in the specification and :func:`cook_torrance_ggx`) with ``alpha = roughness^2`` (raised to :data:`ALPHA_MIN`, so
-    roughness 0 stays finite). The exact mix is used, not the approximation
+    in the specification and :func:`cook_torrance_ggx`) with ``alpha = roughness^2`` (raised
+    to :data:`ALPHA_MIN`, so roughness 0 stays finite). The exact mix is used, not the approximation
     ``(1 - F) c_diff / pi`` of the appendix's implementation notes (they differ for
     ``0 < metallic < 1``).
 
@@ -394,4 +393,4 @@ def gltf_metallic_roughness(
     r = _param(roughness, "roughness", 0.0, 1.0, rgb=False)
     diffuse = (1.0 - m) * (1.0 - _GLTF_DIELECTRIC_F0) * base
     f0 = (1.0 - m) * _GLTF_DIELECTRIC_F0 + m * base
-    return _ggx(diffuse, f0, r**2, n)
+    return _lobe_plus_diffuse(diffuse, f0, r**2, n, _GGX)
