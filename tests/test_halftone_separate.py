@@ -1,0 +1,83 @@
+"""Separations: planes against stacks, streaming, and the round trip through the folder."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+import halftone
+from halftone import Diffuser, diffuse, iter_separation_bands, separations
+
+PHYSICAL = ("silver", "gold", "white", "cyan", "magenta", "yellow", "black", "gloss")
+
+
+@dataclass(frozen=True)
+class Stacks:
+    names: tuple[str, ...]
+    stacks: tuple[tuple[str, ...], ...]
+    physical: tuple[str, ...] = PHYSICAL
+
+
+INKS = Stacks(
+    names=("paper", "metallic-green", "gold+gloss", "white+black", "cyan", "magenta+yellow",
+           "silver", "gloss"),
+    stacks=((), ("silver", "cyan", "yellow", "gloss"), ("gold", "gloss"), ("white", "black"),
+            ("cyan",), ("magenta", "yellow"), ("silver",), ("gloss",)),
+)
+
+
+def test_planes_follow_stacks_dot_by_dot():
+    rng = np.random.default_rng(0)
+    idx = rng.integers(0, len(INKS.names), size=(9, 13)).astype(np.uint8)
+    planes = separations(idx, INKS)
+    assert list(planes) == list(PHYSICAL)
+    for y in range(9):
+        for x in range(13):
+            stack = INKS.stacks[idx[y, x]]
+            for ink in PHYSICAL:
+                assert planes[ink][y, x] == (ink in stack)
+    assert all(p.dtype == bool and p.shape == (9, 13) for p in planes.values())
+
+
+def test_band_iterator_equals_whole_page():
+    rng = np.random.default_rng(1)
+    w = rng.dirichlet(np.ones(8), size=(30, 17))
+    d = Diffuser(8, 17)
+    bands = (d.process(w[y:y + 7]) for y in range(0, 30, 7))
+    streamed = list(iter_separation_bands(bands, INKS))
+    whole = separations(diffuse(w), INKS)
+    for ink in PHYSICAL:
+        np.testing.assert_array_equal(np.concatenate([b[ink] for b in streamed]), whole[ink])
+
+
+def test_round_trip_through_separation_folder(tmp_path):
+    rng = np.random.default_rng(2)
+    w = rng.dirichlet(np.ones(8), size=(20, 33))
+    planes = separations(diffuse(w), INKS)
+    halftone.write_separations(planes, tmp_path / "job", INKS, dpi=(600, 600))
+    back = halftone.read_separations(tmp_path / "job")
+    assert back.print_order == PHYSICAL
+    for ink in PHYSICAL:
+        np.testing.assert_array_equal(back.planes[ink], planes[ink])
+
+
+def test_bad_indices_and_inksets():
+    with pytest.raises(ValueError, match=r"indices\[1, 2\] = 8 is not a composite"):
+        idx = np.zeros((3, 4), dtype=np.uint8)
+        idx[1, 2] = 8
+        separations(idx, INKS)
+    with pytest.raises(ValueError, match="integers"):
+        separations(np.zeros((2, 2)), INKS)
+    with pytest.raises(ValueError, match=r"indices\[5, 0\]"):
+        bands = [np.zeros((4, 2), np.uint8), np.array([[0, 0], [9, 0]], np.uint8)]
+        list(iter_separation_bands(bands, INKS))
+    unordered = Stacks(names=("a",), stacks=(("gloss", "cyan"),))
+    with pytest.raises(ValueError, match="not in print order"):
+        separations(np.zeros((1, 1), np.uint8), unordered)
+    unknown = Stacks(names=("a",), stacks=(("blue",),))
+    with pytest.raises(ValueError, match="'blue', not in inkset.physical"):
+        separations(np.zeros((1, 1), np.uint8), unknown)
+    with pytest.raises(ValueError, match="2 entries for 1 names"):
+        separations(np.zeros((1, 1), np.uint8), Stacks(names=("a",), stacks=((), ())))
