@@ -191,6 +191,10 @@ def write_archive(path: str | os.PathLike, members: Iterable[tuple[str, bytes | 
                     info.compress_type = method
                     info.external_attr = 0o644 << 16
                     zf.writestr(info, content)
+        # mkstemp makes the file private (0600); a document is an ordinary file: honour umask.
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

@@ -334,6 +334,10 @@ class Document:
             raise ValueError(f"{self.source}: a {self.form} document has no weight maps")
         return self._iter(self._weights, rows)
 
+    def basis_weights(self) -> NDArray[np.float64]:
+        """The whole page's normalised weights (H, W, M) (basis form; M values a pixel, not curves)."""
+        return self.weights_band(0, self.height)
+
     def curves(self) -> NDArray[np.float64]:
         """The whole page's curves (H, W, n_theta, 3): for small documents only."""
         return self.curves_band(0, self.height)
