@@ -150,31 +150,41 @@ def card(ppi: float = 300.0) -> Document:
     }, weights, description="Business card: glossy black text, gold and silver foil logo on white paper")
 
 
-def gold_and_plastic(ppi: float = 150.0, seed: int = 9) -> Document:
+def gold_and_plastic(ppi: float = 150.0, seed: int = 9, size_mm: tuple[float, float] = (100.0, 70.0)) -> Document:
     """Brushed gold with a roughness pattern beside glossy blue plastic (glTF metallic-roughness).
 
     Base colour is sRGB-encoded 8-bit (glTF's convention); metallic and roughness are packed
-    in one linear 8-bit map (G = roughness, B = metallic), R (occlusion) left 255.
+    in one linear 8-bit map (G = roughness, B = metallic), R (occlusion) left 255. The layout
+    scales with the page: roughness stripes 1/8 of the width apart, the plastic disc centred
+    at (0.72 W, 0.5 H) with radius 0.31 H.
     """
-    page = _page(100.0, 70.0, ppi)
+    page = _page(size_mm[0], size_mm[1], ppi)
     h, w = page.height_px, page.width_px
     rng = np.random.default_rng(seed)
-    yy, xx = np.mgrid[0:h, 0:w] / (h / 70.0)  # millimetres
-    # Brushing: streaks along x (noise per row, smoothed), stripes of roughness across it.
-    streak = rng.normal(size=(h, 1)) * 0.04 + rng.normal(size=(h, w)) * 0.01
-    stripes = 0.5 + 0.5 * np.sign(np.sin(2 * np.pi * xx / 12.0))
+    y = np.arange(h, dtype=np.float32)[:, None] / h
+    x = np.arange(w, dtype=np.float32)[None, :] / w
+    # Brushing: streaks along x (noise per row plus a little per pixel), stripes across x.
+    streak = rng.normal(size=(h, 1)).astype(np.float32) * 0.04 + rng.normal(size=(h, w)).astype(np.float32) * 0.01
+    stripes = 0.5 + 0.5 * np.sign(np.sin(2 * np.pi * 8 * x))
     roughness = np.clip(0.15 + 0.35 * stripes + streak, 0, 1)
-    base_lin = np.broadcast_to(np.array([1.0, 0.766, 0.336]), (h, w, 3)).copy()
-    metallic = np.ones((h, w))
-    plastic = (xx - 72) ** 2 + (yy - 35) ** 2 <= 22**2
-    base_lin[plastic] = [0.03, 0.09, 0.55]
-    metallic[plastic] = 0.0
-    roughness[plastic] = 0.08
-    encoded = np.where(base_lin <= 0.0031308, 12.92 * base_lin, 1.055 * base_lin ** (1 / 2.4) - 0.055)
-    base8 = np.round(encoded * 255).astype(np.uint8)
-    mr = np.stack([np.full((h, w), 255.0), roughness * 255, metallic * 255], axis=-1)
-    return pbr_document(page, base_color=base8, metallic_roughness=np.round(mr).astype(np.uint8),
+    del streak
+    aspect = w / h
+    plastic = ((x - 0.72) * aspect) ** 2 + (y - 0.5) ** 2 <= 0.31**2
+    gold_srgb = _srgb_code(np.array([1.0, 0.766, 0.336]))
+    blue_srgb = _srgb_code(np.array([0.03, 0.09, 0.55]))
+    base8 = np.where(plastic[..., None], blue_srgb, gold_srgb).astype(np.uint8)
+    mr = np.empty((h, w, 3), np.uint8)
+    mr[..., 0] = 255
+    mr[..., 1] = np.where(plastic, round(0.08 * 255), np.round(roughness * 255)).astype(np.uint8)
+    mr[..., 2] = np.where(plastic, 0, 255).astype(np.uint8)
+    return pbr_document(page, base_color=base8, metallic_roughness=mr,
                         description="Brushed gold with striped roughness; glossy blue plastic disc")
+
+
+def _srgb_code(linear: NDArray[np.float64]) -> NDArray[np.uint8]:
+    """8-bit sRGB code values of linear values (the inverse EOTF of IEC 61966-2-1)."""
+    enc = np.where(linear <= 0.0031308, 12.92 * linear, 1.055 * linear ** (1 / 2.4) - 0.055)
+    return np.round(enc * 255).astype(np.uint8)
 
 
 def figure9(ppi: float = 100.0) -> dict[str, Document]:
