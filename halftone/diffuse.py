@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import kernels
-from .validate import DEFAULT_TOLERANCE, check_shape, raise_invalid
+from .validate import DEFAULT_TOLERANCE, check_shape, first_invalid, raise_invalid
 
 __all__ = ["DiffusionMethod", "DIFFUSION_METHODS", "Diffuser", "diffuse", "index_dtype"]
 
@@ -122,14 +122,16 @@ class Diffuser:
         self.width = int(width)
         self.tol = float(tol)
         self.dtype = index_dtype(self.n_inks)
-        self._padded = kernels.padded(self.n_inks)
-        self._carry = np.zeros((self.width, self._padded), dtype=np.float32)
-        self._scratch = np.zeros((self.width, self._padded), dtype=np.float32)
-        self._band = np.empty((0, self.width, self._padded), dtype=np.float32)
+        self._carry = np.zeros((self.width, self.n_inks), dtype=np.float32)
+        self._scratch = np.zeros((self.width, self.n_inks), dtype=np.float32)
         self.row = 0  # page row of the next band's first row
 
     def process(self, band: np.ndarray) -> np.ndarray:
-        """Diffuse the next band (h, width, N) of weights; return its indices (h, width)."""
+        """Diffuse the next band (h, width, N) of weights; return its indices (h, width).
+
+        Raises ``ValueError`` naming the first bad pixel (page coordinates) and leaves the
+        state as it was, so a corrected band can be fed again.
+        """
         band = check_shape(band, self.n_inks)
         if band.shape[1] != self.width:
             raise ValueError(f"band must have shape (h, {self.width}, {self.n_inks}); got {band.shape}")
@@ -139,14 +141,15 @@ class Diffuser:
             return out
         if band.dtype not in (np.float32, np.float64):
             band = band.astype(np.float64)
-        if self._band.shape[0] < h:
-            self._band = np.empty((h, self.width, self._padded), dtype=np.float32)
-        work = self._band[:h]
-        raise_invalid(*kernels.prepare_band(band, work, self.tol), tol=self.tol,
-                      row_offset=self.row, name="weights")
-        swapped = kernels.diffuse_rows(work, self._carry, self._scratch, out, self.row,
-                                       self.method.coefficients, self.method.variable,
-                                       self.n_inks)
+        band = np.ascontiguousarray(band)
+        saved = self._carry.copy()
+        swapped = kernels.diffuse_rows(band, self._carry, self._scratch, out, self.row,
+                                       self.method.coefficients, self.method.variable, self.tol)
+        if swapped == kernels.INVALID:
+            self._carry = saved
+            raise_invalid(*first_invalid(band, self.tol), tol=self.tol, row_offset=self.row,
+                          name="weights")
+            raise AssertionError("a pixel failed the kernel's check but not first_invalid's")
         if swapped:
             self._carry, self._scratch = self._scratch, self._carry
         self.row += band.shape[0]
@@ -155,7 +158,7 @@ class Diffuser:
     @property
     def error(self) -> np.ndarray:
         """Copy of the error (width, N) that will arrive at the next row."""
-        return self._carry[:, :self.n_inks].copy()
+        return self._carry.copy()
 
 
 def diffuse(weights: np.ndarray, method: str = "ostromoukhov", *, band_rows: int = 64,

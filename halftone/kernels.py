@@ -7,12 +7,13 @@ passed to unprocessed neighbours. The kernels here do one band of rows with a se
 built), so a page streams with bounded memory.
 
 Instead of scattering each dot's error into three cells of the next row (three
-read-modify-writes of N values), the errors of the last three dots are kept in a ring and the
-next-row cell behind the scan, which has then received everything it will get, is written once:
-cell x-1 = (dr*E[x-2] + d*E[x-1]) + dl*E[x]. The additions happen in exactly the order a plain
+read-modify-writes of N values), the errors of the last dots are kept in a ring and the
+next-row cell two dots behind the scan, which has then received everything it will get, is
+written once, in the same loop that forms the current dot's values:
+cell x-2 = (dr*E[x-3] + d*E[x-2]) + dl*E[x-1]. The additions happen in exactly the order a plain
 scatter implementation does them, so results are bit-identical to it (no fast-math on the
-arithmetic; only the exact max reduction of the argmax is vectorised with fast-math). State is
-float32 with the composite axis zero-padded to a multiple of ``PAD`` so the loops vectorise.
+arithmetic). The error state is float32; weights are converted as they are read and checked
+in the same pass, so a band is read once.
 
 References
 ----------
@@ -27,10 +28,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .validate import diagnose_pixel
-
-__all__ = ["FLOYD_STEINBERG", "OSTROMOUKHOV", "LEVELS", "PAD", "coefficient_table", "padded",
-           "prepare_band", "diffuse_rows"]
+__all__ = ["FLOYD_STEINBERG", "OSTROMOUKHOV", "LEVELS", "INVALID", "coefficient_table",
+           "diffuse_rows"]
 
 #: Number of input levels indexing a variable-coefficient table.
 LEVELS = 256
@@ -95,73 +94,62 @@ def coefficient_table(name: str) -> np.ndarray:
     return table.astype(np.float32)
 
 
-#: Composite axis padded to a multiple of this (zeros), so the per-dot loops over composites
-#: vectorise without scalar remainders (57 composites -> 64 lanes).
-PAD = 8
-
-
-def padded(n_inks: int) -> int:
-    """Length of the padded composite axis for ``n_inks`` composites."""
-    return -(-n_inks // PAD) * PAD
-
-
 @njit(cache=True, nogil=True, fastmath={"reassoc", "nsz", "contract"})
-def prepare_band(weights, out, tol):  # pragma: no cover - compiled
-    """Copy weights (h, W, N) into float32 ``out`` (h, W, P >= N, zero padded), checking them.
-
-    Returns ``validate.first_invalid``'s tuple: code 0 when every pixel is finite, >= -tol and
-    sums to 1 within tol, else the first offending pixel (row-major). Fusing the check into the
-    copy reads the weights once.
-    """
-    h, width, n = weights.shape
-    p = out.shape[2]
-    for y in range(h):
-        for x in range(width):
-            s = 0.0
-            neg = False
-            for i in range(n):
-                v = weights[y, x, i]
-                out[y, x, i] = v
-                s += v
-                neg |= v < -tol
-            for i in range(n, p):
-                out[y, x, i] = 0.0
-            if neg or not abs(s - 1.0) <= tol:
-                return diagnose_pixel(weights[y, x], tol, y, x)
-    return 0, -1, -1, -1, 0.0
+def _pixel_ok(w, tol):  # pragma: no cover - compiled
+    # Reassociated (vectorised) sum: NaN or infinities make it non-finite, so they fail the
+    # test without a comparison per weight; exactness is not needed for a tolerance test.
+    s = 0.0
+    neg = False
+    for i in range(w.shape[0]):
+        s += w[i]
+        neg |= w[i] < -tol
+    return not neg and abs(s - 1.0) <= tol
 
 
 @njit(cache=True, nogil=True)
-def _max_padded(v, lanes):  # pragma: no cover - compiled
-    """Largest entry of ``v`` (length a multiple of ``PAD``), using 8 independent lanes.
+def _max_lanes(v, lanes):  # pragma: no cover - compiled
+    """Largest entry of ``v``, reduced over 8 independent lanes.
 
-    max is exact in any order, so splitting the chain changes nothing but speed: it breaks
-    the serial dependency that a plain loop has (numba's LLVM does not vectorise float max
-    reductions).
+    max is exact in any order, so splitting the chain changes nothing but speed: it breaks the
+    serial dependency of a plain loop (numba's LLVM does not vectorise float max reductions).
     """
+    n = v.shape[0]
+    if n < 8:
+        m = v[0]
+        for i in range(1, n):
+            m = max(m, v[i])
+        return m
     for lane in range(8):
         lanes[lane] = v[lane]
-    for b in range(8, v.shape[0], 8):
+    whole = n - n % 8
+    for b in range(8, whole, 8):
         for lane in range(8):
             lanes[lane] = max(lanes[lane], v[b + lane])
+    for i in range(whole, n):
+        lanes[0] = max(lanes[0], v[i])
     m = lanes[0]
     for lane in range(1, 8):
         m = max(m, lanes[lane])
     return m
 
 
+#: Returned by ``diffuse_rows`` when a pixel fails the weight check.
+INVALID = -1
+
+
 @njit(cache=True, nogil=True)
-def diffuse_rows(weights, carry, scratch, out, first_row, coefs, variable, n):  # pragma: no cover
-    """Diffuse one band; return True if the outgoing error ended in ``scratch``.
+def diffuse_rows(weights, carry, scratch, out, first_row, coefs, variable, tol):  # pragma: no cover
+    """Diffuse one band; return 1 if the outgoing error ended in ``scratch``, 0 if in
+    ``carry``, or ``INVALID`` (buffers then undefined) at a pixel that is not convex.
 
     Parameters
     ----------
-    weights : float32 (h, W, P), C-contiguous
-        Weights with the composite axis zero-padded to P >= n (see ``prepare_band``).
-    carry : float32 (W, P)
+    weights : float32 or float64 (h, W, N), C-contiguous
+        Weights; converted to float32 as they are read.
+    carry : float32 (W, N)
         Error arriving at the band's first row from the row above (zeros on a fresh page).
-    scratch : float32 (W, P)
-        Second row buffer; receives the error for the row below.
+    scratch : float32 (W, N)
+        Second row buffer.
     out : uint8/uint16 (h, W)
         Receives the chosen composite per dot.
     first_row : int
@@ -171,18 +159,19 @@ def diffuse_rows(weights, carry, scratch, out, first_row, coefs, variable, n):  
     variable : bool
         Pick the row of ``coefs`` by the level round(255 * max_i weight_i) (Ostromoukhov);
         otherwise always row 0.
-    n : int
-        Number of real composites (the argmax runs over these).
+    tol : float
+        A pixel whose weights sum to 1 +- tol with none below -tol passes the check.
     """
-    h, width, p = weights.shape
+    h, width, n = weights.shape
     zero = np.float32(0.0)
     one = np.float32(1.0)
-    # Errors of the current dot and the two before it, in a ring (slot t % 3).
-    ring = np.zeros((3, p), dtype=np.float32)
+    # Errors of the current dot and the three before it, in a ring (slot t % 4).
+    ring = np.zeros((4, n), dtype=np.float32)
     lanes = np.empty(8, dtype=np.float32)
+    wlanes = np.empty(8, dtype=weights.dtype)
     cin = carry
     nxt = scratch
-    swapped = False
+    swapped = 0
     for r in range(h):
         if (first_row + r) % 2 == 0:
             x = 0
@@ -191,57 +180,68 @@ def diffuse_rows(weights, carry, scratch, out, first_row, coefs, variable, n):  
             x = width - 1
             step = -1
         ring[:] = zero
-        # Coefficients of the previous dot (right, down, down-right) and down-right of the one
-        # before; zero before the row start, so the first dots add exact zeros.
+        # Coefficients of earlier dots of this row (the digit is how many dots back); zero
+        # before the row start, so the first dots add exact zeros.
         r1 = zero
+        dl1 = zero
         d1 = zero
+        d2 = zero
         dr1 = zero
         dr2 = zero
+        dr3 = zero
         for t in range(width):
-            cur = ring[t % 3]
-            prev = ring[(t + 2) % 3]
-            prev2 = ring[(t + 1) % 3]
+            w = weights[r, x]
+            if not _pixel_ok(w, tol):
+                return INVALID
             row = 0
             if variable:
-                row = int(_max_padded(weights[r, x], lanes) * np.float32(LEVELS - 1) + np.float32(0.5))
+                level = np.float32(_max_lanes(w, wlanes))
+                row = int(level * np.float32(LEVELS - 1) + np.float32(0.5))
                 if row > LEVELS - 1:
                     row = LEVELS - 1
-            cr = coefs[row, 0]
-            cdl = coefs[row, 1]
-            cd = coefs[row, 2]
-            cdr = coefs[row, 3]
-            for i in range(p):
-                cur[i] = weights[r, x, i] + (cin[x, i] + r1 * prev[i])
-            m = _max_padded(cur, lanes)
-            k = -1
+            cur = ring[t % 4]
+            e1 = ring[(t + 3) % 4]
+            e2 = ring[(t + 2) % 4]
+            e3 = ring[(t + 1) % 4]
+            c = cin[x]
+            if t >= 2:
+                # The next-row cell two dots back is complete (down-right of three dots back,
+                # down of two back, down-left of the last one): write it in the same pass.
+                b = nxt[x - 2 * step]
+                for i in range(n):
+                    cur[i] = np.float32(w[i]) + (c[i] + r1 * e1[i])
+                    b[i] = (dr3 * e3[i] + d2 * e2[i]) + dl1 * e1[i]
+            else:
+                for i in range(n):
+                    cur[i] = np.float32(w[i]) + (c[i] + r1 * e1[i])
+            m = _max_lanes(cur, lanes)
+            k = 0
             for i in range(n):
                 if cur[i] == m:
                     k = i
                     break
-            if k < 0:  # only if every real composite is below the zero padding
-                k = 0
-                for i in range(1, n):
-                    if cur[i] > cur[k]:
-                        k = i
             out[r, x] = k
-            cur[k] -= one
-            # cur is now this dot's error E; the next-row cell behind is complete:
-            # down-right of two dots back, down of the previous dot, down-left of this one.
-            if t > 0:
-                xb = x - step
-                for i in range(p):
-                    nxt[xb, i] = (dr2 * prev2[i] + d1 * prev[i]) + cdl * cur[i]
-            r1 = cr
+            cur[k] -= one  # cur is now this dot's error E
+            r1 = coefs[row, 0]
+            dl1 = coefs[row, 1]
+            d2 = d1
+            d1 = coefs[row, 2]
+            dr3 = dr2
             dr2 = dr1
-            d1 = cd
-            dr1 = cdr
+            dr1 = coefs[row, 3]
             x += step
-        # The last cell of the row below: down-right of the previous dot, down of the last.
+        # The last two cells of the row below.
         x -= step
-        last = ring[(width - 1) % 3]
-        before = ring[(width + 1) % 3]
-        for i in range(p):
-            nxt[x, i] = dr2 * before[i] + d1 * last[i]
+        last = ring[(width - 1) % 4]
+        before = ring[(width + 2) % 4]
+        before2 = ring[(width + 1) % 4]
+        if width >= 2:
+            b = nxt[x - step]
+            for i in range(n):
+                b[i] = (dr3 * before2[i] + d2 * before[i]) + dl1 * last[i]
+        b = nxt[x]
+        for i in range(n):
+            b[i] = dr2 * before[i] + d1 * last[i]
         cin, nxt = nxt, cin
-        swapped = not swapped
+        swapped = 1 - swapped
     return swapped
