@@ -138,6 +138,7 @@ class EnvironmentMetric(LinearImageMetric):
                 raise ValueError(f"{env.name or 'envmap'}: the map lights the sphere with zero luminance")
             scale = 1.0 / ref
         self.scale = scale
+        self.normalise = normalise
         weights = np.full(len(self.pixels), (2.0 / self.size) ** 2)
         super().__init__(op * scale, weights, p, "lab", name=f"env:{env.name}" if env.name else "environment")
 
