@@ -1,0 +1,173 @@
+"""halftone: dots/s of vector error diffusion (57 composites), a streamed letter page at 600 dpi (time, peak memory), HVS error of Ostromoukhov vs Floyd-Steinberg."""
+
+from __future__ import annotations
+
+import json
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+from benchmarks import median_time
+
+N_COMPOSITES = 57
+
+
+class SmoothField:
+    """A lazy (H, W, N) field of convex weights: softmax of a few low-frequency waves per
+    composite, so weights vary smoothly like a gamut-mapped photograph. Row slices are computed
+    on demand, so a page never exists as one array."""
+
+    def __init__(self, height: int, width: int, n: int = N_COMPOSITES, seed: int = 0,
+                 sharpness: float = 4.0) -> None:
+        self.shape = (height, width, n)
+        rng = np.random.default_rng(seed)
+        self._fy = rng.uniform(0.5, 3.0, size=(3, n))
+        self._fx = rng.uniform(0.5, 3.0, size=(3, n))
+        self._phase = rng.uniform(0, 2 * np.pi, size=(3, n))
+        self._bias = rng.normal(0, 0.5, size=n)
+        self._sharpness = sharpness
+
+    def __getitem__(self, rows: slice) -> np.ndarray:
+        h, w, n = self.shape
+        y0, y1, _ = rows.indices(h)
+        y = (np.arange(y0, y1) / h)[:, None, None, None]
+        x = (np.arange(w) / w)[None, :, None, None]
+        waves = np.sin(2 * np.pi * (self._fy * y + self._fx * x) + self._phase).sum(axis=2)
+        logits = self._sharpness * (waves / 3 + self._bias)
+        logits -= logits.max(axis=-1, keepdims=True)
+        e = np.exp(logits)
+        return e / e.sum(axis=-1, keepdims=True)
+
+
+def _row(benchmark: str, method: str, size: str, value: float, unit: str, detail: str = "") -> dict:
+    return {"benchmark": benchmark, "method": method, "size": size, "value": value, "unit": unit,
+            "detail": detail}
+
+
+def _throughput(quick: bool) -> list[dict]:
+    from halftone import Diffuser
+
+    h, w = (64, 256) if quick else (256, 2048)
+    page = SmoothField(h, w)[0:h]
+    rows = []
+    for method in ("floyd-steinberg", "ostromoukhov"):
+        for dtype in (np.float32, np.float64):
+            weights = page.astype(dtype)
+
+            def run() -> None:
+                Diffuser(N_COMPOSITES, w, method).process(weights)
+
+            t = median_time(run, repeats=3 if quick else 5)
+            rows.append(_row("dots per second", method, f"{h}x{w}x{N_COMPOSITES}",
+                             h * w / t, "dots/s",
+                             f"{np.dtype(dtype).name} weights, incl. weight check; 1 thread"))
+    return rows
+
+
+def _letter_page_child(height: int, width: int, band_rows: int, write: bool) -> None:
+    """Run in a subprocess: the whole pipeline on a page, band by band; print JSON."""
+    from gamut.inks import load_inkset
+
+    import halftone
+
+    inkset = load_inkset("alps-reference")
+    doc = SmoothField(height // 4, width // 4, len(inkset.names))  # 150 ppi -> 600 dpi
+    limiter = halftone.InkLimiter(inkset, {"white": 0.8, "silver": 0.9})
+    diffuser = halftone.Diffuser(len(inkset.names), width, "ostromoukhov")
+    planes = {ink: np.zeros((height, width), dtype=bool) for ink in inkset.physical}
+    times = dict.fromkeys(("resample", "limits", "diffuse", "separate", "write"), 0.0)
+    y = 0
+    t = time.perf_counter()
+    bands = halftone.resample_bands(doc, (height, width), band_rows=band_rows, dtype=np.float32)
+    for band in bands:
+        t1 = time.perf_counter()
+        times["resample"] += t1 - t
+        limited = limiter(band, row_offset=y)
+        t2 = time.perf_counter()
+        indices = diffuser.process(limited)
+        t3 = time.perf_counter()
+        for ink, plane in halftone.separations(indices, inkset).items():
+            planes[ink][y:y + band.shape[0]] = plane
+        y += band.shape[0]
+        t = time.perf_counter()
+        times["limits"] += t2 - t1
+        times["diffuse"] += t3 - t2
+        times["separate"] += t - t3
+    if write:
+        with tempfile.TemporaryDirectory() as folder:
+            t = time.perf_counter()
+            halftone.write_separations(planes, folder, inkset, dpi=(600, 600))
+            times["write"] = time.perf_counter() - t
+    maxrss_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    print(json.dumps({"times": times, "maxrss_mib": maxrss_kib / 1024, "rows": y}))
+
+
+def _letter_page(quick: bool) -> list[dict]:
+    height, width = (824, 640) if quick else (6600, 5100)
+    band_rows = 32
+    code = ("import sys; from benchmarks.halftone import _letter_page_child; "
+            f"_letter_page_child({height}, {width}, {band_rows}, {not quick})")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    times = result["times"]
+    size = f"{width}x{height} ({band_rows}-row bands)"
+    total = sum(times.values())
+    rows = [_row("letter page 600 dpi", "ostromoukhov", size, result["maxrss_mib"], "MiB peak RSS",
+                 "subprocess ru_maxrss, incl. interpreter and 8 bool planes"),
+            _row("letter page 600 dpi", "ostromoukhov", size, total, "s total",
+                 "150 ppi synthetic doc -> bilinear -> limits -> diffuse -> separate -> write")]
+    for stage, seconds in times.items():
+        if seconds:
+            rows.append(_row("letter page 600 dpi", "ostromoukhov", size, seconds, f"s {stage}"))
+    rows.append(_row("letter page 600 dpi", "ostromoukhov", size,
+                     height * width / times["diffuse"], "dots/s diffuse", "incl. weight check"))
+    return rows
+
+
+def _test_images(quick: bool) -> dict[str, np.ndarray]:
+    h, w = (96, 192) if quick else (256, 512)
+    rng = np.random.default_rng(3)
+    t = np.linspace(0, 1, w)[None, :].repeat(h, 0)
+    images = {"ramp 2 composites": np.stack([t, 1 - t], axis=-1)}
+    # A ramp through 8 composites: piecewise-linear barycentric path.
+    s = t * 7
+    lo = np.floor(np.minimum(s, 6.999)).astype(int)
+    f = s - lo
+    ramp8 = np.zeros((h, w, 8))
+    np.put_along_axis(ramp8, lo[..., None], (1 - f)[..., None], axis=-1)
+    np.put_along_axis(ramp8, (lo + 1)[..., None], f[..., None], axis=-1)
+    images["ramp 8 composites"] = ramp8
+    for name, vec in (("constant 0.05/0.95", np.array([0.05, 0.95])),
+                      ("constant 0.5/0.5", np.array([0.5, 0.5])),
+                      ("constant 1/3 x 3", np.full(3, 1 / 3)),
+                      ("constant random 8", rng.dirichlet(np.ones(8))),
+                      ("constant random 57", rng.dirichlet(np.ones(57)))):
+        images[name] = np.broadcast_to(vec, (h, h, vec.size)).copy()
+    images["smooth field 57"] = SmoothField(h, w, seed=5)[0:h]
+    return images
+
+
+def _hvs(quick: bool) -> list[dict]:
+    from halftone import diffuse, hvs_error
+
+    rows = []
+    for name, weights in _test_images(quick).items():
+        errors = {m: hvs_error(diffuse(weights, m), weights, dpi=600, viewing_distance=12)
+                  for m in ("floyd-steinberg", "ostromoukhov")}
+        size = "x".join(map(str, weights.shape))
+        for method, e in errors.items():
+            rows.append(_row(f"HVS error: {name}", method, size, e, "rms",
+                             "Nasanen CSF, 600 dpi, 12 in"))
+        rows.append(_row(f"HVS error: {name}", "ratio ost/fs", size,
+                         errors["ostromoukhov"] / errors["floyd-steinberg"], "ratio",
+                         "< 1: Ostromoukhov less visible"))
+    return rows
+
+
+def run(quick: bool = False) -> list[dict]:
+    """Rows: diffusion throughput, the streamed letter page, HVS errors of the test images."""
+    return _throughput(quick) + _letter_page(quick) + _hvs(quick)
