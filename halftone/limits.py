@@ -28,6 +28,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 import numpy as np
+from numba import njit
 
 from .inkstacks import InkStacks, empty_composite, stack_membership
 from .validate import DEFAULT_TOLERANCE, check_weights
@@ -86,29 +87,48 @@ class InkLimiter:
 
     def __call__(self, weights: np.ndarray, *, tol: float = DEFAULT_TOLERANCE,
                  row_offset: int = 0) -> np.ndarray:
-        """Return limited weights (a new float64 array); the input is validated first."""
-        w = np.array(check_weights(weights, self.n_inks, tol=tol, row_offset=row_offset),
-                     dtype=np.float64)
-        for p, cap in self._rows:
-            inside = self._member[p]
-            coverage = w[..., inside].sum(axis=-1)
-            over = coverage > cap
-            if not over.any():
-                continue
-            sel = w[over]                      # (M, N) pixels over the cap
-            c = coverage[over][:, None]
-            excess = c[:, 0] - cap
-            sel[:, inside] *= cap / c
-            if self.empty is not None:
-                sel[:, self.empty] += excess
-            else:
-                free = sel[:, self.free]
-                total = free.sum(axis=-1, keepdims=True)
-                share = np.where(total > 0, free / np.where(total > 0, total, 1.0),
-                                 1.0 / free.shape[1])
-                sel[:, self.free] = free + excess[:, None] * share
-            w[over] = sel
+        """Return limited weights: a new array of the input's float dtype (float32 stays
+        float32, halving a band's memory), after validating the input."""
+        w = np.array(check_weights(weights, self.n_inks, tol=tol, row_offset=row_offset))
+        if not self._rows:
+            return w
+        flat = w.reshape(-1, self.n_inks)
+        member = np.array([self._member[p] for p, _ in self._rows])
+        caps = np.array([cap for _, cap in self._rows])
+        _limit_pixels(flat, member, caps, self.free, -1 if self.empty is None else self.empty)
         return w
+
+
+@njit(cache=True, nogil=True)
+def _limit_pixels(w, member, caps, free, empty):  # pragma: no cover - compiled
+    """The module's rule, in place on pixels (M, N), with float64 arithmetic per pixel."""
+    n_free = 0
+    for i in range(w.shape[1]):
+        n_free += free[i]
+    for j in range(w.shape[0]):
+        for lim in range(caps.shape[0]):
+            c = 0.0
+            for i in range(w.shape[1]):
+                if member[lim, i]:
+                    c += w[j, i]
+            if c <= caps[lim]:
+                continue
+            scale = caps[lim] / c
+            excess = c - caps[lim]
+            for i in range(w.shape[1]):
+                if member[lim, i]:
+                    w[j, i] = w[j, i] * scale
+            if empty >= 0:
+                w[j, empty] += excess
+                continue
+            total = 0.0
+            for i in range(w.shape[1]):
+                if free[i]:
+                    total += w[j, i]
+            for i in range(w.shape[1]):
+                if free[i]:
+                    share = w[j, i] / total if total > 0.0 else 1.0 / n_free
+                    w[j, i] += excess * share
 
 
 def apply_ink_limits(weights: np.ndarray, inkset: InkStacks, limits: Mapping[str, float], *,
@@ -128,7 +148,7 @@ def apply_ink_limits(weights: np.ndarray, inkset: InkStacks, limits: Mapping[str
 
     Returns
     -------
-    ndarray (H, W, N), float64
+    ndarray (H, W, N), of the input's float dtype
         Convex weights whose coverage of each limited ink is at most its cap.
 
     Examples

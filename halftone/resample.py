@@ -28,6 +28,7 @@ from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 __all__ = ["RESAMPLE_METHODS", "printer_shape", "resample_bands", "source_rows"]
 
@@ -61,6 +62,25 @@ def source_rows(out_rows: tuple[int, int], n_in: int, n_out: int,
     lo, hi, _ = _taps(n_in, n_out, method)
     y0, y1 = out_rows
     return int(lo[y0:y1].min()), int(hi[y0:y1].max()) + 1
+
+
+@njit(cache=True, nogil=True)
+def _interpolate(rows, ry0, ry1, fy, cx0, cx1, fx, out):  # pragma: no cover - compiled
+    """out[y, x] = (1-fx)((1-fy) A00 + fy A10) + fx((1-fy) A01 + fy A11): the tent weights of
+    both axes, non-negative and summing to 1 (nearest: fx = fy = 0, both taps equal)."""
+    for y in range(out.shape[0]):
+        top = rows[ry0[y]]
+        bottom = rows[ry1[y]]
+        gy = fy[y]
+        for x in range(out.shape[1]):
+            a = cx0[x]
+            b = cx1[x]
+            gx = fx[x]
+            o = out[y, x]
+            for i in range(out.shape[2]):
+                left = (1.0 - gy) * top[a, i] + gy * bottom[a, i]
+                right = (1.0 - gy) * top[b, i] + gy * bottom[b, i]
+                o[i] = (1.0 - gx) * left + gx * right
 
 
 def resample_bands(source: Any, out_shape: tuple[int, int], *, band_rows: int = 64,
@@ -104,7 +124,6 @@ def resample_bands(source: Any, out_shape: tuple[int, int], *, band_rows: int = 
     h_in, w_in, _ = shape
     ry0, ry1, fy = _taps(h_in, h_out, method)
     cx0, cx1, fx = _taps(w_in, w_out, method)
-    fx = fx[None, :, None].astype(dtype)
     for y0 in range(0, h_out, band_rows):
         y1 = min(h_out, y0 + band_rows)
         r0 = int(ry0[y0:y1].min())
@@ -113,7 +132,6 @@ def resample_bands(source: Any, out_shape: tuple[int, int], *, band_rows: int = 
         if rows.shape != (r1 - r0, w_in, shape[2]):
             raise ValueError(f"source[{r0}:{r1}] has shape {rows.shape}; expected "
                              f"{(r1 - r0, w_in, shape[2])}")
-        f = fy[y0:y1, None, None].astype(dtype)
-        # Rows first (on the narrower document width), then columns.
-        vert = (1 - f) * rows[ry0[y0:y1] - r0] + f * rows[ry1[y0:y1] - r0]
-        yield (1 - fx) * vert[:, cx0] + fx * vert[:, cx1]
+        out = np.empty((y1 - y0, w_out, shape[2]), dtype=dtype)
+        _interpolate(rows, ry0[y0:y1] - r0, ry1[y0:y1] - r0, fy[y0:y1], cx0, cx1, fx, out)
+        yield out
