@@ -1,0 +1,754 @@
+"""The printer driver: connect, identify, stream a job pass by pass and band by band.
+
+:meth:`Printer.print_job` returns only when the device has confirmed the whole job with a
+``JOB_DONE`` whose totals (passes, rows, bytes, CRC-32) equal what was sent; every other
+ending raises. It follows ``docs/protocol.md`` section 4 for the hard cases:
+
+- **paper out and other pausing conditions**: the device pauses (``STATUS_EVENT``); the
+  driver keeps the job, reports the pause, and sends ``RESUME`` when the condition has
+  cleared (by default), when ``on_pause`` says so, or when :meth:`Printer.resume` is called;
+- **conditions that end the job** (ribbon out, jam) and device errors: :class:`JobFailedError`
+  naming the condition, the pass and the row;
+- **disconnect mid-job**: the driver reopens the transport, reconnects, asks ``JOB_QUERY``
+  and resumes from the first pass the device has not verified, at the row it has; a job the
+  device lost fails cleanly (:class:`JobLostError`), never silently short;
+- **protocol violations** by the device: :class:`DeviceProtocolError`.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import queue
+import secrets
+import threading
+import time
+import zlib
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from halftone.folder import SeparationFolder, read_separations
+
+from . import packbits
+from . import serial_port as _serial_port  # noqa: F401  (registers serial:// in TRANSPORTS)
+from . import usb_port as _usb_port  # noqa: F401  (registers usb:// in TRANSPORTS)
+from .link import Link, LinkFailed
+from .messages import (
+    PROTOCOL_VERSION, Band, Compression, Condition, DeviceState, ErrorCode, ErrorReply, Identify,
+    IdentifyReply, JobBegin, JobDone, JobEnd, JobFailed, JobQuery, JobState, JobStateReply,
+    Message, PassBegin, PassEnd, ProtocolError, Resume, StatusEvent, StatusQuery, StatusReply,
+    Abort,
+)
+from .transport import Transport, TransportError, open_transport
+
+__all__ = [
+    "PrinterError", "DeviceProtocolError", "JobRejectedError", "JobFailedError", "JobLostError",
+    "ConnectionLostError", "Progress", "JobResult", "PackedJob", "pack_job", "Printer",
+    "BAND_HEADER_SIZE",
+]
+
+log = logging.getLogger("devices.driver")
+
+#: Bytes of a BAND message before its data (type, job_id, pass_index, first_row, row_count,
+#: compression).
+BAND_HEADER_SIZE = 13
+_STOPPING = Condition.PAPER_OUT | Condition.RIBBON_OUT | Condition.JAM | Condition.COVER_OPEN
+
+
+class PrinterError(RuntimeError):
+    """A job could not be printed; the message says why."""
+
+
+class DeviceProtocolError(PrinterError):
+    """The device broke the protocol (unexpected or malformed message, wrong totals)."""
+
+
+class JobRejectedError(PrinterError):
+    """The device refused ``JOB_BEGIN`` (``code`` says why: BUSY, UNKNOWN_INK, ...)."""
+
+    def __init__(self, code: ErrorCode, detail: str) -> None:
+        self.code = code
+        super().__init__(f"printer refused the job: {code.name}: {detail}")
+
+
+class JobFailedError(PrinterError):
+    """The device ended the job with ``JOB_FAILED`` (``failed`` is the message)."""
+
+    def __init__(self, failed: JobFailed) -> None:
+        self.failed = failed
+        self.code = failed.error
+        super().__init__(
+            f"job {failed.job_id} failed: {failed.error.name} at pass {failed.pass_index} row "
+            f"{failed.row} ({failed.pass_count} passes, {failed.rows} rows received)"
+            + (f": {failed.detail}" if failed.detail else ""))
+
+
+class JobLostError(PrinterError):
+    """The device no longer knows the job (it restarted); nothing of it may be assumed printed."""
+
+
+class ConnectionLostError(PrinterError):
+    """The printer went away and could not be reached again in time."""
+
+
+@dataclass(frozen=True)
+class Progress:
+    """One progress report of :meth:`Printer.print_job`.
+
+    Attributes
+    ----------
+    event : str
+        ``"begin"``, ``"pass"`` (a pass starts), ``"band"``, ``"pass_end"``, ``"status"``,
+        ``"paused"``, ``"resumed"``, ``"reconnecting"``, ``"reconnected"``, ``"waiting"``
+        (all sent, waiting for the device to finish printing), ``"done"``.
+    job_id, pass_index, pass_count : int
+        Where the job stands.
+    ink : str
+        Ink of the pass.
+    rows_sent, height : int
+        Rows of this pass sent so far, of ``height``.
+    bytes_sent, bytes_total : int
+        Uncompressed row bytes sent over all passes, of the job's total.
+    wire_bytes : int
+        Band data bytes actually sent (after PackBits).
+    status : StatusReply or StatusEvent, optional
+        The device status behind ``status``/``paused``/``resumed`` events.
+    message : str
+        Human-readable summary.
+    """
+
+    event: str
+    job_id: int
+    pass_index: int
+    pass_count: int
+    ink: str
+    rows_sent: int
+    height: int
+    bytes_sent: int
+    bytes_total: int
+    wire_bytes: int
+    status: Message | None = None
+    message: str = ""
+
+    @property
+    def fraction(self) -> float:
+        """Share of the job's bytes sent, 0..1."""
+        return self.bytes_sent / self.bytes_total if self.bytes_total else 1.0
+
+
+@dataclass(frozen=True)
+class JobResult:
+    """A job the device confirmed.
+
+    Attributes
+    ----------
+    job_id, pass_count, rows, byte_count, crc32
+        The device's ``JOB_DONE`` totals (equal to what was sent).
+    wire_bytes : int
+        Band data bytes sent (after PackBits), including resends after reconnects.
+    seconds : float
+        Wall time from ``JOB_BEGIN`` to ``JOB_DONE``.
+    reconnects, pauses : int
+        Disconnects survived and pauses resumed.
+    ink_levels : dict
+        Ink -> ribbon level in percent after the job (255: unknown).
+    """
+
+    job_id: int
+    pass_count: int
+    rows: int
+    byte_count: int
+    crc32: int
+    wire_bytes: int
+    seconds: float
+    reconnects: int
+    pauses: int
+    ink_levels: dict[str, int] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class PackedJob:
+    """A job's planes packed as the wire wants them (MSB first, rows padded to bytes).
+
+    Attributes
+    ----------
+    inks : tuple of str
+        Passes in print order.
+    rows : list of ndarray
+        Per pass, uint8 (height, stride).
+    width, height : int
+    dpi : (int, int)
+    pass_crcs : tuple of int
+        CRC-32 of each pass's packed rows.
+    job_crc : int
+        CRC-32 of all passes' packed rows concatenated in pass order.
+    """
+
+    inks: tuple[str, ...]
+    rows: list[np.ndarray]
+    width: int
+    height: int
+    dpi: tuple[int, int]
+    pass_crcs: tuple[int, ...]
+    job_crc: int
+
+    @property
+    def stride(self) -> int:
+        return (self.width + 7) // 8
+
+    @property
+    def byte_count(self) -> int:
+        return self.stride * self.height * len(self.inks)
+
+
+def pack_job(job: SeparationFolder | str | os.PathLike) -> PackedJob:
+    """Pack a separation folder (or a path to one) for sending.
+
+    Raises
+    ------
+    ValueError
+        If the dpi is not integral (the protocol carries whole dots per inch).
+    """
+    if not isinstance(job, SeparationFolder):
+        job = read_separations(job)
+    dpi = tuple(float(d) for d in job.dpi)
+    if any(d != int(d) or not 0 < d < 65536 for d in dpi):
+        raise ValueError(f"separation folder dpi {job.dpi}: the protocol needs whole numbers 1..65535")
+    inks = tuple(job.print_order)
+    rows = [np.packbits(np.asarray(job.planes[ink], dtype=bool), axis=1) for ink in inks]
+    crcs = tuple(zlib.crc32(r) for r in rows)
+    job_crc = 0
+    for r in rows:
+        job_crc = zlib.crc32(r, job_crc)
+    return PackedJob(inks, rows, job.width, job.height, (int(dpi[0]), int(dpi[1])), crcs, job_crc)
+
+
+class _Lost(Exception):
+    """The link died mid-job (internal: triggers reconnection)."""
+
+
+@dataclass
+class _JobRun:
+    """Mutable state of one print_job call."""
+
+    packed: PackedJob
+    job_id: int
+    progress: Callable[[Progress], None] | None
+    on_pause: Callable[[Message], bool] | None
+    pass_index: int = 0
+    rows_sent: int = 0
+    bytes_sent: int = 0
+    wire_bytes: int = 0
+    paused: bool = False
+    pauses: int = 0
+    reconnects: int = 0
+    failed: JobFailed | None = None
+    done: JobDone | None = None
+    lost: str | None = None
+
+
+class Printer:
+    """A connected printer.
+
+    Use :meth:`connect`. Thread-safety: one :meth:`print_job` at a time; :meth:`resume` and
+    :meth:`abort` may be called from other threads (e.g. a UI) while it runs.
+
+    Parameters
+    ----------
+    url : str
+        Transport URL (``serial:///dev/ttyUSB0?baud=921600``, ``usb://1209:0001``, ...).
+    transport_options : mapping
+        Extra keyword arguments for :func:`devices.transport.open_transport`.
+    link_options : mapping
+        Extra keyword arguments for :class:`devices.link.Link`.
+    reconnect_timeout : float
+        Seconds to keep trying to reach the printer again after a disconnect.
+    reply_timeout : float
+        Seconds to wait for the answer to a request.
+    """
+
+    def __init__(self, url: str, transport_options: Mapping[str, object] | None = None,
+                 link_options: Mapping[str, object] | None = None, reconnect_timeout: float = 15.0,
+                 reply_timeout: float = 5.0) -> None:
+        self.url = url
+        self.transport_options = dict(transport_options or {})
+        self.link_options = dict(link_options or {})
+        self.reconnect_timeout = reconnect_timeout
+        self.reply_timeout = reply_timeout
+        self.transport: Transport | None = None
+        self.link: Link | None = None
+        self.identity: IdentifyReply | None = None
+        self.last_status: Message | None = None
+        self._inbox: queue.Queue = queue.Queue()
+        self._resume_requested = threading.Event()
+        self._abort_requested = threading.Event()
+        self._run: _JobRun | None = None
+
+    # --- connection -------------------------------------------------------------------------
+
+    @classmethod
+    def connect(cls, url: str, **options: object) -> "Printer":
+        """Open ``url``, open a link session and identify the printer.
+
+        Keyword options are those of the constructor. Raises :class:`ConnectionLostError` if
+        the printer cannot be reached, :class:`DeviceProtocolError` if it answers wrongly.
+        """
+        printer = cls(url, **options)  # type: ignore[arg-type]
+        try:
+            printer._open()
+        except (TransportError, LinkFailed, TimeoutError) as exc:
+            printer.close()
+            raise ConnectionLostError(f"cannot reach the printer at {url}: {exc}") from exc
+        except BaseException:
+            printer.close()
+            raise
+        return printer
+
+    def _open(self) -> None:
+        self._drop_link()
+        self.transport = open_transport(self.url, **self.transport_options)
+        reset = getattr(self.transport, "reset_input", None)
+        if reset is not None:
+            reset()  # bytes an earlier session left in the tty buffer
+        self._inbox = queue.Queue()
+        self.link = Link(self.transport, role="host", on_message=self._inbox.put,
+                         on_error=self._inbox.put, **self.link_options)  # type: ignore[arg-type]
+        self.link.start()
+        self.link.connect(timeout=self.reply_timeout + 5.0)
+        self.identity = self._request(Identify(PROTOCOL_VERSION), (IdentifyReply,))
+        if self.identity.protocol_version != PROTOCOL_VERSION:
+            raise DeviceProtocolError(
+                f"printer speaks protocol version {self.identity.protocol_version}, driver {PROTOCOL_VERSION}")
+        log.info("connected to %s %s (%s)", self.identity.model, self.identity.serial, self.url)
+
+    def _drop_link(self) -> None:
+        link, transport = self.link, self.transport
+        self.link = self.transport = None
+        if link is not None:
+            try:
+                link.close()
+            except Exception:  # a dead link may fail to say goodbye
+                pass
+        if transport is not None:
+            transport.close()
+
+    def close(self) -> None:
+        """End the session and close the transport (idempotent)."""
+        self._drop_link()
+
+    def __enter__(self) -> "Printer":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # --- requests ---------------------------------------------------------------------------
+
+    def _send(self, message: Message) -> None:
+        """Send one message, processing device events while the window is full."""
+        link = self.link
+        if link is None:
+            raise _Lost("not connected")
+        while True:
+            self._pump_events(0.0)
+            try:
+                link.send(message, timeout=0.2)
+                return
+            except TimeoutError:
+                continue  # window full: the device is busy or paused
+            except LinkFailed as exc:
+                raise _Lost(str(exc)) from exc
+
+    def _next_message(self, timeout: float) -> Message | None:
+        try:
+            item = self._inbox.get(timeout=timeout)
+        except queue.Empty:
+            link = self.link
+            if link is not None and link.failure is not None:
+                raise _Lost(str(link.failure))
+            return None
+        if isinstance(item, ProtocolError):
+            raise DeviceProtocolError(f"printer sent a malformed message: {item}")
+        return item
+
+    def _request(self, message: Message, replies: tuple[type, ...]) -> Message:
+        """Send ``message`` and return the first reply of a type in ``replies`` (or ERROR)."""
+        self._send(message)
+        deadline = time.monotonic() + self.reply_timeout
+        while True:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                raise DeviceProtocolError(f"no reply to {message.NAME} within {self.reply_timeout} s")
+            reply = self._next_message(min(remaining, 0.1))
+            if reply is None:
+                continue
+            if isinstance(reply, replies) or isinstance(reply, ErrorReply) and reply.request_type == message.TYPE:
+                if isinstance(reply, ErrorReply) and ErrorReply not in replies:
+                    raise DeviceProtocolError(
+                        f"printer answered {message.NAME} with ERROR {reply.error.name}: {reply.detail}")
+                return reply
+            self._event(reply)
+
+    def status(self) -> StatusReply:
+        """Ask the printer for its status."""
+        try:
+            reply = self._request(StatusQuery(), (StatusReply,))
+        except _Lost as exc:
+            raise ConnectionLostError(f"{self.url}: {exc}") from exc
+        self.last_status = reply
+        return reply  # type: ignore[return-value]
+
+    def ink_levels(self) -> dict[str, int]:
+        """Ink -> ribbon level in percent (255: unknown), asked afresh with IDENTIFY."""
+        try:
+            self.identity = self._request(Identify(PROTOCOL_VERSION), (IdentifyReply,))  # type: ignore[assignment]
+        except _Lost as exc:
+            raise ConnectionLostError(f"{self.url}: {exc}") from exc
+        return {slot.name: slot.level for slot in self.identity.inks}
+
+    def resume(self) -> None:
+        """Ask the running job to resume after a pause (any thread)."""
+        self._resume_requested.set()
+
+    def abort(self) -> None:
+        """Ask the running job to stop (any thread); :meth:`print_job` then raises."""
+        self._abort_requested.set()
+
+    # --- events -----------------------------------------------------------------------------
+
+    def _pump_events(self, timeout: float) -> None:
+        """Handle every message waiting (waiting up to ``timeout`` for the first)."""
+        first = True
+        while True:
+            message = self._next_message(timeout if first else 0.0)
+            first = False
+            if message is None:
+                break
+            self._event(message)
+        self._act_on_requests()
+
+    def _report(self, event: str, message: str = "", status: Message | None = None) -> None:
+        run = self._run
+        if run is None or run.progress is None:
+            return
+        p = run.packed
+        run.progress(Progress(
+            event, run.job_id, run.pass_index, len(p.inks),
+            p.inks[min(run.pass_index, len(p.inks) - 1)], run.rows_sent, p.height,
+            run.bytes_sent, p.byte_count, run.wire_bytes, status, message))
+
+    def _event(self, m: Message) -> None:
+        """An unsolicited message from the device."""
+        run = self._run
+        if isinstance(m, (StatusEvent, StatusReply)):
+            self.last_status = m
+            if run is None:
+                return
+            stopping = Condition(m.conditions) & _STOPPING
+            names = "|".join(c.name for c in Condition if c and c in Condition(m.conditions)) or "none"
+            if m.state == DeviceState.PAUSED:
+                if not run.paused:
+                    run.paused = True
+                    run.pauses += 1
+                    self._report("paused", f"printer paused: {names}", m)
+                else:
+                    self._report("status", f"printer paused, conditions: {names}", m)
+                if not stopping:
+                    wants = run.on_pause(m) if run.on_pause is not None else True
+                    if wants:
+                        self._resume_requested.set()
+                elif run.on_pause is not None and run.on_pause(m):
+                    self._resume_requested.set()
+            elif m.state == DeviceState.PRINTING and run.paused:
+                run.paused = False
+                self._report("resumed", "printer resumed", m)
+            else:
+                self._report("status", f"printer {m.state.name.lower()}, conditions: {names}", m)
+        elif isinstance(m, JobFailed):
+            if run is not None and m.job_id == run.job_id:
+                run.failed = m
+            else:
+                raise DeviceProtocolError(f"JOB_FAILED for job {m.job_id}, which is not running")
+        elif isinstance(m, JobDone):
+            if run is not None and m.job_id == run.job_id:
+                run.done = m
+            else:
+                raise DeviceProtocolError(f"JOB_DONE for job {m.job_id}, which is not running")
+        elif isinstance(m, ErrorReply):
+            if run is not None and m.error in (ErrorCode.UNKNOWN_JOB, ErrorCode.JOB_LOST):
+                run.lost = f"{m.error.name}: {m.detail}"
+            else:
+                raise DeviceProtocolError(f"printer sent ERROR {m.error.name} for message type "
+                                          f"{m.request_type:#04x}: {m.detail}")
+        else:
+            raise DeviceProtocolError(f"printer sent {m.NAME}, which nothing asked for")
+
+    def _act_on_requests(self) -> None:
+        run = self._run
+        if run is None:
+            return
+        if self._abort_requested.is_set():
+            self._abort_requested.clear()
+            reply = self._request(Abort(run.job_id), (JobFailed,))
+            if isinstance(reply, JobFailed):
+                run.failed = reply
+            return
+        if self._resume_requested.is_set():
+            self._resume_requested.clear()
+            reply = self._request(Resume(run.job_id), (StatusReply,))
+            if isinstance(reply, ErrorReply):
+                # The condition is still there: stay paused, wait for the next event.
+                self._report("status", f"cannot resume yet: {reply.error.name}")
+            else:
+                self._event(reply)
+
+    def _check_run(self) -> None:
+        run = self._run
+        assert run is not None
+        if run.failed is not None:
+            raise JobFailedError(run.failed)
+        if run.lost is not None:
+            raise JobLostError(f"job {run.job_id}: the printer no longer knows it ({run.lost}); "
+                               "no part of it may be assumed printed")
+
+    # --- printing ---------------------------------------------------------------------------
+
+    def _band_rows(self, stride: int, band_rows: int | None) -> int:
+        assert self.link is not None and self.identity is not None
+        limit = min(self.link.peer_max_payload, self.identity.max_payload_bytes) - BAND_HEADER_SIZE
+        rows = min(limit // stride, 65535)
+        if rows < 1:
+            raise ValueError(f"a row of {stride} bytes does not fit the printer's "
+                             f"{limit + BAND_HEADER_SIZE}-byte payload")
+        return min(rows, band_rows) if band_rows else rows
+
+    def _check_job(self, packed: PackedJob) -> None:
+        ident = self.identity
+        assert ident is not None
+        loaded = {slot.name for slot in ident.inks}
+        missing = [ink for ink in packed.inks if ink not in loaded]
+        if missing:
+            raise ValueError(f"separation ink {missing[0]!r} is not loaded in the printer "
+                             f"(loaded: {', '.join(s.name for s in ident.inks)})")
+        if packed.dpi != (ident.dpi_x, ident.dpi_y):
+            raise ValueError(f"separation dpi {packed.dpi[0]}x{packed.dpi[1]} differs from the printer's "
+                             f"{ident.dpi_x}x{ident.dpi_y}")
+        if packed.width > ident.max_width:
+            raise ValueError(f"separation width {packed.width} dots exceeds the printer's {ident.max_width}")
+        if len(packed.inks) > 255:
+            raise ValueError(f"{len(packed.inks)} passes: the protocol allows 255")
+
+    def print_job(self, job: SeparationFolder | str | os.PathLike,
+                  progress: Callable[[Progress], None] | None = None,
+                  on_pause: Callable[[Message], bool] | None = None, *,
+                  band_rows: int | None = None, compress: bool = True,
+                  job_id: int | None = None, timeout: float | None = None) -> JobResult:
+        """Print one job and return when the printer confirmed all of it.
+
+        Parameters
+        ----------
+        job : SeparationFolder or path
+            The separations, one pass per ink in print order.
+        progress : callable, optional
+            Called with a :class:`Progress` for each band and event.
+        on_pause : callable, optional
+            Called with the status each time it changes while the job is paused; return
+            True to send RESUME. Default: resume as soon as no stopping condition is left.
+            :meth:`resume` resumes from another thread.
+        band_rows : int, optional
+            Most rows per BAND (default: as many as fit the printer's payload).
+        compress : bool
+            PackBits bands that get smaller by it.
+        job_id : int, optional
+            Job id (random by default).
+        timeout : float, optional
+            Give up (abort) when the whole job takes longer.
+
+        Raises
+        ------
+        ValueError
+            The job does not suit this printer (ink, dpi, width).
+        JobRejectedError, JobFailedError, JobLostError, ConnectionLostError, DeviceProtocolError
+        TimeoutError
+            ``timeout`` passed.
+        """
+        if self.link is None:
+            raise ConnectionLostError(f"{self.url}: not connected")
+        packed = job if isinstance(job, PackedJob) else pack_job(job)
+        self._check_job(packed)
+        job_id = job_id if job_id is not None else (secrets.randbits(32) or 1)
+        run = _JobRun(packed, job_id, progress, on_pause)
+        self._run = run
+        self._resume_requested.clear()
+        self._abort_requested.clear()
+        started = time.monotonic()
+        deadline = None if timeout is None else started + timeout
+        try:
+            begin = JobBegin(job_id, packed.width, packed.height, packed.dpi[0], packed.dpi[1], packed.inks)
+            reply = self._with_reconnect(lambda: self._request(begin, (JobStateReply, ErrorReply)), run, deadline)
+            if isinstance(reply, ErrorReply):
+                raise JobRejectedError(reply.error, reply.detail)
+            self._report("begin", f"job {job_id}: {len(packed.inks)} passes of "
+                                  f"{packed.width}x{packed.height} dots")
+            start_pass, start_row = 0, 0
+            while True:
+                try:
+                    self._stream(run, start_pass, start_row, band_rows, compress, deadline)
+                    done = self._wait_done(run, deadline)
+                    break
+                except _Lost as exc:
+                    start_pass, start_row, done = self._recover(run, str(exc), deadline)
+                    if done is not None:
+                        break
+            self._verify(run, done)
+            seconds = time.monotonic() - started
+            self._report("done", f"job {job_id} printed in {seconds:.2f} s")
+            self._run = None
+            try:
+                levels = self.ink_levels()
+            except (ConnectionLostError, DeviceProtocolError):
+                levels = {}
+            return JobResult(job_id, done.pass_count, done.rows, done.byte_count, done.crc32,
+                             run.wire_bytes, seconds, run.reconnects, run.pauses, levels)
+        except TimeoutError:
+            self._abort_quietly(run)
+            raise
+        finally:
+            self._run = None
+
+    def _abort_quietly(self, run: _JobRun) -> None:
+        """Best effort: tell the printer to drop a job the host gives up on."""
+        try:
+            if self.link is not None and run.failed is None and run.done is None:
+                self.link.send(Abort(run.job_id), timeout=1.0)
+                self.link.flush(timeout=1.0)
+        except (LinkFailed, TimeoutError):
+            pass
+
+    def _with_reconnect(self, action: Callable[[], Message], run: _JobRun, deadline: float | None) -> Message:
+        while True:
+            try:
+                return action()
+            except _Lost as exc:
+                self._reconnect(run, str(exc), deadline)
+
+    def _stream(self, run: _JobRun, start_pass: int, start_row: int, band_rows: int | None,
+                compress: bool, deadline: float | None) -> None:
+        p = run.packed
+        rows_per_band = self._band_rows(p.stride, band_rows)
+        for i in range(start_pass, len(p.inks)):
+            run.pass_index = i
+            first = start_row if i == start_pass else 0
+            run.rows_sent = first
+            self._send(PassBegin(run.job_id, i, p.inks[i]))
+            self._report("pass", f"pass {i + 1}/{len(p.inks)}: {p.inks[i]}")
+            plane = p.rows[i]
+            for y0 in range(first, p.height, rows_per_band):
+                self._check_run()
+                _check_deadline(deadline)
+                y1 = min(p.height, y0 + rows_per_band)
+                raw = plane[y0:y1].tobytes()
+                data, method = raw, Compression.NONE
+                if compress:
+                    encoded = packbits.encode(raw)
+                    if len(encoded) < len(raw):
+                        data, method = encoded, Compression.PACKBITS
+                self._send(Band(run.job_id, i, y0, y1 - y0, method, data))
+                run.rows_sent = y1
+                run.bytes_sent += len(raw)
+                run.wire_bytes += len(data)
+                self._report("band")
+            self._send(PassEnd(run.job_id, i, p.height, p.pass_crcs[i]))
+            self._report("pass_end", f"pass {i + 1}/{len(p.inks)} sent")
+        run.pass_index = len(p.inks) - 1
+        self._send(JobEnd(run.job_id, len(p.inks), p.job_crc))
+        self._report("waiting", "all passes sent; waiting for the printer to finish")
+
+    def _wait_done(self, run: _JobRun, deadline: float | None) -> JobDone:
+        while run.done is None:
+            self._check_run()
+            _check_deadline(deadline)
+            self._pump_events(0.1)
+        return run.done
+
+    def _verify(self, run: _JobRun, done: JobDone) -> None:
+        p = run.packed
+        expected = (len(p.inks), p.height * len(p.inks), p.byte_count, p.job_crc)
+        got = (done.pass_count, done.rows, done.byte_count, done.crc32)
+        if got != expected:
+            raise DeviceProtocolError(
+                f"printer confirmed job {run.job_id} with passes/rows/bytes/crc {got[:3]}/{got[3]:08x}, "
+                f"sent {expected[:3]}/{expected[3]:08x}")
+
+    def _reconnect(self, run: _JobRun, reason: str, deadline: float | None) -> None:
+        run.reconnects += 1
+        self._report("reconnecting", f"connection lost ({reason}); reconnecting")
+        log.info("connection lost: %s", reason)
+        give_up = time.monotonic() + self.reconnect_timeout
+        if deadline is not None:
+            give_up = min(give_up, deadline)
+        last: Exception | None = None
+        while time.monotonic() < give_up:
+            try:
+                self._open()
+                self._report("reconnected", "reconnected")
+                return
+            except (TransportError, LinkFailed, TimeoutError, _Lost, DeviceProtocolError) as exc:
+                last = exc
+                self._drop_link()
+                time.sleep(0.2)
+        self._drop_link()
+        raise ConnectionLostError(
+            f"lost the printer at {self.url} during job {run.job_id} and could not reconnect within "
+            f"{self.reconnect_timeout:g} s ({last}); the printer may still hold the job: "
+            f"query job {run.job_id} when it is back")
+
+    def _recover(self, run: _JobRun, reason: str, deadline: float | None) -> tuple[int, int, JobDone | None]:
+        """Reconnect and find where to resume: (pass, row, JOB_DONE if already printed)."""
+        while True:
+            self._reconnect(run, reason, deadline)
+            try:
+                state = self._request(JobQuery(run.job_id), (JobStateReply,))
+                assert isinstance(state, JobStateReply)
+                if state.state == JobState.UNKNOWN:
+                    raise JobLostError(f"job {run.job_id}: the printer lost it (restarted?) after "
+                                       f"the connection dropped; no part of it may be assumed printed")
+                if state.state == JobState.FAILED:
+                    reply = self._request(JobEnd(run.job_id, len(run.packed.inks), run.packed.job_crc),
+                                          (JobFailed, JobDone))
+                    if isinstance(reply, JobFailed):
+                        raise JobFailedError(reply)
+                    raise DeviceProtocolError(f"JOB_STATE said FAILED, JOB_END got {reply.NAME}")
+                if state.state == JobState.DONE:
+                    reply = self._request(JobEnd(run.job_id, len(run.packed.inks), run.packed.job_crc),
+                                          (JobDone, JobFailed))
+                    if isinstance(reply, JobFailed):
+                        raise JobFailedError(reply)
+                    return len(run.packed.inks), 0, reply  # type: ignore[return-value]
+                return self._resume_point(run, state) + (None,)
+            except _Lost as exc:
+                reason = str(exc)
+
+    def _resume_point(self, run: _JobRun, state: JobStateReply) -> tuple[int, int]:
+        p = run.packed
+        if len(state.passes) != len(p.inks):
+            raise DeviceProtocolError(f"JOB_STATE lists {len(state.passes)} passes, the job has {len(p.inks)}")
+        for i, progress in enumerate(state.passes):
+            if progress.rows > p.height:
+                raise DeviceProtocolError(f"JOB_STATE pass {i}: {progress.rows} rows of {p.height}")
+            if not progress.ended:
+                # Bytes already counted for rows the device holds are not sent again.
+                run.bytes_sent = p.stride * (p.height * i + progress.rows)
+                if state.state == JobState.PAUSED:
+                    run.paused = True
+                return i, progress.rows
+        run.bytes_sent = p.byte_count
+        return len(p.inks), 0
+
+
+def _check_deadline(deadline: float | None) -> None:
+    if deadline is not None and time.monotonic() > deadline:
+        raise TimeoutError("print_job: timed out")
+

@@ -1,0 +1,102 @@
+"""Command line: ``python -m sim serve --pty --record DIR [--baud N] [--ber RATE] [--fault SPEC]``.
+
+``serve`` prints the path of its tty (a stable symlink to the current pseudo-terminal) as the
+first line on stdout, then serves until SIGTERM or SIGINT. SIGUSR1 is the operator: reload
+paper, clear a jam. Fault specs are described in ``sim.faults`` and ``docs/simulator.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+from .faults import parse_faults
+from .printer import DEFAULT_INKS, SimConfig, SimPrinter
+
+__all__ = ["main", "build_parser"]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m sim", description="The simulated printer.")
+    sub = parser.add_subparsers(dest="command", required=True)
+    serve = sub.add_parser("serve", help="serve the simulated printer on a pseudo-terminal")
+    serve.add_argument("--pty", action="store_true", required=True,
+                       help="serve on a pseudo-terminal (the only medium across processes)")
+    serve.add_argument("--record", type=Path, help="record each job as a separation folder in DIR")
+    serve.add_argument("--link", type=Path, help="path of the symlink to the tty (default: a temporary one)")
+    serve.add_argument("--baud", type=float, help="pace the line at this rate (8N1), e.g. 921600")
+    serve.add_argument("--ber", type=float, default=0.0, help="bit error rate on both directions")
+    serve.add_argument("--fault", action="append", default=[], metavar="SPEC",
+                       help="inject a fault (repeatable): paper-out@pass=K, jam@pass=K,row=R, "
+                            "disconnect@pass=K,row=R, restart@pass=K,row=R, drop=P, dup=P, "
+                            "slow-ack=S, ribbon=INK:DOTS, reload=S|never, seed=N")
+    serve.add_argument("--inks", default=",".join(DEFAULT_INKS), help="physical inks loaded, comma-separated")
+    serve.add_argument("--dpi", type=int, nargs=2, default=(600, 600), metavar=("X", "Y"))
+    serve.add_argument("--max-width", type=int, default=SimConfig.max_width)
+    serve.add_argument("--row-time", type=float, default=0.0, help="print-head seconds per row")
+    serve.add_argument("--sheets", type=int, default=SimConfig.sheets)
+    serve.add_argument("--ribbon-dots", type=int, default=SimConfig.ribbon_dots, help="capacity of each ribbon")
+    serve.add_argument("--window", type=int, default=SimConfig.window, help="link receive window, frames")
+    serve.add_argument("--max-payload", type=int, default=SimConfig.max_payload, help="largest frame payload accepted")
+    serve.add_argument("--serial", default=SimConfig.serial, help="serial number reported by IDENTIFY")
+    serve.add_argument("-v", "--verbose", action="store_true", help="log device events to stderr")
+    return parser
+
+
+def _serve(args: argparse.Namespace) -> int:
+    from .pty_server import PtyServer  # imported here: `--help` stays cheap
+
+    faults = parse_faults(args.fault)
+    if args.ber:
+        faults = replace(faults, bit_error_rate=args.ber)
+    if not 0.0 <= faults.bit_error_rate <= 1.0:
+        raise ValueError(f"--ber {args.ber}: not in [0, 1]")
+    inks = tuple(i.strip() for i in args.inks.split(",") if i.strip())
+    if not inks:
+        raise ValueError("--inks: no inks given")
+    if not 1 <= args.window < 32768:
+        raise ValueError(f"--window {args.window}: not in 1..32767")
+    if not 16 <= args.max_payload <= 32768:
+        raise ValueError(f"--max-payload {args.max_payload}: not in 16..32768")
+    if args.baud is not None and args.baud <= 0:
+        raise ValueError(f"--baud {args.baud}: must be positive")
+    config = SimConfig(inks=inks, dpi=tuple(args.dpi), max_width=args.max_width,
+                       ribbon_dots=args.ribbon_dots, sheets=args.sheets, row_time=args.row_time,
+                       window=args.window, max_payload=args.max_payload, serial=args.serial,
+                       record=args.record)
+    if args.record is not None:
+        args.record.mkdir(parents=True, exist_ok=True)
+    printer = SimPrinter(config, faults)
+    server = PtyServer(printer, link_path=args.link, baudrate=args.baud)
+
+    def stop(signum: int, frame: object) -> None:
+        server.stop()
+
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)
+    signal.signal(signal.SIGUSR1, lambda signum, frame: printer.service())
+
+    def ready(path: Path) -> None:
+        print(path, flush=True)
+
+    server.serve(ready)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO if getattr(args, "verbose", False) else logging.WARNING,
+                        format="sim: %(message)s", stream=sys.stderr)
+    try:
+        return _serve(args)
+    except (ValueError, OSError) as exc:
+        print(f"python -m sim: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
