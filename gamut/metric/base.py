@@ -39,8 +39,26 @@ _OFFSET = 4.0 / 29.0
 
 
 def _f(t: NDArray) -> NDArray:
-    """In-place-friendly CIE f (same as :func:`gamut.colour.lab_f`)."""
-    return np.where(t > LAB_EPSILON, np.cbrt(np.maximum(t, LAB_EPSILON)), t * _SLOPE + _OFFSET)
+    """CIE f (same as :func:`gamut.colour.lab_f`), fast path: cbrt everywhere, then the
+    linear segment patched in where ``t <= (6/29)^3`` (usually a small fraction)."""
+    out = np.cbrt(t)
+    low = t <= LAB_EPSILON
+    if low.any():
+        out[low] = t[low] * _SLOPE + _OFFSET
+    return out
+
+
+def _lab_d2(fa: NDArray, fb: NDArray) -> NDArray:
+    """Squared CIE76 difference from f(XYZ/XYZw) arrays, channel axis first: (3, ...) -> (...)."""
+    dx = fa[0] - fb[0]
+    dy = fa[1] - fb[1]
+    dz = fa[2] - fb[2]
+    dx -= dy  # a* / 500
+    dz -= dy  # -b* / 200
+    dy *= 116.0
+    dx *= 500.0
+    dz *= 200.0
+    return dy * dy + dx * dx + dz * dz
 
 
 def lab_from_xyzn(xyzn: NDArray, axis: int = -1) -> NDArray:
@@ -193,32 +211,58 @@ class LinearImageMetric:
         """Distance between linear images (..., S, 3) (e.g. convex combinations of ink images)."""
         return self.distance_perceptual(self.perceptual_from_image(image1), self.perceptual_from_image(image2))
 
-    def _perceptual_cs(self, rho: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Validated curves (B, n, 3) -> perceptual samples, channel-first (B, 3, S)."""
-        op_t = self._op_t
-        if op_t.shape[0] == 1 and self.colour_space == "lab":
-            # The colour matrix commutes with the (channel-shared) operator: apply it to the
-            # curves (B*n*9 flops) and then a single GEMM gives white-normalised XYZ images.
-            xyzn = np.matmul(XYZN_D50_FROM_LINEAR_SRGB, np.swapaxes(rho, -1, -2)) @ op_t[0]
-            return lab_from_xyzn(xyzn, axis=-2)
-        img = np.swapaxes(self._image_cs(rho), -1, -2)
-        if self.colour_space == "rgb":
-            return img
-        return lab_from_xyzn(np.matmul(XYZN_D50_FROM_LINEAR_SRGB, img), axis=-2)
+    def _xyzn_cf(self, rho: NDArray[np.float64], dtype=np.float64) -> NDArray:
+        """Validated curves (B, n, 3) -> white-normalised XYZ images, channel-first (3, B, S).
 
-    def distance(self, rho1: ArrayLike, rho2: ArrayLike) -> NDArray[np.float64]:
+        For a channel-shared operator the colour matrix is applied to the curves first (it
+        commutes with the operator), then one GEMM (3 B, n) @ (n, S) renders all channels.
+        """
+        b, n = rho.shape[0], rho.shape[1]
+        op_t = self._op_t if dtype == np.float64 else self._op_t.astype(dtype)
+        m = XYZN_D50_FROM_LINEAR_SRGB.astype(dtype)
+        if op_t.shape[0] == 1:
+            # einsum's own loop, not BLAS: a 3x3 product is memory-bound, and threaded BLAS
+            # calls on tiny matrices are slow on a busy machine
+            x = np.einsum("kc,btc->kbt", m, rho.astype(dtype, copy=False)).reshape(3 * b, n)
+            return (x @ op_t[0]).reshape(3, b, -1)
+        img = np.stack([rho[..., c].astype(dtype, copy=False) @ op_t[c] for c in range(3)])  # (3, B, S)
+        return np.tensordot(m, img, axes=(1, 0))
+
+    def _perceptual_cs(self, rho: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Validated curves (B, n, 3) -> perceptual samples, channel-first (3, B, S)."""
+        if self.colour_space == "rgb":
+            return np.moveaxis(self._image_cs(rho), 2, 0)
+        return lab_from_xyzn(self._xyzn_cf(rho), axis=0)
+
+    def _pair_d2(self, a: NDArray[np.float64], b: NDArray[np.float64], dtype) -> NDArray[np.float64]:
+        """Squared colour differences (B, S) of two equally long batches of curves."""
+        if self.colour_space == "rgb":
+            diff = self._image_cs(a) - self._image_cs(b)
+            return np.einsum("bsc,bsc->bs", diff, diff)
+        fa = _f(self._xyzn_cf(a, dtype))
+        fb = _f(self._xyzn_cf(b, dtype))
+        return _lab_d2(fa, fb).astype(np.float64, copy=False)
+
+    def distance(self, rho1: ArrayLike, rho2: ArrayLike, dtype: type = np.float64) -> NDArray[np.float64]:
         """Distance between curves, broadcasting over leading axes.
 
         Parameters
         ----------
         rho1, rho2 : array_like, shape (..., n_theta, 3)
             Curves; leading shapes broadcast against each other.
+        dtype : numpy float type
+            Precision of the rendering and colour steps (the weighted sum is float64).
+            ``np.float32`` is about twice as fast; its distances carry a relative error of
+            order 1e-6 (worse for nearly identical pairs, whose CIELAB differences are
+            dominated by float32 rounding of L* ~ 100).
 
         Returns
         -------
         ndarray, shape (...)
             ``(sum_s w_s * dE_s^p)^(1/p)``; a 0-d array for two single curves.
         """
+        if dtype not in (np.float64, np.float32):
+            raise ValueError(f"dtype: expected numpy.float64 or numpy.float32, got {dtype!r}")
         a = self._curves(rho1, "rho1")
         b = self._curves(rho2, "rho2")
         la, lb = a.shape[:-2], b.shape[:-2]
@@ -228,13 +272,10 @@ class LinearImageMetric:
             fb = b.reshape((-1,) + b.shape[-2:])
             out = np.empty(fa.shape[0])
             for i in range(0, fa.shape[0], _CHUNK):
-                pa = self._perceptual_cs(fa[i : i + _CHUNK])
-                pb = self._perceptual_cs(fb[i : i + _CHUNK])
-                diff = pa - pb
-                out[i : i + _CHUNK] = self._reduce(np.einsum("bcs,bcs->bs", diff, diff))
+                out[i : i + _CHUNK] = self._reduce(self._pair_d2(fa[i : i + _CHUNK], fb[i : i + _CHUNK], dtype))
             return out.reshape(lead)
         # Different leading shapes: perceptual images of each once, then broadcast.
-        pa = self._perceptual_cs(a.reshape((-1,) + a.shape[-2:])).reshape(la + (3, self.n_samples))
-        pb = self._perceptual_cs(b.reshape((-1,) + b.shape[-2:])).reshape(lb + (3, self.n_samples))
+        pa = np.moveaxis(self._perceptual_cs(a.reshape((-1,) + a.shape[-2:])), 0, -1).reshape(la + (self.n_samples, 3))
+        pb = np.moveaxis(self._perceptual_cs(b.reshape((-1,) + b.shape[-2:])), 0, -1).reshape(lb + (self.n_samples, 3))
         diff = pa - pb
-        return self._reduce(np.einsum("...cs,...cs->...s", diff, diff))
+        return self._reduce(np.einsum("...sc,...sc->...s", diff, diff))
