@@ -118,6 +118,7 @@ def _measure(name: str, build, size: int, repeats: int) -> dict:
         "rows_per_band": runs[0]["rows_per_band"],
         "bands_per_s": runs[0]["bands"] / med("iterate_s"),
         "Mpixel_per_s": size * size / med("iterate_s") / 1e6,
+        "full_curves_GB": full_curve_bytes / 1e9,
         "full_curves_GiB": full_curve_bytes / 2**30,
         "start_rss_MiB": med("rss_start_kib") / 1024,
         "peak_rss_MiB": peak / 2**20,

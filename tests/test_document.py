@@ -80,6 +80,18 @@ def test_basis_round_trip_is_exact(tmp_path, basis_doc):
         assert np.array_equal(again.image_pixels("maps/weights.exr"), basis_doc.image_pixels("maps/weights.exr"))
 
 
+def test_save_from_parts(tmp_path, basis_doc):
+    member = "maps/weights.exr"
+    parts = (basis_doc.manifest, {member: basis_doc.image_pixels(member)},
+             {"curves/gold.npy": basis_doc.table("curves/gold.npy")})
+    save(parts, tmp_path / "parts.svbrdf")
+    with load(tmp_path / "parts.svbrdf") as doc:
+        assert np.array_equal(doc.curves(), basis_doc.curves())
+    with pytest.raises(DocumentError, match="curves/gold.npy: missing"):
+        save(parts[:2], tmp_path / "no-table.svbrdf")
+    assert not (tmp_path / "no-table.svbrdf").exists()
+
+
 def test_csv_tables_round_trip_exactly(tmp_path):
     curves = RNG.random((90, 3)) / np.pi  # arbitrary doubles: repr must carry every bit
     doc = basis_document(PAGE, {"a": curves, "b": ("lambert", {"albedo": 0.5})},

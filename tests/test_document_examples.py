@@ -79,13 +79,17 @@ def test_examples_command(tmp_path):
 
 @pytest.mark.skipif(importlib.util.find_spec("gamut.testcases") is None, reason="gamut.testcases not present yet")
 def test_figure9_cylinders_round_trip(tmp_path):
-    docs = figure9(ppi=50)
-    assert docs
+    from gamut.testcases import figure9_cases
+
+    docs = figure9(ppi=50, width=24, height=6)
+    cases = figure9_cases(width=24, height=6)
+    assert set(docs) == set(cases) and docs
     for name, doc in docs.items():
         save(doc, tmp_path / f"{name}.svbrdf")
         with load(tmp_path / f"{name}.svbrdf") as back:
-            assert np.array_equal(back.basis_curves, doc.basis_curves)
-            w = back.basis_weights()
-            # A horizontal gradient: weights change along x, not along y.
-            assert np.allclose(w, w[:1], atol=1e-6)
-            assert not np.allclose(w[:, 0], w[:, -1])
+            case = cases[name]
+            assert [m.name for m in back.materials] == list(case.basis_names)
+            assert np.array_equal(back.basis_curves, case.basis_curves)
+            # The test case's own curves (its code, float64 weights) vs the document's
+            # (float32 weights renormalised): equal to float32 precision.
+            assert np.allclose(back.curves(), case.curves(), rtol=1e-6, atol=1e-9)

@@ -187,8 +187,11 @@ def _srgb_code(linear: NDArray[np.float64]) -> NDArray[np.uint8]:
     return np.round(enc * 255).astype(np.uint8)
 
 
-def figure9(ppi: float = 100.0) -> dict[str, Document]:
-    """The figure-9 cylinders as basis documents, from :mod:`gamut.testcases`.
+def figure9(ppi: float = 100.0, width: int = 256, height: int = 128) -> dict[str, Document]:
+    """The figure-9 cylinders as basis documents, from :func:`gamut.testcases.figure9_cases`.
+
+    Weights are stored as float32 EXR (normalised again on reading); the basis curves as
+    float64 tables, exactly.
 
     Raises
     ------
@@ -197,14 +200,12 @@ def figure9(ppi: float = 100.0) -> dict[str, Document]:
     """
     testcases = importlib.import_module("gamut.testcases")
     out = {}
-    for name, case in testcases.figure9_cases().items():
+    for name, case in testcases.figure9_cases(width=width, height=height).items():
         basis = np.asarray(case.basis_curves, dtype=np.float64)
-        weights = np.asarray(case.weights, dtype=np.float32)
-        h, w = weights.shape[:2]
-        page = Page.from_pixels(w, h, ppi)
-        names = list(getattr(case, "basis_names", [f"material{i}" for i in range(len(basis))]))
-        out[name] = basis_document(page, dict(zip(names, basis)), weights, n_theta=basis.shape[1],
-                                   description=f"Pereira and Rusinkiewicz 2012, figure 9: {name}")
+        page = Page.from_pixels(width, height, ppi)
+        out[name] = basis_document(page, dict(zip(case.basis_names, basis)), case.weights.astype(np.float32),
+                                   n_theta=basis.shape[1],
+                                   description=f"Pereira and Rusinkiewicz 2012, figure 9 '{name}': {case.description}")
     return out
 
 

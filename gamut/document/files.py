@@ -102,7 +102,7 @@ def load(path: str | os.PathLike, *, check_pixels: bool = True, source: str | No
     return doc
 
 
-def save(document: Document, path: str | os.PathLike) -> None:
+def save(document: Document | tuple, path: str | os.PathLike) -> None:
     """Write ``document`` to ``path`` as one ``.svbrdf`` archive (atomically).
 
     Images are written in their own pixel type to the format their member's extension names
@@ -111,8 +111,10 @@ def save(document: Document, path: str | os.PathLike) -> None:
 
     Parameters
     ----------
-    document : Document
-        Build one from parts with :class:`Document` or :mod:`gamut.document.build`.
+    document : Document or tuple
+        A document, or its parts ``(manifest, images)`` / ``(manifest, images, tables)`` as
+        :class:`Document` takes them (checked the same way). Builders for the two forms are
+        in :mod:`gamut.document.build`.
     path : str or Path
         Destination, conventionally ending in ``.svbrdf``.
 
@@ -121,6 +123,8 @@ def save(document: Document, path: str | os.PathLike) -> None:
     ValueError
         When a member's pixels cannot be stored exactly in its format (e.g. float in PNG).
     """
+    if not isinstance(document, Document):
+        document = Document(*document)
     manifest = document.manifest
     colorspaces = {}
     for ref, _, _ in document._refs():
