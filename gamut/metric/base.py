@@ -125,6 +125,12 @@ class LinearImageMetric:
         self.name: str = name
         # Transposed copies for the batched products: rho (B, n) @ op.T (n, S).
         self._op_t = np.ascontiguousarray(np.swapaxes(op, 1, 2))
+        # A square diagonal channel-shared operator is applied elementwise.
+        self._diag: NDArray[np.float64] | None = None
+        if op.shape[0] == 1 and op.shape[1] == op.shape[2]:
+            d = np.diag(op[0])
+            if np.array_equal(op[0], np.diag(d)):
+                self._diag = d.copy()
 
     # ------------------------------------------------------------------ properties
     @property
@@ -221,10 +227,19 @@ class LinearImageMetric:
         op_t = self._op_t if dtype == np.float64 else self._op_t.astype(dtype)
         m = XYZN_D50_FROM_LINEAR_SRGB.astype(dtype)
         if op_t.shape[0] == 1:
-            # einsum's own loop, not BLAS: a 3x3 product is memory-bound, and threaded BLAS
-            # calls on tiny matrices are slow on a busy machine
-            x = np.einsum("kc,btc->kbt", m, rho.astype(dtype, copy=False)).reshape(3 * b, n)
-            return (x @ op_t[0]).reshape(3, b, -1)
+            x = np.ascontiguousarray(np.moveaxis(rho, 2, 0), dtype=dtype)  # (3, B, n)
+            if self._diag is not None:  # diagonal operator (point light, theta_h metrics)
+                img = x * self._diag.astype(dtype)
+            else:
+                img = (x.reshape(3 * b, n) @ op_t[0]).reshape(3, b, -1)
+            # colour mixing as in-place elementwise passes, not BLAS: a 3x3 product is
+            # memory-bound, and threaded BLAS on tiny matrices is slow on a busy machine
+            out = np.empty_like(img)
+            for k in range(3):
+                np.multiply(img[0], m[k, 0], out=out[k])
+                out[k] += m[k, 1] * img[1]
+                out[k] += m[k, 2] * img[2]
+            return out
         img = np.stack([rho[..., c].astype(dtype, copy=False) @ op_t[c] for c in range(3)])  # (3, B, S)
         return np.tensordot(m, img, axes=(1, 0))
 
