@@ -71,10 +71,10 @@ def test_examples_command(tmp_path):
     assert proc.returncode == 0, proc.stderr
     written = sorted(p.name for p in tmp_path.glob("*.svbrdf"))
     assert {"card.svbrdf", "pbr-gold-plastic.svbrdf"} <= set(written)
+    from printerd.cli import main  # in process: the subprocess path is tested in test_printerctl
+
     for name in written:
-        check = subprocess.run([sys.executable, "-m", "printerd.cli", "validate", str(tmp_path / name)],
-                               capture_output=True, text=True, timeout=120)
-        assert check.returncode == 0, check.stderr
+        assert main(["validate", str(tmp_path / name)]) == 0, name
 
 
 @pytest.mark.skipif(importlib.util.find_spec("gamut.testcases") is None, reason="gamut.testcases not present yet")

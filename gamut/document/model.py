@@ -273,7 +273,10 @@ class Document:
     def _curves(self, readers: Mapping[str, BandReader | _ArrayReader], y0: int, y1: int) -> NDArray[np.float64]:
         if self.manifest.basis is not None:
             w = self._weights(readers, y0, y1)
-            return np.einsum("ywm,mtc->ywtc", w, self.basis_curves, optimize=True)
+            bases = self.basis_curves
+            # One (pixels x M) @ (M x n_theta*3) product: the band is memory-bound, not FLOP-bound.
+            flat = w.reshape(-1, bases.shape[0]) @ bases.reshape(bases.shape[0], -1)
+            return flat.reshape(w.shape[:2] + bases.shape[1:])
         return pbr_curves(self.manifest.pbr, self._pbr_bands(readers, y0, y1), (y1 - y0, self.width),
                           self.n_theta, self.source, y0)
 
