@@ -5,6 +5,8 @@ Knows ink sets (names and stacks of physical inks) but not BRDFs. The pipeline, 
     resample_bands -> apply_ink_limits -> Diffuser.process / diffuse -> separations
     -> write_separations
 
+(``stream_halftone`` runs the middle stages, preparing the next band in a worker thread.)
+
 See ``docs/halftone.md``.
 """
 
@@ -13,6 +15,7 @@ from .folder import (SeparationFolder, SeparationFolderError, iter_bands, read_j
                      read_separations, write_separations)
 from .inkstacks import InkStacks, check_inkset, empty_composite, stack_membership
 from .limits import InkLimiter, apply_ink_limits, ink_coverage
+from .pipeline import HalftoneBand, stream_halftone
 from .reconstruct import hvs_error, hvs_kernel, render_halftone
 from .resample import printer_shape, resample_bands
 from .separate import iter_separation_bands, separations
@@ -30,6 +33,8 @@ __all__ = [
     "InkLimiter",
     "apply_ink_limits",
     "ink_coverage",
+    "HalftoneBand",
+    "stream_halftone",
     "hvs_error",
     "hvs_kernel",
     "render_halftone",

@@ -203,3 +203,17 @@ def test_band_error_names_page_row():
     band[2, 1] = [0.7, 0.7]
     with pytest.raises(ValueError, match=r"row 12, column 1"):
         d.process(band)
+
+
+def test_state_is_kept_when_a_band_is_refused():
+    rng = np.random.default_rng(11)
+    w = random_weights(rng, (12, 9), 4)
+    d = Diffuser(4, 9, "ostromoukhov")
+    first = d.process(w[:5])
+    bad = w[5:].copy()
+    bad[4, 2] = [2.0, -1.0, 0.0, 0.0]
+    with pytest.raises(ValueError, match=r"negative at pixel \(row 9, column 2\), ink 1"):
+        d.process(bad)
+    assert d.row == 5
+    rest = d.process(w[5:])
+    np.testing.assert_array_equal(np.concatenate([first, rest]), diffuse(w, "ostromoukhov"))

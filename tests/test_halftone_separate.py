@@ -81,3 +81,28 @@ def test_bad_indices_and_inksets():
         separations(np.zeros((1, 1), np.uint8), unknown)
     with pytest.raises(ValueError, match="2 entries for 1 names"):
         separations(np.zeros((1, 1), np.uint8), Stacks(names=("a",), stacks=((), ())))
+
+
+def test_stream_halftone_equals_stages_run_one_after_the_other():
+    rng = np.random.default_rng(3)
+    doc = rng.dirichlet(np.ones(8), size=(10, 9))
+    limits = {"gloss": 0.3}
+    page = np.concatenate(list(halftone.resample_bands(doc, (40, 36), band_rows=40)))
+    expected = diffuse(halftone.apply_ink_limits(page, INKS, limits))
+    for prefetch in (0, 1, 3):
+        bands = list(halftone.stream_halftone(halftone.resample_bands(doc, (40, 36), band_rows=6),
+                                              INKS, limits=limits, prefetch=prefetch))
+        assert [b.row for b in bands] == list(range(0, 40, 6))
+        np.testing.assert_array_equal(np.concatenate([b.indices for b in bands]), expected)
+        for ink in PHYSICAL:
+            np.testing.assert_array_equal(np.concatenate([b.planes[ink] for b in bands]),
+                                          separations(expected, INKS)[ink])
+
+
+def test_stream_halftone_raises_a_bad_band_in_the_caller():
+    bands = [np.full((4, 5, 8), 1 / 8), np.full((4, 5, 8), 1 / 8)]
+    bands[1][2, 3, 0] = np.nan
+    stream = halftone.stream_halftone(iter(bands), INKS, limits={"white": 0.5})
+    assert next(stream).row == 0
+    with pytest.raises(ValueError, match=r"not finite .*row 6, column 3\), ink 0"):
+        next(stream)
