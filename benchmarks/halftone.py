@@ -17,30 +17,39 @@ N_COMPOSITES = 57
 
 
 class SmoothField:
-    """A lazy (H, W, N) field of convex weights: softmax of a few low-frequency waves per
+    """A lazy (H, W, N) field of convex weights: softmax of three low-frequency plane waves per
     composite, so weights vary smoothly like a gamut-mapped photograph. Row slices are computed
-    on demand, so a page never exists as one array."""
+    on demand (a page never exists as one array); ``seconds`` accumulates the time spent."""
 
     def __init__(self, height: int, width: int, n: int = N_COMPOSITES, seed: int = 0,
                  sharpness: float = 4.0) -> None:
         self.shape = (height, width, n)
         rng = np.random.default_rng(seed)
         self._fy = rng.uniform(0.5, 3.0, size=(3, n))
-        self._fx = rng.uniform(0.5, 3.0, size=(3, n))
-        self._phase = rng.uniform(0, 2 * np.pi, size=(3, n))
-        self._bias = rng.normal(0, 0.5, size=n)
+        fx = rng.uniform(0.5, 3.0, size=(3, n))
+        phase = rng.uniform(0, 2 * np.pi, size=(3, n))
+        bias = rng.normal(0, 0.5, size=n)
         self._sharpness = sharpness
+        # sin(a y + b x + p) = sin(a y) cos(b x + p) + cos(a y) sin(b x + p): column factors
+        # once, so a row costs O(W N) multiply-adds instead of O(W N) sines.
+        angle = 2 * np.pi * fx * (np.arange(width) / width)[:, None, None] + phase
+        self._cos_x = np.cos(angle)
+        self._sin_x = np.sin(angle)
+        self._bias = bias
+        self.seconds = 0.0
 
     def __getitem__(self, rows: slice) -> np.ndarray:
+        t = time.perf_counter()
         h, w, n = self.shape
         y0, y1, _ = rows.indices(h)
-        y = (np.arange(y0, y1) / h)[:, None, None, None]
-        x = (np.arange(w) / w)[None, :, None, None]
-        waves = np.sin(2 * np.pi * (self._fy * y + self._fx * x) + self._phase).sum(axis=2)
+        a = 2 * np.pi * self._fy * (np.arange(y0, y1) / h)[:, None, None]  # (rows, 3, n)
+        waves = (np.sin(a)[:, None] * self._cos_x + np.cos(a)[:, None] * self._sin_x).sum(axis=2)
         logits = self._sharpness * (waves / 3 + self._bias)
         logits -= logits.max(axis=-1, keepdims=True)
         e = np.exp(logits)
-        return e / e.sum(axis=-1, keepdims=True)
+        out = e / e.sum(axis=-1, keepdims=True)
+        self.seconds += time.perf_counter() - t
+        return out
 
 
 def _row(benchmark: str, method: str, size: str, value: float, unit: str, detail: str = "") -> dict:
@@ -68,63 +77,90 @@ def _throughput(quick: bool) -> list[dict]:
     return rows
 
 
-def _letter_page_child(height: int, width: int, band_rows: int, write: bool) -> None:
-    """Run in a subprocess: the whole pipeline on a page, band by band; print JSON."""
+def _letter_page_child(height: int, width: int, band_rows: int, write: bool,
+                       prefetch: int) -> None:
+    """Run in a subprocess: the whole pipeline on a page, band by band; print JSON.
+
+    prefetch 0 runs the stages one after the other and times each; prefetch >= 1 runs
+    ``halftone.stream_halftone``, which prepares the next band (document rows, resampling,
+    ink limits) in a worker thread while the current one is diffused and separated.
+    """
     from gamut.inks import load_inkset
 
     import halftone
 
     inkset = load_inkset("alps-reference")
     doc = SmoothField(height // 4, width // 4, len(inkset.names))  # 150 ppi -> 600 dpi
-    limiter = halftone.InkLimiter(inkset, {"white": 0.8, "silver": 0.9})
-    diffuser = halftone.Diffuser(len(inkset.names), width, "ostromoukhov")
+    limits = {"white": 0.8, "silver": 0.9}
     planes = {ink: np.zeros((height, width), dtype=bool) for ink in inkset.physical}
-    times = dict.fromkeys(("resample", "limits", "diffuse", "separate", "write"), 0.0)
-    y = 0
-    t = time.perf_counter()
+    times: dict[str, float] = {}
+    start = time.perf_counter()
     bands = halftone.resample_bands(doc, (height, width), band_rows=band_rows, dtype=np.float32)
-    for band in bands:
-        t1 = time.perf_counter()
-        times["resample"] += t1 - t
-        limited = limiter(band, row_offset=y)
-        t2 = time.perf_counter()
-        indices = diffuser.process(limited)
-        t3 = time.perf_counter()
-        for ink, plane in halftone.separations(indices, inkset).items():
-            planes[ink][y:y + band.shape[0]] = plane
-        y += band.shape[0]
+    y = 0
+    if prefetch:
+        for band in halftone.stream_halftone(bands, inkset, limits=limits, prefetch=prefetch):
+            for ink, plane in band.planes.items():
+                planes[ink][band.row:band.row + plane.shape[0]] = plane
+            y = band.row + band.indices.shape[0]
+        times["pipelined"] = time.perf_counter() - start
+    else:
+        limiter = halftone.InkLimiter(inkset, limits)
+        diffuser = halftone.Diffuser(len(inkset.names), width, "ostromoukhov")
+        times.update(dict.fromkeys(("resample", "limits", "diffuse", "separate"), 0.0))
         t = time.perf_counter()
-        times["limits"] += t2 - t1
-        times["diffuse"] += t3 - t2
-        times["separate"] += t - t3
+        for band in bands:
+            t1 = time.perf_counter()
+            times["resample"] += t1 - t
+            limited = limiter(band, row_offset=y)
+            t2 = time.perf_counter()
+            indices = diffuser.process(limited)
+            t3 = time.perf_counter()
+            for ink, plane in halftone.separations(indices, inkset).items():
+                planes[ink][y:y + band.shape[0]] = plane
+            y += band.shape[0]
+            t = time.perf_counter()
+            times["limits"] += t2 - t1
+            times["diffuse"] += t3 - t2
+            times["separate"] += t - t3
+        times["resample"] -= doc.seconds  # report the synthetic document on its own
+        times["document"] = doc.seconds
     if write:
         with tempfile.TemporaryDirectory() as folder:
             t = time.perf_counter()
             halftone.write_separations(planes, folder, inkset, dpi=(600, 600))
             times["write"] = time.perf_counter() - t
     maxrss_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    print(json.dumps({"times": times, "maxrss_mib": maxrss_kib / 1024, "rows": y}))
+    cpu = resource.getrusage(resource.RUSAGE_SELF)
+    print(json.dumps({"times": times, "maxrss_mib": maxrss_kib / 1024, "rows": y,
+                      "cpu_s": cpu.ru_utime + cpu.ru_stime}))
 
 
 def _letter_page(quick: bool) -> list[dict]:
     height, width = (824, 640) if quick else (6600, 5100)
     band_rows = 32
-    code = ("import sys; from benchmarks.halftone import _letter_page_child; "
-            f"_letter_page_child({height}, {width}, {band_rows}, {not quick})")
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    result = json.loads(proc.stdout.strip().splitlines()[-1])
-    times = result["times"]
     size = f"{width}x{height} ({band_rows}-row bands)"
-    total = sum(times.values())
-    rows = [_row("letter page 600 dpi", "ostromoukhov", size, result["maxrss_mib"], "MiB peak RSS",
-                 "subprocess ru_maxrss, incl. interpreter and 8 bool planes"),
-            _row("letter page 600 dpi", "ostromoukhov", size, total, "s total",
-                 "150 ppi synthetic doc -> bilinear -> limits -> diffuse -> separate -> write")]
-    for stage, seconds in times.items():
-        if seconds:
-            rows.append(_row("letter page 600 dpi", "ostromoukhov", size, seconds, f"s {stage}"))
-    rows.append(_row("letter page 600 dpi", "ostromoukhov", size,
-                     height * width / times["diffuse"], "dots/s diffuse", "incl. weight check"))
+    rows = []
+    for prefetch in (0, 1):
+        code = ("from benchmarks.halftone import _letter_page_child; "
+                f"_letter_page_child({height}, {width}, {band_rows}, {not quick and not prefetch}, "
+                f"{prefetch})")
+        proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                              check=True)
+        result = json.loads(proc.stdout.strip().splitlines()[-1])
+        times = result["times"]
+        mode = "pipelined (prefetch 1)" if prefetch else "sequential"
+        rows.append(_row("letter page 600 dpi", mode, size, result["maxrss_mib"], "MiB peak RSS",
+                         "subprocess ru_maxrss: interpreter, libraries, 8 bool planes, bands"))
+        rows.append(_row("letter page 600 dpi", mode, size, sum(times.values()), "s wall",
+                         "150 ppi synthetic doc -> bilinear -> limits -> ostromoukhov -> "
+                         "separate" + (" -> write" if "write" in times else "")))
+        rows.append(_row("letter page 600 dpi", mode, size, result["cpu_s"], "s CPU",
+                         "user + system of the subprocess"))
+        if not prefetch:
+            for stage, seconds in times.items():
+                rows.append(_row("letter page 600 dpi", mode, size, seconds, f"s {stage}"))
+            rows.append(_row("letter page 600 dpi", mode, size, height * width / times["diffuse"],
+                             "dots/s diffuse", "incl. weight check"))
     return rows
 
 
