@@ -10,8 +10,10 @@ Exit status: 0 success, 2 bad input or usage (one line on stderr, never a traceb
 from __future__ import annotations
 
 import argparse
+import os
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 
 __all__ = ["EXIT_OK", "EXIT_FAILURE", "EXIT_BAD_INPUT", "SUBCOMMANDS", "build_parser", "main"]
 
@@ -24,11 +26,30 @@ class CommandError(Exception):
     """Bad input to a subcommand: reported as one line and exit status 2."""
 
 
+@contextmanager
+def _native_stderr_silenced() -> Iterator[None]:
+    """Silence file descriptor 2 while image decoders run.
+
+    libpng and friends print their own complaints ("libpng error: IHDR: CRC error") straight to
+    fd 2; the error that matters comes back as an exception and is reported as one line.
+    """
+    sys.stderr.flush()
+    saved = os.dup(2)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+        os.close(devnull)
+
+
 def _validate(args: argparse.Namespace) -> int:
     from gamut.document import DocumentError, load
 
     try:
-        with load(args.file) as doc:
+        with _native_stderr_silenced(), load(args.file) as doc:
             lines = doc.summary()
     except DocumentError as exc:
         raise CommandError(str(exc)) from None

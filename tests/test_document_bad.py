@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from gamut.document import DocumentError, load
 from gamut.document.images import write_image
@@ -410,3 +412,39 @@ def test_no_temporary_files_left_after_a_refusal(tmp_path, monkeypatch):
     with pytest.raises(DocumentError):
         load(write_zip(tmp_path / "tf.svbrdf", basis_members(tmp_path, weights=w), basis_manifest()))
     assert os.listdir(tmp_path / "tmp") == []
+
+
+# ------------------------------------------------------------------------------------------------
+# fuzz: corrupted image members inside a well-formed archive reach the image decoders
+
+
+@pytest.fixture(scope="module")
+def pristine(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("pristine")
+    rng = np.random.default_rng(3)
+    w = rng.random((H, W, 2)).astype(np.float32)
+    return tmp, basis_members(tmp, weights=w / w.sum(-1, keepdims=True)), pbr_members(tmp)
+
+
+@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_fuzz_corrupt_image_members(pristine, data):
+    tmp, basis, pbr = pristine
+    if data.draw(st.booleans()):
+        members, manifest, key = dict(basis), basis_manifest(), "maps/w.exr"
+    else:
+        members, manifest = dict(pbr), pbr_manifest()
+        key = data.draw(st.sampled_from(["maps/base.png", "maps/mr.exr"]))
+    blob = bytearray(members[key])
+    for _ in range(data.draw(st.integers(1, 8))):
+        blob[data.draw(st.integers(0, len(blob) - 1))] = data.draw(st.integers(0, 255))
+    if data.draw(st.booleans()):
+        blob = blob[: data.draw(st.integers(0, len(blob)))]
+    members[key] = bytes(blob)
+    path = write_zip(tmp / "fuzz.svbrdf", members, manifest)
+    try:
+        with load(path) as doc:
+            curves = doc.curves()
+        assert np.isfinite(curves).all() and (curves >= 0).all()  # accepted means valid
+    except DocumentError as exc:
+        assert str(exc).startswith(str(path))

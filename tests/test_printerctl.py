@@ -37,6 +37,13 @@ def documents(tmp_path_factory):
     save(basis_document(page, {"paper": ("lambert", {"albedo": 0.85}), "ink": ("lambert", {"albedo": 0.1})}, w_bad),
          d / "nan.svbrdf")
     (d / "notes.svbrdf").write_text("hello\n")
+    # A PNG whose header checksum is wrong: libpng complains on fd 2 by itself.
+    with zipfile.ZipFile(d / "gold.svbrdf") as zf, zipfile.ZipFile(d / "crc.svbrdf", "w") as out:
+        for info in zf.infolist():
+            data = zf.read(info)
+            if info.filename == "maps/base_color.png":
+                data = data[:16] + bytes([data[16] ^ 0x01]) + data[17:]  # a bit of the width
+            out.writestr(info, data)
     with zipfile.ZipFile(d / "evil.svbrdf", "w") as zf:
         zf.writestr("manifest.json", "{}")
         zf.writestr("../../etc/cron.d/x", "boom")
@@ -70,6 +77,7 @@ def test_validate_good_pbr_document(documents):
     ("evil.svbrdf", "unsafe member name"),
     ("v9.svbrdf", "version: unknown format version 9"),
     ("missing.svbrdf", "no such file"),
+    ("crc.svbrdf", "maps/base_color.png: not a readable image"),
 ])
 def test_validate_bad_document_one_line_exit_2(documents, name, fragment):
     path = str(documents / name)

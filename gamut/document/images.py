@@ -78,10 +78,21 @@ def _config() -> oiio.ImageSpec:
     return config
 
 
+def _oiio_error(inp: oiio.ImageInput | None = None) -> str:
+    """Retrieve (and so clear) OpenImageIO's pending error messages, whatever their bytes."""
+    parts = []
+    for get in ((inp.geterror,) if inp is not None else ()) + (oiio.geterror,):
+        try:
+            parts.append(get())
+        except UnicodeDecodeError:  # a corrupt file's bytes quoted in the message
+            parts.append("(error message not decodable)")
+    return " ".join(p for p in parts if p)
+
+
 def _open(path: Path, source: str, member: str) -> oiio.ImageInput:
     inp = oiio.ImageInput.open(str(path), _config())
     if inp is None:
-        err = oiio.geterror() or "unknown format"
+        err = _oiio_error() or "unknown format"
         raise DocumentError(source, member, f"not a readable image: {_short(err, path)}")
     return inp
 
@@ -173,7 +184,7 @@ class BandReader:
     def _checked(self, data: object, y0: int, y1: int) -> NDArray:
         h = self.header
         if data is None or not isinstance(data, np.ndarray):
-            err = " ".join(e for e in (self._inp.geterror(), oiio.geterror()) if e) or "read failed"
+            err = _oiio_error(self._inp) or "read failed"
             raise DocumentError(self.source, self.member,
                                 f"rows {y0}-{y1 - 1} cannot be read (truncated or corrupt?): {_short(err, self.path)}")
         data = data.reshape(y1 - y0, h.width, h.nchannels)
