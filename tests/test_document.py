@@ -92,6 +92,23 @@ def test_save_from_parts(tmp_path, basis_doc):
     assert not (tmp_path / "no-table.svbrdf").exists()
 
 
+def test_save_refuses_what_load_would_refuse(tmp_path):
+    w = _random_weights(23, 37, 2)
+    w[3, 4, 0] = np.nan
+    doc = basis_document(PAGE, {"a": ("lambert", {"albedo": 1.0}), "b": ("lambert", {"albedo": 0.0})}, w)
+    with pytest.raises(DocumentError, match=r"pixel \(x=4, y=3\) is nan"):
+        save(doc, tmp_path / "nan.svbrdf")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_hand_built_manifest_is_validated(basis_doc):
+    from dataclasses import replace
+
+    bad = replace(basis_doc.manifest, n_theta=0)
+    with pytest.raises(DocumentError, match=r"n_theta: 0 is outside \[1, 1024\]"):
+        Document(bad, {"maps/weights.exr": basis_doc.image_pixels("maps/weights.exr")})
+
+
 def test_csv_tables_round_trip_exactly(tmp_path):
     curves = RNG.random((90, 3)) / np.pi  # arbitrary doubles: repr must carry every bit
     doc = basis_document(PAGE, {"a": curves, "b": ("lambert", {"albedo": 0.5})},

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from gamut.document import Page, basis_document, pbr_document, save
+from gamut.document.images import write_image
 
 
 def printerctl(*args: str) -> subprocess.CompletedProcess:
@@ -32,10 +33,15 @@ def documents(tmp_path_factory):
     mr[..., 1] = 90
     mr[..., 2] = 255
     save(pbr_document(page, base_color=base, metallic_roughness=mr), d / "gold.svbrdf")
+    # save() refuses NaN weights, so the bad map is swapped into a good archive by hand.
+    save(basis_document(page, {"paper": ("lambert", {"albedo": 0.85}), "ink": ("lambert", {"albedo": 0.1})}, w),
+         d / "good-ink.svbrdf")
     w_bad = w.copy()
     w_bad[3, 30, 1] = np.nan
-    save(basis_document(page, {"paper": ("lambert", {"albedo": 0.85}), "ink": ("lambert", {"albedo": 0.1})}, w_bad),
-         d / "nan.svbrdf")
+    write_image(d / "nan.exr", w_bad)
+    with zipfile.ZipFile(d / "good-ink.svbrdf") as zf, zipfile.ZipFile(d / "nan.svbrdf", "w") as out:
+        for info in zf.infolist():
+            out.writestr(info, (d / "nan.exr").read_bytes() if info.filename == "maps/weights.exr" else zf.read(info))
     (d / "notes.svbrdf").write_text("hello\n")
     # A PNG whose header checksum is wrong: libpng complains on fd 2 by itself.
     with zipfile.ZipFile(d / "gold.svbrdf") as zf, zipfile.ZipFile(d / "crc.svbrdf", "w") as out:

@@ -120,11 +120,16 @@ def save(document: Document | tuple, path: str | os.PathLike) -> None:
 
     Raises
     ------
+    DocumentError
+        When a pixel value is bad (NaN, out of range, weights not summing to 1): the same
+        checks as :func:`load`, so a saved document always loads.
     ValueError
         When a member's pixels cannot be stored exactly in its format (e.g. float in PNG).
     """
     if not isinstance(document, Document):
         document = Document(*document)
+    # Never write what load would refuse: one streaming pass over the maps' values.
+    document.check_pixels()
     manifest = document.manifest
     colorspaces = {}
     for ref, _, _ in document._refs():

@@ -23,7 +23,7 @@ from gamut.reflectance import check_curves
 
 from .errors import DocumentError
 from .images import BandReader, ImageHeader, decode
-from .manifest import FORMAT_VERSION, Manifest, MapRef, Material
+from .manifest import FORMAT_VERSION, Manifest, MapRef, Material, parse_manifest
 from .materials import material_curves
 from .pbr import PBR_ROLE_CHANNELS, pbr_curves, pbr_inputs
 
@@ -81,11 +81,13 @@ class Document:
 
     def __init__(self, manifest: Manifest, images: Mapping[str, NDArray | FileImage],
                  tables: Mapping[str, NDArray] | None = None, source: str = "<memory>") -> None:
-        self.manifest = manifest
+        # Re-validated, so a hand-built Manifest obeys exactly the rules a parsed one does.
+        self.manifest = parse_manifest(manifest.to_dict(), source)
         self.source = source
         self._tmpdir: Path | None = None
         self._images: dict[str, NDArray | FileImage] = {}
         self._headers: dict[str, ImageHeader] = {}
+        manifest = self.manifest
         for member, role in manifest.image_members().items():
             if member not in images:
                 raise DocumentError(source, member, f"missing from the archive (needed by {role})")
