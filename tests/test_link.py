@@ -1,0 +1,436 @@
+"""Reliable link: delivery exactly once and in order over clean and faulty lines, NAK and
+duplicate handling frame by frame, flow control, dead peers, resets and reconnects.
+
+Every wait has a timeout, and every link is closed by the ``links`` fixture, so a failing
+test cannot hang the suite.
+"""
+
+from __future__ import annotations
+
+import struct
+import threading
+import time
+
+import pytest
+
+from devices.frame import FLAG_ACK_REQUESTED, Frame, FrameKind, FrameParser, encode_frame
+from devices.link import Link, LinkFailed, LinkState, NotConnected
+from devices.messages import Band, Compression, ErrorCode, ProtocolError, StatusEvent, StatusQuery
+from devices.transport import FaultyTransport, Transport, loopback_pair
+
+FAST = dict(min_rto=0.002, initial_rto=0.05, max_rto=0.1, tick=0.005)
+
+
+@pytest.fixture
+def links():
+    made: list[Link] = []
+
+    def make(transport: Transport, role: str, **kwargs) -> Link:
+        link = Link(transport, role=role, **{**FAST, **kwargs})
+        made.append(link)
+        return link
+
+    yield make
+    for link in made:
+        link.close()
+
+
+def connected_pair(links, host_kwargs=None, device_kwargs=None, faults=None):
+    a, b = loopback_pair()
+    if faults:
+        a = FaultyTransport(a, seed=1, **faults)
+        b = FaultyTransport(b, seed=2, **faults)
+    device = links(b, "device", **(device_kwargs or {})).start()
+    host = links(a, "host", **(host_kwargs or {})).start()
+    host.connect(timeout=10)
+    return host, device
+
+
+def band(i: int, size: int) -> Band:
+    return Band(job_id=1, pass_index=0, first_row=i, row_count=1, compression=Compression.NONE,
+                data=bytes([i % 251]) * size)
+
+
+def stream(host: Link, device: Link, n: int, size: int, timeout: float = 30.0) -> list:
+    """Send n bands host -> device while a consumer drains the device's queue."""
+    got: list = []
+    errors: list = []
+
+    def consume() -> None:
+        try:
+            for _ in range(n):
+                got.append(device.receive(timeout=timeout))
+        except Exception as exc:  # reported below
+            errors.append(exc)
+
+    consumer = threading.Thread(target=consume)
+    consumer.start()
+    for i in range(n):
+        host.send(band(i, size), timeout=timeout)
+    host.flush(timeout=timeout)
+    consumer.join(timeout=timeout)
+    assert not consumer.is_alive() and not errors, errors
+    return got
+
+
+def assert_exactly_once_in_order(got, n, size):
+    assert [m.first_row for m in got] == list(range(n))
+    assert all(m.data == bytes([m.first_row % 251]) * size for m in got)
+
+
+# --- over a clean line ---------------------------------------------------------------------
+
+
+def test_handshake_exchanges_windows_and_payload_limits(links):
+    host, device = connected_pair(links, host_kwargs={"window": 20, "max_payload": 4096},
+                                  device_kwargs={"window": 6, "max_payload": 1024})
+    assert host.connected and device.connected
+    assert (host.peer_window, host.peer_max_payload) == (6, 1024)
+    assert (device.peer_window, device.peer_max_payload) == (20, 4096)
+    assert device.nonce == host.nonce != 0
+
+
+def test_in_order_exactly_once_both_directions(links):
+    events: list = []
+    host, device = connected_pair(links, host_kwargs={"on_message": events.append},
+                                  device_kwargs={"window": 8})
+    n = 500
+    sender = threading.Thread(target=lambda: [device.send(StatusEvent(job_id=i)) for i in range(n)])
+    sender.start()
+    got = stream(host, device, n, 3000)
+    sender.join(timeout=10)
+    device.flush(timeout=10)
+    assert_exactly_once_in_order(got, n, 3000)
+    assert [e.job_id for e in events] == list(range(n))
+    # A loaded machine may cause a spurious timeout (min_rto is tiny here), never a loss.
+    assert host.stats.crc_errors == 0 and device.stats.crc_errors == 0
+    assert device.stats.messages_delivered == n
+    assert host.stats.rtt_samples > 0 and FAST["min_rto"] <= host.stats.rto <= FAST["max_rto"]
+
+
+def test_sequence_numbers_wrap_around(links):
+    got: list = []
+    host, device = connected_pair(links, host_kwargs={"decode": bytes},
+                                  device_kwargs={"decode": bytes, "on_message": got.append, "window": 64})
+    n = 65536 + 300
+    for i in range(n):
+        host.send(struct.pack("<I", i), timeout=10)
+    host.flush(timeout=30)
+    assert len(got) == n
+    assert [struct.unpack("<I", g)[0] for g in got[65000:]] == list(range(65000, n))
+
+
+def test_window_limits_frames_in_flight_and_blocks_send(links):
+    host, device = connected_pair(links, host_kwargs={"dead_after": 0.5, "keepalive": 0.1},
+                                  device_kwargs={"window": 4})
+    # The device application does not read: its queue fills, its credit falls to zero.
+    for i in range(4):
+        host.send(band(i, 10), timeout=5)
+    with pytest.raises(TimeoutError):
+        host.send(band(4, 10), timeout=0.3)
+    time.sleep(0.8)  # longer than dead_after: zero-window probes keep the link alive
+    assert host.connected and host.in_flight <= 4
+    assert host.stats.probes_sent > 0
+    got = [device.receive(timeout=5) for _ in range(4)]
+    host.send(band(5, 10), timeout=5)  # the withdrawn band 4 was never sent
+    assert [m.first_row for m in got] == [0, 1, 2, 3]
+    assert device.receive(timeout=5).first_row == 5
+
+
+def test_send_from_the_polling_thread_never_blocks(links):
+    # A device answering from its on_message callback while the host does not read replies.
+    def answer(msg):
+        device.send(StatusEvent(job_id=msg.first_row))
+
+    host, device = connected_pair(links, host_kwargs={"window": 2}, device_kwargs={"on_message": answer})
+    for i in range(20):
+        host.send(band(i, 10), timeout=5)
+    host.flush(timeout=5)
+    assert [host.receive(timeout=5).job_id for _ in range(20)] == list(range(20))
+
+
+def test_oversized_message_is_refused(links):
+    host, _ = connected_pair(links, device_kwargs={"max_payload": 256})
+    with pytest.raises(ValueError, match="BAND: payload of 313 bytes exceeds the peer's max_payload 256"):
+        host.send(band(0, 300))
+
+
+def test_malformed_payload_is_acknowledged_and_reported(links):
+    errors: list = []
+    host, device = connected_pair(links, device_kwargs={"on_error": errors.append, "on_message": lambda m: None})
+    host.send(b"\x02\x99")  # STATUS_QUERY with a trailing byte
+    host.send(StatusQuery())
+    host.flush(timeout=5)
+    assert len(errors) == 1 and errors[0].code is ErrorCode.MALFORMED
+    assert device.stats.malformed_messages == 1
+
+
+def test_malformed_payload_raises_from_receive_in_queue_mode(links):
+    host, device = connected_pair(links)
+    host.send(b"\x7f")
+    host.send(StatusQuery())
+    with pytest.raises(ProtocolError, match="unknown message type 0x7f"):
+        device.receive(timeout=5)
+    assert isinstance(device.receive(timeout=5), StatusQuery)
+
+
+# --- over faulty lines ---------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "faults, n, size",
+    [
+        ({"bit_error_rate": 1e-4}, 1500, 200),
+        # At BER 1e-3 a 1 KiB frame almost never survives: short frames, patient retries.
+        ({"bit_error_rate": 1e-3}, 400, 20),
+        ({"drop_rate": 1e-3, "duplicate_rate": 1e-3}, 800, 100),
+        ({"bit_error_rate": 3e-4, "drop_rate": 3e-4, "duplicate_rate": 3e-4}, 600, 60),
+    ],
+    ids=["ber1e-4", "ber1e-3", "drop+dup", "all"],
+)
+def test_exactly_once_in_order_over_faulty_lines(links, faults, n, size):
+    patient = {"max_retries": 60, "dead_after": 30.0}
+    host, device = connected_pair(links, host_kwargs=patient, device_kwargs={"window": 8, **patient},
+                                  faults=faults)
+    got = stream(host, device, n, size)
+    assert_exactly_once_in_order(got, n, size)
+    s, d = host.stats, device.stats
+    assert s.retransmissions > 0
+    assert d.crc_errors + d.header_errors > 0
+    assert FAST["min_rto"] <= s.rto <= FAST["max_rto"]
+
+
+# --- frame by frame, against a scripted peer ----------------------------------------------
+
+
+class ScriptedHost:
+    """Speaks raw frames to a device Link driven by explicit poll() calls."""
+
+    def __init__(self, device: Link, wire: Transport) -> None:
+        self.device = device
+        self.wire = wire
+        self.parser = FrameParser()
+        self.nonce = 0x1234ABCD
+
+    def send(self, frame: Frame) -> list[Frame]:
+        self.wire.write(frame.encode())
+        return self.step()
+
+    def step(self) -> list[Frame]:
+        self.device.poll(timeout=0.05)
+        return self.parser.feed(self.wire.read(1 << 16, timeout=0.05))
+
+    def connect(self, nonce: int | None = None) -> list[Frame]:
+        payload = struct.pack("<HIHHH", 1, self.nonce if nonce is None else nonce, 16, 4096, 0)
+        return self.send(Frame(FrameKind.CONNECT, payload=payload))
+
+    def data(self, seq: int, message=StatusQuery(), ack: int = 0) -> list[Frame]:
+        return self.send(Frame(FrameKind.DATA, seq=seq, ack=ack, window=16, payload=message.encode()))
+
+
+@pytest.fixture
+def scripted(links):
+    a, b = loopback_pair()
+    delivered: list = []
+    device = links(b, "device", window=8, on_message=delivered.append)
+    return ScriptedHost(device, a), device, delivered
+
+
+def test_device_answers_connect_and_resets_strangers(scripted):
+    host, device, delivered = scripted
+    (reply,) = host.data(0)
+    assert reply.kind == FrameKind.RESET and not delivered
+    (ack,) = host.connect()
+    assert ack.kind == FrameKind.CONNECT_ACK
+    version, nonce, window, max_payload, _ = struct.unpack("<HIHHH", ack.payload)
+    assert (version, nonce, window) == (1, host.nonce, 8)
+    assert device.state == LinkState.OPEN and device.peer_window == 16
+
+
+def test_out_of_order_frames_are_nakked_buffered_and_delivered_in_order(scripted):
+    host, device, delivered = scripted
+    host.connect()
+    (nak,) = host.data(1, Band(1, 0, 1, 1, Compression.NONE, b"b"))
+    assert (nak.kind, nak.ack) == (FrameKind.NAK, 0)
+    assert host.data(2, Band(1, 0, 2, 1, Compression.NONE, b"c")) == []  # one NAK per gap
+    assert delivered == []
+    (ack,) = host.data(0, Band(1, 0, 0, 1, Compression.NONE, b"a"))
+    assert (ack.kind, ack.ack) == (FrameKind.ACK, 3)
+    assert [m.first_row for m in delivered] == [0, 1, 2]
+    assert device.stats.out_of_order == 2
+
+
+def test_nak_after_a_second_gap(scripted):
+    host, device, delivered = scripted
+    host.connect()
+    host.data(1)
+    host.data(3)
+    frames = host.data(0)
+    # 0 and 1 delivered; 2 still missing while 3 waits: NAK for 2 at once (it acks 0..1 too).
+    assert [(f.kind, f.ack) for f in frames] == [(FrameKind.NAK, 2)]
+    assert len(delivered) == 2
+
+
+def test_duplicates_are_acknowledged_not_delivered_again(scripted):
+    host, device, delivered = scripted
+    host.connect()
+    host.data(0)
+    host.data(1)
+    (ack,) = host.data(0)
+    assert (ack.kind, ack.ack) == (FrameKind.ACK, 2)
+    assert len(delivered) == 2 and device.stats.duplicates == 1
+
+
+def test_frames_beyond_the_window_are_dropped(scripted):
+    host, device, delivered = scripted
+    host.connect()
+    (nak,) = host.data(8)  # window 8: seq 0..7 acceptable
+    assert nak.kind == FrameKind.NAK
+    host.data(0)
+    assert len(delivered) == 1 and device.stats.beyond_window == 1
+
+
+def test_repeated_connect_keeps_the_session_new_nonce_resets_it(scripted):
+    host, device, delivered = scripted
+    host.connect()
+    host.data(0)
+    (again,) = host.connect()  # a retransmitted CONNECT: same nonce
+    assert again.kind == FrameKind.CONNECT_ACK
+    (ack,) = host.data(1)
+    assert ack.ack == 2 and len(delivered) == 2
+    host.connect(nonce=77)  # a new session starts at seq 0 again
+    (ack,) = host.data(0)
+    assert ack.ack == 1 and len(delivered) == 3
+
+
+def test_ack_requested_is_answered_with_credit(scripted):
+    host, device, _ = scripted
+    host.connect()
+    (ack,) = host.send(Frame(FrameKind.ACK, flags=FLAG_ACK_REQUESTED))
+    assert (ack.kind, ack.ack, ack.window) == (FrameKind.ACK, 0, 8)
+
+
+def test_host_retransmits_on_nak_and_on_timeout(links):
+    a, b = loopback_pair()
+    host = links(a, "host", initial_rto=0.05, min_rto=0.05, max_rto=0.2)
+    parser = FrameParser()
+    wire_in = []
+
+    def device_read(timeout=1.0):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            frames = parser.feed(b.read(1 << 16, timeout=0.02) or b"")
+            if frames:
+                wire_in.extend(frames)
+                return frames
+            host.poll(timeout=0.01)
+        return []
+
+    connecting = threading.Thread(target=lambda: host.connect(timeout=5))
+    connecting.start()
+    (connect,) = device_read()
+    _, nonce, *_ = struct.unpack("<HIHHH", connect.payload)
+    b.write(encode_frame(FrameKind.CONNECT_ACK, payload=struct.pack("<HIHHH", 1, nonce, 8, 4096, 0)))
+    connecting.join(timeout=5)
+    assert host.connected
+    host.send(StatusQuery())
+    host.send(StatusQuery())
+    while len([f for f in wire_in if f.kind == FrameKind.DATA]) < 2 and device_read():
+        pass
+    assert [f.seq for f in wire_in if f.kind == FrameKind.DATA] == [0, 1]
+    b.write(encode_frame(FrameKind.NAK, ack=0, window=8))
+    (again,) = device_read()
+    assert (again.kind, again.seq) == (FrameKind.DATA, 0)
+    start = time.monotonic()
+    (timed_out,) = device_read(timeout=2.0)
+    assert (timed_out.kind, timed_out.seq) == (FrameKind.DATA, 0)
+    assert time.monotonic() - start >= 0.04  # not before the RTO
+    assert host.stats.naks_received == 1 and host.stats.timeouts >= 1
+    b.write(encode_frame(FrameKind.ACK, ack=2, window=8))
+    host.flush(timeout=2)
+
+
+# --- dead peers, resets, reconnects --------------------------------------------------------
+
+
+def test_connect_to_nothing_fails_in_bounded_time(links):
+    a, _b = loopback_pair()
+    host = links(a, "host", connect_interval=0.05, connect_attempts=4)
+    start = time.monotonic()
+    with pytest.raises(LinkFailed, match="no CONNECT_ACK after 4 CONNECTs"):
+        host.connect(timeout=5)
+    assert time.monotonic() - start < 2.0
+
+
+def test_silent_peer_fails_the_host_in_bounded_time(links):
+    host, device = connected_pair(links, host_kwargs={"dead_after": 0.3, "max_retries": 100})
+    device.close()  # stops answering, sends nothing
+    start = time.monotonic()
+    with pytest.raises(LinkFailed, match="peer silent"):
+        host.send(StatusQuery(), timeout=5)
+        host.flush(timeout=5)
+    assert time.monotonic() - start < 2.0
+    with pytest.raises(LinkFailed):
+        host.send(StatusQuery())
+
+
+def test_retries_exhausted_fail_the_host(links):
+    host, device = connected_pair(links, host_kwargs={"max_retries": 3, "dead_after": 60})
+    device.close()
+    with pytest.raises(LinkFailed, match="after 4 transmissions"):
+        host.send(StatusQuery(), timeout=5)
+        host.flush(timeout=5)
+
+
+def test_idle_silent_peer_is_detected_by_keepalive(links):
+    host, device = connected_pair(links, host_kwargs={"keepalive": 0.05, "dead_after": 0.3})
+    device.close()
+    deadline = time.monotonic() + 3
+    while host.connected and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert host.state == LinkState.FAILED and "peer silent" in str(host.failure)
+
+
+def test_device_restart_resets_the_host_which_reconnects(links):
+    a, b = loopback_pair()
+    old_device = links(b, "device").start()
+    host = links(a, "host").start()
+    host.connect(timeout=5)
+    old_device.close()
+    connects: list = []
+    new_device = links(b, "device", on_connect=lambda: connects.append(1)).start()
+    with pytest.raises(LinkFailed, match="peer reset"):
+        host.send(StatusQuery(), timeout=5)
+        host.flush(timeout=5)
+    # A new host link on the same transport opens a fresh session.
+    host2 = links(a, "host").start()
+    host2.connect(timeout=5)
+    host2.send(StatusQuery())
+    assert isinstance(new_device.receive(timeout=5), StatusQuery)
+    assert connects == [1]
+
+
+def test_device_send_without_a_session(links):
+    _, b = loopback_pair()
+    device = links(b, "device")
+    with pytest.raises(NotConnected):
+        device.send(StatusEvent())
+
+
+def test_host_close_tells_the_device(links):
+    host, device = connected_pair(links)
+    host.close()
+    deadline = time.monotonic() + 3
+    while device.connected and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert device.state == LinkState.UNCONNECTED
+
+
+def test_bad_parameters():
+    a, _ = loopback_pair()
+    with pytest.raises(ValueError, match="role"):
+        Link(a, role="printer")
+    with pytest.raises(ValueError, match="window"):
+        Link(a, window=40000)
+    with pytest.raises(ValueError, match="rto"):
+        Link(a, min_rto=1.0, initial_rto=0.5)
