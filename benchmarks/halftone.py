@@ -57,11 +57,23 @@ def _row(benchmark: str, method: str, size: str, value: float, unit: str, detail
             "detail": detail}
 
 
+def _median_cpu_time(fn, repeats: int) -> float:
+    """Median process CPU time of ``fn``: less inflated than wall time when other jobs
+    compete for the cores (still inflated by a busy sibling hyperthread)."""
+    times = []
+    for _ in range(repeats):
+        t = time.process_time()
+        fn()
+        times.append(time.process_time() - t)
+    return float(np.median(times))
+
+
 def _throughput(quick: bool) -> list[dict]:
     from halftone import Diffuser
 
     h, w = (64, 256) if quick else (256, 2048)
-    page = SmoothField(h, w)[0:h]
+    field = SmoothField(h, w)
+    page = np.concatenate([field[y:y + 16] for y in range(0, h, 16)])
     rows = []
     for method in ("floyd-steinberg", "ostromoukhov"):
         for dtype in (np.float32, np.float64):
@@ -71,9 +83,11 @@ def _throughput(quick: bool) -> list[dict]:
                 Diffuser(N_COMPOSITES, w, method).process(weights)
 
             t = median_time(run, repeats=3 if quick else 5)
-            rows.append(_row("dots per second", method, f"{h}x{w}x{N_COMPOSITES}",
-                             h * w / t, "dots/s",
-                             f"{np.dtype(dtype).name} weights, incl. weight check; 1 thread"))
+            cpu = _median_cpu_time(run, repeats=3 if quick else 5)
+            for seconds, clock in ((t, "wall"), (cpu, "CPU")):
+                rows.append(_row("dots per second", method, f"{h}x{w}x{N_COMPOSITES}",
+                                 h * w / seconds, f"dots/s ({clock})",
+                                 f"{np.dtype(dtype).name} weights, incl. weight check; 1 thread"))
     return rows
 
 
@@ -129,10 +143,25 @@ def _letter_page_child(height: int, width: int, band_rows: int, write: bool,
             t = time.perf_counter()
             halftone.write_separations(planes, folder, inkset, dpi=(600, 600))
             times["write"] = time.perf_counter() - t
-    maxrss_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     cpu = resource.getrusage(resource.RUSAGE_SELF)
-    print(json.dumps({"times": times, "maxrss_mib": maxrss_kib / 1024, "rows": y,
+    print(json.dumps({"times": times, "maxrss_mib": _peak_rss_mib(), "rows": y,
                       "cpu_s": cpu.ru_utime + cpu.ru_stime}))
+
+
+def _peak_rss_mib() -> float:
+    """Peak resident memory of this process in MiB.
+
+    Linux keeps ``ru_maxrss`` across fork and exec, so a child started by a big parent would
+    report the parent's peak; ``VmHWM`` belongs to the process's own address space.
+    """
+    try:
+        with open("/proc/self/status") as status:
+            for line in status:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
 def _letter_page(quick: bool) -> list[dict]:
@@ -150,7 +179,7 @@ def _letter_page(quick: bool) -> list[dict]:
         times = result["times"]
         mode = "pipelined (prefetch 1)" if prefetch else "sequential"
         rows.append(_row("letter page 600 dpi", mode, size, result["maxrss_mib"], "MiB peak RSS",
-                         "subprocess ru_maxrss: interpreter, libraries, 8 bool planes, bands"))
+                         "subprocess VmHWM: interpreter, libraries, 8 bool planes, bands"))
         rows.append(_row("letter page 600 dpi", mode, size, sum(times.values()), "s wall",
                          "150 ppi synthetic doc -> bilinear -> limits -> ostromoukhov -> "
                          "separate" + (" -> write" if "write" in times else "")))
@@ -183,7 +212,8 @@ def _test_images(quick: bool) -> dict[str, np.ndarray]:
                       ("constant random 8", rng.dirichlet(np.ones(8))),
                       ("constant random 57", rng.dirichlet(np.ones(57)))):
         images[name] = np.broadcast_to(vec, (h, h, vec.size)).copy()
-    images["smooth field 57"] = SmoothField(h, w, seed=5)[0:h]
+    field = SmoothField(h, w, seed=5)
+    images["smooth field 57"] = np.concatenate([field[y:y + 16] for y in range(0, h, 16)])
     return images
 
 
@@ -206,4 +236,6 @@ def _hvs(quick: bool) -> list[dict]:
 
 def run(quick: bool = False) -> list[dict]:
     """Rows: diffusion throughput, the streamed letter page, HVS errors of the test images."""
-    return _throughput(quick) + _letter_page(quick) + _hvs(quick)
+    # The page runs first, in subprocesses, while this process is still small.
+    page = _letter_page(quick)
+    return _throughput(quick) + page + _hvs(quick)
