@@ -1,0 +1,109 @@
+"""svBRDF gamut mapping: per-pixel ink weights for a whole spatially varying BRDF.
+
+Four methods (Pereira and Rusinkiewicz 2012, section 5; MATH.md section 5), a registry
+dispatched by name as colour-science does:
+
+============== ===============================================================================
+``"clip"``     every pixel projected alone (:mod:`.clip`)
+``"compress"`` convex compression of Matusik et al. 2009 (:mod:`.compress`)
+``"gradient"`` coupled problem over pixels and 4-neighbours, Kimmel et al. 2005 (:mod:`.gradient`)
+``"cluster"``  the paper's cluster-based method after Lau et al. 2011 (:mod:`.cluster`)
+============== ===============================================================================
+
+Example
+-------
+>>> import numpy as np
+>>> from gamut.svbrdf import map_svbrdf
+>>> from gamut.testcases import figure9_gamut, figure9_cases
+>>> case = figure9_cases(16, 8)["edge"]
+>>> result = map_svbrdf(case.curves(), figure9_gamut().inkset, method="clip")
+>>> result.weights.shape, bool(np.allclose(result.weights.sum(-1), 1))
+((8, 16, 2), True)
+
+See ``docs/svbrdf-mapping.md`` for the objective, its parameters and measured numbers.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from gamut.metric import get_metric
+
+from .base import MappingContext, Progress, SvbrdfMapping
+from .clip import map_clip
+from .cluster import map_cluster
+from .compress import map_compress
+from .gradient import map_gradient
+from .source import SvbrdfSource, as_source
+
+__all__ = ["map_svbrdf", "MAPPING_METHODS", "SvbrdfMapping", "SvbrdfSource", "as_source"]
+
+#: Mapping methods by name: ``fn(ctx, **params) -> SvbrdfMapping``.
+MAPPING_METHODS: dict[str, Callable[..., SvbrdfMapping]] = {
+    "clip": map_clip,
+    "compress": map_compress,
+    "gradient": map_gradient,
+    "cluster": map_cluster,
+}
+
+
+def map_svbrdf(curves: Any, inkset: Any, method: str = "cluster", metric: Any = None, seed: int = 0,
+               progress: Progress | None = None, **params: Any) -> SvbrdfMapping:
+    """Gamut-map an svBRDF to convex ink weights per pixel.
+
+    Parameters
+    ----------
+    curves : ndarray (H, W, n_theta, 3) or document
+        The svBRDF: a curve array (float64 or float32), or a document (basis form: its
+        ``basis_curves`` and weight maps are used directly; otherwise read by bands).
+    inkset : InkSet
+        The gamut (``.curves`` (N, n_theta, 3), ``.names``).
+    method : {"clip", "compress", "gradient", "cluster"}
+    metric : LinearImageMetric or str, optional
+        Default the 1/f metric with p = 4.
+    seed : int
+        Seed of every random choice (k-means seeding, pixel samples): same seed, same result.
+    progress : callable, optional
+        ``progress(stage, fraction)`` with ``fraction`` in [0, 1], non-decreasing.
+    **params
+        The method's parameters: ``alpha`` (gradient, cluster), ``n_clusters``,
+        ``spatial_weight``, ``final_clip``, ``n_quantise`` (cluster), ``n_bases`` (compress).
+
+    Returns
+    -------
+    SvbrdfMapping
+
+    Raises
+    ------
+    ValueError
+        An unknown method or parameter, non-finite or negative curves, an empty image, more
+        clusters than pixels, ``alpha < 0``, a grid that differs from the ink set's.
+    """
+    try:
+        fn = MAPPING_METHODS[method]
+    except (KeyError, TypeError):
+        raise ValueError(f"unknown svBRDF mapping method {method!r}; known: {', '.join(MAPPING_METHODS)}") from None
+    if "alpha" in params:
+        alpha = params["alpha"]
+        if isinstance(alpha, bool) or not isinstance(alpha, (int, float, np.floating, np.integer)) \
+                or not np.isfinite(alpha) or alpha < 0:
+            raise ValueError(f"alpha must be a finite number >= 0, got {alpha!r}")
+    if metric is None:
+        metric = get_metric("1/f", n_theta=inkset.n_theta)
+    elif isinstance(metric, str):
+        metric = get_metric(metric, n_theta=inkset.n_theta)
+    if metric.n_theta != inkset.n_theta:
+        raise ValueError(f"metric has {metric.n_theta} theta_h bins, ink set {inkset.n_theta}")
+    source = as_source(curves, n_theta=inkset.n_theta)
+    ctx = MappingContext(source, inkset, metric, seed=int(seed), progress=progress)
+    try:
+        result = fn(ctx, **params)
+    except TypeError as exc:
+        if "unexpected keyword argument" in str(exc):
+            raise ValueError(f"method {method!r}: {exc}") from None
+        raise
+    ctx.report("done", 1.0)
+    return result

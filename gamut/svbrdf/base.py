@@ -1,0 +1,142 @@
+"""What every svBRDF mapping method receives and returns."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from gamut.project import project
+from gamut.symbolic import precolour_images
+
+from .source import SvbrdfSource
+
+__all__ = ["MappingContext", "SvbrdfMapping", "Progress", "weights_dtype", "project_curves"]
+
+#: ``progress(stage, fraction)``: stage name and the fraction of the whole mapping done.
+Progress = Callable[[str, float], None]
+
+
+def weights_dtype(n_pixels: int, n_inks: int) -> type:
+    """float64 for small results, float32 above 4 M weights (a 1024 x 1024 page of 57 inks is
+    then 228 MiB instead of 456 MiB); rows are convex to float32 rounding."""
+    return np.float64 if n_pixels * n_inks <= (4 << 20) else np.float32
+
+
+@dataclass
+class MappingContext:
+    """The inputs of one mapping, validated, with the ink images computed once."""
+
+    source: SvbrdfSource
+    inkset: Any
+    metric: Any
+    seed: int = 0
+    progress: Progress | None = None
+    timings: dict[str, float] = field(default_factory=dict)
+    _ink_linear: NDArray | None = None
+    _basis_images: NDArray | None = None
+
+    @property
+    def n_inks(self) -> int:
+        return len(self.inkset.names)
+
+    @property
+    def ink_linear(self) -> NDArray[np.float64]:
+        """:func:`gamut.symbolic.precolour_images` of the inks, (N, S, 3)."""
+        if self._ink_linear is None:
+            self._ink_linear = precolour_images(self.metric, self.inkset.curves)
+        return self._ink_linear
+
+    def perceptual_band(self, row0: int, row1: int) -> NDArray[np.float64]:
+        """``phi = metric.perceptual`` of the source pixels of rows ``row0:row1``, (P, S, 3).
+
+        For basis documents through the basis images (images are linear in the curves), so no
+        per-pixel curve is formed.
+        """
+        src = self.source
+        if src.has_basis:
+            if self._basis_images is None:
+                self._basis_images = self.metric.image(src.basis_curves)
+            m, s = self._basis_images.shape[:2]
+            w = src.weights[row0:row1].reshape(-1, m)
+            img = (w @ self._basis_images.reshape(m, -1)).reshape(-1, s, 3)
+            return self.metric.perceptual_from_image(img)
+        curves = src.band(row0, row1)
+        return self.metric.perceptual(curves.reshape((-1,) + curves.shape[2:]))
+
+    def report(self, stage: str, fraction: float) -> None:
+        if self.progress is not None:
+            self.progress(stage, float(min(max(fraction, 0.0), 1.0)))
+
+    @contextmanager
+    def stage(self, name: str, start: float, end: float):
+        """Time a stage and report its start and end fractions."""
+        self.report(name, start)
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.timings[name] = self.timings.get(name, 0.0) + time.perf_counter() - t0
+        self.report(name, end)
+
+
+def project_curves(ctx: MappingContext, curves: NDArray) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Batched projection of (K, n_theta, 3) curves: weights (K, N) and distances (K,)."""
+    curves = np.ascontiguousarray(curves, dtype=np.float64)
+    if len(curves) == 0:
+        return np.zeros((0, ctx.n_inks)), np.zeros(0)
+    res = project(curves, ctx.inkset, ctx.metric, method="batched")
+    w = np.clip(np.asarray(res.weights, dtype=np.float64), 0.0, None)
+    w /= w.sum(axis=1, keepdims=True)
+    return w, np.asarray(res.distance, dtype=np.float64)
+
+
+@dataclass
+class SvbrdfMapping:
+    """Result of :func:`gamut.svbrdf.map_svbrdf`.
+
+    Attributes
+    ----------
+    weights : ndarray (H, W, N)
+        Convex composite-ink weights per pixel (float64, or float32 for big results; see
+        :func:`weights_dtype`).
+    method : str
+    inkset : InkSet
+        The gamut (``inkset.names`` label the last axis of ``weights``).
+    labels : ndarray (H, W) of int, optional
+        Cluster of each pixel (``cluster``), basis index of largest weight (``compress``).
+    objective : dict
+        Objective terms (e.g. ``vertex``, ``edge``, ``alpha``, ``mean_distance``).
+    timings : dict
+        Seconds per stage.
+    iterations : dict
+        Solver / k-means iterations per stage.
+    diagnostics : dict
+        Anything else the method reports (cluster means, displacements, sizes...).
+    """
+
+    weights: NDArray
+    method: str
+    inkset: Any
+    labels: NDArray[np.int64] | None = None
+    objective: dict[str, float] = field(default_factory=dict)
+    timings: dict[str, float] = field(default_factory=dict)
+    iterations: dict[str, int] = field(default_factory=dict)
+    diagnostics: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.weights.shape[:2]
+
+    def mapped_curves(self, row0: int = 0, row1: int | None = None) -> NDArray[np.float64]:
+        """The printed curves ``W x`` of rows ``row0:row1`` (default all), (rows, W, n_theta, 3).
+
+        Computed on demand: a whole 1024 x 1024 page would be 2.3 GiB.
+        """
+        w = np.asarray(self.weights[row0:row1], dtype=np.float64)
+        return np.tensordot(w, self.inkset.curves, axes=(-1, 0))

@@ -1,0 +1,218 @@
+"""The coupled svBRDF mapping problem of MATH.md section 5, as one sparse CasADi NLP.
+
+Over vertices ``V`` (pixels or cluster means) and edges ``E`` (neighbours),
+
+.. math::
+
+    \\min_x \\; \\sum_{p \\in V} D(W x_p, y_p)
+        + \\alpha \\sum_{(u, v) \\in E} D_{diff}(u, v)
+    \\quad \\text{s.t.} \\quad x_p \\ge 0, \\; \\sum_i x_{ip} = 1,
+
+with, for the metric's sample points ``s`` (viewing angles theta_o) of weight ``w_s``
+(``metric.sample_weights``), ``phi(rho) = Lab(I(rho))`` (``metric.perceptual``) and
+``p = metric.p`` (4 for the paper's metric):
+
+- ``D(a, b) = sum_s w_s |phi(a)_s - phi(b)_s|^p = d(a, b)^p``: the metric's own distance to the
+  power p, smooth for even p (no square root is taken: ``|.|^4 = (|.|^2)^2``);
+- ``D_diff(u, v) = sum_s w_s |(phi(W x_u) - phi(W x_v))_s - (phi(y_u) - phi(y_v))_s|^p``: the
+  change of the *perceptual difference* between the two neighbours, with the same weights
+  and power, so that both terms are in the same units (Delta E^p).
+
+Plain sums, as in the paper's formula, so ``alpha`` is the exchange rate between *one*
+vertex's error and *one* edge's difference error (same units): ``alpha = 0`` is clipping;
+with ``alpha = 4`` a pair of out-of-gamut neighbours whose clipped difference is a fifth of
+the target's keeps about twice as much of it (docs/svbrdf-mapping.md). The gradient method
+has many more edges per vertex that matter little (inside flat regions) and few that matter
+(one per row across an edge), so the same ``alpha`` acts differently there. The objective is
+divided by the clipping start's vertex sum (a constant) so it starts near 1 whatever the
+colour scale, which keeps IPOPT's tolerances meaningful.
+
+Structure, following the CasADi guidance for large problems: the ink images are linear in the
+weights (``I(W x) = sum_i x_i I(w_i)``), so a per-vertex SX Function maps ``x_p`` to the Lab
+image; it is ``.map``-ed over all vertices in one MX node, the vertex and edge terms are two
+more mapped Functions (each edge recomputes its two vertices' Lab images inside the SX
+Function, cheaper than routing the Lab images through MX), and IPOPT runs with an L-BFGS
+Hessian (the exact sparse Hessian is available; it is slower here, see ``solve_coupled``).
+
+References
+----------
+.. [PR12] T. Pereira, S. Rusinkiewicz, "Gamut Mapping Spatially Varying Reflectance with an
+   Improved BRDF Similarity Metric", EGSR 2012, section 5.
+.. [KSES05] R. Kimmel, D. Shaked, M. Elad, I. Sobel, "Space-dependent color gamut mapping: a
+   variational approach", IEEE TIP 14(6), 2005.
+.. [LHM11] C. Lau, W. Heidrich, R. Mantiuk, "Cluster-based color space optimizations",
+   ICCV 2011.
+.. [AGH19] J. Andersson, J. Gillis, G. Horn, J. Rawlings, M. Diehl, "CasADi: a software
+   framework for nonlinear optimization and optimal control", Math. Prog. Comp. 11, 2019.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+from numpy.typing import NDArray
+
+from gamut.colour import XYZN_D50_FROM_LINEAR_SRGB
+from gamut.symbolic import perceptual_from_precoloured_sym, power_distance_sym
+
+__all__ = ["CoupledProblem", "CoupledSolution", "solve_coupled", "coupled_objective"]
+
+@dataclass
+class CoupledProblem:
+    """Data of one coupled problem.
+
+    Parameters
+    ----------
+    metric : LinearImageMetric
+        Gives ``sample_weights``, ``p``, ``colour_space`` and the numpy reference.
+    ink_linear : ndarray (N, S, 3)
+        :func:`gamut.symbolic.precolour_images` of the composite inks' curves: the last linear
+        coordinates before the colour non-linearity, so a mix's are ``x @ ink_linear``.
+    target_lab : ndarray (V, S, 3)
+        ``phi(y_p) = metric.perceptual(y_p)`` of each vertex's target.
+    edges : ndarray (E, 2) of int
+        Vertex index pairs.
+    alpha : float
+        Weight of the edge term (see the module docstring for its scale).
+    """
+
+    metric: object
+    ink_linear: NDArray[np.float64]
+    target_lab: NDArray[np.float64]
+    edges: NDArray[np.int64]
+    alpha: float = 1.0
+
+
+@dataclass
+class CoupledSolution:
+    """Result of :func:`solve_coupled`: weights (V, N) and diagnostics."""
+
+    weights: NDArray[np.float64]
+    objective: float
+    vertex_term: float
+    edge_term: float
+    iterations: int
+    status: str
+    seconds: float
+    diagnostics: dict = field(default_factory=dict)
+
+
+def coupled_objective(problem: CoupledProblem, weights: NDArray) -> tuple[float, float]:
+    """Unscaled ``(vertex term, edge term)`` sums in numpy: the independent check."""
+    m = problem.metric
+    images = np.einsum("vn,nsc->vsc", weights, problem.ink_linear)
+    if m.colour_space == "lab":
+        images = images @ np.linalg.inv(XYZN_D50_FROM_LINEAR_SRGB).T
+    lab = m.perceptual_from_image(images)
+    w = m.sample_weights
+    p = m.p
+    vert = np.sum(w * np.sum((lab - problem.target_lab) ** 2, axis=-1) ** (p / 2), axis=-1).sum()
+    if len(problem.edges):
+        u, v = problem.edges[:, 0], problem.edges[:, 1]
+        dd = (lab[u] - lab[v]) - (problem.target_lab[u] - problem.target_lab[v])
+        edge = np.sum(w * np.sum(dd ** 2, axis=-1) ** (p / 2), axis=-1).sum()
+    else:
+        edge = 0.0
+    return float(vert), float(edge)
+
+
+def _check_problem(problem: CoupledProblem, x0: NDArray) -> None:
+    n, s, _ = problem.ink_linear.shape
+    v = problem.target_lab.shape[0]
+    if problem.target_lab.shape != (v, s, 3):
+        raise ValueError(f"target_lab: expected shape (V, {s}, 3), got {problem.target_lab.shape}")
+    if not np.isfinite(problem.alpha) or problem.alpha < 0:
+        raise ValueError(f"alpha must be finite and >= 0, got {problem.alpha!r}")
+    if x0.shape != (v, n):
+        raise ValueError(f"x0: expected shape ({v}, {n}), got {x0.shape}")
+    e = problem.edges
+    if e.size and (e.ndim != 2 or e.shape[1] != 2 or e.min() < 0 or e.max() >= v):
+        raise ValueError("edges: expected (E, 2) vertex indices in [0, V)")
+
+
+def solve_coupled(problem: CoupledProblem, x0: NDArray, *, max_iter: int = 100, tol: float = 1e-6,
+                  parallel: str = "serial", hessian: str = "limited-memory") -> CoupledSolution:
+    """Solve the coupled NLP with IPOPT, warm-started at ``x0`` (V, N) (e.g. clipping).
+
+    Parameters
+    ----------
+    problem : CoupledProblem
+    x0 : ndarray (V, N)
+        Start weights, rows on the simplex.
+    max_iter, tol
+        IPOPT's iteration limit and tolerance (on the objective scaled to about 1).
+    parallel : {"serial", "openmp", "thread"}
+        CasADi map evaluation mode.
+    hessian : {"limited-memory", "exact"}
+        IPOPT's Hessian. L-BFGS (default) needs about three times the iterations of the exact
+        sparse Hessian but each is far cheaper: CasADi's forward-over-reverse Hessian of the
+        mapped Functions costs about 8 gradient evaluations, and building it takes seconds.
+
+    Returns
+    -------
+    CoupledSolution
+    """
+    t0 = time.perf_counter()
+    x0 = np.asarray(x0, dtype=np.float64)
+    _check_problem(problem, x0)
+    n, s, _ = problem.ink_linear.shape
+    nv = problem.target_lab.shape[0]
+    edges = np.asarray(problem.edges, dtype=np.int64).reshape(-1, 2)
+    metric = problem.metric
+
+    # per-vertex Functions (SX inside, small)
+    xs = ca.SX.sym("x", n)
+    ink = ca.DM(problem.ink_linear.reshape(n, s * 3))
+    linear = ca.reshape(ca.mtimes(ink.T, xs), 3, s).T  # (S, 3) from the row-major flattening
+    lab_x = perceptual_from_precoloured_sym(metric.colour_space, linear)
+    tl = ca.SX.sym("tl", s, 3)
+    vertex_fn = ca.Function("vertex", [xs, tl], [power_distance_sym(metric, lab_x, tl)])
+    xv = ca.SX.sym("xv", n)
+    td = ca.SX.sym("td", s, 3)
+    lab_v = ca.substitute(lab_x, xs, xv)
+    edge_fn = ca.Function("edge", [xs, xv, td], [power_distance_sym(metric, lab_x - lab_v, td)])
+
+    target = problem.target_lab.transpose(1, 0, 2).reshape(s, 3 * nv)  # horzcat of (S, 3) blocks
+    vert0, edge0 = coupled_objective(problem, x0)
+    scale = max(vert0, 1e-9 * (1.0 + edge0), 1e-12)
+
+    X = ca.MX.sym("X", n, nv)
+    f_vert = ca.sum2(vertex_fn.map(nv, parallel)(X, ca.DM(target)))
+    f = f_vert / scale
+    f_edge = ca.MX(0)
+    if len(edges) and problem.alpha > 0:
+        ne = len(edges)
+        tdiff = problem.target_lab[edges[:, 0]] - problem.target_lab[edges[:, 1]]
+        tdiff = tdiff.transpose(1, 0, 2).reshape(s, 3 * ne)
+        f_edge = ca.sum2(edge_fn.map(ne, parallel)(X[:, edges[:, 0].tolist()], X[:, edges[:, 1].tolist()],
+                                                    ca.DM(tdiff)))
+        f = f + problem.alpha * f_edge / scale
+    g = ca.sum1(X).T
+    terms = ca.Function("terms", [X], [f_vert, f_edge])
+    opts = {
+        "ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+        "ipopt.max_iter": int(max_iter), "ipopt.tol": float(tol),
+        "ipopt.acceptable_tol": 1e3 * float(tol), "ipopt.acceptable_iter": 5,
+        "ipopt.hessian_approximation": hessian,
+        "ipopt.warm_start_init_point": "yes", "ipopt.warm_start_bound_push": 1e-9,
+        "ipopt.warm_start_mult_bound_push": 1e-9, "ipopt.mu_init": 1e-4,
+    }
+    solver = ca.nlpsol("coupled", "ipopt", {"x": ca.vec(X), "f": f, "g": g}, opts)
+    t_build = time.perf_counter() - t0
+    sol = solver(x0=x0.T.reshape(-1), lbx=0.0, ubx=1.0, lbg=1.0, ubg=1.0)
+    stats = solver.stats()
+    xw = np.array(sol["x"]).reshape(nv, n)
+    # IPOPT's interior point may leave tiny bound violations: project back onto the simplex
+    xw = np.clip(xw, 0.0, None)
+    xw /= xw.sum(axis=1, keepdims=True)
+    fv, fe = (float(t) for t in terms(xw.T))
+    return CoupledSolution(
+        weights=xw, objective=fv + problem.alpha * fe, vertex_term=fv, edge_term=fe,
+        iterations=int(stats.get("iter_count", -1)), status=str(stats.get("return_status", "")),
+        seconds=time.perf_counter() - t0,
+        diagnostics={"build_seconds": t_build, "start_vertex_term": vert0, "start_edge_term": edge0,
+                     "n_variables": n * nv, "n_edges": len(edges)},
+    )

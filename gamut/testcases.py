@@ -1,0 +1,259 @@
+"""The svBRDF test cases of Pereira and Rusinkiewicz (2012), figures 9-13, rebuilt synthetically.
+
+Every case is a set of basis materials (M, n_theta, 3) and weight maps (H, W, M) with a gamut
+(an :class:`gamut.inks.InkSet`); ``case.curves()`` gives the (H, W, n_theta, 3) array.
+
+Figure 9 (the paper's own synthetic cases). A gamut of two inks, a *diffuse* one (Lambert,
+albedo 0.55) and a *specular* one (Ward, rho_d 0.04, rho_s 0.25, alpha 0.06), and metals outside
+it (grey GGX metals, no diffuse term, roughness 0.15): *metallic* (F0 = 0.9), which the 1/f
+metric maps onto the specular ink with 7 % diffuse, and *dark-metallic* (F0 = 0.3), which maps
+onto the specular ink alone. The metals are grey because the gamut is: a chromatic difference
+between two materials of an achromatic gamut cannot be kept by any method. Horizontal
+variation only (rows are identical unless noise is added), as in the paper's cylinders:
+
+``"gradient"``
+    specular -> metallic, left to right: out of gamut everywhere but the first column.
+``"noise"``
+    diffuse -> specular over the left half (in gamut), specular -> metallic over the right half
+    (out of gamut), with uniform noise of +-0.15 added to the combination weights per pixel
+    (clamped at 0 and renormalised): "a gradient with noise added to the combination
+    weights", half out of gamut.
+``"edge"``
+    dark-metallic on the left half, metallic on the right: a hard edge between two out-of-gamut
+    materials whose clipped mixes differ by 7 % of diffuse ink (target distance 36, clipped 7.6).
+
+Figures 10-13 (the paper used measured svBRDFs of Lawrence et al. 2006 and a 57-ink printer;
+here procedural patterns over the modelled ``alps-reference`` ink set keep the *conditions*):
+
+``"copper-brass"`` (figure 10)
+    copper and brass blobs, both out of gamut, on the full ink set.
+``"darkened-white"`` (figure 11)
+    stripes of three materials with 25 % diffuse white mixed into every pixel, on the ink set
+    with all inks scaled by 90 %.
+``"dove"`` (figure 12)
+    a glossy material clipped with progressively restricted gamuts (``restricted_gamuts``).
+``"brass-wheel"`` (figure 13)
+    a wheel-like texture of convex combinations of brass, *mapped brass* (brass projected onto
+    the gamut) and black: brass and mapped brass clip to the same material.
+
+References
+----------
+.. [PR12] T. Pereira, S. Rusinkiewicz, "Gamut Mapping Spatially Varying Reflectance with an
+   Improved BRDF Similarity Metric", EGSR 2012, section 6 and figures 9-13.
+.. [LBAD06] J. Lawrence, A. Ben-Artzi, C. DeCoro, W. Matusik, H. Pfister, R. Ramamoorthi,
+   S. Rusinkiewicz, "Inverse shade trees for non-parametric material representation and
+   editing", SIGGRAPH 2006.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from gamut.inks import InkSet, PhysicalInk, load_inkset
+from gamut.reflectance import N_THETA, cook_torrance_ggx, lambert, ward
+
+__all__ = ["SvbrdfCase", "figure9_materials", "figure9_inkset", "figure9_cases", "scaled_inkset",
+           "figure10_case", "figure11_case", "figure12_case", "figure13_case", "restricted_gamuts",
+           "all_cases"]
+
+
+@dataclass
+class SvbrdfCase:
+    """One test svBRDF: basis materials, weight maps, its gamut and where the edge is.
+
+    Attributes
+    ----------
+    name : str
+    basis_curves : ndarray (M, n_theta, 3)
+    weights : ndarray (H, W, M)
+        Convex per pixel.
+    inkset : InkSet
+        The gamut it is to be mapped to.
+    basis_names : tuple of str
+    description : str
+    edge_column : int or None
+        First column right of a hard vertical edge (``"edge"``), for the halo measure.
+    """
+
+    name: str
+    basis_curves: NDArray[np.float64]
+    weights: NDArray[np.float64]
+    inkset: InkSet
+    basis_names: tuple[str, ...] = ()
+    description: str = ""
+    edge_column: int | None = None
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.weights.shape[:2]
+
+    def curves(self) -> NDArray[np.float64]:
+        """The svBRDF as an (H, W, n_theta, 3) array."""
+        m = self.basis_curves.shape[0]
+        h, w = self.shape
+        return (self.weights.reshape(-1, m) @ self.basis_curves.reshape(m, -1)).reshape(h, w, -1, 3)
+
+
+def figure9_materials(n_theta: int = N_THETA) -> dict[str, NDArray[np.float64]]:
+    """The figure-9 materials: ``diffuse`` and ``specular`` (the inks), ``metallic`` and
+    ``dark-metallic`` (metals outside the gamut)."""
+    return {
+        "diffuse": lambert([0.55, 0.55, 0.55], n_theta=n_theta),
+        "specular": ward([0.04, 0.04, 0.04], [0.25, 0.25, 0.25], 0.06, n_theta=n_theta),
+        "metallic": cook_torrance_ggx([0.0, 0.0, 0.0], [0.9, 0.9, 0.9], 0.15, n_theta=n_theta),
+        "dark-metallic": cook_torrance_ggx([0.0, 0.0, 0.0], [0.3, 0.3, 0.3], 0.15, n_theta=n_theta),
+    }
+
+
+def figure9_inkset(n_theta: int = N_THETA) -> InkSet:
+    """The two-ink gamut of figure 9: a diffuse white and a clear gloss over it."""
+    mats = figure9_materials(n_theta)
+    return InkSet(
+        name="figure9", physical_inks=(PhysicalInk("white", "opaque"), PhysicalInk("gloss", "finish")),
+        names=("diffuse", "specular"), stacks=(("white",), ("white", "gloss")),
+        curves=np.stack([mats["diffuse"], mats["specular"]]),
+        description="Pereira and Rusinkiewicz 2012, figure 9: one diffuse and one specular ink",
+    )
+
+
+def _ramp(width: int) -> NDArray[np.float64]:
+    return (np.arange(width) + 0.5) / width
+
+
+def figure9_cases(width: int = 64, height: int = 32, seed: int = 0,
+                  n_theta: int = N_THETA) -> dict[str, SvbrdfCase]:
+    """The three figure-9 cylinders (see the module docstring), ``height x width`` pixels."""
+    if width < 2 or height < 1:
+        raise ValueError(f"figure-9 cases need width >= 2 and height >= 1, got {width} x {height}")
+    mats = figure9_materials(n_theta)
+    inks = figure9_inkset(n_theta)
+    t = _ramp(width)
+
+    grad = np.stack([np.broadcast_to(1 - t, (height, width)), np.broadcast_to(t, (height, width))], axis=-1)
+
+    # noise: diffuse -> specular -> metallic, weights on three bases
+    s = np.clip(2 * t, 0, 1)
+    g = np.clip(2 * t - 1, 0, 1)
+    base = np.stack([1 - s, s - g, g], axis=-1)  # (W, 3)
+    rng = np.random.default_rng(seed)
+    noisy = np.clip(base[None] + rng.uniform(-0.15, 0.15, (height, width, 3)), 0.0, None)
+    noisy /= noisy.sum(axis=-1, keepdims=True)
+
+    edge_col = width // 2
+    edge = np.zeros((height, width, 2))
+    edge[:, :edge_col, 0] = 1.0
+    edge[:, edge_col:, 1] = 1.0
+    return {
+        "gradient": SvbrdfCase("gradient", np.stack([mats["specular"], mats["metallic"]]), grad, inks,
+                               ("specular", "metallic"), "horizontal gradient specular -> metallic (out of gamut)"),
+        "noise": SvbrdfCase("noise", np.stack([mats["diffuse"], mats["specular"], mats["metallic"]]), noisy, inks,
+                            ("diffuse", "specular", "metallic"),
+                            "gradient diffuse -> specular -> metallic, noisy weights (right half out of gamut)"),
+        "edge": SvbrdfCase("edge", np.stack([mats["dark-metallic"], mats["metallic"]]), edge, inks,
+                           ("dark-metallic", "metallic"), "hard edge between two out-of-gamut metals",
+                           edge_column=edge_col),
+    }
+
+
+def scaled_inkset(inkset: InkSet, factor: float) -> InkSet:
+    """The ink set with every curve scaled by ``factor`` (figure 11: darker inks)."""
+    return InkSet(name=f"{inkset.name}-x{factor:g}", physical_inks=inkset.physical_inks, names=inkset.names,
+                  stacks=inkset.stacks, curves=inkset.curves * float(factor),
+                  description=f"{inkset.description} (curves scaled by {factor:g})")
+
+
+def _blobs(height: int, width: int, seed: int, scale: float = 0.18) -> NDArray[np.float64]:
+    """A smooth random field in [0, 1] (sum of Gaussian bumps), deterministic."""
+    rng = np.random.default_rng(seed)
+    yy, xx = np.meshgrid(np.linspace(0, 1, height), np.linspace(0, 1, width), indexing="ij")
+    field_ = np.zeros((height, width))
+    for _ in range(12):
+        cy, cx = rng.uniform(0, 1, 2)
+        field_ += rng.choice([-1.0, 1.0]) * np.exp(-((yy - cy) ** 2 + (xx - cx) ** 2) / (2 * scale ** 2))
+    field_ -= field_.min()
+    return field_ / max(field_.max(), 1e-12)
+
+
+def figure10_case(width: int = 64, height: int = 64, seed: int = 0, n_theta: int = N_THETA,
+                  inkset: InkSet | None = None) -> SvbrdfCase:
+    """Copper and brass blobs (figure 10), both out of gamut, on the reference ink set."""
+    inks = inkset if inkset is not None else load_inkset("alps-reference", n_theta=n_theta)
+    copper = cook_torrance_ggx([0.02, 0.0, 0.0], [0.95, 0.64, 0.54], 0.3, n_theta=n_theta)
+    brass = cook_torrance_ggx([0.02, 0.02, 0.0], [0.91, 0.78, 0.42], 0.3, n_theta=n_theta)
+    f = np.clip((_blobs(height, width, seed) - 0.5) * 4 + 0.5, 0, 1)
+    w = np.stack([f, 1 - f], axis=-1)
+    return SvbrdfCase("copper-brass", np.stack([copper, brass]), w, inks, ("copper", "brass"),
+                      "copper and brass blobs, both out of gamut (figure 10)")
+
+
+def figure11_case(width: int = 64, height: int = 64, n_theta: int = N_THETA,
+                  inkset: InkSet | None = None) -> SvbrdfCase:
+    """Stripes of three materials + 25 % diffuse white, on inks darkened to 90 % (figure 11)."""
+    inks = scaled_inkset(inkset if inkset is not None else load_inkset("alps-reference", n_theta=n_theta), 0.9)
+    red = ward([0.5, 0.08, 0.06], [0.08, 0.08, 0.08], 0.08, n_theta=n_theta)
+    blue = ward([0.06, 0.12, 0.5], [0.08, 0.08, 0.08], 0.08, n_theta=n_theta)
+    gloss = ward([0.3, 0.3, 0.3], [0.3, 0.3, 0.3], 0.05, n_theta=n_theta)
+    white = lambert([1.0, 1.0, 1.0], n_theta=n_theta)
+    stripe = (np.arange(width) * 3 // width)[None, :] + (np.arange(height) * 4 // height)[:, None]
+    idx = np.asarray(stripe % 3)
+    w = np.zeros((height, width, 4))
+    for k in range(3):
+        w[..., k] = 0.75 * (idx == k)
+    w[..., 3] = 0.25
+    return SvbrdfCase("darkened-white", np.stack([red, blue, gloss, white]), w, inks,
+                      ("red", "blue", "gloss", "white"),
+                      "stripes of three materials with 25 % diffuse white mixed in, inks at 90 % (figure 11)")
+
+
+def figure12_case(width: int = 48, height: int = 48, n_theta: int = N_THETA) -> SvbrdfCase:
+    """A glossy dove-grey disk on a matte ground (figure 12; map with :func:`restricted_gamuts`)."""
+    inks = load_inkset("alps-reference", n_theta=n_theta)
+    dove = ward([0.35, 0.35, 0.38], [0.2, 0.2, 0.2], 0.07, n_theta=n_theta)
+    ground = lambert([0.7, 0.68, 0.62], n_theta=n_theta)
+    yy, xx = np.meshgrid(np.linspace(-1, 1, height), np.linspace(-1, 1, width), indexing="ij")
+    inside = (xx ** 2 + yy ** 2 < 0.6).astype(np.float64)
+    w = np.stack([inside, 1 - inside], axis=-1)
+    return SvbrdfCase("dove", np.stack([dove, ground]), w, inks, ("dove", "ground"),
+                      "a glossy grey shape on a matte ground (figure 12)")
+
+
+def restricted_gamuts(inkset: InkSet) -> dict[str, InkSet]:
+    """Figure 12's progressively restricted gamuts: all inks, no metallic (foil) inks, no foil
+    and no finish, diffuse only."""
+    return {"full": inkset, "no-foil": inkset.subset(predicate="no-foil"),
+            "no-foil-no-finish": inkset.subset(predicate="no-foil").subset(predicate="no-finish"),
+            "diffuse-only": inkset.subset(predicate="diffuse-only")}
+
+
+def figure13_case(width: int = 64, height: int = 64, n_theta: int = N_THETA,
+                  inkset: InkSet | None = None) -> SvbrdfCase:
+    """A wheel texture of brass, mapped brass and black (figure 13)."""
+    from gamut.project import project
+
+    inks = inkset if inkset is not None else load_inkset("alps-reference", n_theta=n_theta)
+    brass = cook_torrance_ggx([0.02, 0.02, 0.0], [0.91, 0.78, 0.42], 0.3, n_theta=n_theta)
+    mapped = project(brass, inks).mixed_curves(inks)
+    black = lambert([0.0, 0.0, 0.0], n_theta=n_theta)
+    yy, xx = np.meshgrid(np.linspace(-1, 1, height), np.linspace(-1, 1, width), indexing="ij")
+    r = np.hypot(xx, yy)
+    spokes = 0.5 + 0.5 * np.cos(8 * np.arctan2(yy, xx))
+    rim = np.clip(1 - np.abs(r - 0.8) / 0.12, 0, 1)
+    a = np.clip(spokes * (r < 0.8) + rim, 0, 1)  # brass vs mapped brass
+    dark = np.clip((r - 0.95) / 0.05, 0, 1)  # black outside the wheel
+    w = np.stack([a * (1 - dark), (1 - a) * (1 - dark), dark], axis=-1)
+    return SvbrdfCase("brass-wheel", np.stack([brass, mapped, black]), w, inks, ("brass", "mapped-brass", "black"),
+                      "wheel texture of brass, mapped brass and black (figure 13)")
+
+
+def all_cases(size: int = 64, n_theta: int = N_THETA) -> dict[str, SvbrdfCase]:
+    """Every case at about ``size`` pixels wide (figure 9 at half the height)."""
+    out = dict(figure9_cases(size, max(size // 2, 1), n_theta=n_theta))
+    out["copper-brass"] = figure10_case(size, size, n_theta=n_theta)
+    out["darkened-white"] = figure11_case(size, size, n_theta=n_theta)
+    out["dove"] = figure12_case(size, size, n_theta=n_theta)
+    out["brass-wheel"] = figure13_case(size, size, n_theta=n_theta)
+    return out
