@@ -31,6 +31,7 @@ from typing import Any, Callable
 
 from .frame import FLAG_ACK_REQUESTED, MAX_PAYLOAD, Frame, FrameKind, FrameParser, encode_frame
 from .messages import Message, ProtocolError, decode_message
+from .rto import CLOCK_GRANULARITY, RtoEstimator
 from .transport import Transport, TransportError
 
 __all__ = [
@@ -46,7 +47,6 @@ LINK_VERSION = 1
 _CONNECT = struct.Struct("<HIHHH")  # version, nonce, window, max_payload, reserved
 _SEQ_MOD = 1 << 16
 _HALF = 1 << 15
-_CLOCK_GRANULARITY = 0.001
 
 
 class LinkFailed(ConnectionError):
@@ -187,8 +187,6 @@ class Link:
             raise ValueError(f"window: {window} not in 1..{_HALF - 1}")
         if not 16 <= max_payload <= MAX_PAYLOAD:
             raise ValueError(f"max_payload: {max_payload} not in 16..{MAX_PAYLOAD}")
-        if not 0 < min_rto <= initial_rto <= max_rto:
-            raise ValueError(f"rto bounds: need 0 < min_rto <= initial_rto <= max_rto, got {min_rto}, {initial_rto}, {max_rto}")
         if max_retries < 0:
             raise ValueError(f"max_retries: {max_retries} is negative")
         self.transport = transport
@@ -210,6 +208,7 @@ class Link:
         self.read_size = read_size
         self.tick = tick
 
+        self._rto = RtoEstimator(initial_rto, min_rto, max_rto)  # validates the bounds
         self.stats = LinkStats(rto=initial_rto)
         self._parser = FrameParser(max_payload=max_payload)
         self._lock = threading.RLock()
@@ -249,10 +248,8 @@ class Link:
         self._last_tx = now
         self._probe_sent_at: float | None = None  # first unanswered probe
         self._last_probe = 0.0
-        self._rto = self.initial_rto
-        self._srtt: float | None = None
-        self._rttvar = 0.0
-        self.stats.rto = self._rto
+        self._rto.reset()
+        self.stats.rto = self._rto.rto
 
     @property
     def connected(self) -> bool:
@@ -448,8 +445,8 @@ class Link:
     def _next_wait(self) -> float:
         wait = self.tick
         if self._unacked:
-            wait = min(wait, max(0.0, self._unacked[0].sent_at + self._rto - time.monotonic()))
-        return max(wait, _CLOCK_GRANULARITY)
+            wait = min(wait, max(0.0, self._unacked[0].sent_at + self._rto.rto - time.monotonic()))
+        return max(wait, CLOCK_GRANULARITY)
 
     def _run(self) -> None:
         while True:
@@ -588,27 +585,12 @@ class Link:
             # retransmitted, the ack may have been triggered by the retransmission (filling
             # a gap), and the newest frame's age measures loss recovery, not the round trip.
             if not ambiguous:
-                self._rtt_sample(now - newest.sent_at)
-            self._rto = self._computed_rto()
-            self.stats.rto = self._rto
+                self._rto.sample(now - newest.sent_at)
+                self.stats.rtt_samples = self._rto.samples
+                self.stats.srtt = self._rto.srtt
+                self.stats.rttvar = self._rto.rttvar
+            self.stats.rto = self._rto.reset_backoff()
             self._cond.notify_all()
-
-    def _rtt_sample(self, r: float) -> None:
-        if self._srtt is None:
-            self._srtt = r
-            self._rttvar = r / 2
-        else:
-            self._rttvar = 0.75 * self._rttvar + 0.25 * abs(self._srtt - r)
-            self._srtt = 0.875 * self._srtt + 0.125 * r
-        self.stats.rtt_samples += 1
-        self.stats.srtt = self._srtt
-        self.stats.rttvar = self._rttvar
-
-    def _computed_rto(self) -> float:
-        if self._srtt is None:
-            return self.initial_rto
-        rto = self._srtt + max(_CLOCK_GRANULARITY, 4 * self._rttvar)
-        return min(self.max_rto, max(self.min_rto, rto))
 
     def _on_data(self, frame: Frame, deliveries: list[Any]) -> None:
         d = _seq_diff(frame.seq, self._expected)
@@ -737,7 +719,7 @@ class Link:
             return
         if self._unacked:
             oldest = self._unacked[0]
-            if now - oldest.sent_at >= self._rto:
+            if now - oldest.sent_at >= self._rto.rto:
                 if oldest.transmissions > self.max_retries:
                     self._fail(
                         f"frame {oldest.seq} unacknowledged after {oldest.transmissions} transmissions",
@@ -746,11 +728,10 @@ class Link:
                     return
                 self.stats.timeouts += 1
                 self._retransmit(oldest, now)
-                self._rto = min(self.max_rto, 2 * self._rto)
-                self.stats.rto = self._rto
+                self.stats.rto = self._rto.backoff()
         elif self._pending and not self._can_send_new():
             # Zero window: probe so a lost window update cannot stall us forever.
-            if now - self._last_probe >= self._rto:
+            if now - self._last_probe >= self._rto.rto:
                 self._probe(now)
         elif self.keepalive is not None and now - max(self._last_tx, self._last_rx) >= self.keepalive:
             self._probe(now)

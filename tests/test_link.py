@@ -434,3 +434,39 @@ def test_bad_parameters():
         Link(a, window=40000)
     with pytest.raises(ValueError, match="rto"):
         Link(a, min_rto=1.0, initial_rto=0.5)
+
+
+# --- the RTO estimator -----------------------------------------------------------------------
+
+
+def test_rto_follows_rfc6298_by_hand():
+    from devices.rto import RtoEstimator
+
+    est = RtoEstimator(initial_rto=1.0, min_rto=0.01, max_rto=10.0)
+    assert est.rto == 1.0
+    # First sample 0.1: SRTT 0.1, RTTVAR 0.05, RTO 0.1 + 4 * 0.05 = 0.3.
+    assert est.sample(0.1) == pytest.approx(0.3)
+    # Second sample 0.3: RTTVAR = 0.75*0.05 + 0.25*|0.1-0.3| = 0.0875; SRTT = 0.875*0.1 + 0.125*0.3 = 0.125.
+    assert est.sample(0.3) == pytest.approx(0.125 + 4 * 0.0875)
+    assert (est.srtt, est.rttvar) == (pytest.approx(0.125), pytest.approx(0.0875))
+    assert est.backoff() == pytest.approx(2 * 0.475)
+    assert est.backoff() == pytest.approx(4 * 0.475)
+    assert est.reset_backoff() == pytest.approx(0.475)
+
+
+def test_rto_bounds_and_granularity():
+    from devices.rto import RtoEstimator
+
+    est = RtoEstimator(initial_rto=0.5, min_rto=0.02, max_rto=1.0)
+    for _ in range(50):
+        est.sample(0.0001)
+    assert est.rto == 0.02  # clamped to min_rto, not 0.0001 + 4 * ~0
+    for _ in range(20):
+        est.backoff()
+    assert est.rto == 1.0
+    est.sample(5.0)
+    assert est.rto == 1.0
+    with pytest.raises(ValueError, match="negative"):
+        est.sample(-1.0)
+    with pytest.raises(ValueError, match="rto bounds"):
+        RtoEstimator(initial_rto=0.01, min_rto=0.02)
