@@ -226,6 +226,13 @@ def test_huge_page_refused_from_the_manifest(tmp_path):
     refused(write_zip(tmp_path / "h.svbrdf", basis_members(tmp_path), m), "page", "3600000000 pixels")
 
 
+def test_caller_lowers_the_pixel_cap(tmp_path):
+    p = write_zip(tmp_path / "cap.svbrdf", basis_members(tmp_path), basis_manifest())
+    with pytest.raises(DocumentError, match=r"page: 8 x 6 = 48 pixels, more than the 47 allowed"):
+        load(p, max_pixels=47)
+    load(p, max_pixels=48).close()
+
+
 def test_page_size_disagreeing_with_pixels(tmp_path):
     m = basis_manifest()
     m["page"]["width_mm"] = 50.0

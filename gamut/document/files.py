@@ -18,7 +18,7 @@ from pathlib import Path
 
 from .archive import Archive, write_archive
 from .images import read_header, write_image
-from .manifest import MANIFEST_MEMBER, Manifest, parse_manifest_bytes
+from .manifest import MANIFEST_MEMBER, MAX_PIXELS, Manifest, parse_manifest_bytes
 from .materials import format_table, parse_table, table_budget
 from .model import Document, FileImage
 
@@ -49,7 +49,8 @@ def image_budget(manifest: Manifest, member: str) -> int:
     return int(raw * 1.02) + _IMAGE_SLACK_BYTES
 
 
-def load(path: str | os.PathLike, *, check_pixels: bool = True, source: str | None = None) -> Document:
+def load(path: str | os.PathLike, *, check_pixels: bool = True, source: str | None = None,
+         max_pixels: int = MAX_PIXELS) -> Document:
     """Read and validate an svBRDF document.
 
     Parameters
@@ -61,6 +62,8 @@ def load(path: str | os.PathLike, *, check_pixels: bool = True, source: str | No
         weight sums). Without it, bad values are still refused, by the band that meets them.
     source : str, optional
         Name for messages (default: ``path`` as given).
+    max_pixels : int
+        Largest page accepted (width x height), at most :data:`~gamut.document.manifest.MAX_PIXELS`.
 
     Returns
     -------
@@ -75,7 +78,7 @@ def load(path: str | os.PathLike, *, check_pixels: bool = True, source: str | No
     """
     src = source if source is not None else str(path)
     with Archive(path, src) as arch:
-        manifest = parse_manifest_bytes(arch.read_manifest(), src)
+        manifest = parse_manifest_bytes(arch.read_manifest(), src, max_pixels)
         n = manifest.n_theta
         tables = {member: parse_table(arch.read_bytes(member, role, table_budget(member, n)), member, n, src)
                   for member, role in manifest.table_members().items()}

@@ -416,7 +416,7 @@ def check_member_name(name: str) -> str:
 # parsing
 
 
-def parse_manifest_bytes(data: bytes, source: str = "<manifest>") -> Manifest:
+def parse_manifest_bytes(data: bytes, source: str = "<manifest>", max_pixels: int = MAX_PIXELS) -> Manifest:
     """Parse and validate manifest JSON bytes.
 
     Parameters
@@ -425,6 +425,8 @@ def parse_manifest_bytes(data: bytes, source: str = "<manifest>") -> Manifest:
         UTF-8 JSON, at most :data:`MAX_MANIFEST_BYTES`.
     source : str
         The document's name, for messages.
+    max_pixels : int
+        Largest page (width x height) accepted; at most :data:`MAX_PIXELS`.
 
     Raises
     ------
@@ -462,7 +464,7 @@ def parse_manifest_bytes(data: bytes, source: str = "<manifest>") -> Manifest:
         raise DocumentError(source, MANIFEST_MEMBER, "JSON nested too deeply") from None
     except ValueError as exc:  # e.g. an integer literal over Python's digit limit
         raise DocumentError(source, MANIFEST_MEMBER, f"malformed JSON: {str(exc)[:120]}") from None
-    return parse_manifest(obj, source)
+    return parse_manifest(obj, source, max_pixels)
 
 
 class _DuplicateKey(Exception):
@@ -473,8 +475,11 @@ class _BadConstant(Exception):
     pass
 
 
-def parse_manifest(obj: Any, source: str = "<manifest>") -> Manifest:
+def parse_manifest(obj: Any, source: str = "<manifest>", max_pixels: int = MAX_PIXELS) -> Manifest:
     """Validate a decoded manifest (``json.loads`` output) and build a :class:`Manifest`.
+
+    ``max_pixels`` lowers the page-size cap (e.g. a daemon's own limit); it cannot raise it
+    above :data:`MAX_PIXELS`.
 
     Raises
     ------
@@ -491,7 +496,7 @@ def parse_manifest(obj: Any, source: str = "<manifest>") -> Manifest:
         raise f.fail("version", f"expected an integer, got {_kind(version)}")
     if version != FORMAT_VERSION:
         raise f.fail("version", f"unknown format version {version} (this reader knows {FORMAT_VERSION})")
-    page = _parse_page(f, top["page"])
+    page = _parse_page(f, top["page"], min(int(max_pixels), MAX_PIXELS))
     n_theta = f.integer(top.get("n_theta", 90), "n_theta", 1, MAX_N_THETA)
     description = f.string(top.get("description", ""), "description")
     form = f.string(top["form"], "form", ("basis", "pbr"))
@@ -511,12 +516,12 @@ def parse_manifest(obj: Any, source: str = "<manifest>") -> Manifest:
     return Manifest(page, n_theta, form, pbr=_parse_pbr(f, top["pbr"]), description=description)
 
 
-def _parse_page(f: _Fields, value: Any) -> Page:
+def _parse_page(f: _Fields, value: Any, max_pixels: int) -> Page:
     d = f.obj(value, "page", ("width_px", "height_px", "ppi", "width_mm", "height_mm"))
     w = f.integer(d["width_px"], "page.width_px", 1, MAX_SIDE_PX)
     h = f.integer(d["height_px"], "page.height_px", 1, MAX_SIDE_PX)
-    if w * h > MAX_PIXELS:
-        raise f.fail("page", f"{w} x {h} = {w * h} pixels, more than the {MAX_PIXELS} allowed")
+    if w * h > max_pixels:
+        raise f.fail("page", f"{w} x {h} = {w * h} pixels, more than the {max_pixels} allowed")
     ppi = f.number(d["ppi"], "page.ppi", 0.0, 1e5, lo_open=True)
     pixel_mm = _MM_PER_INCH / ppi
     sizes = []
