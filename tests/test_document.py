@@ -146,6 +146,21 @@ def test_bands_cover_the_page_and_agree_with_whole(tmp_path, basis_doc, rows):
         assert np.array_equal(doc.weights_band(3, 11), weights[3:11])
 
 
+@pytest.mark.parametrize("form", ["basis", "pbr"])
+def test_float32_bands_are_the_float64_curves_rounded(basis_doc, form):
+    if form == "basis":
+        doc = basis_doc
+    else:
+        doc = pbr_document(PAGE, base_color=RNG.integers(0, 256, (23, 37, 3), dtype=np.uint8),
+                           metallic_roughness=RNG.integers(0, 256, (23, 37, 3), dtype=np.uint8), n_theta=16)
+    whole = doc.curves()
+    bands = list(doc.iter_bands(6, dtype=np.float32))
+    assert all(b.dtype == np.float32 for _, b in bands)
+    assert np.allclose(np.concatenate([b for _, b in bands]), whole, rtol=2e-7, atol=1e-30)
+    with pytest.raises(ValueError, match="float64 or float32, not int32"):
+        doc.curves_band(0, 1, dtype=np.int32)
+
+
 def test_band_outside_page_is_refused(basis_doc):
     with pytest.raises(ValueError, match=r"row band \[20, 30\)"):
         basis_doc.curves_band(20, 30)

@@ -32,6 +32,7 @@ __all__ = ["BAND_BYTES", "FileImage", "Document"]
 #: Target size of one band of float64 curves; :meth:`Document.iter_bands` picks its rows
 #: from it so memory stays flat whatever the page size.
 BAND_BYTES = 64 << 20
+_FLOAT64 = np.dtype(np.float64)
 
 
 @dataclass(frozen=True)
@@ -272,15 +273,17 @@ class Document:
                 bands[role] = decode(raw, ref.colorspace)
         return bands
 
-    def _curves(self, readers: Mapping[str, BandReader | _ArrayReader], y0: int, y1: int) -> NDArray[np.float64]:
+    def _curves(self, readers: Mapping[str, BandReader | _ArrayReader], y0: int, y1: int,
+                dtype: np.dtype = _FLOAT64) -> NDArray[np.floating]:
         if self.manifest.basis is not None:
             w = self._weights(readers, y0, y1)
             bases = self.basis_curves
+            m = bases.shape[0]
             # One (pixels x M) @ (M x n_theta*3) product: the band is memory-bound, not FLOP-bound.
-            flat = w.reshape(-1, bases.shape[0]) @ bases.reshape(bases.shape[0], -1)
+            flat = w.reshape(-1, m).astype(dtype, copy=False) @ bases.reshape(m, -1).astype(dtype, copy=False)
             return flat.reshape(w.shape[:2] + bases.shape[1:])
         return pbr_curves(self.manifest.pbr, self._pbr_bands(readers, y0, y1), (y1 - y0, self.width),
-                          self.n_theta, self.source, y0)
+                          self.n_theta, self.source, y0, dtype)
 
     def weights_band(self, y0: int, y1: int) -> NDArray[np.float64]:
         """Normalised basis weights of rows ``[y0, y1)``, shape (rows, W, M) (basis form only).
@@ -301,12 +304,18 @@ class Document:
             for r in readers.values():
                 r.close()
 
-    def curves_band(self, y0: int, y1: int) -> NDArray[np.float64]:
-        """theta_h curves of rows ``[y0, y1)``, shape (rows, W, n_theta, 3), float64."""
+    def curves_band(self, y0: int, y1: int, dtype: type = np.float64) -> NDArray[np.floating]:
+        """theta_h curves of rows ``[y0, y1)``, shape (rows, W, n_theta, 3).
+
+        ``dtype`` float64 (default) or float32, which halves the band's memory traffic and
+        agrees with float64 to a few float32 ulps (PBR curves are evaluated in float64 and
+        rounded; basis weights and curves are combined in float32).
+        """
         self._check_band(y0, y1)
+        dtype = _curve_dtype(dtype)
         readers = self._open_readers()
         try:
-            return self._curves(readers, y0, y1)
+            return self._curves(readers, y0, y1, dtype)
         finally:
             for r in readers.values():
                 r.close()
@@ -324,14 +333,17 @@ class Document:
             for r in readers.values():
                 r.close()
 
-    def iter_bands(self, rows: int | None = None) -> Iterator[tuple[int, NDArray[np.float64]]]:
+    def iter_bands(self, rows: int | None = None, dtype: type = np.float64
+                   ) -> Iterator[tuple[int, NDArray[np.floating]]]:
         """Yield ``(y0, curves)`` for consecutive row bands covering the page.
 
-        ``curves`` has shape (rows, W, n_theta, 3) (the last band may be shorter); files stay
-        open between bands, so each map is decoded once, in order. ``rows`` defaults to
-        :meth:`default_rows`.
+        ``curves`` has shape (rows, W, n_theta, 3) (the last band may be shorter), in
+        ``dtype`` (float64 or float32, as :meth:`curves_band`); files stay open between
+        bands, so each map is decoded once, in order. ``rows`` defaults to
+        :meth:`default_rows` (for float64; twice as many rows fit the same bytes in float32).
         """
-        return self._iter(self._curves, rows)
+        dtype = _curve_dtype(dtype)
+        return self._iter(lambda readers, y0, y1: self._curves(readers, y0, y1, dtype), rows)
 
     def iter_weight_bands(self, rows: int | None = None) -> Iterator[tuple[int, NDArray[np.float64]]]:
         """Yield ``(y0, weights)`` bands (rows, W, M) of a basis document."""
@@ -343,9 +355,9 @@ class Document:
         """The whole page's normalised weights (H, W, M) (basis form; M values a pixel, not curves)."""
         return self.weights_band(0, self.height)
 
-    def curves(self) -> NDArray[np.float64]:
+    def curves(self, dtype: type = np.float64) -> NDArray[np.floating]:
         """The whole page's curves (H, W, n_theta, 3): for small documents only."""
-        return self.curves_band(0, self.height)
+        return self.curves_band(0, self.height, dtype)
 
     def check_pixels(self, rows: int | None = None) -> None:
         """Read every map once, band by band, and check its values (no curves computed).
@@ -405,6 +417,13 @@ class Document:
                 lines.append(f"    {role}: {ref.member} ({h.width}x{h.height}, {h.nchannels} ch {h.dtype}, "
                              f"{ref.colorspace})")
         return lines
+
+
+def _curve_dtype(dtype: type) -> np.dtype:
+    dt = np.dtype(dtype)
+    if dt not in (np.float64, np.float32):
+        raise ValueError(f"curves are float64 or float32, not {dt}")
+    return dt
 
 
 def _params(params: Mapping[str, object]) -> str:

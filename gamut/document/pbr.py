@@ -137,7 +137,7 @@ _MODELS: dict[str, Callable[..., NDArray[np.float64]]] = {
 
 
 def evaluate_distinct(model: Callable[..., NDArray[np.float64]], inputs: tuple[NDArray[np.float64], ...],
-                      n_theta: int) -> NDArray[np.float64]:
+                      n_theta: int, dtype: type = np.float64) -> NDArray[np.floating]:
     """``model(*inputs, n_theta)`` for per-pixel inputs, evaluated once per distinct tuple.
 
     Parameters
@@ -147,6 +147,9 @@ def evaluate_distinct(model: Callable[..., NDArray[np.float64]], inputs: tuple[N
         (RGB inputs with a trailing axis of 3).
     inputs : tuple of ndarray
         Leading shape ``(rows, W)``.
+
+    dtype : float64 or float32
+        Of the result (the model is evaluated in float64).
 
     Returns
     -------
@@ -166,12 +169,13 @@ def evaluate_distinct(model: Callable[..., NDArray[np.float64]], inputs: tuple[N
         part = distinct[:, start:start + w]
         args.append(part if np.ndim(a) == 3 else part[:, 0])
         start += w
-    curves = model(*args, n_theta)
+    curves = model(*args, n_theta).astype(dtype, copy=False)
     return curves[inverse.ravel()].reshape(lead + curves.shape[1:])
 
 
 def pbr_curves(spec: MetallicRoughness | SpecularGlossiness, bands: Mapping[str, NDArray[np.float64]],
-               shape: tuple[int, int], n_theta: int, source: str, y0: int) -> NDArray[np.float64]:
+               shape: tuple[int, int], n_theta: int, source: str, y0: int,
+               dtype: type = np.float64) -> NDArray[np.floating]:
     """Curves (rows, W, n_theta, 3) of one band of a PBR document (the rule above)."""
     model, inputs = pbr_inputs(spec, bands, shape, source, y0)
-    return evaluate_distinct(_MODELS[model], inputs, n_theta)
+    return evaluate_distinct(_MODELS[model], inputs, n_theta, dtype)
