@@ -464,6 +464,9 @@ class Link:
 
     def _wait(self, predicate: Callable[[], bool], timeout: float | None, what: str,
               fail_first: bool = True) -> None:
+        if threading.get_ident() == self._polling_thread and not predicate():
+            # Only the polling thread can make progress here: waiting would hang.
+            raise RuntimeError(f"link {what}: cannot wait from the polling thread (an on_message/on_connect callback)")
         deadline = None if timeout is None else time.monotonic() + timeout
         while True:
             with self._lock:
@@ -527,7 +530,8 @@ class Link:
         if not 1 <= window < _HALF or not 16 <= max_payload <= MAX_PAYLOAD:
             self.stats.malformed_messages += 1
             return
-        if not (self.state == LinkState.OPEN and nonce == self.nonce):
+        new_session = not (self.state == LinkState.OPEN and nonce == self.nonce)
+        if new_session:
             self._reset_session()
             self.nonce = nonce
             self.peer_version = version
@@ -536,13 +540,18 @@ class Link:
             self._peer_credit = window
             self.state = LinkState.OPEN
             self._cond.notify_all()
-            if self.on_connect is not None:
-                self.on_connect()
         self._last_rx = now
-        self._write_frame(
-            FrameKind.CONNECT_ACK,
-            payload=_CONNECT.pack(LINK_VERSION, nonce, self.window, self.max_payload, 0),
-        )
+        try:
+            self._write(encode_frame(
+                FrameKind.CONNECT_ACK,
+                payload=_CONNECT.pack(LINK_VERSION, nonce, self.window, self.max_payload, 0),
+            ))
+        except LinkFailed:
+            return
+        # After CONNECT_ACK is on the wire: DATA the callback sends must not overtake it
+        # (a connecting host ignores DATA).
+        if new_session and self.on_connect is not None:
+            self.on_connect()
 
     def _on_connect_ack(self, frame: Frame, now: float) -> None:
         try:

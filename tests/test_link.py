@@ -470,3 +470,31 @@ def test_rto_bounds_and_granularity():
         est.sample(-1.0)
     with pytest.raises(ValueError, match="rto bounds"):
         RtoEstimator(initial_rto=0.01, min_rto=0.02)
+
+
+def test_waiting_from_a_callback_is_an_error_not_a_hang(links):
+    seen: list = []
+
+    def on_message(msg):
+        try:
+            device.receive(timeout=1)  # nothing queued: only this thread could deliver it
+        except RuntimeError as exc:
+            seen.append(str(exc))
+
+    host, device = connected_pair(links, device_kwargs={"on_message": on_message})
+    host.send(StatusQuery())
+    host.flush(timeout=5)
+    deadline = time.monotonic() + 5
+    while not seen and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert seen and "polling thread" in seen[0]
+
+
+def test_messages_sent_on_connect_follow_the_connect_ack(links):
+    a, b = loopback_pair()
+    device = links(b, "device", on_connect=lambda: device.send(StatusEvent(job_id=99)),
+                   initial_rto=5.0, max_rto=5.0)  # a retransmission would take 5 s
+    device.start()
+    host = links(a, "host").start()
+    host.connect(timeout=5)
+    assert host.receive(timeout=2).job_id == 99
