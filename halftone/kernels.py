@@ -9,11 +9,10 @@ built), so a page streams with bounded memory.
 Instead of scattering each dot's error into three cells of the next row (three
 read-modify-writes of N values), the errors of the last dots are kept in a ring and the
 next-row cell two dots behind the scan, which has then received everything it will get, is
-written once, in the same loop that forms the current dot's values:
-cell x-2 = (dr*E[x-3] + d*E[x-2]) + dl*E[x-1]. The additions happen in exactly the order a plain
-scatter implementation does them, so results are bit-identical to it (no fast-math on the
-arithmetic). The error state is float32; weights are converted as they are read and checked
-in the same pass, so a band is read once.
+written once: cell x-2 = (dr*E[x-3] + d*E[x-2]) + dl*E[x-1]. The additions happen in exactly
+the order a plain scatter implementation does them, so results are bit-identical to it (no
+fast-math on the arithmetic). The error state is float32; weights are converted as they are read, after a
+vectorised check of each row.
 
 References
 ----------
@@ -29,7 +28,7 @@ import numpy as np
 from numba import njit
 
 __all__ = ["FLOYD_STEINBERG", "OSTROMOUKHOV", "LEVELS", "INVALID", "coefficient_table",
-           "diffuse_rows"]
+           "check_row", "diffuse_rows"]
 
 #: Number of input levels indexing a variable-coefficient table.
 LEVELS = 256
@@ -95,41 +94,49 @@ def coefficient_table(name: str) -> np.ndarray:
 
 
 @njit(cache=True, nogil=True, fastmath={"reassoc", "nsz", "contract"})
-def _pixel_ok(w, tol):  # pragma: no cover - compiled
-    # Reassociated (vectorised) sum: NaN or infinities make it non-finite, so they fail the
-    # test without a comparison per weight; exactness is not needed for a tolerance test.
-    s = 0.0
-    neg = False
-    for i in range(w.shape[0]):
-        s += w[i]
-        neg |= w[i] < -tol
-    return not neg and abs(s - 1.0) <= tol
+def check_row(weights, r, tol, largest, lanes):  # pragma: no cover - compiled
+    """Check row ``r`` of ``weights`` (h, W, N); store each pixel's largest weight.
 
-
-@njit(cache=True, nogil=True)
-def _max_lanes(v, lanes):  # pragma: no cover - compiled
-    """Largest entry of ``v``, reduced over 8 independent lanes.
-
-    max is exact in any order, so splitting the chain changes nothing but speed: it breaks the
-    serial dependency of a plain loop (numba's LLVM does not vectorise float max reductions).
+    Returns the first column whose weights do not sum to 1 within ``tol`` or have one below
+    ``-tol``, or -1. The sum is reassociated (vectorised): NaN and infinities make it
+    non-finite, so they fail without a test per weight. Done once per row, before the row is
+    diffused, so the per-dot loop carries no check.
     """
-    n = v.shape[0]
-    if n < 8:
-        m = v[0]
-        for i in range(1, n):
-            m = max(m, v[i])
-        return m
-    for lane in range(8):
-        lanes[lane] = v[lane]
+    width = weights.shape[1]
+    n = weights.shape[2]
     whole = n - n % 8
-    for b in range(8, whole, 8):
+    for x in range(width):
+        s = 0.0
+        negative = 0
+        for i in range(n):
+            v = weights[r, x, i]
+            s += v
+            negative += v < -tol
+        if negative or not abs(s - 1.0) <= tol:
+            return x
+        largest[x] = _max_of_pixel(weights, r, x, lanes)
+    return -1
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _max_of_pixel(a, r, x, lanes):  # pragma: no cover - compiled
+    # Exact max (in any order) of a[r, x, :] as float32, over 8 independent lanes: numba's
+    # LLVM does not vectorise float max reductions, and one serial chain of 57 dependent
+    # max operations costs more than the rest of a dot.
+    n = a.shape[2]
+    whole = n - n % 8
+    if whole:
         for lane in range(8):
-            lanes[lane] = max(lanes[lane], v[b + lane])
+            lanes[lane] = a[r, x, lane]
+        for b in range(8, whole, 8):
+            for lane in range(8):
+                lanes[lane] = max(lanes[lane], np.float32(a[r, x, b + lane]))
+        m = max(max(max(lanes[0], lanes[1]), max(lanes[2], lanes[3])),
+                max(max(lanes[4], lanes[5]), max(lanes[6], lanes[7])))
+    else:
+        m = np.float32(a[r, x, 0])
     for i in range(whole, n):
-        lanes[0] = max(lanes[0], v[i])
-    m = lanes[0]
-    for lane in range(1, 8):
-        m = max(m, lanes[lane])
+        m = max(m, np.float32(a[r, x, i]))
     return m
 
 
@@ -140,7 +147,7 @@ INVALID = -1
 @njit(cache=True, nogil=True)
 def diffuse_rows(weights, carry, scratch, out, first_row, coefs, variable, tol):  # pragma: no cover
     """Diffuse one band; return 1 if the outgoing error ended in ``scratch``, 0 if in
-    ``carry``, or ``INVALID`` (buffers then undefined) at a pixel that is not convex.
+    ``carry``, or ``INVALID`` (buffers then undefined) if a row holds a non-convex pixel.
 
     Parameters
     ----------
@@ -161,6 +168,11 @@ def diffuse_rows(weights, carry, scratch, out, first_row, coefs, variable, tol):
         otherwise always row 0.
     tol : float
         A pixel whose weights sum to 1 +- tol with none below -tol passes the check.
+
+    Notes
+    -----
+    No array views are taken per dot (each would cost two atomic reference-count updates) and
+    no function is called per dot; all arrays are indexed in place.
     """
     h, width, n = weights.shape
     zero = np.float32(0.0)
@@ -168,18 +180,23 @@ def diffuse_rows(weights, carry, scratch, out, first_row, coefs, variable, tol):
     # Errors of the current dot and the three before it, in a ring (slot t % 4).
     ring = np.zeros((4, n), dtype=np.float32)
     lanes = np.empty(8, dtype=np.float32)
-    wlanes = np.empty(8, dtype=weights.dtype)
-    cin = carry
-    nxt = scratch
+    largest = np.empty(width, dtype=np.float32)
+    whole = n - n % 8
     swapped = 0
     for r in range(h):
+        cin = carry if swapped == 0 else scratch
+        nxt = scratch if swapped == 0 else carry
+        if check_row(weights, r, tol, largest, lanes) >= 0:
+            return INVALID
         if (first_row + r) % 2 == 0:
             x = 0
             step = 1
         else:
             x = width - 1
             step = -1
-        ring[:] = zero
+        for slot in range(4):
+            for i in range(n):
+                ring[slot, i] = zero
         # Coefficients of earlier dots of this row (the digit is how many dots back); zero
         # before the row start, so the first dots add exact zeros.
         r1 = zero
@@ -190,38 +207,43 @@ def diffuse_rows(weights, carry, scratch, out, first_row, coefs, variable, tol):
         dr2 = zero
         dr3 = zero
         for t in range(width):
-            w = weights[r, x]
-            if not _pixel_ok(w, tol):
-                return INVALID
             row = 0
             if variable:
-                level = np.float32(_max_lanes(w, wlanes))
-                row = int(level * np.float32(LEVELS - 1) + np.float32(0.5))
+                row = int(largest[x] * np.float32(LEVELS - 1) + np.float32(0.5))
                 if row > LEVELS - 1:
                     row = LEVELS - 1
-            cur = ring[t % 4]
-            e1 = ring[(t + 3) % 4]
-            e2 = ring[(t + 2) % 4]
-            e3 = ring[(t + 1) % 4]
-            c = cin[x]
+            s0 = t % 4
+            s1 = (t + 3) % 4
+            s2 = (t + 2) % 4
+            s3 = (t + 1) % 4
             if t >= 2:
                 # The next-row cell two dots back is complete (down-right of three dots back,
-                # down of two back, down-left of the last one): write it in the same pass.
-                b = nxt[x - 2 * step]
+                # down of two back, down-left of the last one): write it once.
+                xb = x - 2 * step
                 for i in range(n):
-                    cur[i] = np.float32(w[i]) + (c[i] + r1 * e1[i])
-                    b[i] = (dr3 * e3[i] + d2 * e2[i]) + dl1 * e1[i]
+                    nxt[xb, i] = (dr3 * ring[s3, i] + d2 * ring[s2, i]) + dl1 * ring[s1, i]
+            for i in range(n):
+                ring[s0, i] = np.float32(weights[r, x, i]) + (cin[x, i] + r1 * ring[s1, i])
+            # argmax: exact 8-lane max, then the first index holding it (ties: lowest).
+            if whole:
+                for lane in range(8):
+                    lanes[lane] = ring[s0, lane]
+                for b in range(8, whole, 8):
+                    for lane in range(8):
+                        lanes[lane] = max(lanes[lane], ring[s0, b + lane])
+                m = max(max(max(lanes[0], lanes[1]), max(lanes[2], lanes[3])),
+                        max(max(lanes[4], lanes[5]), max(lanes[6], lanes[7])))
             else:
-                for i in range(n):
-                    cur[i] = np.float32(w[i]) + (c[i] + r1 * e1[i])
-            m = _max_lanes(cur, lanes)
+                m = ring[s0, 0]
+            for i in range(whole, n):
+                m = max(m, ring[s0, i])
             k = 0
             for i in range(n):
-                if cur[i] == m:
+                if ring[s0, i] == m:
                     k = i
                     break
             out[r, x] = k
-            cur[k] -= one  # cur is now this dot's error E
+            ring[s0, k] -= one  # slot s0 now holds this dot's error E
             r1 = coefs[row, 0]
             dl1 = coefs[row, 1]
             d2 = d1
@@ -232,16 +254,14 @@ def diffuse_rows(weights, carry, scratch, out, first_row, coefs, variable, tol):
             x += step
         # The last two cells of the row below.
         x -= step
-        last = ring[(width - 1) % 4]
-        before = ring[(width + 2) % 4]
-        before2 = ring[(width + 1) % 4]
+        last = (width - 1) % 4
+        before = (width + 2) % 4
+        before2 = (width + 1) % 4
         if width >= 2:
-            b = nxt[x - step]
+            xb = x - step
             for i in range(n):
-                b[i] = (dr3 * before2[i] + d2 * before[i]) + dl1 * last[i]
-        b = nxt[x]
+                nxt[xb, i] = (dr3 * ring[before2, i] + d2 * ring[before, i]) + dl1 * ring[last, i]
         for i in range(n):
-            b[i] = dr2 * before[i] + d1 * last[i]
-        cin, nxt = nxt, cin
+            nxt[x, i] = dr2 * ring[before, i] + d1 * ring[last, i]
         swapped = 1 - swapped
     return swapped
