@@ -12,6 +12,9 @@ would take. Cases:
 - ``pbr-noise``: every texel distinct (random base colour, metallic and roughness), the
   worst case for the per-band evaluation of distinct texels, on a smaller page;
 - ``basis``: the business card's four materials with 16-bit weights, same page as ``pbr``.
+
+``pbr`` and ``basis`` are also iterated with float32 bands (``iter_bands(dtype=float32)``);
+``full_curves`` is always the float64 size.
 """
 
 from __future__ import annotations
@@ -46,7 +49,7 @@ t1, first_band = tw, tw - t1
 bands = 0
 rows = 0
 checksum = 0.0
-for y0, curves in doc.iter_bands():
+for y0, curves in doc.iter_bands(dtype=sys.argv[2]):
     bands += 1
     rows += curves.shape[0]
     checksum += float(curves[0, 0, 0, 0])
@@ -86,7 +89,7 @@ def _basis(size: int):
     return basis_document(Page.from_pixels(size, size, 600), mats, tiled)
 
 
-def _measure(name: str, build, size: int, repeats: int) -> dict:
+def _measure(name: str, build, size: int, repeats: int, dtypes: tuple[str, ...] = ("float64",)) -> list[dict]:
     from gamut.document import save
 
     with tempfile.TemporaryDirectory(prefix="bench-document-") as tmp:
@@ -97,17 +100,23 @@ def _measure(name: str, build, size: int, repeats: int) -> dict:
         write_s = time.perf_counter() - t0
         n_theta = doc.n_theta
         del doc
-        runs = []
-        for _ in range(repeats):
-            proc = subprocess.run([sys.executable, "-c", _CHILD, str(path)], capture_output=True, text=True,
-                                  check=True)
-            runs.append(json.loads(proc.stdout))
         file_mib = path.stat().st_size / 2**20
+        return [_row(name, path, size, n_theta, repeats, dtype, write_s, file_mib) for dtype in dtypes]
+
+
+def _row(name: str, path: Path, size: int, n_theta: int, repeats: int, dtype: str, write_s: float,
+         file_mib: float) -> dict:
+    runs = []
+    for _ in range(repeats):
+        proc = subprocess.run([sys.executable, "-c", _CHILD, str(path), dtype], capture_output=True, text=True,
+                              check=True)
+        runs.append(json.loads(proc.stdout))
     med = lambda key: statistics.median(r[key] for r in runs)  # noqa: E731
-    full_curve_bytes = size * size * n_theta * 3 * 8
+    full_curve_bytes = size * size * n_theta * 3 * 8  # float64, whatever the bands' dtype
     peak = med("peak_rss_kib") * 1024
     return {
         "case": name,
+        "dtype": dtype,
         "pixels": f"{size}x{size}",
         "file_MiB": round(file_mib, 2),
         "write_s": write_s,
@@ -127,12 +136,13 @@ def _measure(name: str, build, size: int, repeats: int) -> dict:
 
 
 def run(quick: bool = False) -> list[dict]:
-    """Rows for the ``pbr``, ``pbr-noise`` and ``basis`` cases (``quick``: 512^2 / 256^2, one run)."""
+    """Rows for the ``pbr`` and ``basis`` cases (float64 and float32 bands) and ``pbr-noise``.
+
+    ``quick``: 512^2 and 256^2 pages, one run each.
+    """
     size = 512 if quick else 4096
     noise = 256 if quick else 1024
     repeats = 1 if quick else 3
-    return [
-        _measure("pbr", _pbr, size, repeats),
-        _measure("pbr-noise", _pbr_noise, noise, repeats),
-        _measure("basis", _basis, size, repeats),
-    ]
+    return (_measure("pbr", _pbr, size, repeats, ("float64", "float32"))
+            + _measure("pbr-noise", _pbr_noise, noise, repeats)
+            + _measure("basis", _basis, size, repeats, ("float64", "float32")))
