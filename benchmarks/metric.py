@@ -77,12 +77,14 @@ def run(quick: bool = False) -> list[dict]:
     metrics.append(("environment", EnvironmentMetric(env, n_theta=n_theta)))
     for name, m in metrics:
         dtypes = (np.float64, np.float32) if m.colour_space == "lab" else (np.float64,)
+        # the environment image has 20x more samples: a tenth of the batch keeps the run short
+        k = n_pairs if name != "environment" else n_pairs // 10
         for dt in dtypes:
-            t = median_time(lambda: m.distance(a, b, dtype=dt), repeats=repeats, warmup=1)
+            t = median_time(lambda: m.distance(a[:k], b[:k], dtype=dt), repeats=repeats, warmup=1)
             row(
                 name,
-                f"distance, batch of {n_pairs} pairs ({np.dtype(dt).name})",
-                n_pairs / t,
+                f"distance, batch of {k} pairs ({np.dtype(dt).name})",
+                k / t,
                 "pairs/s",
                 f"S={m.n_samples}" + (", target >= 200000" if name == "1/f" else ""),
             )

@@ -68,6 +68,9 @@ class ValidationResult:
     spearman: NDArray[np.float64]
     seconds: float = 0.0
     files: list[Path] = field(default_factory=list)
+    #: Mean Pearson / Spearman correlation with the real environments when every environment
+    #: is exposed by its white matte sphere's *centre* instead of its mean (robustness check).
+    centre_exposure: dict[str, tuple[float, float]] = field(default_factory=dict)
 
     def mean_with_environments(self, which: str = "pearson") -> dict[str, float]:
         """Mean correlation of each metric with the real environments other than itself."""
@@ -160,6 +163,9 @@ def run_validation(
     i, j = np.triu_indices(len(names), k=1)
     pairs = np.stack([i, j], axis=1)
     dist = np.stack([m.distance(rho[i], rho[j]) for _, m in metrics])
+    # Robustness to the exposure rule: the same environment operators rescaled so the white
+    # matte sphere's centre pixel (not its mean) has luminance 1; only a scalar changes.
+    alt = [_centre_exposed(m).distance(rho[i], rho[j]) for _, m in metrics if isinstance(m, EnvironmentMetric)]
     result = ValidationResult(
         materials=names,
         metrics=[n for n, _ in metrics],
@@ -169,6 +175,7 @@ def run_validation(
         pearson=pearson(dist),
         spearman=spearman(dist),
     )
+    result.centre_exposure = _alt_means(dist[: len(ANALYTIC)], np.array(alt), result.metrics)
     fig = out / "figures" / "validation-scatter.png"
     _scatter(result, fig)
     md = out / "validation.md"
@@ -177,6 +184,28 @@ def run_validation(
     result.files = [md, fig]
     log(f"wrote {md} and {fig} in {result.seconds:.1f} s")
     return result
+
+
+def _centre_exposed(m: EnvironmentMetric) -> LinearImageMetric:
+    from gamut.colour import SRGB_TO_XYZ_D65
+
+    lum = SRGB_TO_XYZ_D65[1] @ (m.operator.sum(axis=2) / np.pi)  # white matte sphere, (S,)
+    factor = 1.0 / lum[int(np.argmax(m.normals[:, 2]))]
+    return LinearImageMetric(m.operator * factor, m.sample_weights, m.p, m.colour_space, name=m.name + "@centre")
+
+
+def _alt_means(analytic: NDArray, envs: NDArray, names: list[str]) -> dict[str, tuple[float, float]]:
+    """Mean Pearson and Spearman of each analytic metric (and each environment) with the
+    centre-exposed environments (an environment against the others only)."""
+    allm = np.concatenate([analytic, envs])
+    pe, sp = pearson(allm), spearman(allm)
+    na, ne = len(analytic), len(envs)
+    out = {}
+    for k in range(na + ne):
+        cols = [na + e for e in range(ne) if na + e != k]
+        key = names[k]
+        out[key] = (float(np.mean(pe[k, cols])), float(np.mean(sp[k, cols])))
+    return out
 
 
 def _short(name: str) -> str:
@@ -236,9 +265,13 @@ def _report(res: ValidationResult, size: int, env_width: int, n_theta: int) -> s
     envs = res.environments
     env_p = np.array([mp[e] for e in envs])
     env_s = np.array([ms[e] for e in envs])
-    summary = ["| metric | mean Pearson with real environments | mean Spearman |", "|---|---|---|"]
+    summary = [
+        "| metric | mean Pearson with real environments | mean Spearman | Pearson, centre exposure | Spearman, centre exposure |",
+        "|---|---|---|---|---|",
+    ]
     for n in res.metrics:
-        summary.append(f"| {_short(n)} | {mp[n]:.3f} | {ms[n]:.3f} |")
+        cp, cs = res.centre_exposure.get(n, (float("nan"), float("nan")))
+        summary.append(f"| {_short(n)} | {mp[n]:.3f} | {ms[n]:.3f} | {cp:.3f} | {cs:.3f} |")
     typical = envs[int(np.argmax(env_p))] if len(envs) else ""
     atypical = envs[int(np.argmin(env_p))] if len(envs) else ""
     rank_1f = int(np.sum(env_p > mp["1/f"]))
@@ -285,7 +318,9 @@ distance; log-log axes, the diagonal is perfect agreement; r = Pearson, ρ = Spe
 
 {chr(10).join(summary)}
 
-(For a real environment the mean is over the *other* real environments.)
+(For a real environment the mean is over the *other* real environments. The last two columns
+repeat the comparison with every environment exposed so that the white matte sphere's *centre*,
+rather than its mean, has luminance 1: a check of how much the exposure rule matters.)
 
 {verdict_1f}
 
