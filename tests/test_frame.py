@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import struct
+from pathlib import Path
 
 import pytest
 
@@ -61,6 +62,13 @@ def test_worked_example_from_the_spec():
     assert wire[14:15] == b"\x02"
     assert wire[15:] == struct.pack("<I", bitwise_crc32(b"\x02"))
     assert len(wire) == OVERHEAD + 1
+    # The exact bytes printed in the spec, and the ACK that follows them there.
+    assert wire.hex(" ") == "a5 5a 00 00 01 00 00 00 08 00 01 00 ad ac 02 a1 8e 0c 3c"
+    ack = encode_frame(FrameKind.ACK, ack=2, window=7)
+    assert ack.hex(" ") == "a5 5a 01 00 00 00 02 00 07 00 00 00 a4 e8 00 00 00 00"
+    spec = (Path(__file__).resolve().parent.parent / "docs" / "protocol.md").read_text()
+    assert "a5 5a 01 00 00 00 02 00 07 00 00 00 a4 e8 00 00 00 00" in spec
+    assert "ad ac | 02 | a1 8e 0c 3c" in spec
 
 
 def test_round_trip_all_kinds():
