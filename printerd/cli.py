@@ -10,6 +10,7 @@ Exit status: 0 success, 2 bad input or usage (one line on stderr, never a traceb
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 from collections.abc import Callable, Iterator
@@ -50,13 +51,16 @@ def _validate(args: argparse.Namespace) -> int:
 
     try:
         with _native_stderr_silenced(), load(args.file) as doc:
-            lines = doc.summary()
+            lines, info = doc.summary(), doc.info()
     except DocumentError as exc:
         raise CommandError(str(exc)) from None
     except OSError as exc:
         raise CommandError(f"{args.file}: {exc.strerror or exc}") from None
-    print("\n".join(lines))
-    print(f"{args.file}: OK")
+    if args.json:
+        print(json.dumps(info, indent=2))
+    else:
+        print("\n".join(lines))
+        print(f"{args.file}: OK")
     return EXIT_OK
 
 
@@ -65,6 +69,7 @@ def _add_validate(sub: argparse._SubParsersAction) -> None:
                        description="Read an .svbrdf document, check its manifest, members and every "
                                    "pixel value, and print its size, resolution, form and materials.")
     p.add_argument("file", help="the .svbrdf document")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=_validate)
 
 

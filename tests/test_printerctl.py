@@ -97,6 +97,17 @@ def test_validate_bad_document_one_line_exit_2(documents, name, fragment):
     assert "Traceback" not in proc.stderr
 
 
+def test_validate_json(documents):
+    import json
+
+    proc = printerctl("validate", "--json", str(documents / "card.svbrdf"))
+    assert proc.returncode == 0, proc.stderr
+    info = json.loads(proc.stdout)
+    assert (info["width_px"], info["height_px"], info["ppi"], info["form"]) == (40, 20, 200.0, "basis")
+    assert [m["name"] for m in info["materials"]] == ["paper", "foil"]
+    assert info["materials"][1]["params"]["rho_s"] == [0.9, 0.7, 0.3]
+
+
 def test_usage_errors_exit_2():
     proc = printerctl()
     assert proc.returncode == 2 and "usage: printerctl" in proc.stderr

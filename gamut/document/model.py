@@ -398,6 +398,23 @@ class Document:
         return (f"Document({self.source!r}, {self.width}x{self.height} px, {self.ppi:g} ppi, "
                 f"form={self.form!r}, n_theta={self.n_theta})")
 
+    def info(self) -> dict[str, object]:
+        """The summary as plain JSON-able data (for ``printerctl validate --json``, the daemon)."""
+        d: dict[str, object] = {
+            "file": self.source, "version": FORMAT_VERSION, "width_px": self.width, "height_px": self.height,
+            "ppi": self.ppi, "width_mm": self.size_mm[0], "height_mm": self.size_mm[1], "n_theta": self.n_theta,
+            "form": self.form, "description": self.manifest.description,
+        }
+        if self.manifest.basis is not None:
+            d["materials"] = [m.to_dict() for m in self.materials]
+        else:
+            d["workflow"] = self.manifest.pbr.workflow
+            d["maps"] = {role: {"member": ref.member, "colorspace": ref.colorspace,
+                                "channels": self._headers[ref.member].nchannels,
+                                "pixel_type": self._headers[ref.member].dtype.name}
+                         for role, ref in self.manifest.pbr.maps().items()}
+        return d
+
     def summary(self) -> list[str]:
         """Human-readable lines: size, resolution, form, materials or maps."""
         w_mm, h_mm = self.size_mm
