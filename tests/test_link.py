@@ -498,3 +498,36 @@ def test_messages_sent_on_connect_follow_the_connect_ack(links):
     host = links(a, "host").start()
     host.connect(timeout=5)
     assert host.receive(timeout=2).job_id == 99
+
+
+# --- property: the receiver delivers each sequence number once, in order -------------------
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.integers(0, 40), max_size=60))
+def test_any_arrival_order_delivers_once_in_order(arrivals):
+    a, b = loopback_pair()
+    delivered: list = []
+    device = Link(b, role="device", window=16, on_message=delivered.append, decode=bytes, **FAST)
+    parser = FrameParser()
+    try:
+        a.write(encode_frame(FrameKind.CONNECT, payload=struct.pack("<HIHHH", 1, 5, 16, 4096, 0)))
+        # Arbitrary arrivals (reordered, duplicated, some beyond the window), then a clean
+        # in-order pass as a retransmitting sender would eventually make.
+        n = 41
+        for seq in list(arrivals) + list(range(n)):
+            a.write(encode_frame(FrameKind.DATA, seq=seq, window=16, payload=bytes([seq])))
+        for _ in range(200):
+            device.poll(timeout=0.001)
+            if len(delivered) >= n:
+                break
+        for _ in range(3):  # anything left over must not deliver again
+            device.poll(timeout=0.001)
+        assert delivered == [bytes([i]) for i in range(n)]
+        acks = [f.ack for f in parser.feed(a.read(1 << 20, timeout=0.1)) if f.kind in (FrameKind.ACK, FrameKind.NAK)]
+        assert acks == sorted(acks) and acks[-1] == n  # cumulative acks never go backwards
+    finally:
+        device.close()
