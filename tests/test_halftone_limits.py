@@ -122,3 +122,20 @@ def test_bad_limits():
                          {"white": 0.5})
     with pytest.raises(ValueError, match="5 inks on its last axis; the ink set has 6"):
         apply_ink_limits(np.full((1, 1, 5), 0.2), WITH_EMPTY, {"white": 0.5})
+
+
+def test_reference_inkset_limits_fall_back_to_paper():
+    from gamut.inks import load_inkset
+
+    inkset = load_inkset("alps-reference")
+    n = len(inkset.names)
+    w = np.random.default_rng(4).dirichlet(np.full(n, 0.3), size=(8, 8))
+    limits = {"white": 0.05, "silver": 0.1}
+    out = apply_ink_limits(w, inkset, limits)
+    cov = ink_coverage(out, inkset)
+    assert all((cov[ink] <= cap + 1e-12).all() for ink, cap in limits.items())
+    paper = inkset.names.index("paper")
+    untouched = [i for i, s in enumerate(inkset.stacks) if s and not {"white", "silver"} & set(s)]
+    np.testing.assert_array_equal(out[..., untouched], w[..., untouched])
+    assert (out[..., paper] >= w[..., paper]).all()
+    np.testing.assert_allclose(out.sum(-1), 1.0, atol=1e-12)
