@@ -5,9 +5,10 @@ Every case is a set of basis materials (M, n_theta, 3) and weight maps (H, W, M)
 
 Figure 9 (the paper's own synthetic cases). A gamut of two inks, a *diffuse* one (Lambert,
 albedo 0.55) and a *specular* one (Ward, rho_d 0.04, rho_s 0.25, alpha 0.06), and metals outside
-it (grey GGX metals, no diffuse term, roughness 0.15): *metallic* (F0 = 0.9), which the 1/f
-metric maps onto the specular ink with 7 % diffuse, and *dark-metallic* (F0 = 0.3), which maps
-onto the specular ink alone. The metals are grey because the gamut is: a chromatic difference
+it (Ward lobes without a diffuse term): *metallic* (rho_s 0.4, alpha 0.03), which the 1/f
+metric maps onto the specular ink alone, as the paper's metallic ink; *bright-metallic*
+(rho_s 0.6, alpha 0.03) and *satin-metallic* (rho_s 0.3, alpha 0.05), which both clip to the
+specular ink alone too. The metals are grey because the gamut is: a chromatic difference
 between two materials of an achromatic gamut cannot be kept by any method. Horizontal
 variation only (rows are identical unless noise is added), as in the paper's cylinders:
 
@@ -19,8 +20,8 @@ variation only (rows are identical unless noise is added), as in the paper's cyl
     (clamped at 0 and renormalised): "a gradient with noise added to the combination
     weights", half out of gamut.
 ``"edge"``
-    dark-metallic on the left half, metallic on the right: a hard edge between two out-of-gamut
-    materials whose clipped mixes differ by 7 % of diffuse ink (target distance 36, clipped 7.6).
+    bright-metallic on the left half, satin-metallic on the right: a hard edge between two
+    out-of-gamut materials that clip to the same ink (target distance 23, clipped 0).
 
 Figures 10-13 (the paper used measured svBRDFs of Lawrence et al. 2006 and a 57-ink printer;
 here procedural patterns over the modelled ``alps-reference`` ink set keep the *conditions*):
@@ -99,13 +100,14 @@ class SvbrdfCase:
 
 
 def figure9_materials(n_theta: int = N_THETA) -> dict[str, NDArray[np.float64]]:
-    """The figure-9 materials: ``diffuse`` and ``specular`` (the inks), ``metallic`` and
-    ``dark-metallic`` (metals outside the gamut)."""
+    """The figure-9 materials: ``diffuse`` and ``specular`` (the inks), ``metallic``,
+    ``bright-metallic`` and ``satin-metallic`` (outside the gamut)."""
     return {
         "diffuse": lambert([0.55, 0.55, 0.55], n_theta=n_theta),
         "specular": ward([0.04, 0.04, 0.04], [0.25, 0.25, 0.25], 0.06, n_theta=n_theta),
-        "metallic": cook_torrance_ggx([0.0, 0.0, 0.0], [0.9, 0.9, 0.9], 0.15, n_theta=n_theta),
-        "dark-metallic": cook_torrance_ggx([0.0, 0.0, 0.0], [0.3, 0.3, 0.3], 0.15, n_theta=n_theta),
+        "metallic": ward([0.0, 0.0, 0.0], [0.4, 0.4, 0.4], 0.03, n_theta=n_theta),
+        "bright-metallic": ward([0.0, 0.0, 0.0], [0.6, 0.6, 0.6], 0.03, n_theta=n_theta),
+        "satin-metallic": ward([0.0, 0.0, 0.0], [0.3, 0.3, 0.3], 0.05, n_theta=n_theta),
     }
 
 
@@ -153,8 +155,8 @@ def figure9_cases(width: int = 64, height: int = 32, seed: int = 0,
         "noise": SvbrdfCase("noise", np.stack([mats["diffuse"], mats["specular"], mats["metallic"]]), noisy, inks,
                             ("diffuse", "specular", "metallic"),
                             "gradient diffuse -> specular -> metallic, noisy weights (right half out of gamut)"),
-        "edge": SvbrdfCase("edge", np.stack([mats["dark-metallic"], mats["metallic"]]), edge, inks,
-                           ("dark-metallic", "metallic"), "hard edge between two out-of-gamut metals",
+        "edge": SvbrdfCase("edge", np.stack([mats["bright-metallic"], mats["satin-metallic"]]), edge, inks,
+                           ("bright-metallic", "satin-metallic"), "hard edge between two out-of-gamut metals",
                            edge_column=edge_col),
     }
 

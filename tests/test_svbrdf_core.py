@@ -1,0 +1,201 @@
+"""svBRDF mapping building blocks: the coupled NLP, k-means, interpolation, graphs, sources."""
+
+import numpy as np
+import pytest
+from scipy.cluster.vq import kmeans2
+
+from gamut.metric import get_metric
+from gamut.project import project
+from gamut.symbolic import precolour_images
+from gamut.svbrdf.cluster import cluster_edges, merge_similar
+from gamut.svbrdf.coupled import CoupledProblem, coupled_objective, solve_coupled
+from gamut.svbrdf.features import assign, kmeans, pixel_coordinates
+from gamut.svbrdf.gradient import grid_edges
+from gamut.svbrdf.interpolate import inverse_distance_weights
+from gamut.svbrdf.source import as_source
+from gamut.testcases import figure9_inkset, figure9_materials
+
+
+@pytest.fixture(scope="module")
+def metric():
+    return get_metric("1/f")
+
+
+@pytest.fixture(scope="module")
+def inks():
+    return figure9_inkset()
+
+
+def _problem(metric, inks, targets, edges, alpha):
+    return CoupledProblem(metric, precolour_images(metric, inks.curves), metric.perceptual(targets),
+                          np.asarray(edges, dtype=np.int64).reshape(-1, 2), alpha)
+
+
+def test_coupled_objective_is_the_metric_to_the_fourth(metric, inks):
+    mats = figure9_materials()
+    targets = np.stack([mats["metallic"], mats["satin-metallic"], mats["diffuse"]])
+    x = np.array([[0.2, 0.8], [0.5, 0.5], [1.0, 0.0]])
+    prob = _problem(metric, inks, targets, [[0, 1], [1, 2]], 1.0)
+    vert, edge = coupled_objective(prob, x)
+    mixed = np.tensordot(x, inks.curves, axes=(1, 0))
+    assert vert == pytest.approx(float(np.sum(metric.distance(mixed, targets) ** 4)), rel=1e-9)
+    # the edge term by hand from colour-science-checked perceptual images
+    pm, pt = metric.perceptual(mixed), metric.perceptual(targets)
+    expect = 0.0
+    for u, v in [(0, 1), (1, 2)]:
+        diff = (pm[u] - pm[v]) - (pt[u] - pt[v])
+        expect += np.sum(metric.sample_weights * np.sum(diff ** 2, axis=-1) ** 2)
+    assert edge == pytest.approx(expect, rel=1e-9)
+
+
+def test_alpha_zero_is_independent_projection(metric, inks):
+    mats = figure9_materials()
+    targets = np.stack([mats["metallic"], 0.5 * mats["diffuse"] + 0.5 * mats["specular"], mats["bright-metallic"]])
+    prob = _problem(metric, inks, targets, [[0, 1], [1, 2]], 0.0)
+    sol = solve_coupled(prob, np.full((3, 2), 0.5), tol=1e-10)
+    ref = project(targets, inks, metric, method="batched")
+    got = metric.distance(np.tensordot(sol.weights, inks.curves, axes=(1, 0)), targets)
+    np.testing.assert_allclose(got, ref.distance, atol=0.05)
+    np.testing.assert_allclose(sol.weights.sum(axis=1), 1.0, atol=1e-12)
+
+
+def test_edge_term_keeps_more_difference_as_alpha_grows(metric, inks):
+    mats = figure9_materials()
+    targets = np.stack([mats["bright-metallic"], mats["satin-metallic"]])
+    x0 = project(targets, inks, metric, method="batched").weights
+    kept = []
+    for alpha in (0.0, 4.0, 16.0):
+        sol = solve_coupled(_problem(metric, inks, targets, [[0, 1]], alpha), x0)
+        a, b = np.tensordot(sol.weights, inks.curves, axes=(1, 0))
+        kept.append(float(metric.distance(a, b)))
+    assert kept[0] < 0.5  # both clip to the specular ink
+    assert kept[0] < kept[1] < kept[2]
+    assert kept[2] > 5.0
+
+
+def test_coupled_rejects_bad_alpha_and_shapes(metric, inks):
+    mats = figure9_materials()
+    prob = _problem(metric, inks, mats["metallic"][None], [], -1.0)
+    with pytest.raises(ValueError, match="alpha"):
+        solve_coupled(prob, np.full((1, 2), 0.5))
+    prob = _problem(metric, inks, mats["metallic"][None], [], 1.0)
+    with pytest.raises(ValueError, match="x0"):
+        solve_coupled(prob, np.full((2, 2), 0.5))
+
+
+def test_kmeans_finds_separated_blobs_like_scipy():
+    rng = np.random.default_rng(3)
+    centres = np.array([[0.0, 0.0], [10.0, 0.0], [0.0, 10.0], [10.0, 10.0]])
+    pts = np.concatenate([c + rng.normal(0, 0.3, (50, 2)) for c in centres])
+    got, labels, _ = kmeans(pts, 4, seed=1)
+    ref, _ = kmeans2(pts, 4, seed=1, minit="++")
+    def order(c):
+        return c[np.lexsort((np.round(c[:, 1]), np.round(c[:, 0])))]
+
+    np.testing.assert_allclose(order(got), order(ref), atol=1e-9)
+    np.testing.assert_allclose(order(got), centres, atol=0.2)
+    assert len(np.unique(labels)) == 4
+    again, labels2, _ = kmeans(pts, 4, seed=1)
+    np.testing.assert_array_equal(again, got)
+    np.testing.assert_array_equal(labels2, labels)
+
+
+def test_kmeans_rejects_more_clusters_than_points():
+    with pytest.raises(ValueError, match="number of clusters"):
+        kmeans(np.zeros((3, 2)), 4)
+
+
+def test_assign_matches_brute_force():
+    rng = np.random.default_rng(0)
+    pts, cen = rng.normal(size=(200, 5)), rng.normal(size=(7, 5))
+    labels, d2 = assign(pts, cen, chunk=37)
+    brute = ((pts[:, None] - cen[None]) ** 2).sum(-1)
+    np.testing.assert_array_equal(labels, brute.argmin(1))
+    np.testing.assert_allclose(d2, brute.min(1), rtol=1e-4, atol=1e-5)
+
+
+def test_inverse_distance_weights_formula():
+    d2 = np.array([[1.0, 4.0, 9.0], [0.0, 1.0, 1.0]])
+    w = inverse_distance_weights(d2, power=2.0, eps=1e-12)
+    expect = 1 / np.array([1.0, 4.0, 9.0])
+    np.testing.assert_allclose(w[0], expect / expect.sum(), rtol=1e-5)
+    assert w[1, 0] > 0.999999  # at a centre, that centre alone
+    np.testing.assert_allclose(w.sum(1), 1.0, rtol=1e-6)
+    with pytest.raises(ValueError, match="power"):
+        inverse_distance_weights(d2, power=0)
+
+
+def test_grid_and_cluster_edges_match_brute_force():
+    h, w = 3, 4
+    e = grid_edges(h, w)
+    brute = {(y * w + x, y2 * w + x2) for y in range(h) for x in range(w)
+             for y2, x2 in ((y, x + 1), (y + 1, x)) if y2 < h and x2 < w}
+    assert {tuple(p) for p in e.tolist()} == brute and len(e) == len(brute)
+    labels = np.array([[0, 0, 1], [2, 2, 1], [2, 3, 3]])
+    pairs = {tuple(p) for p in cluster_edges(labels).tolist()}
+    brute = set()
+    for y in range(3):
+        for x in range(3):
+            for y2, x2 in ((y, x + 1), (y + 1, x)):
+                if y2 < 3 and x2 < 3 and labels[y, x] != labels[y2, x2]:
+                    brute.add(tuple(sorted((int(labels[y, x]), int(labels[y2, x2])))))
+    assert pairs == brute
+
+
+def test_merge_similar_joins_only_close_means(metric):
+    mats = figure9_materials()
+    means = np.stack([mats["metallic"], mats["metallic"] * 1.0001, mats["diffuse"], mats["metallic"] * 1.00005])
+    groups = merge_similar(means, metric, 1.0)
+    assert groups[0] == groups[1] == groups[3] != groups[2]
+    assert len(set(merge_similar(means, metric, 0.0).tolist())) == 4
+
+
+def test_pixel_coordinates_scale():
+    c = pixel_coordinates(2, 4, spatial_weight=8.0)
+    np.testing.assert_allclose(c[:4, 1], (np.arange(4) + 0.5) * 2.0)
+    np.testing.assert_allclose(c[4:, 0], 1.5 * 2.0)
+
+
+class _BasisDoc:
+    def __init__(self, basis, weights):
+        self.basis_curves = basis
+        self._w = weights
+
+    def basis_weights(self):
+        return self._w
+
+
+def test_source_from_basis_document_and_array():
+    mats = figure9_materials()
+    basis = np.stack([mats["diffuse"], mats["metallic"]])
+    w = np.random.default_rng(0).dirichlet([1, 1], (3, 5))
+    src = as_source(_BasisDoc(basis, w))
+    assert src.has_basis and (src.height, src.width) == (3, 5)
+    expect = np.einsum("hwm,mtc->hwtc", w, basis)
+    np.testing.assert_allclose(src.band(1, 3), expect[1:3])
+    arr = as_source(expect)
+    assert not arr.has_basis
+    band = arr.band(0, 1)
+    band[:] = -1  # a band is a copy: the caller's array is never modified
+    assert expect.min() >= 0
+
+
+@pytest.mark.parametrize("bad, match", [
+    (np.zeros((0, 4, 90, 3)), "empty"),
+    (np.zeros((4, 90, 3)), "shape"),
+    (np.full((2, 2, 90, 3), np.nan), "non-finite"),
+    (np.full((2, 2, 90, 3), -1.0), "negative"),
+    (np.full((2, 2, 90, 3), -1.0, dtype=np.float32), "negative"),
+])
+def test_source_rejects_bad_curves(bad, match):
+    with pytest.raises(ValueError, match=match):
+        as_source(bad)
+
+
+def test_source_rejects_bad_weight_maps():
+    mats = figure9_materials()
+    basis = np.stack([mats["diffuse"], mats["metallic"]])
+    with pytest.raises(ValueError, match="negative"):
+        as_source(_BasisDoc(basis, -np.ones((2, 2, 2))))
+    with pytest.raises(ValueError, match="shape"):
+        as_source(_BasisDoc(basis, np.ones((2, 2, 3))))
