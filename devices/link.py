@@ -96,7 +96,7 @@ class LinkStats:
     rto: float = 0.0
 
 
-@dataclass
+@dataclass(eq=False)  # identity: two equal messages are still two sends
 class _Queued:
     payload: bytes
     sent: bool = False
@@ -295,7 +295,7 @@ class Link:
                 self._begin_connect()
         self._wait(lambda: self.state == LinkState.OPEN, timeout, "connect")
 
-    def send(self, message: Message | bytes, timeout: float | None = None) -> None:
+    def send(self, message: Message | bytes | bytearray | memoryview, timeout: float | None = None) -> None:
         """Queue ``message`` for reliable delivery; block while the peer's window is full.
 
         Returns once the message's frame is on the wire (not when it is acknowledged: use
@@ -311,7 +311,7 @@ class Link:
         TimeoutError
             If the window stays full for ``timeout`` seconds (the message is withdrawn).
         """
-        payload = message if isinstance(message, (bytes, bytearray)) else message.encode()
+        payload = message if isinstance(message, (bytes, bytearray, memoryview)) else message.encode()
         with self._lock:
             self._raise_if_dead()
             if self.role == "device" and self.state != LinkState.OPEN:
@@ -332,7 +332,8 @@ class Link:
         except BaseException:
             with self._lock:
                 if not queued.sent:
-                    self._pending.remove(queued)  # withdrawn: it will never be sent
+                    if queued in self._pending:
+                        self._pending.remove(queued)  # withdrawn: it will never be sent
                     raise
 
     def flush(self, timeout: float | None = None) -> None:
