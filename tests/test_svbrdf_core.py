@@ -93,7 +93,7 @@ def test_kmeans_finds_separated_blobs_like_scipy():
         return c[np.lexsort((np.round(c[:, 1]), np.round(c[:, 0])))]
 
     np.testing.assert_allclose(order(got), order(ref), atol=1e-9)
-    np.testing.assert_allclose(order(got), centres, atol=0.2)
+    np.testing.assert_allclose(order(got), order(centres), atol=0.2)
     assert len(np.unique(labels)) == 4
     again, labels2, _ = kmeans(pts, 4, seed=1)
     np.testing.assert_array_equal(again, got)
