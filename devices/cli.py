@@ -13,8 +13,6 @@ import sys
 from dataclasses import asdict
 from pathlib import Path
 
-from halftone.folder import SeparationFolderError
-
 from .discovery import list_serial_ports, list_usb_printers
 from .driver import PackedJob, Printer, PrinterError, Progress, pack_job
 from .transport import TransportError
@@ -75,7 +73,7 @@ class ProgressPrinter:
 def _send(args: argparse.Namespace) -> int:
     try:
         packed: PackedJob = pack_job(args.folder)
-    except (SeparationFolderError, ValueError, OSError) as exc:
+    except (ValueError, OSError) as exc:  # SeparationFolderError is a ValueError
         print(f"python -m devices send: {args.folder}: {exc}", file=sys.stderr)
         return 2
     options = {"baud": args.baud} if args.baud else {}

@@ -26,10 +26,9 @@ import time
 import zlib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
-
-from halftone.folder import SeparationFolder, read_separations
 
 from . import packbits
 from . import serial_port as _serial_port  # noqa: F401  (registers serial:// in TRANSPORTS)
@@ -43,9 +42,12 @@ from .messages import (
 )
 from .transport import Transport, TransportError, open_transport
 
+if TYPE_CHECKING:
+    from halftone.folder import SeparationFolder
+
 __all__ = [
     "PrinterError", "DeviceProtocolError", "JobRejectedError", "JobFailedError", "JobLostError",
-    "ConnectionLostError", "Progress", "JobResult", "PackedJob", "pack_job", "Printer",
+    "ConnectionLostError", "Progress", "JobResult", "PackedJob", "pack_job", "Printer", "BandSizer",
     "BAND_HEADER_SIZE",
 ]
 
@@ -203,7 +205,7 @@ class PackedJob:
         return self.stride * self.height * len(self.inks)
 
 
-def pack_job(job: SeparationFolder | str | os.PathLike) -> PackedJob:
+def pack_job(job: "SeparationFolder | str | os.PathLike") -> PackedJob:
     """Pack a separation folder (or a path to one) for sending.
 
     Raises
@@ -211,7 +213,11 @@ def pack_job(job: SeparationFolder | str | os.PathLike) -> PackedJob:
     ValueError
         If the dpi is not integral (the protocol carries whole dots per inch).
     """
-    if not isinstance(job, SeparationFolder):
+    if not hasattr(job, "planes"):
+        # Imported here: halftone's package import is heavy (scipy) and a SeparationFolder
+        # already in memory does not need it.
+        from halftone.folder import read_separations
+
         job = read_separations(job)
     dpi = tuple(float(d) for d in job.dpi)
     if any(d != int(d) or not 0 < d < 65536 for d in dpi):
@@ -223,6 +229,67 @@ def pack_job(job: SeparationFolder | str | os.PathLike) -> PackedJob:
     for r in rows:
         job_crc = zlib.crc32(r, job_crc)
     return PackedJob(inks, rows, job.width, job.height, (int(dpi[0]), int(dpi[1])), crcs, job_crc)
+
+
+class BandSizer:
+    """Band size and frames in flight, adapted to the line (slow start, halve on loss).
+
+    A frame of ``n`` bytes survives a line of bit error rate ``p`` with probability
+    ``(1 - p) ** (8 n)``: at 1e-4 a 32 KiB frame essentially never arrives intact, while a
+    512-byte frame does two times in three. A frame already sent is retransmitted at its
+    size, so caution must come *before* sending: bands start at about ``start_bytes`` with
+    few frames in flight, and both double after every ``clean_bands`` frames acknowledged
+    without a retransmission, up to what the payload and window allow (slow start, as TCP's
+    congestion window); each retransmission seen halves both. "Clean" counts frames the
+    printer acknowledged, not frames sent, so a burst sent into the window cannot grow the
+    sizes before the line has proved itself.
+
+    Parameters
+    ----------
+    max_rows : int
+        Largest band (what fits the printer's payload, or the caller's limit).
+    stride : int
+        Bytes per row.
+    max_in_flight : int
+        Largest number of unacknowledged frames (the peer's window).
+    start_bytes : int
+        Band data size to start with.
+    start_in_flight : int
+        Frames in flight to start with.
+    clean_bands : int
+        Frames acknowledged without a retransmission before the sizes double.
+    """
+
+    def __init__(self, max_rows: int, stride: int = 1, max_in_flight: int = 32,
+                 start_bytes: int = 512, start_in_flight: int = 4, clean_bands: int = 4) -> None:
+        self.max_rows = max_rows
+        self.rows = max(1, min(max_rows, start_bytes // max(1, stride)))
+        self.max_in_flight = max(1, max_in_flight)
+        self.in_flight = max(1, min(self.max_in_flight, start_in_flight))
+        self.clean_bands = clean_bands
+        self._retransmissions: int | None = None
+        self._acked_at_change = 0
+
+    def update(self, retransmissions: int, acknowledged: int) -> int:
+        """Feed the link's counters before a band; return that band's rows.
+
+        Parameters
+        ----------
+        retransmissions : int
+            The link's retransmission counter.
+        acknowledged : int
+            DATA frames the printer has acknowledged so far.
+        """
+        previous, self._retransmissions = self._retransmissions, retransmissions
+        if previous is not None and retransmissions > previous:
+            self.rows = max(1, self.rows // 2)
+            self.in_flight = max(1, self.in_flight // 2)
+            self._acked_at_change = acknowledged
+        elif acknowledged - self._acked_at_change >= self.clean_bands:
+            self.rows = min(self.max_rows, self.rows * 2)
+            self.in_flight = min(self.max_in_flight, self.in_flight * 2)
+            self._acked_at_change = acknowledged
+        return self.rows
 
 
 class _Lost(Exception):
@@ -315,8 +382,10 @@ class Printer:
         self._inbox = queue.Queue()
         self.link = Link(self.transport, role="host", on_message=self._inbox.put,
                          on_error=self._inbox.put, **self.link_options)  # type: ignore[arg-type]
-        self.link.start()
+        # Handshake first, polling in this thread; the background thread then takes over
+        # (starting it first would begin a second handshake with a new nonce).
         self.link.connect(timeout=self.reply_timeout + 5.0)
+        self.link.start()
         self.identity = self._request(Identify(PROTOCOL_VERSION), (IdentifyReply,))
         if self.identity.protocol_version != PROTOCOL_VERSION:
             raise DeviceProtocolError(
@@ -540,7 +609,7 @@ class Printer:
         if len(packed.inks) > 255:
             raise ValueError(f"{len(packed.inks)} passes: the protocol allows 255")
 
-    def print_job(self, job: SeparationFolder | str | os.PathLike,
+    def print_job(self, job: "SeparationFolder | PackedJob | str | os.PathLike",
                   progress: Callable[[Progress], None] | None = None,
                   on_pause: Callable[[Message], bool] | None = None, *,
                   band_rows: int | None = None, compress: bool = True,
@@ -637,7 +706,9 @@ class Printer:
     def _stream(self, run: _JobRun, start_pass: int, start_row: int, band_rows: int | None,
                 compress: bool, deadline: float | None) -> None:
         p = run.packed
-        rows_per_band = self._band_rows(p.stride, band_rows)
+        link = self.link
+        assert link is not None
+        sizer = BandSizer(self._band_rows(p.stride, band_rows), p.stride, link.peer_window)
         for i in range(start_pass, len(p.inks)):
             run.pass_index = i
             first = start_row if i == start_pass else 0
@@ -645,21 +716,28 @@ class Printer:
             self._send(PassBegin(run.job_id, i, p.inks[i]))
             self._report("pass", f"pass {i + 1}/{len(p.inks)}: {p.inks[i]}")
             plane = p.rows[i]
-            for y0 in range(first, p.height, rows_per_band):
+            y0 = first
+            while y0 < p.height:
                 self._check_run()
                 _check_deadline(deadline)
-                y1 = min(p.height, y0 + rows_per_band)
+                y1 = min(p.height, y0 + sizer.update(link.stats.retransmissions,
+                                                      link.stats.data_frames_sent - link.in_flight))
                 raw = plane[y0:y1].tobytes()
                 data, method = raw, Compression.NONE
                 if compress:
                     encoded = packbits.encode(raw)
                     if len(encoded) < len(raw):
                         data, method = encoded, Compression.PACKBITS
+                while link.in_flight >= sizer.in_flight:
+                    self._pump_events(0.002)  # let acknowledgements come in first
+                    if link.failure is not None:
+                        raise _Lost(str(link.failure))
                 self._send(Band(run.job_id, i, y0, y1 - y0, method, data))
                 run.rows_sent = y1
                 run.bytes_sent += len(raw)
                 run.wire_bytes += len(data)
                 self._report("band")
+                y0 = y1
             self._send(PassEnd(run.job_id, i, p.height, p.pass_crcs[i]))
             self._report("pass_end", f"pass {i + 1}/{len(p.inks)} sent")
         run.pass_index = len(p.inks) - 1

@@ -8,9 +8,11 @@ paper, clear a jam. Fault specs are described in ``sim.faults`` and ``docs/simul
 from __future__ import annotations
 
 import argparse
+import importlib
 import logging
 import signal
 import sys
+import threading
 from dataclasses import replace
 from pathlib import Path
 
@@ -82,6 +84,11 @@ def _serve(args: argparse.Namespace) -> int:
 
     def ready(path: Path) -> None:
         print(path, flush=True)
+        if args.record is not None:
+            # Recording needs halftone, whose import is slow (scipy): load it while the
+            # host connects rather than when the first job is done.
+            threading.Thread(target=importlib.import_module, args=("halftone.folder",),
+                             daemon=True).start()
 
     server.serve(ready)
     return 0

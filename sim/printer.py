@@ -31,7 +31,6 @@ from devices.messages import (
     StatusEvent, StatusQuery, StatusReply,
 )
 from devices.transport import Transport
-from halftone.folder import write_separations
 
 from .faults import DelayedTransport, FaultAt, Faults, LineFaultTransport
 from .render import write_png
@@ -410,6 +409,9 @@ class SimPrinter:
         folder = self.config.record
         if folder is None:
             return
+        # Imported here: halftone's package import is heavy (scipy) and only recording needs it.
+        from halftone.folder import write_separations
+
         b = job.begin
         planes = {}
         for i, p in enumerate(job.passes):

@@ -25,9 +25,11 @@ from types import SimpleNamespace
 import usb.backend
 import usb.core
 
-from devices.transport import Transport, TransportClosed
+from devices.transport import Transport, TransportClosed, loopback_pair
 
-__all__ = ["SimUsbDevice", "SimUsbBackend", "SIM_VENDOR_ID", "SIM_PRODUCT_ID",
+from .printer import SimPrinter
+
+__all__ = ["SimUsbDevice", "SimUsbBackend", "SimUsbPrinter", "SIM_VENDOR_ID", "SIM_PRODUCT_ID",
            "BULK_OUT", "BULK_IN", "PACKET_SIZE"]
 
 #: pid.codes vendor id and its test product id: never a real product.
@@ -280,3 +282,68 @@ class SimUsbBackend(usb.backend.IBackend):
         encoded = strings[index].encode("utf-16-le")
         return bytes([2 + len(encoded), 3]) + encoded
 
+
+
+class SimUsbPrinter:
+    """A :class:`~sim.printer.SimPrinter` plugged into the simulated USB bus, served by a thread.
+
+    ``usb.core.find(backend=sim.backend)`` and ``open_transport("usb://1209:0001",
+    backend=sim.backend)`` reach it. A simulated cable pull unplugs the device (transfers fail
+    with ENODEV, enumeration stops listing it) and plugs it back after ``replug_after``.
+
+    Parameters
+    ----------
+    printer : SimPrinter
+        The device model.
+    replug_after : float
+        Seconds the device stays unplugged after a simulated cable pull.
+    """
+
+    def __init__(self, printer: SimPrinter, replug_after: float = 0.3) -> None:
+        self.printer = printer
+        self.replug_after = replug_after
+        host, self._device_end = loopback_pair(f"usb-{printer.config.serial}")
+        ident = f"MFG:printerd;MDL:{printer.config.model};CMD:PRINTERD;CLS:PRINTER;SN:{printer.config.serial};"
+        self.device = SimUsbDevice(channel=host, serial=printer.config.serial, device_id=ident)
+        self.backend = SimUsbBackend([self.device])
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    @property
+    def url(self) -> str:
+        """The ``usb://`` URL naming this device."""
+        d = self.device
+        return f"usb://{d.vendor_id:04x}:{d.product_id:04x}?serial={d.serial}"
+
+    def start(self) -> "SimUsbPrinter":
+        """Start serving in a background thread."""
+        self._thread = threading.Thread(target=self._run, name="sim-usb", daemon=True)
+        self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            outcome = self.printer.serve(self._device_end, self._stop)
+            if outcome == "stopped":
+                break
+            self.device.unplug()
+            self.device.channel.close()
+            self._device_end.close()
+            self._stop.wait(self.replug_after)
+            host, self._device_end = loopback_pair(f"usb-{self.printer.config.serial}")
+            self.device.plug(host)
+
+    def stop(self, timeout: float = 5.0) -> None:
+        """Stop serving and unplug."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout)
+        self.device.unplug()
+        self.device.channel.close()
+        self._device_end.close()
+
+    def __enter__(self) -> "SimUsbPrinter":
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()

@@ -1,0 +1,108 @@
+"""Helpers to run the simulator in another process (tests, benchmarks, demos).
+
+:class:`SimProcess` starts ``python -m sim serve --pty`` and reads the tty path it prints;
+leaving the ``with`` block stops it (SIGTERM, then SIGKILL after a grace period), so a test
+can never leak it. :func:`random_planes` makes a small reproducible job.
+"""
+
+from __future__ import annotations
+
+import os
+import select
+import signal
+import subprocess
+import sys
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["SimProcess", "random_planes"]
+
+
+def random_planes(inks: Sequence[str], height: int, width: int, density: float = 0.3,
+                  seed: int = 0) -> dict[str, np.ndarray]:
+    """Independent random planes, one per ink, with dot probability ``density``."""
+    rng = np.random.default_rng(seed)
+    return {ink: rng.random((height, width)) < density for ink in inks}
+
+
+class SimProcess:
+    """``python -m sim serve --pty [args]`` in a child process.
+
+    Parameters
+    ----------
+    *args : str
+        Extra command-line arguments (``--record DIR``, ``--fault ...``, ``--baud N``).
+    startup_timeout : float
+        Seconds to wait for the tty path on stdout.
+
+    Attributes
+    ----------
+    path : str
+        The tty (a stable symlink) to open, once started.
+    returncode : int or None
+        Exit status after :meth:`stop`.
+    """
+
+    def __init__(self, *args: str, startup_timeout: float = 20.0) -> None:
+        self.args = [str(a) for a in args]
+        self.startup_timeout = startup_timeout
+        self.proc: subprocess.Popen | None = None
+        self.path = ""
+        self.returncode: int | None = None
+        self._log = tempfile.TemporaryFile(mode="w+")
+
+    def start(self) -> "SimProcess":
+        """Start the simulator and wait for its tty path."""
+        env = dict(os.environ)
+        root = str(Path(__file__).resolve().parent.parent)
+        env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+        self.proc = subprocess.Popen([sys.executable, "-m", "sim", "serve", "--pty", *self.args],
+                                     stdout=subprocess.PIPE, stderr=self._log, env=env)
+        assert self.proc.stdout is not None
+        ready, _, _ = select.select([self.proc.stdout], [], [], self.startup_timeout)
+        line = self.proc.stdout.readline().decode().strip() if ready else ""
+        if not line:
+            self.stop()
+            raise RuntimeError(f"simulator did not print its tty within {self.startup_timeout} s: {self.log()}")
+        self.path = line
+        return self
+
+    def log(self) -> str:
+        """What the simulator wrote to stderr so far."""
+        self._log.flush()
+        self._log.seek(0)
+        text = self._log.read()
+        self._log.seek(0, os.SEEK_END)
+        return text
+
+    def signal(self, signum: int) -> None:
+        """Send ``signum`` to the simulator (SIGUSR1: the operator services the printer)."""
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.send_signal(signum)
+
+    def stop(self, timeout: float = 10.0) -> int:
+        """SIGTERM, wait, SIGKILL if it does not exit; return the exit status."""
+        proc = self.proc
+        if proc is None:
+            return 0
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(timeout)
+        if proc.stdout is not None:
+            proc.stdout.close()
+        self.returncode = proc.returncode
+        return proc.returncode
+
+    def __enter__(self) -> "SimProcess":
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+        self._log.close()
