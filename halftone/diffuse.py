@@ -34,7 +34,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import kernels
-from .validate import DEFAULT_TOLERANCE, check_shape, first_invalid, raise_invalid
+from .validate import (DEFAULT_TOLERANCE, NOT_NORMALISED, OK, check_shape, diagnose_pixel,
+                       raise_invalid)
 
 __all__ = ["DiffusionMethod", "DIFFUSION_METHODS", "Diffuser", "diffuse", "index_dtype"]
 
@@ -143,13 +144,18 @@ class Diffuser:
             band = band.astype(np.float64)
         band = np.ascontiguousarray(band)
         saved = self._carry.copy()
+        where = np.zeros(2, dtype=np.int64)
         swapped = kernels.diffuse_rows(band, self._carry, self._scratch, out, self.row,
-                                       self.method.coefficients, self.method.variable, self.tol)
+                                       self.method.coefficients, self.method.variable, self.tol,
+                                       where)
         if swapped == kernels.INVALID:
             self._carry = saved
-            raise_invalid(*first_invalid(band, self.tol), tol=self.tol, row_offset=self.row,
+            y, x = int(where[0]), int(where[1])
+            code, _, _, ink, value = diagnose_pixel(band[y, x], self.tol, y, x)
+            if code == OK:  # at the tolerance's edge, where the two sums round differently
+                code, value = NOT_NORMALISED, float(band[y, x].astype(np.float64).sum())
+            raise_invalid(code, y, x, ink, value, tol=self.tol, row_offset=self.row,
                           name="weights")
-            raise AssertionError("a pixel failed the kernel's check but not first_invalid's")
         if swapped:
             self._carry, self._scratch = self._scratch, self._carry
         self.row += band.shape[0]
@@ -172,7 +178,8 @@ def diffuse(weights: np.ndarray, method: str = "ostromoukhov", *, band_rows: int
     method : str
         ``"ostromoukhov"`` (default) or ``"floyd-steinberg"``; see ``DIFFUSION_METHODS``.
     band_rows : int
-        Rows converted to float32 and diffused at a time (bounds the temporary copy).
+        Rows handed to the ``Diffuser`` at a time (bounds the copy made of a
+        non-contiguous or non-float input).
     tol : float
         Allowed |sum - 1| and negative excursion per pixel.
 

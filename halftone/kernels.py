@@ -145,9 +145,12 @@ INVALID = -1
 
 
 @njit(cache=True, nogil=True)
-def diffuse_rows(weights, carry, scratch, out, first_row, coefs, variable, tol):  # pragma: no cover
+def diffuse_rows(weights, carry, scratch, out, first_row, coefs, variable, tol,
+                 where):  # pragma: no cover
     """Diffuse one band; return 1 if the outgoing error ended in ``scratch``, 0 if in
-    ``carry``, or ``INVALID`` (buffers then undefined) if a row holds a non-convex pixel.
+    ``carry``, or ``INVALID`` (buffers then undefined) if a row holds a non-convex pixel,
+    whose (row, column) in the band is then stored in ``where``. Rows are checked in order
+    and each from column 0, so that is the first bad pixel in row-major order.
 
     Parameters
     ----------
@@ -168,6 +171,8 @@ def diffuse_rows(weights, carry, scratch, out, first_row, coefs, variable, tol):
         otherwise always row 0.
     tol : float
         A pixel whose weights sum to 1 +- tol with none below -tol passes the check.
+    where : int64 (2,)
+        Receives the bad pixel's position.
 
     Notes
     -----
@@ -186,7 +191,10 @@ def diffuse_rows(weights, carry, scratch, out, first_row, coefs, variable, tol):
     for r in range(h):
         cin = carry if swapped == 0 else scratch
         nxt = scratch if swapped == 0 else carry
-        if check_row(weights, r, tol, largest, lanes) >= 0:
+        bad = check_row(weights, r, tol, largest, lanes)
+        if bad >= 0:
+            where[0] = r
+            where[1] = bad
             return INVALID
         if (first_row + r) % 2 == 0:
             x = 0
