@@ -121,14 +121,14 @@ def test_sequence_numbers_wrap_around(links):
 
 
 def test_window_limits_frames_in_flight_and_blocks_send(links):
-    host, device = connected_pair(links, host_kwargs={"dead_after": 0.5, "keepalive": 0.1},
+    host, device = connected_pair(links, host_kwargs={"dead_after": 1.0, "keepalive": 0.1},
                                   device_kwargs={"window": 4})
     # The device application does not read: its queue fills, its credit falls to zero.
     for i in range(4):
         host.send(band(i, 10), timeout=5)
     with pytest.raises(TimeoutError):
         host.send(band(4, 10), timeout=0.3)
-    time.sleep(0.8)  # longer than dead_after: zero-window probes keep the link alive
+    time.sleep(1.3)  # longer than dead_after: zero-window probes keep the link alive
     assert host.connected and host.in_flight <= 4
     assert host.stats.probes_sent > 0
     got = [device.receive(timeout=5) for _ in range(4)]
@@ -198,6 +198,25 @@ def test_exactly_once_in_order_over_faulty_lines(links, faults, n, size):
     assert s.retransmissions > 0
     assert d.crc_errors + d.header_errors > 0
     assert FAST["min_rto"] <= s.rto <= FAST["max_rto"]
+
+
+def test_device_events_survive_a_faulty_line_while_bands_flow(links):
+    patient = {"max_retries": 60, "dead_after": 30.0}
+    faults = {"bit_error_rate": 3e-4, "drop_rate": 3e-4, "duplicate_rate": 3e-4}
+    events: list = []
+    host, device = connected_pair(links, host_kwargs={"on_message": events.append, **patient},
+                                  device_kwargs={"window": 8, **patient}, faults=faults)
+    n_events = 150
+    sender = threading.Thread(
+        target=lambda: [device.send(StatusEvent(job_id=i), timeout=30) for i in range(n_events)]
+    )
+    sender.start()
+    got = stream(host, device, 300, 60)
+    sender.join(timeout=30)
+    device.flush(timeout=30)
+    assert_exactly_once_in_order(got, 300, 60)
+    assert [e.job_id for e in events] == list(range(n_events))
+    assert device.stats.retransmissions + host.stats.retransmissions > 0
 
 
 # --- frame by frame, against a scripted peer ----------------------------------------------
