@@ -162,6 +162,30 @@ def test_symlink_member(tmp_path):
     refused(p, "link", "symbolic links")
 
 
+def test_too_many_members_refused_from_the_end_record(tmp_path):
+    items = list(basis_members(tmp_path).items()) + [(f"junk/{i}", b"") for i in range(1100)]
+    refused(write_zip(tmp_path / "many.svbrdf", items, basis_manifest()), "the zip directory lists 1103 members")
+
+
+def test_forged_end_record_claiming_millions_of_members(tmp_path):
+    p = write_zip(tmp_path / "forged.svbrdf", basis_members(tmp_path), basis_manifest())
+    data = bytearray(p.read_bytes())
+    at = data.rfind(b"PK\x05\x06")
+    struct.pack_into("<HH", data, at + 8, 0xFFF0, 0xFFF0)  # entries on disk, total entries
+    p.write_bytes(bytes(data))
+    refused(p, "lists 65520 members")
+
+
+def test_forged_zip64_end_record(tmp_path):
+    junk = b"junk"
+    zip64 = struct.pack("<4sQ2H2L4Q", b"PK\x06\x06", 44, 45, 45, 0, 0, 10**7, 10**7, 10**9, 0)
+    locator = struct.pack("<4sLQL", b"PK\x06\x07", 0, len(junk), 1)
+    eocd = struct.pack("<4s4H2LH", b"PK\x05\x06", 0, 0, 0xFFFF, 0xFFFF, 0xFFFFFFFF, 0xFFFFFFFF, 0)
+    p = tmp_path / "z64.svbrdf"
+    p.write_bytes(junk + zip64 + locator + eocd)
+    refused(p, "lists 10000000 members in 1000000000 bytes")
+
+
 def test_member_declaring_more_bytes_than_its_role_needs(tmp_path):
     # A zip bomb: a kilobyte of deflate that expands to 100 MB, where the page needs < 1 kB.
     members = basis_members(tmp_path)

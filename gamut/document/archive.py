@@ -22,6 +22,7 @@ from __future__ import annotations
 import os
 import shutil
 import stat
+import struct
 import tempfile
 import zipfile
 import zlib
@@ -35,6 +36,44 @@ __all__ = ["MAX_MEMBERS", "Archive", "write_archive"]
 
 MAX_MEMBERS = 1024
 _CHUNK = 1 << 20
+
+
+_EOCD = struct.Struct("<4s4H2LH")  # end of central directory record
+_ZIP64_LOCATOR = struct.Struct("<4sLQL")
+_ZIP64_EOCD = struct.Struct("<4sQ2H2L4Q")
+#: Bytes of central directory that :data:`MAX_MEMBERS` legitimate entries can need (fixed
+#: header, a 255-character name, generous extra fields).
+_MAX_DIRECTORY_BYTES = MAX_MEMBERS * (46 + 255 + 1024)
+
+
+def _central_directory(path: Path) -> tuple[int, int] | None:
+    """(entries, bytes) of the zip's central directory, from its end records; ``None`` if absent.
+
+    Read before :mod:`zipfile` parses the directory, which it holds in memory whole: a file
+    claiming millions of members is refused without building them.
+    """
+    size = path.stat().st_size
+    with open(path, "rb") as fh:
+        tail_len = min(size, _EOCD.size + 0xFFFF)  # the record plus the longest comment
+        fh.seek(size - tail_len)
+        tail = fh.read(tail_len)
+        at = tail.rfind(b"PK\x05\x06")
+        if at < 0 or at + _EOCD.size > len(tail):
+            return None
+        fields = _EOCD.unpack_from(tail, at)
+        entries, directory_bytes = fields[4], fields[5]
+        if entries == 0xFFFF or directory_bytes == 0xFFFFFFFF:
+            loc = at - _ZIP64_LOCATOR.size
+            if loc < 0 or tail[loc:loc + 4] != b"PK\x06\x07":
+                return None
+            offset = _ZIP64_LOCATOR.unpack_from(tail, loc)[2]
+            fh.seek(offset)
+            record = fh.read(_ZIP64_EOCD.size)
+            if len(record) < _ZIP64_EOCD.size or record[:4] != b"PK\x06\x06":
+                return None
+            z = _ZIP64_EOCD.unpack(record)
+            entries, directory_bytes = z[7], z[8]
+        return entries, directory_bytes
 
 
 class Archive:
@@ -58,6 +97,15 @@ class Archive:
         self.source = source if source is not None else str(path)
         if not self.path.is_file():
             raise DocumentError(self.source, "", "no such file" if not self.path.exists() else "not a regular file")
+        try:
+            directory = _central_directory(self.path)
+        except OSError as exc:
+            raise DocumentError(self.source, "", f"cannot read: {exc.strerror or exc}") from None
+        if directory is not None:
+            entries, directory_bytes = directory
+            if entries > MAX_MEMBERS or directory_bytes > _MAX_DIRECTORY_BYTES:
+                raise DocumentError(self.source, "", f"the zip directory lists {entries} members in {directory_bytes} "
+                                                     f"bytes (at most {MAX_MEMBERS} members)")
         try:
             self._zip = zipfile.ZipFile(self.path, "r")
         except zipfile.BadZipFile:
