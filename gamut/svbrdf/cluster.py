@@ -313,7 +313,10 @@ def _final_quantised(ctx: MappingContext, px: _Pixels, idw: NDArray, delta: NDAr
     metric = ctx.metric
     n_pix = src.n_pixels
     s = metric.n_samples
-    delta_images = metric.image(delta.reshape(len(delta), src.n_theta, 3)).reshape(len(delta), -1).astype(np.float32)
+    # images are linear, but metric.image accepts only non-negative curves: split the signs
+    dc = delta.reshape(len(delta), src.n_theta, 3)
+    delta_images = (metric.image(np.maximum(dc, 0)) - metric.image(np.maximum(-dc, 0)))
+    delta_images = delta_images.reshape(len(delta), -1).astype(np.float32)
 
     def images(a: int, b: int, row0: int, row1: int) -> NDArray[np.float32]:
         if src.has_basis:

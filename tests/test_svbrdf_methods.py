@@ -1,0 +1,137 @@
+"""map_svbrdf: every method's output contract, clipping against independent projections,
+compression's algebra, determinism, progress and bad input."""
+
+import numpy as np
+import pytest
+
+from gamut.metric import get_metric
+from gamut.project import project
+from gamut.svbrdf import MAPPING_METHODS, map_svbrdf
+from gamut.testcases import figure9_cases, figure9_inkset, figure9_materials
+
+
+@pytest.fixture(scope="module")
+def inks():
+    return figure9_inkset()
+
+
+@pytest.fixture(scope="module")
+def metric():
+    return get_metric("1/f")
+
+
+@pytest.fixture(scope="module")
+def edge_case():
+    return figure9_cases(12, 3)["edge"]
+
+
+@pytest.mark.parametrize("method", sorted(MAPPING_METHODS))
+def test_weights_are_convex_per_pixel(method, inks, edge_case):
+    r = map_svbrdf(edge_case.curves(), inks, method=method)
+    assert r.weights.shape == (3, 12, 2)
+    assert r.weights.min() >= 0
+    np.testing.assert_allclose(r.weights.sum(-1), 1.0, atol=1e-9)
+    assert r.mapped_curves().shape == (3, 12, 90, 3)
+    assert r.method == method and r.timings
+
+
+def test_clip_reproduces_in_gamut_pixels_and_matches_projection(inks, metric):
+    mats = figure9_materials()
+    rng = np.random.default_rng(1)
+    x = rng.dirichlet([1, 1], (2, 5))
+    inside = np.einsum("hwn,ntc->hwtc", x, inks.curves)
+    curves = inside.copy()
+    curves[1, 4] = mats["metallic"]  # one out-of-gamut pixel
+    r = map_svbrdf(curves, inks, method="clip")
+    d = metric.distance(r.mapped_curves(), curves)
+    assert d[0].max() < 0.2 and d[1, :4].max() < 0.2
+    ref = project(mats["metallic"], inks, metric, method="casadi")
+    assert d[1, 4] == pytest.approx(float(ref.distance), abs=0.05)
+    assert r.diagnostics["n_unique"] == 10
+
+
+def test_clip_projects_identical_pixels_once(inks, edge_case):
+    r = map_svbrdf(edge_case.curves(), inks, method="clip")
+    assert r.diagnostics["n_unique"] == 2
+    np.testing.assert_array_equal(r.weights[0], r.weights[2])
+
+
+def test_compress_keeps_document_weights_over_mapped_bases(inks, metric):
+    case = figure9_cases(10, 2)["noise"]
+
+    class Doc:
+        basis_curves = case.basis_curves
+
+        def basis_weights(self):
+            return case.weights
+
+    r = map_svbrdf(Doc(), inks, method="compress")
+    xb = project(case.basis_curves, inks, metric, method="batched").weights
+    np.testing.assert_allclose(r.weights, case.weights @ xb, atol=1e-6)
+
+
+def test_compress_of_an_array_uses_extreme_pixels(inks, edge_case):
+    r = map_svbrdf(edge_case.curves(), inks, method="compress")
+    assert r.diagnostics["n_bases"] == 2  # two distinct materials: the two are the bases
+    assert set(np.unique(r.labels).tolist()) == {0, 1}
+
+
+def test_cluster_is_deterministic_and_reports_progress(inks):
+    case = figure9_cases(16, 4)["noise"]
+    seen = []
+    a = map_svbrdf(case.curves(), inks, method="cluster", n_clusters=6, seed=3,
+                   progress=lambda stage, f: seen.append((stage, f)))
+    b = map_svbrdf(case.curves(), inks, method="cluster", n_clusters=6, seed=3)
+    np.testing.assert_array_equal(a.weights, b.weights)
+    np.testing.assert_array_equal(a.labels, b.labels)
+    fractions = [f for _, f in seen]
+    assert fractions == sorted(fractions) and fractions[-1] == 1.0
+    assert {"features", "k-means", "optimise", "interpolate", "final clip"} <= {s for s, _ in seen}
+    assert a.labels.shape == (4, 16) and a.labels.max() < 6
+
+
+def test_cluster_quantised_final_clip_stays_close_to_exact(inks, metric):
+    case = figure9_cases(16, 4)["noise"]
+    exact = map_svbrdf(case.curves(), inks, method="cluster", n_clusters=6, final_clip="exact")
+    quant = map_svbrdf(case.curves(), inks, method="cluster", n_clusters=6, final_clip="quantised", n_quantise=24)
+    assert quant.diagnostics["n_projected"] <= 24 < exact.diagnostics["n_projected"]
+    d = metric.distance(quant.mapped_curves(), exact.mapped_curves())
+    assert float(np.mean(d)) < 2.0
+
+
+def test_float32_and_basis_inputs_give_the_same_clip(inks, edge_case):
+    a = map_svbrdf(edge_case.curves().astype(np.float32), inks, method="clip")
+    b = map_svbrdf(edge_case.curves(), inks, method="clip")
+    np.testing.assert_allclose(a.weights, b.weights, atol=1e-4)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"method": "nope"}, "unknown svBRDF mapping method"),
+    ({"method": "cluster", "n_clusters": 100}, "exceeds the number of pixels"),
+    ({"method": "cluster", "alpha": -1.0}, "alpha"),
+    ({"method": "gradient", "alpha": float("nan")}, "alpha"),
+    ({"method": "cluster", "final_clip": "sometimes"}, "final_clip"),
+    ({"method": "clip", "n_clusters": 3}, "unexpected keyword"),
+])
+def test_bad_parameters(kwargs, match, inks, edge_case):
+    with pytest.raises(ValueError, match=match):
+        map_svbrdf(edge_case.curves(), inks, **kwargs)
+
+
+@pytest.mark.parametrize("method", ["clip", "cluster"])
+def test_bad_curves(method, inks):
+    bad = np.ones((2, 2, 90, 3))
+    bad[1, 1, 5, 2] = np.nan
+    with pytest.raises(ValueError, match="non-finite"):
+        map_svbrdf(bad, inks, method=method)
+    with pytest.raises(ValueError, match="negative"):
+        map_svbrdf(np.nan_to_num(bad) - 2.0, inks, method=method)
+    with pytest.raises(ValueError, match="empty"):
+        map_svbrdf(np.ones((0, 2, 90, 3)), inks, method=method)
+    with pytest.raises(ValueError, match="bins"):
+        map_svbrdf(np.ones((2, 2, 45, 3)), inks, method=method)
+
+
+def test_gradient_refuses_large_images(inks):
+    with pytest.raises(ValueError, match="use method='cluster'"):
+        map_svbrdf(np.ones((200, 200, 90, 3), dtype=np.float32) * 0.1, inks, method="gradient")
