@@ -131,14 +131,17 @@ class ProtocolError(ValueError):
         Byte offset in the payload (the type byte is offset 0).
     code : ErrorCode
         What a device should answer: ``MALFORMED`` or ``UNKNOWN_TYPE``.
+    request_type : int
+        The payload's type byte (for ERROR's ``request_type``), 0 for an empty payload.
     """
 
     def __init__(self, message_type: str, field: str, offset: int, problem: str,
-                 code: ErrorCode = ErrorCode.MALFORMED) -> None:
+                 code: ErrorCode = ErrorCode.MALFORMED, request_type: int = 0) -> None:
         self.message_type = message_type
         self.field = field
         self.offset = offset
         self.code = code
+        self.request_type = request_type
         self.problem = problem
         super().__init__(f"{message_type}: field {field!r} at byte offset {offset}: {problem}")
 
@@ -353,13 +356,18 @@ class Message:
         mcls = MESSAGE_TYPES.get(payload[0])
         if mcls is None:
             raise ProtocolError("message", "type", 0, f"unknown message type {payload[0]:#04x}",
-                                code=ErrorCode.UNKNOWN_TYPE)
+                                code=ErrorCode.UNKNOWN_TYPE, request_type=payload[0])
         if cls is not Message and mcls is not cls:
-            raise ProtocolError(cls.NAME, "type", 0, f"type byte {payload[0]:#04x} is {mcls.NAME}")
+            raise ProtocolError(cls.NAME, "type", 0, f"type byte {payload[0]:#04x} is {mcls.NAME}",
+                                request_type=payload[0])
         r = _Reader(payload, 1, mcls.NAME)
-        values = {name: codec.decode(r, name) for name, codec in _wire_fields(mcls)}
-        if r.pos != len(payload):
-            raise ProtocolError(mcls.NAME, "end", r.pos, f"{len(payload) - r.pos} unexpected trailing bytes")
+        try:
+            values = {name: codec.decode(r, name) for name, codec in _wire_fields(mcls)}
+            if r.pos != len(payload):
+                raise ProtocolError(mcls.NAME, "end", r.pos, f"{len(payload) - r.pos} unexpected trailing bytes")
+        except ProtocolError as exc:
+            exc.request_type = payload[0]
+            raise
         return mcls(**values)
 
 

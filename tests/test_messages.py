@@ -101,6 +101,10 @@ def test_unknown_type_code_and_wrong_class():
     with pytest.raises(ProtocolError) as info:
         decode_message(b"\x7f")
     assert info.value.code is ErrorCode.UNKNOWN_TYPE
+    assert info.value.request_type == 0x7F
+    with pytest.raises(ProtocolError) as info:
+        decode_message(b"\x03\x01")
+    assert (info.value.code, info.value.request_type, info.value.field) == (ErrorCode.MALFORMED, 0x03, "job_id")
     with pytest.raises(ProtocolError, match="is STATUS_QUERY"):
         JobBegin.decode(b"\x02")
 
