@@ -687,6 +687,9 @@ class Link:
                 self._write_frame(FrameKind.DATA, out.seq, payload)
             except LinkFailed:
                 return
+            # Time the frame from when the transport took it: a write that blocked on a
+            # full OS buffer is local queueing, not round trip.
+            out.sent_at = out.first_sent = self._last_tx
             self.stats.data_frames_sent += 1
             self.stats.payload_bytes_sent += len(payload)
             self._cond.notify_all()
@@ -698,7 +701,8 @@ class Link:
         try:
             self._write_frame(FrameKind.DATA, out.seq, out.payload)
         except LinkFailed:
-            pass
+            return
+        out.sent_at = self._last_tx
 
     def _begin_connect(self) -> None:
         self._reset_session()
