@@ -48,6 +48,7 @@ if TYPE_CHECKING:
 __all__ = [
     "PrinterError", "DeviceProtocolError", "JobRejectedError", "JobFailedError", "JobLostError",
     "ConnectionLostError", "Progress", "JobResult", "PackedJob", "pack_job", "Printer", "BandSizer",
+    "packbits_pays",
     "BAND_HEADER_SIZE",
 ]
 
@@ -290,6 +291,28 @@ class BandSizer:
             self.in_flight = min(self.max_in_flight, self.in_flight * 2)
             self._acked_at_change = acknowledged
         return self.rows
+
+
+def packbits_pays(raw: bytes) -> bool:
+    """Whether PackBits would make ``raw`` smaller, estimated from its runs with numpy.
+
+    Encoding costs a Python loop per run (about 20x this estimate on dense bands); random
+    or dense halftones gain nothing from it, sparse and solid areas gain a lot. Repeat
+    packets cost 2 bytes per 128 bytes of run (runs of 3 or more), literals one header
+    byte per 128 bytes and per stretch between runs.
+    """
+    arr = np.frombuffer(raw, dtype=np.uint8)
+    n = arr.size
+    if n < 3:
+        return False
+    starts = np.flatnonzero(np.concatenate(([True], arr[1:] != arr[:-1])))
+    lengths = np.diff(np.append(starts, n))
+    runs = lengths[lengths >= 3]
+    if runs.size == 0:
+        return False
+    literal = n - int(runs.sum())
+    estimate = 2 * int(((runs + 127) // 128).sum()) + literal + literal // 128 + runs.size + 1
+    return estimate < n
 
 
 class _Lost(Exception):
@@ -724,7 +747,7 @@ class Printer:
                                                       link.stats.data_frames_sent - link.in_flight))
                 raw = plane[y0:y1].tobytes()
                 data, method = raw, Compression.NONE
-                if compress:
+                if compress and packbits_pays(raw):
                     encoded = packbits.encode(raw)
                     if len(encoded) < len(raw):
                         data, method = encoded, Compression.PACKBITS

@@ -45,7 +45,6 @@ _CONDITION_CODE = {
     Condition.PAPER_OUT: ErrorCode.PAPER_OUT, Condition.RIBBON_OUT: ErrorCode.RIBBON_OUT,
     Condition.JAM: ErrorCode.JAM, Condition.COVER_OPEN: ErrorCode.COVER_OPEN,
 }
-_POPCOUNT = np.array([bin(i).count("1") for i in range(256)], dtype=np.int64)
 
 
 @dataclass(frozen=True)
@@ -352,7 +351,7 @@ class SimPrinter:
             self._set_status(DeviceState.ERROR, self.conditions, ErrorCode.JAM)
             return False
         rows = job.rows[p, first:first + count]
-        dots_per_row = _POPCOUNT[rows].sum(axis=1)
+        dots_per_row = np.bitwise_count(rows).sum(axis=1, dtype=np.int64)
         left = self.ribbon_left[ink]
         if int(dots_per_row.sum()) > left:
             # The ribbon runs out inside this band: print up to the row that exhausts it.

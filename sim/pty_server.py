@@ -30,6 +30,9 @@ _PACE_PIECE = 256
 # A host that stops reading for this long loses what the printer sends, like a UART with
 # nobody listening (instead of the printer hanging).
 _WRITE_STALL = 2.0
+# Lateness of the paced line clock that is caught up (sleep overshoot on a busy machine);
+# a longer gap means the line was idle.
+_CATCH_UP = 0.02
 
 
 class PtyTransport(Transport):
@@ -75,7 +78,9 @@ class PtyTransport(Transport):
             except OSError as exc:
                 raise TransportClosed(f"{self.url}: write failed: {exc}") from exc
             if self._seconds_per_byte:
-                self._tx_free_at = max(time.monotonic(), self._tx_free_at) + n * self._seconds_per_byte
+                now = time.monotonic()
+                start = self._tx_free_at if now - self._tx_free_at < _CATCH_UP else now
+                self._tx_free_at = start + n * self._seconds_per_byte
             view = view[n:]
 
     def read(self, max_bytes: int, timeout: float | None) -> bytes:
@@ -93,9 +98,12 @@ class PtyTransport(Transport):
         except (OSError, ValueError) as exc:
             raise TransportClosed(f"{self.url}: read failed: {exc}") from exc
         if self._seconds_per_byte and data:
-            # A byte is there only once its 10 bits have crossed the line.
+            # A byte is there only once its 10 bits have crossed the line. The line clock
+            # runs on from where it was (not from now) unless it has been idle, so that
+            # oversleeping in time.sleep is caught up instead of lost.
             now = time.monotonic()
-            self._rx_free_at = max(now, self._rx_free_at) + len(data) * self._seconds_per_byte
+            start = self._rx_free_at if now - self._rx_free_at < _CATCH_UP else now
+            self._rx_free_at = start + len(data) * self._seconds_per_byte
             if self._rx_free_at > now:
                 time.sleep(self._rx_free_at - now)
         return data
