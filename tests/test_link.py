@@ -550,3 +550,64 @@ def test_any_arrival_order_delivers_once_in_order(arrivals):
         assert acks == sorted(acks) and acks[-1] == n  # cumulative acks never go backwards
     finally:
         device.close()
+
+
+def test_malformed_connect_is_ignored(scripted):
+    host, device, _ = scripted
+    assert host.send(Frame(FrameKind.CONNECT, payload=b"\x01\x00")) == []
+    bad_window = struct.pack("<HIHHH", 1, 9, 0, 4096, 0)
+    assert host.send(Frame(FrameKind.CONNECT, payload=bad_window)) == []
+    assert device.state == LinkState.UNCONNECTED and device.stats.malformed_messages == 2
+
+
+def test_device_whose_host_vanished_drops_the_session(scripted):
+    host, device, _ = scripted
+    device.max_retries = 2
+    host.connect()
+    device.send(StatusEvent(job_id=1))  # the scripted host never acknowledges it
+    deadline = time.monotonic() + 5
+    while device.connected and time.monotonic() < deadline:
+        device.poll(timeout=0.01)
+    assert device.state == LinkState.UNCONNECTED
+    with pytest.raises(NotConnected):
+        device.send(StatusEvent(job_id=2))
+    frames = host.data(0)  # (after the device's retransmissions still on the wire)
+    assert frames[-1].kind == FrameKind.RESET  # the old session's frames now get RESET
+    assert [f.seq for f in frames if f.kind == FrameKind.DATA] == [0, 0, 0]  # sent 1 + 2 retries
+
+
+def _scripted_device_answer(links, version: int, echo_nonce: bool):
+    a, b = loopback_pair()
+    host = links(a, "host", connect_interval=0.05, connect_attempts=3)
+    parser = FrameParser()
+    errors: list = []
+
+    def run_host():
+        try:
+            host.connect(timeout=5)
+        except Exception as exc:
+            errors.append(exc)
+
+    t = threading.Thread(target=run_host)
+    t.start()
+    frames: list[Frame] = []
+    deadline = time.monotonic() + 2
+    while not frames and time.monotonic() < deadline:
+        frames = parser.feed(b.read(1 << 16, timeout=0.05) or b"")
+    _, nonce, *_ = struct.unpack("<HIHHH", frames[0].payload)
+    reply_nonce = nonce if echo_nonce else nonce ^ 1
+    b.write(encode_frame(FrameKind.CONNECT_ACK, payload=struct.pack("<HIHHH", version, reply_nonce, 8, 4096, 0)))
+    t.join(timeout=5)
+    assert not t.is_alive()
+    return host, errors
+
+
+def test_host_rejects_another_link_version(links):
+    host, errors = _scripted_device_answer(links, version=2, echo_nonce=True)
+    assert len(errors) == 1 and isinstance(errors[0], LinkFailed)
+    assert "link version 2" in str(errors[0])
+
+
+def test_host_ignores_a_connect_ack_for_another_session(links):
+    host, errors = _scripted_device_answer(links, version=1, echo_nonce=False)
+    assert len(errors) == 1 and "no CONNECT_ACK after 3 CONNECTs" in str(errors[0])
