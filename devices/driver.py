@@ -48,7 +48,7 @@ if TYPE_CHECKING:
 __all__ = [
     "PrinterError", "DeviceProtocolError", "JobRejectedError", "JobFailedError", "JobLostError",
     "ConnectionLostError", "Progress", "JobResult", "PackedJob", "pack_job", "Printer", "BandSizer",
-    "packbits_pays",
+    "packbits_pays", "packbits_size",
     "BAND_HEADER_SIZE",
 ]
 
@@ -293,26 +293,35 @@ class BandSizer:
         return self.rows
 
 
-def packbits_pays(raw: bytes) -> bool:
-    """Whether PackBits would make ``raw`` smaller, estimated from its runs with numpy.
+def packbits_size(raw: bytes) -> int:
+    """Length of ``devices.packbits.encode(raw)``, computed from its runs with numpy.
 
-    Encoding costs a Python loop per run (about 20x this estimate on dense bands); random
-    or dense halftones gain nothing from it, sparse and solid areas gain a lot. Repeat
-    packets cost 2 bytes per 128 bytes of run (runs of 3 or more), literals one header
-    byte per 128 bytes and per stretch between runs.
+    Encoding costs a Python loop per run, about 20x this on dense bands; random or dense
+    halftones gain nothing from PackBits, so the driver asks this first. The encoder makes
+    each run of 3 or more equal bytes into 2-byte repeat packets of up to 128 bytes (a
+    single byte left over opens the next literal) and cuts the bytes between runs into
+    literal packets of up to 128 bytes with one header byte each.
     """
     arr = np.frombuffer(raw, dtype=np.uint8)
     n = arr.size
-    if n < 3:
-        return False
+    if n == 0:
+        return 0
     starts = np.flatnonzero(np.concatenate(([True], arr[1:] != arr[:-1])))
     lengths = np.diff(np.append(starts, n))
-    runs = lengths[lengths >= 3]
-    if runs.size == 0:
-        return False
-    literal = n - int(runs.sum())
-    estimate = 2 * int(((runs + 127) // 128).sum()) + literal + literal // 128 + runs.size + 1
-    return estimate < n
+    repeat = lengths >= 3
+    run_starts, run_lengths = starts[repeat], lengths[repeat]
+    leftover = (run_lengths % 128 == 1).astype(np.int64)
+    repeat_bytes = 2 * (run_lengths // 128) + 2 * (run_lengths % 128 >= 2)
+    ends = run_starts + run_lengths
+    # Literal stretch before each run (after the previous run and its leftover byte), and
+    # after the last run.
+    seg = np.append(run_starts, n) - np.concatenate(([0], ends)) + np.concatenate(([0], leftover))
+    return int(repeat_bytes.sum() + seg.sum() + ((seg + 127) // 128).sum())
+
+
+def packbits_pays(raw: bytes) -> bool:
+    """Whether PackBits makes ``raw`` smaller (without encoding it)."""
+    return packbits_size(raw) < len(raw)
 
 
 class _Lost(Exception):
