@@ -13,14 +13,24 @@ serpentine scan. Methods differ by their diffusion coefficients and are register
     pattern that composite forms (for two composites at 1/2 the mid-grey coefficients, for
     eight at 1/8 those of a 1/8 tone). It removes the worm and regular-texture artefacts of
     Floyd-Steinberg at the tones where they are worst.
+``"zhou-fang"``
+    Zhou and Fang's (2003) optimised variable coefficients with threshold modulation, for
+    vectors: the printed composite is argmax_i (v_i + s u_i), u_i pseudo-random in [0, 1)
+    and s their strength at the dominant weight's level. For two composites this is their
+    binary rule, a threshold jittered by up to s around 1/2.
 
-The result is deterministic (no random numbers; ties go to the lowest composite index).
+The result is deterministic: ties go to the lowest composite index, and the modulation's
+numbers are a counter-based hash of (seed, page row, column, composite).
 
 References
 ----------
 Floyd, R. W. and Steinberg, L. (1976). An adaptive algorithm for spatial greyscale. Proc. SID
 17(2), 75-77.
 Ostromoukhov, V. (2001). A simple and efficient error-diffusion algorithm. SIGGRAPH 2001.
+Zhou, B. and Fang, X. (2003). Improving mid-tone quality of variable-coefficient error
+diffusion using threshold modulation. SIGGRAPH 2003, 437-444.
+Steele, G. L., Lea, D. and Flood, C. H. (2014). Fast splittable pseudorandom number
+generators. OOPSLA 2014 (splitmix64).
 Shaked, D., Arad, N., Fitzhugh, A. and Sobel, I. (1996). Color diffusion: error diffusion for
 color halftones. HP Labs technical report HPL-96-128R1 (vector error diffusion).
 Morovic, J., Lammens, J. et al. (2011). HANS: Halftone area Neugebauer separation (halftoning
@@ -54,12 +64,16 @@ class DiffusionMethod:
         Whether the coefficient row is chosen per dot by the dominant weight's level.
     reference : str
         Where the scheme comes from.
+    modulation : ndarray (256,)
+        Threshold-modulation strength per level (zeros: plain argmax).
     """
 
     name: str
     coefficients: np.ndarray = field(repr=False)
     variable: bool
     reference: str
+    modulation: np.ndarray = field(repr=False,
+                                   default_factory=lambda: np.zeros(kernels.LEVELS, np.float32))
 
 
 DIFFUSION_METHODS: dict[str, DiffusionMethod] = {
@@ -69,6 +83,10 @@ DIFFUSION_METHODS: dict[str, DiffusionMethod] = {
     "ostromoukhov": DiffusionMethod(
         "ostromoukhov", kernels.coefficient_table("ostromoukhov"), True,
         "Ostromoukhov (2001), SIGGRAPH, variable coefficients by dominant weight"),
+    "zhou-fang": DiffusionMethod(
+        "zhou-fang", kernels.coefficient_table("zhou-fang"), True,
+        "Zhou and Fang (2003), SIGGRAPH, variable coefficients with threshold modulation",
+        kernels.modulation_table("zhou-fang")),
 }
 
 
@@ -104,6 +122,10 @@ class Diffuser:
         A key of ``DIFFUSION_METHODS``.
     tol : float
         Tolerance of the weight checks (see ``halftone.validate.check_weights``).
+    seed : int
+        Seed of the threshold modulation (``"zhou-fang"``); the pseudo-random numbers are a
+        hash of (seed, page row, column, composite), so results are deterministic and do not
+        depend on the band split.
 
     Examples
     --------
@@ -113,7 +135,7 @@ class Diffuser:
     """
 
     def __init__(self, n_inks: int, width: int, method: str = "ostromoukhov", *,
-                 tol: float = DEFAULT_TOLERANCE) -> None:
+                 tol: float = DEFAULT_TOLERANCE, seed: int = 0) -> None:
         if int(n_inks) < 1:
             raise ValueError(f"n_inks must be >= 1; got {n_inks}")
         if int(width) < 1:
@@ -122,6 +144,9 @@ class Diffuser:
         self.n_inks = int(n_inks)
         self.width = int(width)
         self.tol = float(tol)
+        if not 0 <= int(seed) < 2**63:
+            raise ValueError(f"seed must be in [0, 2**63); got {seed}")
+        self.seed = int(seed)
         self.dtype = index_dtype(self.n_inks)
         self._carry = np.zeros((self.width, self.n_inks), dtype=np.float32)
         self._scratch = np.zeros((self.width, self.n_inks), dtype=np.float32)
@@ -147,7 +172,7 @@ class Diffuser:
         where = np.zeros(2, dtype=np.int64)
         swapped = kernels.diffuse_rows(band, self._carry, self._scratch, out, self.row,
                                        self.method.coefficients, self.method.variable, self.tol,
-                                       where)
+                                       where, self.method.modulation, self.seed)
         if swapped == kernels.INVALID:
             self._carry = saved
             y, x = int(where[0]), int(where[1])
@@ -168,7 +193,7 @@ class Diffuser:
 
 
 def diffuse(weights: np.ndarray, method: str = "ostromoukhov", *, band_rows: int = 64,
-            tol: float = DEFAULT_TOLERANCE) -> np.ndarray:
+            tol: float = DEFAULT_TOLERANCE, seed: int = 0) -> np.ndarray:
     """Halftone a whole page of composite weights into one composite index per dot.
 
     Parameters
@@ -176,12 +201,15 @@ def diffuse(weights: np.ndarray, method: str = "ostromoukhov", *, band_rows: int
     weights : ndarray (H, W, N)
         Convex per-pixel weights at printer resolution (>= 0, summing to 1 within ``tol``).
     method : str
-        ``"ostromoukhov"`` (default) or ``"floyd-steinberg"``; see ``DIFFUSION_METHODS``.
+        ``"ostromoukhov"`` (default), ``"zhou-fang"`` or ``"floyd-steinberg"``; see
+        ``DIFFUSION_METHODS``.
     band_rows : int
         Rows handed to the ``Diffuser`` at a time (bounds the copy made of a
         non-contiguous or non-float input).
     tol : float
         Allowed |sum - 1| and negative excursion per pixel.
+    seed : int
+        Seed of the threshold modulation (only ``"zhou-fang"`` uses it).
 
     Returns
     -------
@@ -200,7 +228,7 @@ def diffuse(weights: np.ndarray, method: str = "ostromoukhov", *, band_rows: int
     if band_rows < 1:
         raise ValueError(f"band_rows must be >= 1; got {band_rows}")
     h, w, n = weights.shape
-    diffuser = Diffuser(n, w, method, tol=tol)
+    diffuser = Diffuser(n, w, method, tol=tol, seed=seed)
     out = np.empty((h, w), dtype=diffuser.dtype)
     for y0 in range(0, h, band_rows):
         out[y0:y0 + band_rows] = diffuser.process(weights[y0:y0 + band_rows])

@@ -27,8 +27,9 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["FLOYD_STEINBERG", "OSTROMOUKHOV", "LEVELS", "INVALID", "coefficient_table",
-           "check_row", "diffuse_rows"]
+__all__ = ["FLOYD_STEINBERG", "OSTROMOUKHOV", "ZHOU_FANG_KEYS", "ZHOU_FANG_STRENGTH", "LEVELS",
+           "INVALID", "coefficient_table", "modulation_table", "uniform", "check_row",
+           "diffuse_rows"]
 
 #: Number of input levels indexing a variable-coefficient table.
 LEVELS = 256
@@ -73,6 +74,39 @@ OSTROMOUKHOV = (
 )
 
 
+#: Zhou and Fang (2003), key levels of their optimised variable coefficients
+#: (level, right, down-left, down); levels between keys are interpolated linearly after
+#: normalising each key, 128-255 mirror 127-0.
+ZHOU_FANG_KEYS = (
+    (0, 13, 0, 5), (1, 1300249, 0, 499250), (2, 214114, 287, 99357), (3, 351854, 0, 199965),
+    (4, 801100, 0, 490999), (10, 704075, 297466, 303694), (22, 46613, 31917, 21469),
+    (32, 47482, 30617, 21900), (44, 43024, 42131, 14826), (64, 36411, 43219, 20369),
+    (72, 38477, 53843, 7678), (77, 40503, 51547, 7948), (85, 35865, 34108, 30026),
+    (95, 34117, 36899, 28983), (102, 35132, 36059, 28807), (107, 16477, 18810, 14712),
+    (112, 33360, 37954, 28685), (127, 35269, 36066, 28664),
+)
+
+#: Zhou and Fang (2003), threshold-modulation strength at key levels (level, strength),
+#: read off the authors' interpolated table; linear in between, 128-255 mirror 127-0.
+ZHOU_FANG_STRENGTH = ((0, 0.0), (64, 0.50), (80, 1.00), (85, 1.00), (95, 0.17), (102, 0.50),
+                      (107, 0.70), (112, 0.79), (127, 1.00))
+
+
+def _mirrored(half: np.ndarray) -> np.ndarray:
+    return np.concatenate([half, half[::-1]])
+
+
+def modulation_table(name: str) -> np.ndarray:
+    """Threshold-modulation strength per level, shape (256,), float32 (zeros: none)."""
+    if name == "zhou-fang":
+        keys = np.array(ZHOU_FANG_STRENGTH)
+        half = np.interp(np.arange(128), keys[:, 0], keys[:, 1])
+        return _mirrored(half).astype(np.float32)
+    if name in ("floyd-steinberg", "ostromoukhov"):
+        return np.zeros(LEVELS, dtype=np.float32)
+    raise ValueError(f"no modulation table named {name!r}")
+
+
 def coefficient_table(name: str) -> np.ndarray:
     """Coefficients (right, down-left, down, down-right) per level, shape (256, 4), float32.
 
@@ -86,8 +120,14 @@ def coefficient_table(name: str) -> np.ndarray:
         half = np.array(OSTROMOUKHOV, dtype=np.float64)
         rows = np.zeros((128, 4))
         rows[:, :3] = half[:, :3] / half[:, 3:4]
-        table[:128] = rows
-        table[128:] = rows[::-1]
+        table[:] = _mirrored(rows)
+    elif name == "zhou-fang":
+        keys = np.array(ZHOU_FANG_KEYS, dtype=np.float64)
+        shares = keys[:, 1:] / keys[:, 1:].sum(axis=1, keepdims=True)
+        rows = np.zeros((128, 4))
+        for j in range(3):
+            rows[:, j] = np.interp(np.arange(128), keys[:, 0], shares[:, j])
+        table[:] = _mirrored(rows)
     else:
         raise ValueError(f"no coefficient table named {name!r}")
     return table.astype(np.float32)
@@ -140,13 +180,34 @@ def _max_of_pixel(a, r, x, lanes):  # pragma: no cover - compiled
     return m
 
 
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+_MIX1 = np.uint64(0xBF58476D1CE4E5B9)
+_MIX2 = np.uint64(0x94D049BB133111EB)
+_ROW = np.uint64(0xD6E8FEB86659FD93)
+_COLUMN = np.uint64(0xA0761D6478BD642F)
+_INK = np.uint64(0xE7037ED1A0B428DB)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def uniform(seed, row, column, ink):  # pragma: no cover - compiled
+    """Deterministic uniform float32 in [0, 1) for one (page row, column, ink): splitmix64
+    (Steele et al. 2014) of the mixed coordinates, top 24 bits. Counter-based, so a page
+    gives the same numbers whatever its band split."""
+    z = (np.uint64(seed) + _GOLDEN + np.uint64(row) * _ROW + np.uint64(column) * _COLUMN
+         + np.uint64(ink) * _INK)
+    z = (z ^ (z >> np.uint64(30))) * _MIX1
+    z = (z ^ (z >> np.uint64(27))) * _MIX2
+    z = z ^ (z >> np.uint64(31))
+    return np.float32(z >> np.uint64(40)) * np.float32(1.0 / 16777216.0)
+
+
 #: Returned by ``diffuse_rows`` when a pixel fails the weight check.
 INVALID = -1
 
 
 @njit(cache=True, nogil=True)
-def diffuse_rows(weights, carry, scratch, out, first_row, coefs, variable, tol,
-                 where):  # pragma: no cover
+def diffuse_rows(weights, carry, scratch, out, first_row, coefs, variable, tol, where,
+                 strength, seed):  # pragma: no cover
     """Diffuse one band; return 1 if the outgoing error ended in ``scratch``, 0 if in
     ``carry``, or ``INVALID`` (buffers then undefined) if a row holds a non-convex pixel,
     whose (row, column) in the band is then stored in ``where``. Rows are checked in order
@@ -173,6 +234,12 @@ def diffuse_rows(weights, carry, scratch, out, first_row, coefs, variable, tol,
         A pixel whose weights sum to 1 +- tol with none below -tol passes the check.
     where : int64 (2,)
         Receives the bad pixel's position.
+    strength : float32 (256,)
+        Threshold-modulation strength s per level (all zero: none). With s > 0 the printed
+        composite is argmax_i (v_i + s u_i), u_i = ``uniform(seed, row, column, i)``; only
+        composites with v_i > max v - s can win, so only those draw a number.
+    seed : int
+        Seed of the modulation.
 
     Notes
     -----
@@ -250,6 +317,19 @@ def diffuse_rows(weights, carry, scratch, out, first_row, coefs, variable, tol,
                 if ring[s0, i] == m:
                     k = i
                     break
+            amplitude = strength[row]
+            if amplitude > zero:
+                # Threshold modulation (Zhou and Fang 2003), for vectors: random bonuses in
+                # [0, s) per candidate; below max - s none can catch up with the maximum.
+                floor = m - amplitude
+                top = k
+                best = m + amplitude * uniform(seed, first_row + r, x, top)
+                for i in range(n):
+                    if i != top and ring[s0, i] > floor:
+                        value = ring[s0, i] + amplitude * uniform(seed, first_row + r, x, i)
+                        if value > best or (value == best and i < k):
+                            best = value
+                            k = i
             out[r, x] = k
             ring[s0, k] -= one  # slot s0 now holds this dot's error E
             r1 = coefs[row, 0]

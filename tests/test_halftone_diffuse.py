@@ -22,12 +22,27 @@ class Stacks:
                                  "gloss")
 
 
-def reference_diffuse(weights: np.ndarray, method: str) -> np.ndarray:
+MASK = (1 << 64) - 1
+
+
+def reference_uniform(seed: int, row: int, column: int, ink: int) -> np.float32:
+    """splitmix64 of the mixed coordinates with Python integers, top 24 bits."""
+    z = (seed + 0x9E3779B97F4A7C15 + row * 0xD6E8FEB86659FD93 + column * 0xA0761D6478BD642F
+         + ink * 0xE7037ED1A0B428DB) & MASK
+    z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & MASK
+    z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & MASK
+    z ^= z >> 31
+    return np.float32(z >> 40) * np.float32(2.0 ** -24)
+
+
+def reference_diffuse(weights: np.ndarray, method: str, seed: int = 0) -> np.ndarray:
     """Textbook scatter implementation in plain Python on float32 scalars (no numba, no
-    vectorisation): serpentine scan, argmax of weight + error (first on ties), the error
-    (value - one-hot) pushed to right, down-left, down, down-right of the scan direction."""
+    vectorisation): serpentine scan, argmax of weight + error (+ s u_i with threshold
+    modulation; first on ties, over all composites), the error (value - one-hot) pushed to
+    right, down-left, down, down-right of the scan direction."""
     spec = DIFFUSION_METHODS[method]
     table = [[np.float32(c) for c in row] for row in spec.coefficients]
+    strength = [np.float32(s) for s in spec.modulation]
     f32 = np.float32
     w32 = np.asarray(weights, dtype=np.float32)
     h, w, n = w32.shape
@@ -43,9 +58,11 @@ def reference_diffuse(weights: np.ndarray, method: str) -> np.ndarray:
                 row = min(255, int(max(w32[y, x]) * f32(255.0) + f32(0.5)))
             r, dl, d, dr = table[row]
             v = [w32[y, x, i] + cur[x][i] for i in range(n)]
+            s = strength[row]
+            score = v if s == 0 else [v[i] + s * reference_uniform(seed, y, x, i) for i in range(n)]
             k = 0
             for i in range(1, n):
-                if v[i] > v[k]:
+                if score[i] > score[k]:
                     k = i
             out[y, x] = k
             e = list(v)
@@ -75,7 +92,7 @@ def random_weights(rng: np.random.Generator, shape: tuple[int, int], n: int,
 def test_numba_equals_plain_python_reference(method, seed, shape, n):
     rng = np.random.default_rng(seed)
     w = random_weights(rng, shape[:2], n, sparse=seed % 2 == 1)
-    np.testing.assert_array_equal(diffuse(w, method), reference_diffuse(w, method))
+    np.testing.assert_array_equal(diffuse(w, method, seed=seed), reference_diffuse(w, method, seed))
 
 
 @pytest.mark.parametrize("method", METHODS)
@@ -101,12 +118,24 @@ def test_band_streaming_equals_whole_page(method):
         assert d.row == 37
 
 
-def test_deterministic_and_float32_input_same_as_float64():
+@pytest.mark.parametrize("method", METHODS)
+def test_deterministic_and_float32_input_same_as_float64(method):
     rng = np.random.default_rng(8)
     w = random_weights(rng, (20, 30), 5)
-    a = diffuse(w, "ostromoukhov")
-    np.testing.assert_array_equal(a, diffuse(w.copy(), "ostromoukhov"))
-    np.testing.assert_array_equal(a, diffuse(w.astype(np.float32), "ostromoukhov"))
+    a = diffuse(w, method)
+    np.testing.assert_array_equal(a, diffuse(w.copy(), method))
+    np.testing.assert_array_equal(a, diffuse(w.astype(np.float32), method))
+
+
+def test_modulation_seed_changes_the_pattern_not_the_coverage():
+    w = np.broadcast_to(np.array([0.3, 0.45, 0.25]), (64, 64, 3))
+    a, b = diffuse(w, "zhou-fang", seed=1), diffuse(w, "zhou-fang", seed=2)
+    assert (a != b).mean() > 0.1
+    for idx in (a, b):
+        assert np.abs(np.bincount(idx[4:].ravel(), minlength=3) / idx[4:].size
+                      - [0.3, 0.45, 0.25]).max() < 0.01
+    with pytest.raises(ValueError, match="seed"):
+        Diffuser(3, 4, "zhou-fang", seed=-1)
 
 
 def test_methods_differ_and_pure_composites_print_exactly():
