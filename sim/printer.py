@@ -439,7 +439,7 @@ class SimPrinter:
         if handler is None:
             self._reply(ErrorReply(ErrorCode.BAD_STATE, m.TYPE, f"{m.NAME} is not a host request"))
             return
-        handler(self, m)
+        getattr(self, handler)(m)
 
     def _on_identify(self, m: Identify) -> None:
         if m.protocol_version < 1:
@@ -649,17 +649,18 @@ class SimPrinter:
         self._reply(self._job_state(m.job_id))
 
 
+# Method names, not functions, so that a subclass (a test's misbehaving printer) overrides.
 _HANDLERS = {
-    Identify: SimPrinter._on_identify,
-    StatusQuery: SimPrinter._on_status,
-    JobBegin: SimPrinter._on_job_begin,
-    PassBegin: SimPrinter._on_pass_begin,
-    Band: SimPrinter._on_band,
-    PassEnd: SimPrinter._on_pass_end,
-    JobEnd: SimPrinter._on_job_end,
-    Abort: SimPrinter._on_abort,
-    Resume: SimPrinter._on_resume,
-    JobQuery: SimPrinter._on_job_query,
+    Identify: "_on_identify",
+    StatusQuery: "_on_status",
+    JobBegin: "_on_job_begin",
+    PassBegin: "_on_pass_begin",
+    Band: "_on_band",
+    PassEnd: "_on_pass_end",
+    JobEnd: "_on_job_end",
+    Abort: "_on_abort",
+    Resume: "_on_resume",
+    JobQuery: "_on_job_query",
 }
 
 

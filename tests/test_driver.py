@@ -1,0 +1,218 @@
+"""Driver behaviour against the simulator in a thread (in-memory loopback): events, pause
+callbacks, abort, refusal of unsuitable jobs, detection of a device that breaks the protocol,
+and the band sizing and PackBits decisions."""
+
+from __future__ import annotations
+
+import itertools
+import threading
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from devices import packbits
+from devices.driver import (
+    BandSizer, DeviceProtocolError, JobFailedError, Printer, packbits_pays, packbits_size,
+)
+from devices.messages import ErrorCode, IdentifyReply, JobDone, PassBegin
+from devices.transport import TRANSPORTS, loopback_pair
+from halftone.folder import SeparationFolder
+from sim.faults import Faults, parse_faults
+from sim.printer import SimConfig, SimPrinter
+from sim.testing import random_planes
+
+INKS = ("cyan", "magenta", "black")
+_names = itertools.count()
+
+
+def _job(height: int = 96, width: int = 40, inks=INKS, dpi=(600.0, 600.0)) -> SeparationFolder:
+    return SeparationFolder(planes=random_planes(inks, height, width, seed=3), dpi=dpi, print_order=tuple(inks))
+
+
+class Rig:
+    """A SimPrinter serving in a thread behind a ``simN://`` URL the driver opens."""
+
+    def __init__(self, printer: SimPrinter) -> None:
+        self.printer = printer
+        self.scheme = f"simtest{next(_names)}"
+        self.host_end, device_end = loopback_pair(self.scheme)
+        self._ends = (self.host_end, device_end)
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=printer.serve, args=(device_end, self.stop), daemon=True)
+        self.thread.start()
+        TRANSPORTS[self.scheme] = lambda url, **options: self.host_end
+
+    @property
+    def url(self) -> str:
+        return f"{self.scheme}://printer"
+
+    def close(self) -> None:
+        TRANSPORTS.pop(self.scheme, None)
+        self.stop.set()
+        for end in self._ends:
+            end.close()
+        self.thread.join(5)
+        assert not self.thread.is_alive()
+
+
+@pytest.fixture
+def rig_factory():
+    rigs = []
+
+    def make(printer: SimPrinter | None = None, faults: Faults = Faults()) -> Rig:
+        rig = Rig(printer or SimPrinter(SimConfig(inks=INKS + ("white",)), faults))
+        rigs.append(rig)
+        return rig
+
+    yield make
+    for rig in rigs:
+        rig.close()
+
+
+def test_progress_reports_every_band_in_order(rig_factory):
+    rig = rig_factory()
+    job = _job()
+    events = []
+    with Printer.connect(rig.url) as printer:
+        result = printer.print_job(job, progress=events.append, band_rows=10)
+    bands = [e for e in events if e.event == "band"]
+    stride = 5
+    assert len(bands) >= 3 * 96 // 10
+    assert [b.bytes_sent for b in bands] == sorted(b.bytes_sent for b in bands)
+    assert bands[-1].bytes_sent == result.byte_count == 3 * 96 * stride
+    assert [e.ink for e in events if e.event == "pass"] == list(INKS)
+    assert all(b.rows_sent <= b.height == 96 for b in bands)
+    assert events[-1].event == "done" and events[-1].fraction == 1.0
+    assert result.ink_levels["white"] == 100  # not used by this job
+
+
+def test_on_pause_can_hold_the_job_until_resume_is_called(rig_factory):
+    rig = rig_factory(faults=parse_faults(["paper-out@pass=1", "reload=never"]))
+    job = _job()
+    statuses = []
+
+    def on_pause(status) -> bool:
+        statuses.append(status)
+        if len(statuses) == 1:
+            rig.printer.service()  # the operator reloads, but the user has not said go
+        return False
+
+    with Printer.connect(rig.url) as printer:
+        def resume_later():
+            # Resume only once the device has reported the paper back.
+            while len(statuses) < 2:
+                threading.Event().wait(0.01)
+            printer.resume()
+
+        t = threading.Thread(target=resume_later, daemon=True)
+        t.start()
+        result = printer.print_job(job, on_pause=on_pause, timeout=20)
+        t.join(5)
+    assert result.pauses == 1 and len(statuses) >= 2
+    assert rig.printer.jobs[result.job_id].done is not None
+
+
+def test_abort_from_a_progress_callback(rig_factory):
+    rig = rig_factory()
+    with Printer.connect(rig.url) as printer:
+        def progress(event):
+            if event.event == "pass" and event.pass_index == 1:
+                printer.abort()
+
+        with pytest.raises(JobFailedError, match="ABORTED") as info:
+            printer.print_job(_job(), progress=progress, band_rows=8, timeout=20)
+    assert info.value.code == ErrorCode.ABORTED
+
+
+@pytest.mark.parametrize("job, match", [
+    (lambda: _job(inks=("cyan", "gold")), "ink 'gold' is not loaded"),
+    (lambda: _job(dpi=(300.0, 300.0)), "dpi 300x300"),
+    (lambda: _job(width=20_000), "width 20000"),
+    (lambda: _job(dpi=(600.5, 600.0)), "whole numbers"),
+])
+def test_unsuitable_jobs_are_refused_before_anything_is_sent(rig_factory, job, match):
+    rig = rig_factory()
+    with Printer.connect(rig.url) as printer:
+        with pytest.raises(ValueError, match=match):
+            printer.print_job(job())
+    assert rig.printer.jobs == {}
+
+
+class WrongTotals(SimPrinter):
+    """A printer whose JOB_DONE claims a different CRC than it received."""
+
+    def _reply(self, message):
+        if isinstance(message, JobDone):
+            message = JobDone(message.job_id, message.pass_count, message.rows, message.byte_count,
+                              message.crc32 ^ 1)
+        super()._reply(message)
+
+
+class Chatty(SimPrinter):
+    """A printer that sends an IDENTIFY_REPLY nobody asked for in the middle of a job."""
+
+    def _on_pass_begin(self, m: PassBegin) -> None:
+        super()._on_pass_begin(m)
+        self._reply(self.identify_reply())
+
+
+@pytest.mark.parametrize("printer_class, match", [
+    (WrongTotals, "confirmed job .* sent"),
+    (Chatty, "IDENTIFY_REPLY, which nothing asked for"),
+])
+def test_protocol_violations_are_clear_errors(rig_factory, printer_class, match):
+    rig = rig_factory(printer_class(SimConfig(inks=INKS)))
+    with Printer.connect(rig.url) as printer:
+        with pytest.raises(DeviceProtocolError, match=match):
+            printer.print_job(_job(), timeout=20)
+
+
+def test_band_sizer_halves_on_loss_and_grows_on_clean_acks():
+    sizer = BandSizer(max_rows=1000, stride=8, max_in_flight=32, start_bytes=512, start_in_flight=4,
+                      clean_bands=4)
+    assert (sizer.rows, sizer.in_flight) == (64, 4)
+    assert sizer.update(0, 0) == 64
+    assert sizer.update(0, 3) == 64      # three frames acknowledged: not yet
+    assert sizer.update(0, 4) == 128 and sizer.in_flight == 8
+    assert sizer.update(2, 5) == 64 and sizer.in_flight == 4   # a retransmission
+    assert sizer.update(3, 5) == 32 and sizer.in_flight == 2
+    assert sizer.update(3, 5) == 32  # no new retransmission, nothing acknowledged: unchanged
+    for retransmissions in range(4, 24):
+        sizer.update(retransmissions, 5)
+    assert (sizer.rows, sizer.in_flight) == (1, 1)  # never below one row, one frame
+    acked = 5
+    for _ in range(40):
+        acked += 4
+        sizer.update(23, acked)
+    assert (sizer.rows, sizer.in_flight) == (1000, 32)  # capped by the payload and window
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 3), st.integers(1, 300)), max_size=40))
+def test_packbits_size_equals_the_encoders_output(runs):
+    data = b"".join(bytes([value]) * length for value, length in runs)
+    assert packbits_size(data) == len(packbits.encode(data))
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.binary(max_size=2000))
+def test_packbits_size_on_arbitrary_bytes(data):
+    assert packbits_size(data) == len(packbits.encode(data))
+
+
+def test_packbits_pays_on_sparse_but_not_on_dense_halftones():
+    rng = np.random.default_rng(0)
+    dense = np.packbits(rng.random((64, 512)) < 0.5, axis=1).tobytes()
+    sparse = np.packbits(rng.random((64, 512)) < 0.01, axis=1).tobytes()
+    assert not packbits_pays(dense)
+    assert packbits_pays(sparse) and len(packbits.encode(sparse)) < len(sparse) // 2
+
+
+def test_identity_is_kept_after_connect(rig_factory):
+    rig = rig_factory()
+    with Printer.connect(rig.url) as printer:
+        assert isinstance(printer.identity, IdentifyReply)
+        assert printer.status().job_id == 0
+        assert set(printer.ink_levels()) == set(INKS) | {"white"}
