@@ -1,4 +1,4 @@
-"""halftone: dots/s of vector error diffusion (57 composites), a streamed letter page at 600 dpi (time, peak memory), HVS error of Ostromoukhov vs Floyd-Steinberg."""
+"""halftone: dots/s of vector error diffusion (57 composites), a streamed letter page at 600 dpi (time, peak memory), HVS error of Ostromoukhov and Zhou-Fang vs Floyd-Steinberg."""
 
 from __future__ import annotations
 
@@ -75,7 +75,7 @@ def _throughput(quick: bool) -> list[dict]:
     field = SmoothField(h, w)
     page = np.concatenate([field[y:y + 16] for y in range(0, h, 16)])
     rows = []
-    for method in ("floyd-steinberg", "ostromoukhov"):
+    for method in ("floyd-steinberg", "ostromoukhov", "zhou-fang"):
         for dtype in (np.float32, np.float64):
             weights = page.astype(dtype)
 
@@ -223,14 +223,15 @@ def _hvs(quick: bool) -> list[dict]:
     rows = []
     for name, weights in _test_images(quick).items():
         errors = {m: hvs_error(diffuse(weights, m), weights, dpi=600, viewing_distance=12)
-                  for m in ("floyd-steinberg", "ostromoukhov")}
+                  for m in ("floyd-steinberg", "ostromoukhov", "zhou-fang")}
         size = "x".join(map(str, weights.shape))
         for method, e in errors.items():
             rows.append(_row(f"HVS error: {name}", method, size, e, "rms",
                              "Nasanen CSF, 600 dpi, 12 in"))
-        rows.append(_row(f"HVS error: {name}", "ratio ost/fs", size,
-                         errors["ostromoukhov"] / errors["floyd-steinberg"], "ratio",
-                         "< 1: Ostromoukhov less visible"))
+        for method, short in (("ostromoukhov", "ost"), ("zhou-fang", "zf")):
+            rows.append(_row(f"HVS error: {name}", f"ratio {short}/fs", size,
+                             errors[method] / errors["floyd-steinberg"], "ratio",
+                             "< 1: less visible than Floyd-Steinberg"))
     return rows
 
 

@@ -15,9 +15,9 @@ serpentine scan. Methods differ by their diffusion coefficients and are register
     Floyd-Steinberg at the tones where they are worst.
 ``"zhou-fang"``
     Zhou and Fang's (2003) optimised variable coefficients with threshold modulation, for
-    vectors: the printed composite is argmax_i (v_i + s u_i), u_i pseudo-random in [0, 1)
-    and s their strength at the dominant weight's level. For two composites this is their
-    binary rule, a threshold jittered by up to s around 1/2.
+    vectors: the printed composite is argmax_i (v_i + a u_i), u_i pseudo-random in [0, 1)
+    and a half their modulation strength s at the dominant weight's level, so that for two
+    composites the comparison is jittered over a width s, as their binary threshold is.
 
 The result is deterministic: ties go to the lowest composite index, and the modulation's
 numbers are a counter-based hash of (seed, page row, column, composite).

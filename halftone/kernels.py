@@ -97,10 +97,15 @@ def _mirrored(half: np.ndarray) -> np.ndarray:
 
 
 def modulation_table(name: str) -> np.ndarray:
-    """Threshold-modulation strength per level, shape (256,), float32 (zeros: none)."""
+    """Per-composite modulation amplitude a per level, shape (256,), float32 (zeros: none).
+
+    Zhou and Fang jitter the binary threshold over [1/2, 1/2 + s/2) in intensity, i.e. the
+    comparison v_0 - v_1 against an offset spread over a width s. With a bonus in [0, a) on
+    each of two candidates the offset spreads over (-a, a); a = s / 2 gives the same width.
+    """
     if name == "zhou-fang":
         keys = np.array(ZHOU_FANG_STRENGTH)
-        half = np.interp(np.arange(128), keys[:, 0], keys[:, 1])
+        half = np.interp(np.arange(128), keys[:, 0], keys[:, 1]) / 2
         return _mirrored(half).astype(np.float32)
     if name in ("floyd-steinberg", "ostromoukhov"):
         return np.zeros(LEVELS, dtype=np.float32)
@@ -235,9 +240,9 @@ def diffuse_rows(weights, carry, scratch, out, first_row, coefs, variable, tol, 
     where : int64 (2,)
         Receives the bad pixel's position.
     strength : float32 (256,)
-        Threshold-modulation strength s per level (all zero: none). With s > 0 the printed
-        composite is argmax_i (v_i + s u_i), u_i = ``uniform(seed, row, column, i)``; only
-        composites with v_i > max v - s can win, so only those draw a number.
+        Threshold-modulation amplitude a per level (all zero: none). With a > 0 the printed
+        composite is argmax_i (v_i + a u_i), u_i = ``uniform(seed, row, column, i)``; only
+        composites with v_i > max v - a can win, so only those draw a number.
     seed : int
         Seed of the modulation.
 
