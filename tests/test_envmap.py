@@ -143,8 +143,8 @@ def test_furnace_glossy_centre_pixel_is_analytic():
     (a 1-D integral, done by scipy with rho looked up per bin)."""
     from scipy.integrate import quad
 
-    env = constant_envmap((1.0, 1.0, 1.0), width=512)
-    m = EnvironmentMetric(env, size=15, env_width=512, normalise="none")
+    env = constant_envmap((1.0, 1.0, 1.0), width=256)
+    m = EnvironmentMetric(env, size=15, env_width=256, normalise="none")
     rho = ward([0.05] * 3, [0.5] * 3, 0.15)
     centre = int(np.argmax(m.normals[:, 2]))
     assert m.normals[centre, 2] == pytest.approx(1.0, abs=1e-12)
@@ -155,7 +155,7 @@ def test_furnace_glossy_centre_pixel_is_analytic():
         for k in range(45)
     )
     img = m.image(rho)
-    assert img[centre, 0] == pytest.approx(ref, rel=5e-3)
+    assert img[centre, 0] == pytest.approx(ref, rel=2e-3)  # measured 3e-4
     np.testing.assert_allclose(img[:, 0], img[:, 2], rtol=1e-12)  # white light, grey curve
 
 
@@ -175,7 +175,7 @@ def test_normalisation_rules():
 
 
 def test_real_map_metric(small_map):
-    m = EnvironmentMetric(small_map, size=32)
+    m = EnvironmentMetric(small_map, size=32, env_width=128)
     assert m.operator.shape[0] == 3 and m.operator.shape[2] == 90
     assert m.sample_weights.sum() == pytest.approx(np.pi, rel=0.05)
     red = ward([0.5, 0.1, 0.1], [0.1] * 3, 0.05)

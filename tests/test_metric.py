@@ -98,8 +98,9 @@ def test_radiance_smooth_rho_matches_brute_force(metric, o):
 def test_radiance_smooth_rho_normal_frame(metric):
     rho = np.repeat(bin_average(smooth_rho)[:, None], 3, axis=1)
     o = 30
-    ref = brute_force_radiance_normal_frame(smooth_rho, metric.theta_o[o])
-    assert metric.radiance(rho)[o, 1] == pytest.approx(ref, rel=3e-3)
+    ref = brute_force_radiance_normal_frame(smooth_rho, metric.theta_o[o], n_t=1500, n_p=1500)
+    # first-order convergence near the singular point: 5.6e-4 at 1500^2, 3.8e-4 at 3000^2
+    assert metric.radiance(rho)[o, 1] == pytest.approx(ref, rel=2e-3)
 
 
 @pytest.mark.parametrize("o", [3, 40, 75])
@@ -115,8 +116,8 @@ def test_narrow_lobe_on_the_diagonal(metric, o):
         return lobe_bins[np.minimum((th / DELTA).astype(int), N - 1)]
 
     ours = metric.A[o] @ lobe_bins
-    ref = brute_force_radiance(piecewise, centre, n_a=6000, n_b=1600)
-    assert ours == pytest.approx(ref, rel=2e-3)
+    ref = brute_force_radiance(piecewise, centre, n_a=3000, n_b=800)
+    assert ours == pytest.approx(ref, rel=1e-3)  # measured 1e-4 .. 1.5e-4
     # sampling the kernel at bin centres instead of integrating it would be badly wrong there:
     # the diagonal bin alone carries a large share of the lobe's radiance
     assert metric.A[o, o] * lobe_bins[o] > 0.2 * ours
