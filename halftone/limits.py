@@ -81,6 +81,13 @@ class InkLimiter:
             limited |= member[p]
         self.empty = empty_composite(inkset)
         self.free = ~limited
+        self._free = np.flatnonzero(self.free)
+        self._caps = np.array([cap for _, cap in self._rows], dtype=np.float64)
+        self._inside_count = np.array([member[p].sum() for p, _ in self._rows], dtype=np.int64)
+        self._inside = np.zeros((len(self._rows), self.n_inks), dtype=np.int64)
+        for lim, (p, _) in enumerate(self._rows):
+            idx = np.flatnonzero(member[p])
+            self._inside[lim, :idx.size] = idx
         if self._rows and not self.free.any():
             raise ValueError(f"ink limits {self.limits}: every composite contains a limited ink, so "
                              "there is nowhere to move the excess")
@@ -89,46 +96,50 @@ class InkLimiter:
                  row_offset: int = 0) -> np.ndarray:
         """Return limited weights: a new array of the input's float dtype (float32 stays
         float32, halving a band's memory), after validating the input."""
-        w = np.array(check_weights(weights, self.n_inks, tol=tol, row_offset=row_offset))
+        w = check_weights(weights, self.n_inks, tol=tol, row_offset=row_offset)
+        out = np.empty_like(w)
         if not self._rows:
-            return w
-        flat = w.reshape(-1, self.n_inks)
-        member = np.array([self._member[p] for p, _ in self._rows])
-        caps = np.array([cap for _, cap in self._rows])
-        _limit_pixels(flat, member, caps, self.free, -1 if self.empty is None else self.empty)
-        return w
+            out[...] = w
+            return out
+        _limit_pixels(w.reshape(-1, self.n_inks), out.reshape(-1, self.n_inks),
+                      self._inside, self._inside_count, self._caps, self._free,
+                      -1 if self.empty is None else self.empty)
+        return out
 
 
 @njit(cache=True, nogil=True)
-def _limit_pixels(w, member, caps, free, empty):  # pragma: no cover - compiled
-    """The module's rule, in place on pixels (M, N), with float64 arithmetic per pixel."""
-    n_free = 0
-    for i in range(w.shape[1]):
-        n_free += free[i]
-    for j in range(w.shape[0]):
+def _limit_pixels(src, dst, inside, inside_count, caps, free, empty):  # pragma: no cover
+    """The module's rule, pixel by pixel, from ``src`` (M, N) into ``dst`` (float64 sums).
+
+    ``inside[l, :inside_count[l]]`` lists the composites containing limited ink l; ``free``
+    lists the composites containing no limited ink.
+    """
+    n = src.shape[1]
+    n_free = free.shape[0]
+    for j in range(src.shape[0]):
+        for i in range(n):
+            dst[j, i] = src[j, i]
         for lim in range(caps.shape[0]):
             c = 0.0
-            for i in range(w.shape[1]):
-                if member[lim, i]:
-                    c += w[j, i]
+            for q in range(inside_count[lim]):
+                c += dst[j, inside[lim, q]]
             if c <= caps[lim]:
                 continue
             scale = caps[lim] / c
             excess = c - caps[lim]
-            for i in range(w.shape[1]):
-                if member[lim, i]:
-                    w[j, i] = w[j, i] * scale
+            for q in range(inside_count[lim]):
+                i = inside[lim, q]
+                dst[j, i] = dst[j, i] * scale
             if empty >= 0:
-                w[j, empty] += excess
+                dst[j, empty] += excess
                 continue
             total = 0.0
-            for i in range(w.shape[1]):
-                if free[i]:
-                    total += w[j, i]
-            for i in range(w.shape[1]):
-                if free[i]:
-                    share = w[j, i] / total if total > 0.0 else 1.0 / n_free
-                    w[j, i] += excess * share
+            for q in range(n_free):
+                total += dst[j, free[q]]
+            for q in range(n_free):
+                i = free[q]
+                share = dst[j, i] / total if total > 0.0 else 1.0 / n_free
+                dst[j, i] += excess * share
 
 
 def apply_ink_limits(weights: np.ndarray, inkset: InkStacks, limits: Mapping[str, float], *,
