@@ -34,6 +34,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
@@ -49,7 +50,6 @@ NORMALISATIONS = ("mean", "centre", "none")
 #: Direction from the sphere to the (orthographic) camera.
 VIEW_DIRECTION: NDArray[np.float64] = np.array([0.0, 0.0, 1.0])
 _LUMINANCE = SRGB_TO_XYZ_D65[1]
-_PIXEL_CHUNK = 128
 
 
 def sphere_pixels(size: int) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
@@ -153,18 +153,34 @@ class EnvironmentMetric(LinearImageMetric):
         ok = norm > 1e-12  # the direction exactly opposite the viewer has no half vector
         half = half[ok] / norm[ok, None]
         dirs, power = dirs[ok], power[ok]
-        s_count = len(normals)
-        op = np.zeros((3, s_count * n_theta))
-        dtheta = (np.pi / 2) / n_theta
-        for i in range(0, s_count, _PIXEL_CHUNK):
-            nrm = normals[i : i + _PIXEL_CHUNK]
-            cos_i = nrm @ dirs.T  # (s, J)
-            cos_h = nrm @ half.T
-            lit = cos_i > 0
-            rows, cols = np.nonzero(lit)
-            t = np.minimum((np.arccos(np.clip(cos_h[rows, cols], -1.0, 1.0)) / dtheta).astype(np.int64), n_theta - 1)
-            idx = (rows + i) * n_theta + t
-            ci = cos_i[rows, cols]
-            for c in range(3):
-                op[c] += np.bincount(idx, weights=ci * power[cols, c], minlength=s_count * n_theta)
-        return op.reshape(3, s_count, n_theta)
+        op = np.zeros((3, len(normals), n_theta))
+        _accumulate(
+            np.ascontiguousarray(normals),
+            np.ascontiguousarray(dirs),
+            np.ascontiguousarray(half),
+            np.ascontiguousarray(power),
+            (np.pi / 2) / n_theta,
+            op,
+        )
+        return op
+
+
+@numba.njit(parallel=True, cache=True)
+def _accumulate(normals, dirs, half, power, dtheta, op):  # pragma: no cover - compiled
+    """op[c, s, t] += power[j, c] cos(theta_i) for every texel j lighting pixel s, with
+    t = floor(theta_h / dtheta); one pixel per parallel iteration (no write conflicts)."""
+    n_theta = op.shape[2]
+    for s in numba.prange(normals.shape[0]):
+        nx, ny, nz = normals[s, 0], normals[s, 1], normals[s, 2]
+        for j in range(dirs.shape[0]):
+            ci = nx * dirs[j, 0] + ny * dirs[j, 1] + nz * dirs[j, 2]
+            if ci <= 0.0:
+                continue
+            ch = nx * half[j, 0] + ny * half[j, 1] + nz * half[j, 2]
+            ch = min(max(ch, -1.0), 1.0)
+            t = int(np.arccos(ch) / dtheta)
+            if t >= n_theta:
+                t = n_theta - 1
+            op[0, s, t] += ci * power[j, 0]
+            op[1, s, t] += ci * power[j, 1]
+            op[2, s, t] += ci * power[j, 2]
