@@ -65,22 +65,25 @@ def source_rows(out_rows: tuple[int, int], n_in: int, n_out: int,
 
 
 @njit(cache=True, nogil=True)
-def _interpolate(rows, ry0, ry1, fy, cx0, cx1, fx, out):  # pragma: no cover - compiled
-    """out[y, x] = (1-fx)((1-fy) A00 + fy A10) + fx((1-fy) A01 + fy A11): the tent weights of
-    both axes, non-negative and summing to 1 (nearest: fx = fy = 0, both taps equal)."""
+def _interpolate(rows, ry0, ry1, wy0, wy1, cx0, cx1, wx0, wx1, out):  # pragma: no cover
+    """out[y, x] = wx0 (wy0 A00 + wy1 A10) + wx1 (wy0 A01 + wy1 A11): the tent weights of both
+    axes (wy0 + wy1 = wx0 + wx1 = 1, both >= 0; nearest: one tap of weight 1). The weights
+    come in the output dtype, so float32 output is computed in float32."""
+    # Indexing in place, without per-dot views: each numba view costs atomic refcounting.
     for y in range(out.shape[0]):
-        top = rows[ry0[y]]
-        bottom = rows[ry1[y]]
-        gy = fy[y]
+        top = ry0[y]
+        bottom = ry1[y]
+        a0 = wy0[y]
+        a1 = wy1[y]
         for x in range(out.shape[1]):
-            a = cx0[x]
-            b = cx1[x]
-            gx = fx[x]
-            o = out[y, x]
+            left = cx0[x]
+            right = cx1[x]
+            b0 = wx0[x]
+            b1 = wx1[x]
             for i in range(out.shape[2]):
-                left = (1.0 - gy) * top[a, i] + gy * bottom[a, i]
-                right = (1.0 - gy) * top[b, i] + gy * bottom[b, i]
-                o[i] = (1.0 - gx) * left + gx * right
+                vl = a0 * rows[top, left, i] + a1 * rows[bottom, left, i]
+                vr = a0 * rows[top, right, i] + a1 * rows[bottom, right, i]
+                out[y, x, i] = b0 * vl + b1 * vr
 
 
 def resample_bands(source: Any, out_shape: tuple[int, int], *, band_rows: int = 64,
@@ -124,6 +127,8 @@ def resample_bands(source: Any, out_shape: tuple[int, int], *, band_rows: int = 
     h_in, w_in, _ = shape
     ry0, ry1, fy = _taps(h_in, h_out, method)
     cx0, cx1, fx = _taps(w_in, w_out, method)
+    wy0, wy1 = (1 - fy).astype(dtype), fy.astype(dtype)
+    wx0, wx1 = (1 - fx).astype(dtype), fx.astype(dtype)
     for y0 in range(0, h_out, band_rows):
         y1 = min(h_out, y0 + band_rows)
         r0 = int(ry0[y0:y1].min())
@@ -133,5 +138,6 @@ def resample_bands(source: Any, out_shape: tuple[int, int], *, band_rows: int = 
             raise ValueError(f"source[{r0}:{r1}] has shape {rows.shape}; expected "
                              f"{(r1 - r0, w_in, shape[2])}")
         out = np.empty((y1 - y0, w_out, shape[2]), dtype=dtype)
-        _interpolate(rows, ry0[y0:y1] - r0, ry1[y0:y1] - r0, fy[y0:y1], cx0, cx1, fx, out)
+        _interpolate(rows, ry0[y0:y1] - r0, ry1[y0:y1] - r0, wy0[y0:y1], wy1[y0:y1], cx0, cx1,
+                     wx0, wx1, out)
         yield out
