@@ -2,7 +2,9 @@
 
 A header byte ``h`` read as signed 8-bit: ``0..127`` copies the next ``h + 1`` bytes,
 ``-127..-1`` repeats the next byte ``1 - h`` times, ``-128`` is a no-op. Worst-case
-expansion is one header byte per 128 input bytes.
+expansion is one header byte per 128 input bytes. The byte loops are numba kernels
+(compiled once, cached), releasing the interpreter lock so the driver can compress one band
+while the link sends another.
 
 References
 ----------

@@ -108,3 +108,11 @@ def test_malformed_inputs_name_the_offset():
         decode(b"\x01AB\xfdC", expected_size=4)
     with pytest.raises(PackBitsError, match="expected 5"):
         decode(b"\x01AB", expected_size=5)
+
+
+def test_accepts_any_buffer():
+    data = bytearray(b"\x00" * 300 + b"xyz")
+    assert decode(memoryview(encode(memoryview(data)))) == bytes(data)
+    assert decode(bytearray(encode(data))) == bytes(data)
+    with pytest.raises(ValueError, match="expected_size"):
+        decode(b"", expected_size=-1)
