@@ -95,7 +95,7 @@ def test_in_order_exactly_once_both_directions(links):
     host, device = connected_pair(links, host_kwargs={"on_message": events.append},
                                   device_kwargs={"window": 8})
     n = 500
-    sender = threading.Thread(target=lambda: [device.send(StatusEvent(job_id=i)) for i in range(n)])
+    sender = threading.Thread(target=lambda: [device.send(StatusEvent(job_id=i), timeout=10) for i in range(n)])
     sender.start()
     got = stream(host, device, n, 3000)
     sender.join(timeout=10)
@@ -152,14 +152,14 @@ def test_send_from_the_polling_thread_never_blocks(links):
 def test_oversized_message_is_refused(links):
     host, _ = connected_pair(links, device_kwargs={"max_payload": 256})
     with pytest.raises(ValueError, match="BAND: payload of 313 bytes exceeds the peer's max_payload 256"):
-        host.send(band(0, 300))
+        host.send(band(0, 300), timeout=5)
 
 
 def test_malformed_payload_is_acknowledged_and_reported(links):
     errors: list = []
     host, device = connected_pair(links, device_kwargs={"on_error": errors.append, "on_message": lambda m: None})
-    host.send(b"\x02\x99")  # STATUS_QUERY with a trailing byte
-    host.send(StatusQuery())
+    host.send(b"\x02\x99", timeout=5)  # STATUS_QUERY with a trailing byte
+    host.send(StatusQuery(), timeout=5)
     host.flush(timeout=5)
     assert len(errors) == 1 and errors[0].code is ErrorCode.MALFORMED
     assert device.stats.malformed_messages == 1
@@ -167,8 +167,8 @@ def test_malformed_payload_is_acknowledged_and_reported(links):
 
 def test_malformed_payload_raises_from_receive_in_queue_mode(links):
     host, device = connected_pair(links)
-    host.send(b"\x7f")
-    host.send(StatusQuery())
+    host.send(b"\x7f", timeout=5)
+    host.send(StatusQuery(), timeout=5)
     with pytest.raises(ProtocolError, match="unknown message type 0x7f"):
         device.receive(timeout=5)
     assert isinstance(device.receive(timeout=5), StatusQuery)
@@ -352,8 +352,8 @@ def test_host_retransmits_on_nak_and_on_timeout(links):
     b.write(encode_frame(FrameKind.CONNECT_ACK, payload=struct.pack("<HIHHH", 1, nonce, 8, 4096, 0)))
     connecting.join(timeout=5)
     assert host.connected
-    host.send(StatusQuery())
-    host.send(StatusQuery())
+    host.send(StatusQuery(), timeout=5)
+    host.send(StatusQuery(), timeout=5)
     while len([f for f in wire_in if f.kind == FrameKind.DATA]) < 2 and device_read():
         pass
     assert [f.seq for f in wire_in if f.kind == FrameKind.DATA] == [0, 1]
@@ -390,7 +390,7 @@ def test_silent_peer_fails_the_host_in_bounded_time(links):
         host.flush(timeout=5)
     assert time.monotonic() - start < 2.0
     with pytest.raises(LinkFailed):
-        host.send(StatusQuery())
+        host.send(StatusQuery(), timeout=5)
 
 
 def test_retries_exhausted_fail_the_host(links):
@@ -424,7 +424,7 @@ def test_device_restart_resets_the_host_which_reconnects(links):
     # A new host link on the same transport opens a fresh session.
     host2 = links(a, "host").start()
     host2.connect(timeout=5)
-    host2.send(StatusQuery())
+    host2.send(StatusQuery(), timeout=5)
     assert isinstance(new_device.receive(timeout=5), StatusQuery)
     assert connects == [1]
 
@@ -433,7 +433,7 @@ def test_device_send_without_a_session(links):
     _, b = loopback_pair()
     device = links(b, "device")
     with pytest.raises(NotConnected):
-        device.send(StatusEvent())
+        device.send(StatusEvent(), timeout=5)
 
 
 def test_host_close_tells_the_device(links):
@@ -501,7 +501,7 @@ def test_waiting_from_a_callback_is_an_error_not_a_hang(links):
             seen.append(str(exc))
 
     host, device = connected_pair(links, device_kwargs={"on_message": on_message})
-    host.send(StatusQuery())
+    host.send(StatusQuery(), timeout=5)
     host.flush(timeout=5)
     deadline = time.monotonic() + 5
     while not seen and time.monotonic() < deadline:
@@ -511,7 +511,7 @@ def test_waiting_from_a_callback_is_an_error_not_a_hang(links):
 
 def test_messages_sent_on_connect_follow_the_connect_ack(links):
     a, b = loopback_pair()
-    device = links(b, "device", on_connect=lambda: device.send(StatusEvent(job_id=99)),
+    device = links(b, "device", on_connect=lambda: device.send(StatusEvent(job_id=99), timeout=5),
                    initial_rto=5.0, max_rto=5.0)  # a retransmission would take 5 s
     device.start()
     host = links(a, "host").start()
@@ -564,13 +564,13 @@ def test_device_whose_host_vanished_drops_the_session(scripted):
     host, device, _ = scripted
     device.max_retries = 2
     host.connect()
-    device.send(StatusEvent(job_id=1))  # the scripted host never acknowledges it
+    device.send(StatusEvent(job_id=1), timeout=5)  # the scripted host never acknowledges it
     deadline = time.monotonic() + 5
     while device.connected and time.monotonic() < deadline:
         device.poll(timeout=0.01)
     assert device.state == LinkState.UNCONNECTED
     with pytest.raises(NotConnected):
-        device.send(StatusEvent(job_id=2))
+        device.send(StatusEvent(job_id=2), timeout=5)
     frames = host.data(0)  # (after the device's retransmissions still on the wire)
     assert frames[-1].kind == FrameKind.RESET  # the old session's frames now get RESET
     assert [f.seq for f in frames if f.kind == FrameKind.DATA] == [0, 0, 0]  # sent 1 + 2 retries
