@@ -16,7 +16,7 @@ from gamut.symbolic import precolour_images
 
 from .source import SvbrdfSource
 
-__all__ = ["MappingContext", "SvbrdfMapping", "Progress", "weights_dtype", "project_curves"]
+__all__ = ["MappingContext", "SvbrdfMapping", "Progress", "weights_dtype", "project_curves", "PROJECT_MAX_ITER"]
 
 #: ``progress(stage, fraction)``: stage name and the fraction of the whole mapping done.
 Progress = Callable[[str, float], None]
@@ -85,12 +85,18 @@ class MappingContext:
         self.report(name, end)
 
 
+#: Iteration cap of the batched projection. Its tolerance is relative to D = d^4, which a
+#: target inside the gamut drives to 0 (where D is also flat), so such targets run to the cap;
+#: 60 Newton iterations already reach |Delta d| < 1e-8 there (500, the default, costs 8x more).
+PROJECT_MAX_ITER = 60
+
+
 def project_curves(ctx: MappingContext, curves: NDArray) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Batched projection of (K, n_theta, 3) curves: weights (K, N) and distances (K,)."""
     curves = np.ascontiguousarray(curves, dtype=np.float64)
     if len(curves) == 0:
         return np.zeros((0, ctx.n_inks)), np.zeros(0)
-    res = project(curves, ctx.inkset, ctx.metric, method="batched")
+    res = project(curves, ctx.inkset, ctx.metric, method="batched", max_iter=PROJECT_MAX_ITER)
     w = np.clip(np.asarray(res.weights, dtype=np.float64), 0.0, None)
     w /= w.sum(axis=1, keepdims=True)
     return w, np.asarray(res.distance, dtype=np.float64)

@@ -97,40 +97,54 @@ def cluster_edges(labels: NDArray[np.int64]) -> NDArray[np.int64]:
 class _Pixels:
     """Per-band access to the source pixels as images, features and curves."""
 
-    def __init__(self, ctx: MappingContext) -> None:
+    def __init__(self, ctx: MappingContext, ring_step: int = 3) -> None:
         self.ctx = ctx
         self.src = ctx.source
         self.metric = ctx.metric
         self.rows = max(1, min(self.src.height, (1 << 20) // max(self.src.width, 1) // 8))
+        # features use every ring_step-th ring of the sphere image, each weighing its group
+        s = self.metric.n_samples
+        step = max(1, min(int(ring_step), s))
+        self.rings = np.arange(step // 2, s, step)[: -(-s // step)]
+        groups = np.minimum(np.arange(s) // step, len(self.rings) - 1)
+        self.ring_weights = np.bincount(groups, weights=self.metric.sample_weights, minlength=len(self.rings))
         if self.src.has_basis:
             m = self.src.basis_curves.shape[0]
-            self.basis_images = self.metric.image(self.src.basis_curves).reshape(m, -1).astype(np.float32)
+            self.basis_images = self.ring_images(self.src.basis_curves).reshape(m, -1)
+
+    def ring_images(self, curves: NDArray) -> NDArray[np.float32]:
+        """Sphere images (P, rings, 3) of curves (P, n_theta, 3); signed curves allowed
+        (images are linear; the metric only accepts non-negative curves, so split the signs)."""
+        if curves.min() < 0:
+            img = self.metric.image(np.maximum(curves, 0)) - self.metric.image(np.maximum(-curves, 0))
+        else:
+            img = self.metric.image(curves)
+        return img[:, self.rings].astype(np.float32)
 
     def bands(self):
         for row0 in range(0, self.src.height, self.rows):
             yield row0, min(row0 + self.rows, self.src.height)
 
     def images(self, row0: int, row1: int) -> NDArray[np.float32]:
-        """Linear sphere images (P, S, 3) of rows ``row0:row1``."""
-        s = self.metric.n_samples
+        """Linear sphere images (P, rings, 3) of rows ``row0:row1``."""
         if self.src.has_basis:
             w = self.src.weights[row0:row1].reshape(-1, self.basis_images.shape[0]).astype(np.float32)
-            return (w @ self.basis_images).reshape(-1, s, 3)
+            return (w @ self.basis_images).reshape(-1, len(self.rings), 3)
         curves = self.src.band(row0, row1)
-        return self.metric.image(curves.reshape((-1,) + curves.shape[2:])).astype(np.float32)
+        return self.ring_images(curves.reshape((-1,) + curves.shape[2:]))
 
     def sample_images(self, flat: NDArray[np.int64]) -> NDArray[np.float32]:
         width = self.src.width
         if self.src.has_basis:
             w = self.src.weights.reshape(-1, self.basis_images.shape[0])[flat].astype(np.float32)
-            return (w @ self.basis_images).reshape(len(flat), -1, 3)
+            return (w @ self.basis_images).reshape(len(flat), len(self.rings), 3)
         out = []
         rows = flat // width
         for row0, row1 in self.bands():
             sel = flat[(rows >= row0) & (rows < row1)]
             if len(sel):
                 curves = self.src.band(row0, row1).reshape(-1, self.src.n_theta, 3)
-                out.append(self.metric.image(curves[sel - row0 * width]).astype(np.float32))
+                out.append(self.ring_images(curves[sel - row0 * width]))
         return np.concatenate(out)
 
     def curve_sums(self, labels: NDArray[np.int64], k: int) -> NDArray[np.float64]:
@@ -158,7 +172,7 @@ def _sample(n: int, n_sample: int, rng: np.random.Generator) -> NDArray[np.int64
 def map_cluster(ctx: MappingContext, n_clusters: int = 16, alpha: float = 16.0,
                 spatial_weight: float = 10.0, merge_distance: float = 1.0, final_clip: str = "auto", n_quantise: int = 400,
                 n_sample: int = 16384, n_components: int = 24, idw_power: float = DEFAULT_POWER,
-                max_iter: int = 200) -> SvbrdfMapping:
+                ring_step: int = 3, max_iter: int = 200) -> SvbrdfMapping:
     """Cluster-based mapping (see the module docstring).
 
     Parameters
@@ -184,6 +198,9 @@ def map_cluster(ctx: MappingContext, n_clusters: int = 16, alpha: float = 16.0,
         Principal components kept of the perceptual features.
     idw_power : float
         Exponent of the inverse-distance weights.
+    ring_step : int
+        The features sample every ``ring_step``-th theta_o ring of the sphere image (each
+        weighing its group of rings); 1 uses all.
     max_iter : int
         IPOPT iteration limit of the coupled problem.
     """
@@ -200,14 +217,14 @@ def map_cluster(ctx: MappingContext, n_clusters: int = 16, alpha: float = 16.0,
     if isinstance(n_quantise, bool) or not isinstance(n_quantise, (int, np.integer)) or n_quantise < 1:
         raise ValueError(f"n_quantise must be a positive integer, got {n_quantise!r}")
     rng = np.random.default_rng(ctx.seed)
-    px = _Pixels(ctx)
+    px = _Pixels(ctx, ring_step)
     metric = ctx.metric
     iters: dict[str, int] = {}
 
     # 1. features and k-means ------------------------------------------------------------
     with ctx.stage("features", 0.0, 0.25):
         sample = _sample(n_pix, max(int(n_sample), int(n_clusters)), rng)
-        basis = fit_feature_basis(_perceptual32(metric, px.sample_images(sample)), metric.sample_weights,
+        basis = fit_feature_basis(_perceptual32(metric, px.sample_images(sample)), px.ring_weights,
                                   n_components)
         dim = basis.components.shape[0] + 2
         feats = np.empty((n_pix, dim), dtype=np.float32)
@@ -261,8 +278,8 @@ def map_cluster(ctx: MappingContext, n_clusters: int = 16, alpha: float = 16.0,
         if mode == "exact":
             pixel_weights, n_projected = _final_exact(ctx, px, idw, delta)
         else:
-            pixel_weights, n_projected, iters["quantise"] = _final_quantised(ctx, px, idw, delta, basis, rng,
-                                                                              int(n_quantise), int(n_sample))
+            pixel_weights, n_projected, iters["quantise"] = _final_quantised(
+                ctx, px, idw, delta, basis, vlabels, rng, int(n_quantise), int(n_sample))
     weights = pixel_weights.reshape(src.height, src.width, -1)
     return SvbrdfMapping(
         weights=weights, method="cluster", inkset=ctx.inkset, labels=vlabels.reshape(src.height, src.width),
@@ -308,32 +325,50 @@ def _final_exact(ctx: MappingContext, px: _Pixels, idw: NDArray, delta: NDArray)
 
 
 def _final_quantised(ctx: MappingContext, px: _Pixels, idw: NDArray, delta: NDArray, basis: FeatureBasis,
-                     rng: np.random.Generator, n_quantise: int, n_sample: int):
+                     labels: NDArray[np.int64], rng: np.random.Generator, n_quantise: int, n_sample: int):
+    """Quantise the displaced pixels cluster by cluster (a cluster's share of ``n_quantise``
+    centres in proportion to its size, k-means on the features of its own pixels) and
+    project the centres' mean curves. Searching only the own cluster's centres makes the
+    assignment ~K times cheaper than one k-means over all pixels, and a quantisation cell never
+    mixes pixels of two regions."""
     src = px.src
-    metric = ctx.metric
     n_pix = src.n_pixels
-    s = metric.n_samples
-    # images are linear, but metric.image accepts only non-negative curves: split the signs
-    dc = delta.reshape(len(delta), src.n_theta, 3)
-    delta_images = (metric.image(np.maximum(dc, 0)) - metric.image(np.maximum(-dc, 0)))
-    delta_images = delta_images.reshape(len(delta), -1).astype(np.float32)
+    nr = len(px.rings)
+    delta_images = px.ring_images(delta.reshape(len(delta), src.n_theta, 3)).reshape(len(delta), -1)
 
     def images(a: int, b: int, row0: int, row1: int) -> NDArray[np.float32]:
         if src.has_basis:
             stacked = np.concatenate([px.basis_images, delta_images])
-            return (_coefficients(px, idw, a, b) @ stacked).reshape(-1, s, 3)
+            return (_coefficients(px, idw, a, b) @ stacked).reshape(-1, nr, 3)
         curves = _displaced_band(px, idw, delta, row0, row1).reshape(-1, src.n_theta, 3)
-        return metric.image(curves).astype(np.float32)
+        return px.ring_images(curves)
 
     feats = np.empty((n_pix, basis.components.shape[0]), dtype=np.float32)
     for row0, row1 in px.bands():
         a, b = row0 * src.width, row1 * src.width
-        feats[a:b] = basis.transform(_perceptual32(metric, images(a, b, row0, row1)))
-    sample = _sample(n_pix, max(n_sample, n_quantise), rng)
-    k = min(n_quantise, len(sample))
-    centres, _, iterations = kmeans(feats[sample], k, seed=int(rng.integers(1 << 31)), max_iter=20)
-    qlabels, _ = assign(feats, centres)
+        feats[a:b] = basis.transform(_perceptual32(ctx.metric, images(a, b, row0, row1)))
+    qlabels = np.empty(n_pix, dtype=np.int64)
+    order = np.argsort(labels, kind="stable")
+    sizes = np.bincount(labels)
+    share = np.maximum(1, np.round(n_quantise * sizes / n_pix).astype(np.int64))
+    iterations = 0
+    offset = 0
+    start = 0
+    per_cluster_sample = max(1, n_sample // max(len(sizes), 1))
+    for c, size in enumerate(sizes):
+        members = order[start:start + size]
+        start += size
+        if size == 0:
+            continue
+        pts = feats[members]
+        sample = _sample(size, max(per_cluster_sample, int(share[c])), rng)
+        k = int(min(share[c], len(sample)))
+        centres, _, it = kmeans(pts[sample], k, seed=int(rng.integers(1 << 31)), max_iter=20)
+        iterations = max(iterations, it)
+        qlabels[members] = assign(pts, centres)[0] + offset
+        offset += k
     del feats
+    k = offset
     counts = np.bincount(qlabels, minlength=k)
     used = counts > 0
     if src.has_basis:

@@ -58,12 +58,15 @@ def fit_feature_basis(perceptual_sample: NDArray, sample_weights: NDArray,
     flat = (p * sw[:, None]).reshape(p.shape[0], -1).astype(np.float64)
     mean = flat.mean(axis=0)
     centred = flat - mean
-    # SVD of the (small) sample: the right singular vectors are the principal axes
-    _, sv, vt = np.linalg.svd(centred, full_matrices=False)
-    d = int(min(n_components, vt.shape[0]))
-    total = float(np.sum(sv ** 2))
-    explained = float(np.sum(sv[:d] ** 2) / total) if total > 0 else 1.0
-    return FeatureBasis(sw, mean.astype(np.float32), vt[:d].astype(np.float32), explained)
+    # eigenvectors of the (3S x 3S) scatter matrix are the principal axes; far cheaper than
+    # an SVD of the (P x 3S) sample
+    evals, evecs = np.linalg.eigh(centred.T @ centred)
+    evals, evecs = evals[::-1].clip(0), evecs[:, ::-1]
+    d = int(min(n_components, len(evals)))
+    total = float(np.sum(evals))
+    explained = float(np.sum(evals[:d]) / total) if total > 0 else 1.0
+    return FeatureBasis(sw, mean.astype(np.float32), np.ascontiguousarray(evecs[:, :d].T).astype(np.float32),
+                        explained)
 
 
 def pixel_coordinates(height: int, width: int, row0: int = 0, row1: int | None = None,
