@@ -48,7 +48,6 @@ if TYPE_CHECKING:
 __all__ = [
     "PrinterError", "DeviceProtocolError", "JobRejectedError", "JobFailedError", "JobLostError",
     "ConnectionLostError", "Progress", "JobResult", "PackedJob", "pack_job", "Printer", "BandSizer",
-    "packbits_pays", "packbits_size",
     "BAND_HEADER_SIZE",
 ]
 
@@ -291,37 +290,6 @@ class BandSizer:
             self.in_flight = min(self.max_in_flight, self.in_flight * 2)
             self._acked_at_change = acknowledged
         return self.rows
-
-
-def packbits_size(raw: bytes) -> int:
-    """Length of ``devices.packbits.encode(raw)``, computed from its runs with numpy.
-
-    Encoding costs a Python loop per run, about 20x this on dense bands; random or dense
-    halftones gain nothing from PackBits, so the driver asks this first. The encoder makes
-    each run of 3 or more equal bytes into 2-byte repeat packets of up to 128 bytes (a
-    single byte left over opens the next literal) and cuts the bytes between runs into
-    literal packets of up to 128 bytes with one header byte each.
-    """
-    arr = np.frombuffer(raw, dtype=np.uint8)
-    n = arr.size
-    if n == 0:
-        return 0
-    starts = np.flatnonzero(np.concatenate(([True], arr[1:] != arr[:-1])))
-    lengths = np.diff(np.append(starts, n))
-    repeat = lengths >= 3
-    run_starts, run_lengths = starts[repeat], lengths[repeat]
-    leftover = (run_lengths % 128 == 1).astype(np.int64)
-    repeat_bytes = 2 * (run_lengths // 128) + 2 * (run_lengths % 128 >= 2)
-    ends = run_starts + run_lengths
-    # Literal stretch before each run (after the previous run and its leftover byte), and
-    # after the last run.
-    seg = np.append(run_starts, n) - np.concatenate(([0], ends)) + np.concatenate(([0], leftover))
-    return int(repeat_bytes.sum() + seg.sum() + ((seg + 127) // 128).sum())
-
-
-def packbits_pays(raw: bytes) -> bool:
-    """Whether PackBits makes ``raw`` smaller (without encoding it)."""
-    return packbits_size(raw) < len(raw)
 
 
 class _Lost(Exception):
@@ -756,7 +724,7 @@ class Printer:
                                                       link.stats.data_frames_sent - link.in_flight))
                 raw = plane[y0:y1].tobytes()
                 data, method = raw, Compression.NONE
-                if compress and packbits_pays(raw):
+                if compress:
                     encoded = packbits.encode(raw)
                     if len(encoded) < len(raw):
                         data, method = encoded, Compression.PACKBITS

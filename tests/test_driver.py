@@ -1,6 +1,6 @@
 """Driver behaviour against the simulator in a thread (in-memory loopback): events, pause
 callbacks, abort, refusal of unsuitable jobs, detection of a device that breaks the protocol,
-and the band sizing and PackBits decisions."""
+band sizing and when bands are compressed."""
 
 from __future__ import annotations
 
@@ -9,13 +9,7 @@ import threading
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
-
-from devices import packbits
-from devices.driver import (
-    BandSizer, DeviceProtocolError, JobFailedError, Printer, packbits_pays, packbits_size,
-)
+from devices.driver import BandSizer, DeviceProtocolError, JobFailedError, Printer
 from devices.messages import ErrorCode, IdentifyReply, JobDone, PassBegin
 from devices.transport import TRANSPORTS, loopback_pair
 from halftone.folder import SeparationFolder
@@ -189,25 +183,18 @@ def test_band_sizer_halves_on_loss_and_grows_on_clean_acks():
     assert (sizer.rows, sizer.in_flight) == (1000, 32)  # capped by the payload and window
 
 
-@settings(max_examples=300, deadline=None)
-@given(st.lists(st.tuples(st.integers(0, 3), st.integers(1, 300)), max_size=40))
-def test_packbits_size_equals_the_encoders_output(runs):
-    data = b"".join(bytes([value]) * length for value, length in runs)
-    assert packbits_size(data) == len(packbits.encode(data))
-
-
-@settings(max_examples=100, deadline=None)
-@given(st.binary(max_size=2000))
-def test_packbits_size_on_arbitrary_bytes(data):
-    assert packbits_size(data) == len(packbits.encode(data))
-
-
-def test_packbits_pays_on_sparse_but_not_on_dense_halftones():
+def test_bands_are_compressed_only_when_smaller(rig_factory):
+    rig = rig_factory()
     rng = np.random.default_rng(0)
-    dense = np.packbits(rng.random((64, 512)) < 0.5, axis=1).tobytes()
-    sparse = np.packbits(rng.random((64, 512)) < 0.01, axis=1).tobytes()
-    assert not packbits_pays(dense)
-    assert packbits_pays(sparse) and len(packbits.encode(sparse)) < len(sparse) // 2
+    sparse = {ink: rng.random((96, 400)) < 0.01 for ink in INKS}
+    dense = {ink: rng.random((96, 400)) < 0.5 for ink in INKS}
+    with Printer.connect(rig.url) as printer:
+        small = printer.print_job(SeparationFolder(sparse, (600.0, 600.0), INKS))
+        full = printer.print_job(SeparationFolder(dense, (600.0, 600.0), INKS))
+        raw = printer.print_job(SeparationFolder(sparse, (600.0, 600.0), INKS), compress=False)
+    assert small.wire_bytes < small.byte_count // 2   # sparse rows shrink under PackBits
+    assert full.wire_bytes == full.byte_count          # dense rows are sent as they are
+    assert raw.wire_bytes == raw.byte_count
 
 
 def test_identity_is_kept_after_connect(rig_factory):
