@@ -40,6 +40,7 @@ _GET_DEVICE_ID_REQUEST_TYPE = 0xA1
 
 # libusb reports an unplugged device as NO_DEVICE (-4) or IO (-1) and errno ENODEV/EIO.
 _GONE_ERRNOS = {errno.ENODEV, errno.EIO, errno.ENOENT, errno.ESHUTDOWN, errno.EPIPE}
+_LIBUSB_ERROR_NOT_SUPPORTED = -12
 
 
 @dataclass(frozen=True)
@@ -314,7 +315,12 @@ def open_usb(url: str, backend: object = None, write_timeout: float = 5.0) -> Us
                 dev.detach_kernel_driver(number)
                 detached = True
         except NotImplementedError:
-            pass  # backends without kernel drivers (macOS, Windows, the simulator)
+            pass  # backends without the notion (the openusb backend)
+        except usb.core.USBError as exc:
+            # libusb on macOS and Windows reports LIBUSB_ERROR_NOT_SUPPORTED (-12): no
+            # kernel driver to detach there.
+            if exc.backend_error_code != _LIBUSB_ERROR_NOT_SUPPORTED and exc.errno != errno.ENOSYS:
+                raise
         usb.util.claim_interface(dev, number)
         if intf.bAlternateSetting != 0:
             intf.set_altsetting()

@@ -19,12 +19,14 @@ from __future__ import annotations
 
 import errno
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from types import SimpleNamespace
 
 import usb.backend
 import usb.core
 
+from devices.messages import Condition
 from devices.transport import Transport, TransportClosed, loopback_pair
 
 from .printer import SimPrinter
@@ -63,8 +65,9 @@ class SimUsbDevice:
         idVendor, idProduct.
     address : int
         Bus address (distinguishes several simulated printers).
-    paper_empty : bool
-        Reported by GET_PORT_STATUS (the simulator keeps it current).
+    paper_empty : bool or callable
+        Reported by GET_PORT_STATUS; a callable is asked at each request
+        (``SimUsbPrinter`` passes one reading the printer's PAPER_OUT condition).
     """
 
     channel: Transport
@@ -75,7 +78,7 @@ class SimUsbDevice:
     address: int = 1
     manufacturer: str = "printerd"
     product: str = "printerd simulated printer"
-    paper_empty: bool = False
+    paper_empty: bool | Callable[[], bool] = False
     plugged: bool = True
     kernel_driver_active: bool = True
     claimed: bool = False
@@ -261,7 +264,8 @@ class SimUsbBackend(usb.backend.IBackend):
             reply = (len(encoded) + 2).to_bytes(2, "big") + encoded
         elif bmRequestType == 0xA1 and bRequest == 0x01:  # GET_PORT_STATUS
             # bit 3 not error, bit 4 selected, bit 5 paper empty
-            reply = bytes([0x18 | (0x20 if dev.paper_empty else 0)])
+            empty = dev.paper_empty() if callable(dev.paper_empty) else dev.paper_empty
+            reply = bytes([0x18 | (0x20 if empty else 0)])
         elif bmRequestType == 0x21 and bRequest == 0x02:  # SOFT_RESET
             return 0
         else:
@@ -304,7 +308,8 @@ class SimUsbPrinter:
         self.replug_after = replug_after
         host, self._device_end = loopback_pair(f"usb-{printer.config.serial}")
         ident = f"MFG:printerd;MDL:{printer.config.model};CMD:PRINTERD;CLS:PRINTER;SN:{printer.config.serial};"
-        self.device = SimUsbDevice(channel=host, serial=printer.config.serial, device_id=ident)
+        self.device = SimUsbDevice(channel=host, serial=printer.config.serial, device_id=ident,
+                                   paper_empty=lambda: bool(printer.conditions & Condition.PAPER_OUT))
         self.backend = SimUsbBackend([self.device])
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None

@@ -113,3 +113,17 @@ def test_usb_url_parsing():
 def test_device_id_parsing_aliases_long_keys():
     assert parse_device_id("MANUFACTURER:ACME;MODEL:Foil 8;COMMAND SET:PRINTERD,PCL;") == {
         "MFG": "ACME", "MDL": "Foil 8", "CMD": "PRINTERD,PCL"}
+
+
+def test_get_port_status_reports_paper_empty(bus):
+    backend, dev, _ = bus
+    empty = {"now": False}
+    dev.paper_empty = lambda: empty["now"]
+    (found,) = usb.core.find(find_all=True, backend=backend)
+    dev.kernel_driver_active = False  # as after the host detached usblp
+    status = lambda: found.ctrl_transfer(0xA1, 1, 0, 0, 1)[0]  # noqa: E731
+    assert status() & 0x20 == 0 and status() & 0x18 == 0x18  # selected, no error
+    empty["now"] = True
+    assert status() & 0x20
+    with pytest.raises(usb.core.USBError, match="not supported"):
+        found.ctrl_transfer(0xA1, 0x55, 0, 0, 1)
