@@ -1,0 +1,90 @@
+"""svBRDF gamut mapping: cluster on 1024 x 1024, gradient on 64 x 64, clip and compress for reference.
+
+Each row runs in a fresh subprocess (``python -c``) so its peak memory (``ru_maxrss`` of that
+process, which includes the interpreter and imports, about 250 MiB) is its own; the time is the
+median of ``repeats`` runs inside the subprocess, after one warm-up run on a small copy (numba
+and CasADi compile once per process). Inputs are the figure-9 "noise" case (three basis
+materials, noisy weights: every pixel distinct) as a *basis document*, so per-pixel curves are
+never formed whole (a 1024 x 1024 page of curves would be 2.3 GiB in float64).
+
+Targets: cluster 1024 x 1024 <= 20 s and <= 2 GiB; gradient 64 x 64 <= 60 s.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+__all__ = ["run", "CASES"]
+
+#: (method, size, params, repeats) per row; ``quick`` shrinks sizes.
+CASES = [
+    ("clip", 256, {}, 1),
+    ("compress", 1024, {}, 3),
+    ("cluster", 1024, {}, 3),
+    ("gradient", 64, {}, 1),
+]
+
+_CHILD = r"""
+import json, resource, sys, time
+import numpy as np
+from benchmarks import median_time
+from gamut.svbrdf import map_svbrdf
+from gamut.testcases import figure9_cases, figure9_inkset
+
+method, size, params, repeats = json.loads(sys.argv[1])
+inks = figure9_inkset()
+
+class Doc:
+    def __init__(self, case):
+        self.basis_curves = case.basis_curves
+        self._w = case.weights
+    def basis_weights(self):
+        return self._w
+
+doc = Doc(figure9_cases(size, size)["noise"])
+small = Doc(figure9_cases(8, 8)["noise"])
+map_svbrdf(small, inks, method=method, **params)  # warm-up: compile numba / CasADi plugins
+out = {}
+def once():
+    out["r"] = map_svbrdf(doc, inks, method=method, **params)
+seconds = median_time(once, repeats=repeats, warmup=0)
+r = out["r"]
+w = r.weights.reshape(-1, r.weights.shape[-1])
+print(json.dumps({
+    "seconds": seconds,
+    "peak_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+    "convex": bool(np.all(w >= 0) and np.allclose(w.sum(1), 1, atol=1e-5)),
+    "stages": {k: round(v / max(repeats, 1), 3) for k, v in r.timings.items()},
+    "iterations": r.iterations,
+}))
+"""
+
+
+def _run_child(method: str, size: int, params: dict, repeats: int) -> dict:
+    proc = subprocess.run([sys.executable, "-c", _CHILD, json.dumps([method, size, params, repeats])],
+                          capture_output=True, text=True, check=False)
+    if proc.returncode != 0:
+        raise RuntimeError(f"svbrdf benchmark child ({method}, {size}) failed:\n{proc.stderr[-2000:]}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def run(quick: bool = False) -> list[dict]:
+    """Rows: method, size, median seconds, peak MiB, stage times, target."""
+    rows = []
+    targets = {("cluster", 1024): "<= 20 s, <= 2048 MiB", ("gradient", 64): "<= 60 s"}
+    for method, size, params, repeats in CASES:
+        if quick:
+            size, repeats = min(size, 16 if method == "gradient" else 64), 1
+        res = _run_child(method, size, params, repeats)
+        rows.append({
+            "method": method,
+            "pixels": f"{size}x{size}",
+            "median_s": res["seconds"],
+            "peak_mib": res["peak_mib"],
+            "convex": res["convex"],
+            "stages": " ".join(f"{k}={v:.2f}" for k, v in res["stages"].items()),
+            "target": targets.get((method, size), ""),
+        })
+    return rows
