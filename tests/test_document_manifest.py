@@ -14,7 +14,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from gamut.document import DocumentError, parse_manifest, parse_manifest_bytes
-from gamut.document.manifest import MAX_MANIFEST_BYTES, check_member_name
+from gamut.document.schema import MAX_MANIFEST_BYTES, check_member_name
 
 PAGE = {"width_px": 1011, "height_px": 638, "ppi": 300, "width_mm": 85.6, "height_mm": 54.0}
 

@@ -18,7 +18,8 @@ The format is specified in ``docs/document-format.md``.
 from .build import basis_document, image_member, pbr_document
 from .errors import DocumentError
 from .files import load, save
-from .manifest import (
+from .manifest import parse_manifest, parse_manifest_bytes
+from .schema import (
     FORMAT_NAME,
     FORMAT_VERSION,
     MAX_PIXELS,
@@ -30,8 +31,6 @@ from .manifest import (
     Page,
     SpecularGlossiness,
     WeightMap,
-    parse_manifest,
-    parse_manifest_bytes,
 )
 from .model import Document
 

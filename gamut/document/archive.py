@@ -3,7 +3,7 @@
 Reading refuses, before any member is decompressed: files that are not zip archives,
 encrypted members, symbolic links, member names that are absolute or contain ``..`` (or
 anything but a plain relative POSIX path, see
-:func:`~gamut.document.manifest.check_member_name`), duplicate names (also ignoring case,
+:func:`~gamut.document.schema.check_member_name`), duplicate names (also ignoring case,
 since a case-insensitive file system would merge them), and more than
 :data:`MAX_MEMBERS` members. Members are decompressed in chunks against a byte budget the
 caller derives from the manifest, so a member whose header lies about its size cannot
@@ -30,7 +30,7 @@ from collections.abc import Iterable
 from pathlib import Path
 
 from .errors import DocumentError
-from .manifest import MANIFEST_MEMBER, MAX_MANIFEST_BYTES, check_member_name
+from .schema import MANIFEST_MEMBER, MAX_MANIFEST_BYTES, check_member_name
 
 __all__ = ["MAX_MEMBERS", "Archive", "write_archive"]
 

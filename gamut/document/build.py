@@ -18,14 +18,8 @@ from numpy.typing import NDArray
 
 from gamut.reflectance import N_THETA
 
-from .manifest import (
-    DEFAULT_WEIGHT_TOLERANCE,
-    Manifest,
-    MapRef,
-    MetallicRoughness,
-    Page,
-    parse_manifest,
-)
+from .manifest import parse_manifest
+from .schema import DEFAULT_WEIGHT_TOLERANCE, Manifest, MapRef, MetallicRoughness, Page
 from .model import Document
 
 __all__ = ["image_member", "basis_document", "pbr_document"]

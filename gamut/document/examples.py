@@ -30,7 +30,7 @@ from skimage.draw import disk, polygon
 from .build import basis_document, pbr_document
 from .errors import DocumentError
 from .files import save
-from .manifest import Page
+from .schema import Page
 from .model import Document
 
 __all__ = ["FONT_5X7", "text_mask", "card", "gold_and_plastic", "figure9", "main"]

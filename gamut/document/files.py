@@ -18,7 +18,8 @@ from pathlib import Path
 
 from .archive import Archive, write_archive
 from .images import read_header, write_image
-from .manifest import MANIFEST_MEMBER, MAX_PIXELS, Manifest, parse_manifest_bytes
+from .manifest import parse_manifest_bytes
+from .schema import MANIFEST_MEMBER, MAX_PIXELS, Manifest
 from .materials import format_table, parse_table, table_budget
 from .model import Document, FileImage
 
@@ -63,7 +64,7 @@ def load(path: str | os.PathLike, *, check_pixels: bool = True, source: str | No
     source : str, optional
         Name for messages (default: ``path`` as given).
     max_pixels : int
-        Largest page accepted (width x height), at most :data:`~gamut.document.manifest.MAX_PIXELS`.
+        Largest page accepted (width x height), at most :data:`~gamut.document.schema.MAX_PIXELS`.
 
     Returns
     -------

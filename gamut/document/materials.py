@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 from gamut import reflectance
 
 from .errors import DocumentError
-from .manifest import Material
+from .schema import Material
 
 __all__ = ["MATERIAL_MODELS", "table_budget", "parse_table", "format_table", "material_curves"]
 

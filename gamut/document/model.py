@@ -23,7 +23,8 @@ from gamut.reflectance import check_curves
 
 from .errors import DocumentError
 from .images import BandReader, ImageHeader, decode
-from .manifest import FORMAT_VERSION, Manifest, MapRef, Material, parse_manifest
+from .manifest import parse_manifest
+from .schema import FORMAT_VERSION, Manifest, MapRef, Material
 from .materials import material_curves
 from .pbr import PBR_ROLE_CHANNELS, pbr_curves, pbr_inputs
 

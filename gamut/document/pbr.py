@@ -37,7 +37,7 @@ from numpy.typing import NDArray
 from gamut import reflectance
 
 from .errors import DocumentError
-from .manifest import MapRef, MetallicRoughness, SpecularGlossiness
+from .schema import MapRef, MetallicRoughness, SpecularGlossiness
 
 __all__ = ["PBR_ROLE_CHANNELS", "check_unit_range", "pbr_inputs", "pbr_curves", "evaluate_distinct"]
 
