@@ -300,6 +300,26 @@ def test_four_channel_png_weights_are_not_premultiplied(tmp_path):
     assert wb[20] == pytest.approx([0, 127 / 255, 0, 128 / 255], abs=1e-12)
 
 
+@pytest.mark.parametrize("dtype, member", [(np.float32, "maps/weights.exr"), (np.float16, "maps/weights.exr"),
+                                           (np.uint16, "maps/weights.tif"), (np.uint8, "maps/weights.tif")])
+def test_many_material_weight_maps_keep_channel_order(tmp_path, dtype, member):
+    # Channel c is constant c / 15 (+ paper filling the rest): a swapped channel shows at once.
+    m = 6
+    w = np.zeros((23, 37, m))
+    for c in range(1, m):
+        w[..., c] = c / 15.0
+    w[..., 0] = 1 - w[..., 1:].sum(axis=-1)
+    stored = (np.round(w * np.iinfo(dtype).max) if np.dtype(dtype).kind == "u" else w).astype(dtype)
+    mats = {f"m{c}": ("lambert", {"albedo": c / 10}) for c in range(m)}
+    doc = basis_document(PAGE, mats, stored, weight_tolerance=0.02)
+    assert doc.manifest.basis.weights[0].member == member
+    save(doc, tmp_path / "six.svbrdf")
+    with load(tmp_path / "six.svbrdf") as back:
+        assert np.array_equal(back.image_pixels(member), stored)
+        got = back.weights_band(0, 1)[0, 0]
+    assert got == pytest.approx(w[0, 0], abs=2e-3)
+
+
 def test_write_image_refuses_inexact_formats(tmp_path):
     with pytest.raises(ValueError, match="PNG holds"):
         write_image(tmp_path / "x.png", np.zeros((2, 2, 1), np.float32))
