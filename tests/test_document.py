@@ -242,6 +242,21 @@ def test_pbr_curves_match_independent_decoding(tmp_path):
             assert np.allclose(got[y, x], expect, rtol=1e-12, atol=0), (x, y)
 
 
+def test_pbr_16_bit_srgb_base_colour(tmp_path):
+    h, w = 5, 7
+    base = RNG.integers(0, 65536, (h, w, 4), dtype=np.uint16)  # RGBA: the alpha is ignored
+    doc = pbr_document(Page.from_pixels(w, h, 72), base_color=base, metallic_factor=0.0, roughness_factor=0.5,
+                       n_theta=8)
+    assert doc.manifest.pbr.base_color.colorspace == "srgb"
+    save(doc, tmp_path / "b16.svbrdf")
+    with load(tmp_path / "b16.svbrdf") as back:
+        assert np.array_equal(back.image_pixels("maps/base_color.png"), base)
+        got = back.curves()
+    lin = colour.cctf_decoding(base[..., :3] / 65535.0, function="sRGB")
+    expect = reflectance.gltf_metallic_roughness(lin, np.zeros((h, w)), np.full((h, w), 0.5), 8)
+    assert np.allclose(got, expect, rtol=1e-12, atol=0)
+
+
 def test_pbr_separate_maps_with_channel_index_and_float_exr(tmp_path):
     h, w = 6, 8
     page = Page.from_pixels(w, h, 96)
