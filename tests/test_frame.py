@@ -150,3 +150,19 @@ def test_buffer_is_bounded_on_endless_garbage():
     for i in range(200):
         assert parser.feed(bytes([(i * 7 + j) % 251 for j in range(1000)]).replace(SYNC, b"..")) == []
         assert parser.buffered <= 1
+
+
+def test_band_example_from_the_spec():
+    from devices.messages import Band, Compression
+    from devices.packbits import encode
+
+    rows = bytes.fromhex("ffffffff0000000f")
+    band = Band(1, 0, 0, 2, Compression.PACKBITS, encode(rows))
+    wire = encode_frame(FrameKind.DATA, seq=5, ack=1, window=32, payload=band.encode())
+    assert wire.hex(" ") == (
+        "a5 5a 00 00 05 00 01 00 20 00 13 00 fc 31 05 01 00 00 00 00 00 00 00 00 02 00 01 "
+        "fd ff fe 00 00 0f 48 60 3f 16"
+    )
+    assert crc32(rows) == 0x6F40E26E == bitwise_crc32(rows)
+    spec = (Path(__file__).resolve().parent.parent / "docs" / "protocol.md").read_text()
+    assert "a5 5a 00 00 05 00 01 00 20 00 13 00 fc 31" in spec and "48 60 3f 16" in spec
