@@ -246,3 +246,34 @@ def test_state_is_kept_when_a_band_is_refused():
     assert d.row == 5
     rest = d.process(w[5:])
     np.testing.assert_array_equal(np.concatenate([first, rest]), diffuse(w, "ostromoukhov"))
+
+
+def test_coefficient_tables_against_the_published_values():
+    from halftone.kernels import coefficient_table, modulation_table
+
+    ost = coefficient_table("ostromoukhov").astype(np.float64)
+    np.testing.assert_allclose(ost[0], [13 / 18, 0, 5 / 18, 0], atol=1e-7)
+    np.testing.assert_allclose(ost[127], [4 / 6, 1 / 6, 1 / 6, 0], atol=1e-7)
+    np.testing.assert_allclose(ost[255 - 11], [501 / 936, 224 / 936, 211 / 936, 0], atol=1e-7)
+    zf = coefficient_table("zhou-fang").astype(np.float64)
+    # Zhou and Fang's own interpolated table lists level 5 as 0.606570, 0.037983, 0.355447
+    # and level 90 as 0.349914, 0.355039, 0.295048.
+    np.testing.assert_allclose(zf[5, :3], [0.606570, 0.037983, 0.355447], atol=2e-6)
+    np.testing.assert_allclose(zf[255 - 90, :3], [0.349914, 0.355039, 0.295048], atol=2e-6)
+    fs = coefficient_table("floyd-steinberg")
+    for table in (ost, zf, fs):
+        np.testing.assert_allclose(table.sum(axis=1), 1.0, atol=1e-6)
+        assert (table >= 0).all()
+    # Their modulation strengths (in %) at levels 44, 72, 90, 110: 34, 75, 58, 75; the
+    # per-candidate amplitude is half the strength.
+    mod = modulation_table("zhou-fang").astype(np.float64)
+    np.testing.assert_allclose(2 * mod[[44, 72, 90, 110]], [0.34, 0.75, 0.585, 0.754], atol=0.006)
+    np.testing.assert_array_equal(mod, mod[::-1])
+
+
+def test_ostromoukhov_is_less_visible_than_floyd_steinberg_on_a_ramp():
+    t = np.linspace(0, 1, 256)[None, :].repeat(96, 0)
+    ramp = np.stack([t, 1 - t], axis=-1)
+    fs = halftone.hvs_error(diffuse(ramp, "floyd-steinberg"), ramp)
+    ost = halftone.hvs_error(diffuse(ramp, "ostromoukhov"), ramp)
+    assert ost < 0.85 * fs
