@@ -18,7 +18,7 @@ import numpy as np
 import OpenImageIO as oiio
 import pytest
 
-from devices.driver import JobFailedError, JobLostError, Printer
+from devices.driver import ConnectionLostError, JobFailedError, JobLostError, Printer
 from devices.messages import ErrorCode
 from halftone.folder import read_separations, write_separations
 from sim.testing import SimProcess, random_planes
@@ -217,14 +217,15 @@ def test_send_cli_failure_is_one_line_and_nonzero(tmp_path, job):
     assert "Traceback" not in proc.stderr
 
 
-def test_send_cli_bad_folder_and_missing_port(tmp_path, job):
-    _, folder = job
-    proc = subprocess.run([sys.executable, "-m", "devices", "send", "--port", "/dev/pts/nonexistent",
+def test_send_cli_bad_folder_is_exit_2(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "devices", "send", "--port", str(tmp_path / "no-tty"),
                            str(tmp_path / "no-such-folder")], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and "no-such-folder" in proc.stderr and "Traceback" not in proc.stderr
-    proc = subprocess.run([sys.executable, "-m", "devices", "send", "--port", str(tmp_path / "no-tty"),
-                           str(folder)], capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 1 and "no-tty" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_missing_port_is_a_clear_connection_error(tmp_path):
+    with pytest.raises(ConnectionLostError, match="no-tty"):
+        Printer.connect(str(tmp_path / "no-tty"))
 
 
 def test_sim_cli_refuses_a_bad_fault_in_one_line():
