@@ -10,6 +10,7 @@ from __future__ import annotations
 from collections.abc import Iterable, Iterator
 
 import numpy as np
+from numba import njit
 
 from .inkstacks import InkStacks, stack_membership
 
@@ -35,7 +36,19 @@ def _separate(indices: np.ndarray, physical: list[str], member: np.ndarray,
             y, x = np.argwhere(bad)[0]
             raise ValueError(f"indices[{y + row_offset}, {x}] = {idx[y, x]} is not a composite of "
                              f"the ink set (0..{n - 1})")
-    return {ink: member[p][idx] for p, ink in enumerate(physical)}
+    planes = np.empty((len(physical),) + idx.shape, dtype=bool)
+    _fill_planes(idx, member, planes)
+    return {ink: planes[p] for p, ink in enumerate(physical)}
+
+
+@njit(cache=True, nogil=True)
+def _fill_planes(indices, member, planes):  # pragma: no cover - compiled
+    """planes[p, y, x] = member[p, indices[y, x]], all inks in one pass over the indices."""
+    for y in range(indices.shape[0]):
+        for x in range(indices.shape[1]):
+            k = indices[y, x]
+            for p in range(member.shape[0]):
+                planes[p, y, x] = member[p, k]
 
 
 def separations(indices: np.ndarray, inkset: InkStacks) -> dict[str, np.ndarray]:
