@@ -365,7 +365,7 @@ class Printer:
         printer = cls(url, **options)  # type: ignore[arg-type]
         try:
             printer._open()
-        except (TransportError, LinkFailed, TimeoutError) as exc:
+        except (TransportError, LinkFailed, TimeoutError, _Lost) as exc:
             printer.close()
             raise ConnectionLostError(f"cannot reach the printer at {url}: {exc}") from exc
         except BaseException:

@@ -203,3 +203,19 @@ def test_identity_is_kept_after_connect(rig_factory):
         assert isinstance(printer.identity, IdentifyReply)
         assert printer.status().job_id == 0
         assert set(printer.ink_levels()) == set(INKS) | {"white"}
+
+
+def test_a_silent_port_is_a_connection_error_not_a_hang():
+    import os
+    import tty
+
+    from devices.driver import ConnectionLostError
+
+    master, slave = os.openpty()  # a real tty with nothing behind it
+    tty.setraw(slave)
+    try:
+        with pytest.raises(ConnectionLostError, match="cannot reach the printer"):
+            Printer.connect(os.ttyname(slave), link_options={"connect_interval": 0.05})
+    finally:
+        os.close(master)
+        os.close(slave)
