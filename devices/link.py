@@ -743,6 +743,11 @@ class Link:
                 self.stats.timeouts += 1
                 self._retransmit(oldest, now)
                 self.stats.rto = self._rto.backoff()
+                # A small probe beside the big retransmission: on a noisy line the peer
+                # proves it is alive with tiny frames even while every copy of a large one
+                # is corrupted, so the failure is named as the frame's, not "peer silent".
+                if self._probe_sent_at is None:
+                    self._probe(now)
         elif self._pending and not self._can_send_new():
             # Zero window: probe so a lost window update cannot stall us forever.
             if now - self._last_probe >= self._rto.rto:

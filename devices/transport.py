@@ -10,6 +10,7 @@ means serial).
 from __future__ import annotations
 
 import abc
+import importlib
 import itertools
 import threading
 import time
@@ -29,6 +30,7 @@ __all__ = [
     "FaultyTransport",
     "FaultStats",
     "TRANSPORTS",
+    "TRANSPORT_MODULES",
     "open_transport",
     "url_scheme",
 ]
@@ -302,6 +304,10 @@ class FaultyTransport(Transport):
 TRANSPORTS: dict[str, Callable[..., Transport]] = {}
 """URL scheme -> factory ``f(url, **options) -> Transport``. Transport modules register here."""
 
+TRANSPORT_MODULES: tuple[str, ...] = ("devices.serial_port", "devices.usb_port")
+"""Modules that register schemes in ``TRANSPORTS`` when imported; :func:`open_transport`
+imports them on the first unknown scheme, so callers need not import them themselves."""
+
 _named_loops: dict[str, LoopbackTransport] = {}
 _named_loops_lock = threading.Lock()
 
@@ -338,6 +344,12 @@ def open_transport(url: str, **options: object) -> Transport:
         If no transport is registered for the scheme.
     """
     scheme = url_scheme(url)
+    if scheme not in TRANSPORTS:
+        for module in TRANSPORT_MODULES:
+            try:
+                importlib.import_module(module)
+            except ImportError:  # an optional backend (e.g. pyusb) missing: its schemes stay unknown
+                continue
     try:
         factory = TRANSPORTS[scheme]
     except KeyError:

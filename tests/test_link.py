@@ -361,8 +361,12 @@ def test_host_retransmits_on_nak_and_on_timeout(links):
     (again,) = device_read()
     assert (again.kind, again.seq) == (FrameKind.DATA, 0)
     start = time.monotonic()
-    (timed_out,) = device_read(timeout=2.0)
+    frames = device_read(timeout=2.0)
+    timed_out = frames[0]
     assert (timed_out.kind, timed_out.seq) == (FrameKind.DATA, 0)
+    # Beside the retransmission, a small probe asks the peer to prove it is alive.
+    frames += device_read(timeout=0.5) if len(frames) == 1 else []
+    assert any(f.kind == FrameKind.ACK and f.flags & FLAG_ACK_REQUESTED for f in frames[1:])
     assert time.monotonic() - start >= 0.04  # not before the RTO
     assert host.stats.naks_received == 1 and host.stats.timeouts >= 1
     b.write(encode_frame(FrameKind.ACK, ack=2, window=8))
@@ -611,3 +615,35 @@ def test_host_rejects_another_link_version(links):
 def test_host_ignores_a_connect_ack_for_another_session(links):
     host, errors = _scripted_device_answer(links, version=1, echo_nonce=False)
     assert len(errors) == 1 and "no CONNECT_ACK after 3 CONNECTs" in str(errors[0])
+
+
+class CorruptLargeWrites(Transport):
+    """A line on which every write longer than ``limit`` bytes arrives with a flipped bit."""
+
+    def __init__(self, inner: Transport, limit: int) -> None:
+        self.inner, self.limit, self.url = inner, limit, inner.url
+
+    def write(self, data) -> None:
+        data = bytearray(data)
+        if len(data) > self.limit:
+            data[len(data) // 2] ^= 0x10
+        self.inner.write(bytes(data))
+
+    def read(self, max_bytes, timeout):
+        return self.inner.read(max_bytes, timeout)
+
+    def close(self) -> None:
+        self.inner.close()
+
+
+def test_live_peer_on_a_line_that_eats_big_frames_is_not_called_silent(links):
+    a, b = loopback_pair()
+    device = links(b, "device").start()
+    host = links(CorruptLargeWrites(a, limit=200), "host", max_retries=6, dead_after=0.3, max_rto=0.05).start()
+    host.connect(timeout=5)
+    host.send(StatusQuery(), timeout=5)
+    host.flush(timeout=5)  # small frames pass
+    with pytest.raises(LinkFailed, match="unacknowledged after 7 transmissions"):
+        host.send(band(0, 1000), timeout=5)
+        host.flush(timeout=10)
+    assert host.stats.probes_sent >= 1

@@ -116,3 +116,24 @@ def test_open_transport_dispatch():
         open_transport("nosuch://x")
     with pytest.raises(ValueError, match="needs a name"):
         open_transport("loop://")
+
+
+def test_open_transport_imports_the_backends_it_needs():
+    # A fresh interpreter that never imported devices.serial_port still opens serial URLs.
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "from devices.transport import open_transport, TRANSPORTS\n"
+        "assert 'devices.serial_port' not in sys.modules\n"
+        "try:\n"
+        "    open_transport('serial:///nonexistent/tty-printerd-test')\n"
+        "except ValueError as exc:\n"
+        "    assert 'no transport for scheme' not in str(exc), exc\n"
+        "except OSError:\n"
+        "    pass\n"
+        "assert 'serial' in TRANSPORTS\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
