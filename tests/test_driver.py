@@ -5,11 +5,13 @@ band sizing and when bands are compressed."""
 from __future__ import annotations
 
 import itertools
+import os
 import threading
+import tty
 
 import numpy as np
 import pytest
-from devices.driver import BandSizer, DeviceProtocolError, JobFailedError, Printer
+from devices.driver import BandSizer, ConnectionLostError, DeviceProtocolError, JobFailedError, Printer
 from devices.messages import ErrorCode, IdentifyReply, JobDone, PassBegin
 from devices.transport import TRANSPORTS, loopback_pair
 from halftone.folder import SeparationFolder
@@ -206,11 +208,6 @@ def test_identity_is_kept_after_connect(rig_factory):
 
 
 def test_a_silent_port_is_a_connection_error_not_a_hang():
-    import os
-    import tty
-
-    from devices.driver import ConnectionLostError
-
     master, slave = os.openpty()  # a real tty with nothing behind it
     tty.setraw(slave)
     try:
