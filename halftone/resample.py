@@ -11,10 +11,14 @@ stays on the simplex:
 ``"nearest"``
     Each output dot copies the document pixel whose area contains its centre: exact weights,
     blocky when upsampling.
+``"area"``
+    Each output dot averages the document pixels its footprint overlaps, weighted by the
+    overlap (a box filter; non-negative weights of unit sum, hence convex). The rule for
+    downsampling, where bilinear would alias.
 
 Pixel centres are aligned (output dot j sits at input coordinate (j + 0.5) * H_in / H_out -
-0.5); samples beyond the border repeat the edge pixel. Any ratio works, in both directions
-(for strong downsampling, where area averaging would be wanted, bilinear aliases).
+0.5); samples beyond the border repeat the edge pixel. Any ratio works, in both directions; for
+downsampling use ``"area"`` (bilinear then skips pixels and aliases).
 
 References
 ----------
@@ -32,7 +36,7 @@ from numba import njit
 
 __all__ = ["RESAMPLE_METHODS", "printer_shape", "resample_bands", "source_rows"]
 
-RESAMPLE_METHODS = ("bilinear", "nearest")
+RESAMPLE_METHODS = ("bilinear", "nearest", "area")
 
 
 def printer_shape(shape: tuple[int, int], document_ppi: float, printer_dpi: float) -> tuple[int, int]:
@@ -56,11 +60,66 @@ def _taps(n_in: int, n_out: int, method: str) -> tuple[np.ndarray, np.ndarray, n
     return lo, hi, np.where(lo == hi, 0.0, f)
 
 
+def _area_taps(n_in: int, n_out: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Box-filter taps per output index: (start into idx/wt, count, input index, weight).
+
+    Output j covers input [j s, (j + 1) s), s = n_in / n_out; input pixel i gets weight
+    |[i, i + 1) & [j s, (j + 1) s)| / s.
+    """
+    scale = n_in / n_out
+    starts, counts, index, weight = [], [], [], []
+    for j in range(n_out):
+        lo, hi = j * scale, (j + 1) * scale
+        first, last = int(np.floor(lo)), min(n_in, int(np.ceil(hi)))
+        starts.append(len(index))
+        taps = 0
+        for i in range(first, last):
+            overlap = min(hi, i + 1) - max(lo, i)
+            if overlap > 1e-12 * scale:  # not float dust at an exact boundary
+                index.append(i)
+                weight.append(overlap)
+                taps += 1
+        counts.append(taps)
+        total = sum(weight[starts[-1]:])
+        for q in range(starts[-1], len(weight)):
+            weight[q] /= total
+    return (np.array(starts, dtype=np.int64), np.array(counts, dtype=np.int64),
+            np.array(index, dtype=np.int64), np.array(weight))
+
+
+@njit(cache=True, nogil=True)
+def _box(rows, y_start, y_count, y_index, y_weight, x_start, x_count, x_index, x_weight,
+         vert, out):  # pragma: no cover - compiled
+    """Separable weighted sums: rows (vertical taps) into ``vert``, then columns into out."""
+    for y in range(out.shape[0]):
+        for xi in range(rows.shape[1]):
+            for i in range(rows.shape[2]):
+                vert[xi, i] = 0.0
+        for q in range(y_start[y], y_start[y] + y_count[y]):
+            r = y_index[q]
+            wy = y_weight[q]
+            for xi in range(rows.shape[1]):
+                for i in range(rows.shape[2]):
+                    vert[xi, i] += wy * rows[r, xi, i]
+        for x in range(out.shape[1]):
+            for i in range(out.shape[2]):
+                out[y, x, i] = 0.0
+            for q in range(x_start[x], x_start[x] + x_count[x]):
+                c = x_index[q]
+                wx = x_weight[q]
+                for i in range(out.shape[2]):
+                    out[y, x, i] += wx * vert[c, i]
+
+
 def source_rows(out_rows: tuple[int, int], n_in: int, n_out: int,
                 method: str = "bilinear") -> tuple[int, int]:
     """Input rows [r0, r1) that output rows [y0, y1) need."""
-    lo, hi, _ = _taps(n_in, n_out, method)
     y0, y1 = out_rows
+    if method == "area":
+        start, count, index, _ = _area_taps(n_in, n_out)
+        used = np.concatenate([index[start[j]:start[j] + count[j]] for j in range(y0, y1)])
+        return int(used.min()), int(used.max()) + 1
+    lo, hi, _ = _taps(n_in, n_out, method)
     return int(lo[y0:y1].min()), int(hi[y0:y1].max()) + 1
 
 
@@ -99,8 +158,8 @@ def resample_bands(source: Any, out_shape: tuple[int, int], *, band_rows: int = 
         Output (H_out, W_out) in printer dots (see ``printer_shape``).
     band_rows : int
         Output rows per band (the last band may be shorter).
-    method : {"bilinear", "nearest"}
-        Interpolation rule; both keep weights convex.
+    method : {"bilinear", "nearest", "area"}
+        Interpolation rule; all keep weights convex.
     dtype : dtype
         Floating dtype of the output bands.
 
@@ -125,6 +184,9 @@ def resample_bands(source: Any, out_shape: tuple[int, int], *, band_rows: int = 
     if band_rows < 1:
         raise ValueError(f"band_rows must be >= 1; got {band_rows}")
     h_in, w_in, _ = shape
+    if method == "area":
+        yield from _area_bands(source, shape, h_out, w_out, band_rows, dtype)
+        return
     ry0, ry1, fy = _taps(h_in, h_out, method)
     cx0, cx1, fx = _taps(w_in, w_out, method)
     wy0, wy1 = (1 - fy).astype(dtype), fy.astype(dtype)
@@ -140,4 +202,30 @@ def resample_bands(source: Any, out_shape: tuple[int, int], *, band_rows: int = 
         out = np.empty((y1 - y0, w_out, shape[2]), dtype=dtype)
         _interpolate(rows, ry0[y0:y1] - r0, ry1[y0:y1] - r0, wy0[y0:y1], wy1[y0:y1], cx0, cx1,
                      wx0, wx1, out)
+        yield out
+
+
+def _read_rows(source: Any, r0: int, r1: int, shape: tuple, dtype: Any) -> np.ndarray:
+    rows = np.asarray(source[r0:r1], dtype=dtype)
+    if rows.shape != (r1 - r0,) + tuple(shape[1:]):
+        raise ValueError(f"source[{r0}:{r1}] has shape {rows.shape}; expected "
+                         f"{(r1 - r0,) + tuple(shape[1:])}")
+    return rows
+
+
+def _area_bands(source: Any, shape: tuple, h_out: int, w_out: int, band_rows: int,
+                dtype: Any) -> Iterator[np.ndarray]:
+    h_in, w_in, n = shape
+    y_start, y_count, y_index, y_weight = _area_taps(h_in, h_out)
+    x_start, x_count, x_index, x_weight = _area_taps(w_in, w_out)
+    y_weight, x_weight = y_weight.astype(dtype), x_weight.astype(dtype)
+    vert = np.empty((w_in, n), dtype=dtype)
+    for y0 in range(0, h_out, band_rows):
+        y1 = min(h_out, y0 + band_rows)
+        lo, hi = y_start[y0], y_start[y1 - 1] + y_count[y1 - 1]
+        r0, r1 = int(y_index[lo:hi].min()), int(y_index[lo:hi].max()) + 1
+        rows = _read_rows(source, r0, r1, shape, dtype)
+        out = np.empty((y1 - y0, w_out, n), dtype=dtype)
+        _box(rows, y_start[y0:y1] - lo, y_count[y0:y1], y_index[lo:hi] - r0, y_weight[lo:hi],
+             x_start, x_count, x_index, x_weight, vert, out)
         yield out

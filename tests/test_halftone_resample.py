@@ -77,3 +77,28 @@ def test_bad_arguments():
         next(resample_bands(np.zeros((4, 4)), (8, 8)))
     with pytest.raises(ValueError, match="document_ppi"):
         printer_shape((4, 4), 0, 600)
+
+
+def box_average(src: np.ndarray, out_shape: tuple[int, int]) -> np.ndarray:
+    """Independent area average: upsample by nearest to a common multiple grid, then take the
+    mean of each output block."""
+    h, w, n = src.shape
+    ho, wo = out_shape
+    ly, lx = np.lcm(h, ho), np.lcm(w, wo)
+    fine = src.repeat(ly // h, axis=0).repeat(lx // w, axis=1)
+    return fine.reshape(ho, ly // ho, wo, lx // wo, n).mean(axis=(1, 3))
+
+
+@pytest.mark.parametrize("in_shape,out_shape", [((12, 10), (4, 5)), ((7, 9), (3, 4)),
+                                                ((5, 6), (15, 12)), ((9, 8), (6, 8))])
+def test_area_matches_block_average_and_reads_only_needed_rows(in_shape, out_shape):
+    rng = np.random.default_rng(3)
+    data = rng.dirichlet(np.ones(3), size=in_shape)
+    src = RecordingSource(data)
+    out = np.concatenate(list(resample_bands(src, out_shape, band_rows=2, method="area")))
+    np.testing.assert_allclose(out, box_average(data, out_shape), atol=1e-12)
+    np.testing.assert_allclose(out.sum(-1), 1.0, atol=1e-12)
+    scale = in_shape[0] / out_shape[0]
+    for k, (r0, r1) in enumerate(src.reads):
+        y0, y1 = 2 * k, min(out_shape[0], 2 * k + 2)
+        assert r0 == int(np.floor(y0 * scale)) and r1 == int(np.ceil(y1 * scale - 1e-9))
