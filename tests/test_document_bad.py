@@ -332,6 +332,13 @@ def test_not_an_image(tmp_path):
     refused(write_zip(tmp_path / "ni.svbrdf", members, basis_manifest()), "maps/w.exr", "not a readable image")
 
 
+def test_image_whose_content_is_not_its_extension(tmp_path):
+    members = basis_members(tmp_path)
+    members["maps/w.exr"] = image_bytes(tmp_path, "w.tif", good_weights())  # a TIFF named .exr
+    refused(write_zip(tmp_path / "ext.svbrdf", members, basis_manifest()), "maps/w.exr",
+            "is a tiff image, but its name says openexr")
+
+
 def test_image_of_the_wrong_size(tmp_path):
     members = basis_members(tmp_path, weights=np.full((H, W + 1, 2), 0.5, np.float32))
     refused(write_zip(tmp_path / "ws.svbrdf", members, basis_manifest()), "maps/w.exr", "9 x 6 pixels, the page is 8 x 6")

@@ -40,6 +40,7 @@ __all__ = [
 
 #: numpy dtype name -> OpenImageIO type name, for the pixel types a document may use.
 PIXEL_TYPES = {"uint8": "uint8", "uint16": "uint16", "float16": "half", "float32": "float"}
+_FORMAT_BY_EXTENSION = {".exr": "openexr", ".tif": "tiff", ".tiff": "tiff", ".png": "png"}
 _OIIO_TO_NUMPY = {"uint8": np.uint8, "uint16": np.uint16, "half": np.float16, "float": np.float32}
 
 
@@ -113,6 +114,10 @@ def read_header(path: Path, source: str, member: str) -> ImageHeader:
     """
     inp = _open(path, source, member)
     try:
+        # OpenImageIO falls back to sniffing the content; the member's name must not lie.
+        expected = _FORMAT_BY_EXTENSION.get(Path(member).suffix.lower())
+        if expected is not None and inp.format_name() != expected:
+            raise DocumentError(source, member, f"is a {inp.format_name()} image, but its name says {expected}")
         spec = inp.spec()
         if spec.deep or spec.depth > 1:
             raise DocumentError(source, member, "deep and volume images are not supported")
