@@ -199,3 +199,41 @@ def test_source_rejects_bad_weight_maps():
         as_source(_BasisDoc(basis, -np.ones((2, 2, 2))))
     with pytest.raises(ValueError, match="shape"):
         as_source(_BasisDoc(basis, np.ones((2, 2, 3))))
+
+
+def test_numpy_gradient_matches_casadi_symbolic(metric, inks):
+    """The callback engine's analytic gradient against CasADi's differentiation of the SX twin."""
+    import casadi as ca
+
+    from gamut.svbrdf.coupled import objective_and_gradient
+    from gamut.symbolic import perceptual_from_precoloured_sym, power_distance_sym
+
+    mats = figure9_materials()
+    targets = np.stack([mats["metallic"], mats["diffuse"], mats["satin-metallic"]])
+    edges = [[0, 1], [1, 2], [0, 2]]
+    prob = _problem(metric, inks, targets, edges, 3.0)
+    x = np.array([[0.3, 0.7], [0.9, 0.1], [0.5, 0.5]])
+    vert, edge, grad = objective_and_gradient(prob, x)
+    xs = ca.SX.sym("x", 3, 2)
+    lin = [ca.mtimes(ca.DM(prob.ink_linear.reshape(2, -1)).T, xs[v, :].T) for v in range(3)]
+    lab = [perceptual_from_precoloured_sym("lab", ca.reshape(li, 3, -1).T) for li in lin]
+    f = sum(power_distance_sym(metric, lab[v], ca.DM(prob.target_lab[v])) for v in range(3))
+    f += 3.0 * sum(power_distance_sym(metric, lab[u] - lab[v], ca.DM(prob.target_lab[u] - prob.target_lab[v]))
+                   for u, v in edges)
+    fn = ca.Function("f", [xs], [f, ca.gradient(f, xs)])
+    value, g = fn(x)
+    assert vert + 3.0 * edge == pytest.approx(float(value), rel=1e-9)
+    np.testing.assert_allclose(grad, np.array(g), rtol=1e-7, atol=1e-6 * np.abs(grad).max())
+
+
+def test_engines_agree_on_a_small_problem(metric, inks):
+    mats = figure9_materials()
+    targets = np.stack([mats["bright-metallic"], mats["satin-metallic"]])
+    x0 = project(targets, inks, metric, method="batched").weights
+    prob = _problem(metric, inks, targets, [[0, 1]], 8.0)
+    a = solve_coupled(prob, x0, engine="callback", tol=1e-9)
+    b = solve_coupled(prob, x0, engine="map", tol=1e-9)
+    assert a.objective == pytest.approx(b.objective, rel=1e-3)
+    np.testing.assert_allclose(a.weights, b.weights, atol=5e-3)
+    with pytest.raises(ValueError, match="engine"):
+        solve_coupled(prob, x0, engine="gpu")

@@ -53,12 +53,23 @@ from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
+from scipy import sparse
 from numpy.typing import NDArray
 
-from gamut.colour import XYZN_D50_FROM_LINEAR_SRGB
+from gamut.colour import LAB_EPSILON, XYZN_D50_FROM_LINEAR_SRGB
 from gamut.symbolic import perceptual_from_precoloured_sym, power_distance_sym
 
-__all__ = ["CoupledProblem", "CoupledSolution", "solve_coupled", "coupled_objective"]
+__all__ = ["CoupledProblem", "CoupledSolution", "solve_coupled", "coupled_objective",
+           "objective_and_gradient", "ENGINES"]
+
+#: How the objective reaches IPOPT: ``"map"``, SX Functions per vertex and per edge mapped over
+#: the graph (CasADi differentiates); ``"callback"``, the same objective and its analytic
+#: gradient vectorised in numpy behind a ``casadi.Callback`` (10-50x faster per evaluation:
+#: the SX virtual machine spends most of its time in per-sample scalar instructions).
+ENGINES = ("callback", "map")
+
+_LAB_SLOPE = (29.0 / 6.0) ** 2 / 3.0
+_LAB_OFFSET = 4.0 / 29.0
 
 @dataclass
 class CoupledProblem:
@@ -119,6 +130,143 @@ def coupled_objective(problem: CoupledProblem, weights: NDArray) -> tuple[float,
     return float(vert), float(edge)
 
 
+def _lab_and_jacobian(xyzn: NDArray) -> tuple[NDArray, NDArray]:
+    """CIELAB of white-normalised XYZ (..., 3) and ``f'`` (..., 3) for the chain rule."""
+    big = xyzn > LAB_EPSILON
+    safe = np.maximum(xyzn, LAB_EPSILON)
+    cbrt = np.cbrt(safe)
+    f = np.where(big, cbrt, xyzn * _LAB_SLOPE + _LAB_OFFSET)
+    fp = np.where(big, 1.0 / (3.0 * cbrt * cbrt), _LAB_SLOPE)
+    lab = np.stack([116.0 * f[..., 1] - 16.0, 500.0 * (f[..., 0] - f[..., 1]), 200.0 * (f[..., 1] - f[..., 2])], -1)
+    return lab, fp
+
+
+def _incidence(edges: NDArray, nv: int) -> sparse.csr_matrix:
+    """Signed vertex-edge incidence (V, E): +1 at an edge's first vertex, -1 at its second."""
+    ne = len(edges)
+    rows = np.concatenate([edges[:, 0], edges[:, 1]])
+    vals = np.concatenate([np.ones(ne), -np.ones(ne)])
+    return sparse.csr_matrix((vals, (rows, np.tile(np.arange(ne), 2))), shape=(nv, ne))
+
+
+def objective_and_gradient(problem: CoupledProblem, weights: NDArray) -> tuple[float, float, NDArray]:
+    """``(vertex sum, edge sum, gradient of vertex + alpha * edge)`` in numpy, weights (V, N).
+
+    Analytic chain rule through CIELAB (colour space "lab"; "rgb" is the identity); the
+    CasADi ``"map"`` engine differentiates the same objective symbolically, and the tests
+    compare the two.
+    """
+    m = problem.metric
+    x = np.asarray(weights, dtype=np.float64)
+    nv, n = x.shape
+    s = problem.ink_linear.shape[1]
+    lin = (x @ problem.ink_linear.reshape(n, -1)).reshape(nv, s, 3)
+    if m.colour_space == "lab":
+        lab, fp = _lab_and_jacobian(lin)
+    else:
+        lab, fp = lin, None
+    w = np.asarray(m.sample_weights)
+    p = float(m.p)
+
+    def powers(sq: NDArray) -> tuple[NDArray, NDArray]:
+        # |d|^p and |d|^(p-2) from |d|^2, without a general pow for the usual p = 4 and 2
+        if p == 4.0:
+            return sq * sq, sq
+        if p == 2.0:
+            return sq, np.ones_like(sq)
+        return sq ** (p / 2), sq ** (p / 2 - 1)
+
+    diff = lab - problem.target_lab
+    sq = np.einsum("vsc,vsc->vs", diff, diff)
+    dp, dp2 = powers(sq)
+    vert = float(np.sum(dp @ w))
+    # dD/dlab = p w |d|^(p-2) d
+    g_lab = (p * w * dp2)[..., None] * diff
+    edge = 0.0
+    edges = problem.edges
+    if len(edges) and problem.alpha > 0:
+        u, v = edges[:, 0], edges[:, 1]
+        de = (lab[u] - lab[v]) - (problem.target_lab[u] - problem.target_lab[v])
+        ep, ep2 = powers(np.einsum("esc,esc->es", de, de))
+        edge = float(np.sum(ep @ w))
+        ge = (problem.alpha * p * w * ep2)[..., None] * de
+        g_lab = g_lab + (_incidence(edges, nv) @ ge.reshape(len(edges), -1)).reshape(g_lab.shape)
+    if fp is not None:
+        gl, ga, gb = g_lab[..., 0], g_lab[..., 1], g_lab[..., 2]
+        g_f = np.stack([500.0 * ga, 116.0 * gl - 500.0 * ga + 200.0 * gb, -200.0 * gb], -1)
+        g_lin = g_f * fp
+    else:
+        g_lin = g_lab
+    grad = g_lin.reshape(nv, -1) @ problem.ink_linear.reshape(n, -1).T
+    return vert, edge, grad
+
+
+class _ObjectiveCallback(ca.Callback):
+    """``f(x) = (vertex + alpha edge) / scale`` in numpy, with its gradient as the Jacobian."""
+
+    def __init__(self, problem: CoupledProblem, scale: float) -> None:
+        ca.Callback.__init__(self)
+        self._problem, self._scale = problem, scale
+        self._n, self._v = problem.ink_linear.shape[0], problem.target_lab.shape[0]
+        self._cache: tuple[bytes, float, NDArray] | None = None
+        self._jac: ca.Callback | None = None
+        self.construct("coupled_objective", {"enable_fd": False})
+
+    def value_and_grad(self, x: NDArray) -> tuple[float, NDArray]:
+        key = x.tobytes()
+        if self._cache is None or self._cache[0] != key:
+            xw = x.reshape(self._v, self._n)  # vec of (N, V) column-major = rows of (V, N)
+            vert, edge, grad = objective_and_gradient(self._problem, xw)
+            total = (vert + self._problem.alpha * edge) / self._scale
+            self._cache = (key, total, grad.reshape(-1) / self._scale)
+        return self._cache[1], self._cache[2]
+
+    def get_n_in(self):
+        return 1
+
+    def get_n_out(self):
+        return 1
+
+    def get_sparsity_in(self, i):
+        return ca.Sparsity.dense(self._n * self._v, 1)
+
+    def get_sparsity_out(self, i):
+        return ca.Sparsity.dense(1, 1)
+
+    def eval(self, arg):
+        return [self.value_and_grad(np.asarray(arg[0].full()).ravel())[0]]
+
+    def has_jacobian(self):
+        return True
+
+    def get_jacobian(self, name, inames, onames, opts):
+        parent = self
+
+        class _Grad(ca.Callback):
+            def __init__(self) -> None:
+                ca.Callback.__init__(self)
+                self.construct(name, {"enable_fd": False})
+
+            def get_n_in(self):
+                return 2
+
+            def get_n_out(self):
+                return 1
+
+            def get_sparsity_in(self, i):
+                return ca.Sparsity.dense(parent._n * parent._v, 1) if i == 0 else ca.Sparsity.dense(1, 1)
+
+            def get_sparsity_out(self, i):
+                return ca.Sparsity.dense(1, parent._n * parent._v)
+
+            def eval(self, arg):
+                return [parent.value_and_grad(np.asarray(arg[0].full()).ravel())[1][None, :]]
+
+        # CasADi keeps no Python reference: hold it as long as the parent lives
+        self._jac = _Grad()
+        return self._jac
+
+
 def _check_problem(problem: CoupledProblem, x0: NDArray) -> None:
     n, s, _ = problem.ink_linear.shape
     v = problem.target_lab.shape[0]
@@ -134,7 +282,8 @@ def _check_problem(problem: CoupledProblem, x0: NDArray) -> None:
 
 
 def solve_coupled(problem: CoupledProblem, x0: NDArray, *, max_iter: int = 100, tol: float = 1e-6,
-                  parallel: str = "serial", hessian: str = "limited-memory") -> CoupledSolution:
+                  parallel: str = "serial", hessian: str = "limited-memory",
+                  engine: str = "callback") -> CoupledSolution:
     """Solve the coupled NLP with IPOPT, warm-started at ``x0`` (V, N) (e.g. clipping).
 
     Parameters
@@ -145,7 +294,9 @@ def solve_coupled(problem: CoupledProblem, x0: NDArray, *, max_iter: int = 100, 
     max_iter, tol
         IPOPT's iteration limit and tolerance (on the objective scaled to about 1).
     parallel : {"serial", "openmp", "thread"}
-        CasADi map evaluation mode.
+        CasADi map evaluation mode (engine "map").
+    engine : {"callback", "map"}
+        See :data:`ENGINES`. The exact Hessian needs ``"map"``.
     hessian : {"limited-memory", "exact"}
         IPOPT's Hessian. L-BFGS (default) needs about three times the iterations of the exact
         sparse Hessian but each is far cheaper: CasADi's forward-over-reverse Hessian of the
@@ -158,40 +309,47 @@ def solve_coupled(problem: CoupledProblem, x0: NDArray, *, max_iter: int = 100, 
     t0 = time.perf_counter()
     x0 = np.asarray(x0, dtype=np.float64)
     _check_problem(problem, x0)
+    if engine not in ENGINES:
+        raise ValueError(f"engine must be one of {ENGINES}, got {engine!r}")
+    if engine == "callback" and hessian != "limited-memory":
+        raise ValueError("the exact Hessian needs engine='map'")
     n, s, _ = problem.ink_linear.shape
     nv = problem.target_lab.shape[0]
     edges = np.asarray(problem.edges, dtype=np.int64).reshape(-1, 2)
     metric = problem.metric
 
-    # per-vertex Functions (SX inside, small)
-    xs = ca.SX.sym("x", n)
-    ink = ca.DM(problem.ink_linear.reshape(n, s * 3))
-    linear = ca.reshape(ca.mtimes(ink.T, xs), 3, s).T  # (S, 3) from the row-major flattening
-    lab_x = perceptual_from_precoloured_sym(metric.colour_space, linear)
-    tl = ca.SX.sym("tl", s, 3)
-    vertex_fn = ca.Function("vertex", [xs, tl], [power_distance_sym(metric, lab_x, tl)])
-    xv = ca.SX.sym("xv", n)
-    td = ca.SX.sym("td", s, 3)
-    lab_v = ca.substitute(lab_x, xs, xv)
-    edge_fn = ca.Function("edge", [xs, xv, td], [power_distance_sym(metric, lab_x - lab_v, td)])
-
-    target = problem.target_lab.transpose(1, 0, 2).reshape(s, 3 * nv)  # horzcat of (S, 3) blocks
     vert0, edge0 = coupled_objective(problem, x0)
     scale = max(vert0, 1e-9 * (1.0 + edge0), 1e-12)
-
     X = ca.MX.sym("X", n, nv)
-    f_vert = ca.sum2(vertex_fn.map(nv, parallel)(X, ca.DM(target)))
-    f = f_vert / scale
-    f_edge = ca.MX(0)
-    if len(edges) and problem.alpha > 0:
-        ne = len(edges)
-        tdiff = problem.target_lab[edges[:, 0]] - problem.target_lab[edges[:, 1]]
-        tdiff = tdiff.transpose(1, 0, 2).reshape(s, 3 * ne)
-        f_edge = ca.sum2(edge_fn.map(ne, parallel)(X[:, edges[:, 0].tolist()], X[:, edges[:, 1].tolist()],
-                                                    ca.DM(tdiff)))
-        f = f + problem.alpha * f_edge / scale
+    if engine == "callback":
+        callback = _ObjectiveCallback(problem, scale)
+        f = callback(ca.vec(X))
+        terms = None
+    else:
+        target = problem.target_lab.transpose(1, 0, 2).reshape(s, 3 * nv)  # horzcat of (S, 3) blocks
+        # per-vertex Functions (SX inside, small)
+        xs = ca.SX.sym("x", n)
+        ink = ca.DM(problem.ink_linear.reshape(n, s * 3))
+        linear = ca.reshape(ca.mtimes(ink.T, xs), 3, s).T  # (S, 3) from the row-major flattening
+        lab_x = perceptual_from_precoloured_sym(metric.colour_space, linear)
+        tl = ca.SX.sym("tl", s, 3)
+        vertex_fn = ca.Function("vertex", [xs, tl], [power_distance_sym(metric, lab_x, tl)])
+        xv = ca.SX.sym("xv", n)
+        td = ca.SX.sym("td", s, 3)
+        lab_v = ca.substitute(lab_x, xs, xv)
+        edge_fn = ca.Function("edge", [xs, xv, td], [power_distance_sym(metric, lab_x - lab_v, td)])
+        f_vert = ca.sum2(vertex_fn.map(nv, parallel)(X, ca.DM(target)))
+        f = f_vert / scale
+        f_edge = ca.MX(0)
+        if len(edges) and problem.alpha > 0:
+            ne = len(edges)
+            tdiff = problem.target_lab[edges[:, 0]] - problem.target_lab[edges[:, 1]]
+            tdiff = tdiff.transpose(1, 0, 2).reshape(s, 3 * ne)
+            f_edge = ca.sum2(edge_fn.map(ne, parallel)(X[:, edges[:, 0].tolist()], X[:, edges[:, 1].tolist()],
+                                                        ca.DM(tdiff)))
+            f = f + problem.alpha * f_edge / scale
+        terms = ca.Function("terms", [X], [f_vert, f_edge])
     g = ca.sum1(X).T
-    terms = ca.Function("terms", [X], [f_vert, f_edge])
     opts = {
         "ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
         "ipopt.max_iter": int(max_iter), "ipopt.tol": float(tol),
@@ -208,7 +366,7 @@ def solve_coupled(problem: CoupledProblem, x0: NDArray, *, max_iter: int = 100, 
     # IPOPT's interior point may leave tiny bound violations: project back onto the simplex
     xw = np.clip(xw, 0.0, None)
     xw /= xw.sum(axis=1, keepdims=True)
-    fv, fe = (float(t) for t in terms(xw.T))
+    fv, fe = coupled_objective(problem, xw) if terms is None else (float(t) for t in terms(xw.T))
     return CoupledSolution(
         weights=xw, objective=fv + problem.alpha * fe, vertex_term=fv, edge_term=fe,
         iterations=int(stats.get("iter_count", -1)), status=str(stats.get("return_status", "")),
