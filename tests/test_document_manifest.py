@@ -217,3 +217,13 @@ def test_fuzz_mutated_manifest_bytes(base, data):
         parse_manifest_bytes(bytes(text), "fuzz.svbrdf")
     except DocumentError:
         pass
+
+
+def test_the_specification_example_parses():
+    """The manifest shown in docs/document-format.md is a valid one."""
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parent.parent / "docs" / "document-format.md").read_text()
+    block = text.split("```json", 1)[1].split("```", 1)[0]
+    m = parse_manifest_bytes(block.encode(), "document-format.md")
+    assert m.form == "basis" and [x.name for x in m.basis.materials] == ["paper", "gold_foil", "measured_ink"]
