@@ -257,6 +257,21 @@ def test_pbr_16_bit_srgb_base_colour(tmp_path):
     assert np.allclose(got, expect, rtol=1e-12, atol=0)
 
 
+@pytest.mark.parametrize("levels", [2, 256])
+def test_distinct_texel_evaluation_equals_per_pixel(levels):
+    """Few distinct texels (gathered) and nearly all distinct (direct): both the model's values."""
+    from gamut.document.pbr import evaluate_distinct
+
+    base = (RNG.integers(0, levels, (6, 9, 3)) / (levels - 1)).astype(np.float64)
+    metallic = RNG.integers(0, levels, (6, 9)) / (levels - 1)
+    roughness = RNG.integers(0, levels, (6, 9)) / (levels - 1)
+    got = evaluate_distinct(reflectance.gltf_metallic_roughness, (base, metallic, roughness), 10)
+    for y in range(6):
+        for x in range(9):
+            expect = reflectance.gltf_metallic_roughness(base[y, x], metallic[y, x], roughness[y, x], 10)
+            assert np.allclose(got[y, x], expect, rtol=1e-12, atol=0)
+
+
 def test_pbr_separate_maps_with_channel_index_and_float_exr(tmp_path):
     h, w = 6, 8
     page = Page.from_pixels(w, h, 96)

@@ -162,6 +162,9 @@ def evaluate_distinct(model: Callable[..., NDArray[np.float64]], inputs: tuple[N
     # Byte-wise identity of the float64 tuple: equal keys give bit-identical curves.
     voids = keys.view(np.dtype((np.void, keys.dtype.itemsize * keys.shape[1]))).ravel()
     _, first, inverse = np.unique(voids, return_index=True, return_inverse=True)
+    if 2 * len(first) > len(voids):
+        # Mostly distinct texels (noise): a gather would only add a copy of the whole band.
+        return model(*inputs, n_theta).astype(dtype, copy=False)
     distinct = keys[first]
     args = []
     start = 0
