@@ -106,3 +106,20 @@ def test_stream_halftone_raises_a_bad_band_in_the_caller():
     assert next(stream).row == 0
     with pytest.raises(ValueError, match=r"not finite .*row 6, column 3\), ink 0"):
         next(stream)
+
+
+def test_stream_halftone_stops_its_worker_when_the_consumer_stops():
+    import threading
+
+    pulled = []
+
+    def bands():
+        for y in range(1000):
+            pulled.append(y)
+            yield np.full((2, 5, 8), 1 / 8)
+
+    stream = halftone.stream_halftone(bands(), INKS, prefetch=2)
+    assert next(stream).row == 0
+    stream.close()
+    assert not any(t.name == "halftone-prefetch" for t in threading.enumerate())
+    assert len(pulled) < 10
