@@ -188,7 +188,9 @@ def test_coverage_reference_inkset():
     from gamut.inks import load_inkset
 
     inkset = load_inkset("alps-reference")
+    assert isinstance(inkset, halftone.InkStacks)
     n = len(inkset.names)
+    assert n == 57
     rng = np.random.default_rng(57)
     weights = rng.dirichlet(np.full(n, 0.5))
     idx = diffuse(np.broadcast_to(weights, (256, 256, n)), "ostromoukhov")
