@@ -45,6 +45,10 @@ def _driver(case: str, job, sim_args: list[str], repeats: int, line_rate: float 
     results = []
     with SimProcess(*sim_args) as sim:
         with Printer.connect(sim.path) as printer:
+            # A small job first: both processes load their compiled PackBits kernels (numba)
+            # and the link's RTO settles, outside the timing.
+            printer.print_job(pack_job(_job(64, 256, 0.02, job.print_order[:2])), timeout=600)
+
             def once() -> None:
                 results.append(printer.print_job(packed, timeout=600))
 
