@@ -20,7 +20,7 @@ __all__ = ["run", "CASES"]
 
 #: (method, size, params, repeats) per row; ``quick`` shrinks sizes.
 CASES = [
-    ("clip", 256, {}, 1),
+    ("clip", 128, {}, 1),
     ("compress", 1024, {}, 3),
     ("cluster", 1024, {}, 3),
     ("gradient", 64, {}, 1),

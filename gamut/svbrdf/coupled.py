@@ -149,12 +149,23 @@ def _incidence(edges: NDArray, nv: int) -> sparse.csr_matrix:
     return sparse.csr_matrix((vals, (rows, np.tile(np.arange(ne), 2))), shape=(nv, ne))
 
 
-def objective_and_gradient(problem: CoupledProblem, weights: NDArray) -> tuple[float, float, NDArray]:
+def _edge_data(problem: CoupledProblem) -> tuple[sparse.csr_matrix, NDArray]:
+    """Incidence (V, E) and target differences (E, S * 3): constant over the iterations."""
+    edges = problem.edges
+    nv = problem.target_lab.shape[0]
+    inc = _incidence(edges, nv)
+    tdiff = (problem.target_lab[edges[:, 0]] - problem.target_lab[edges[:, 1]]).reshape(len(edges), -1)
+    return inc, tdiff
+
+
+def objective_and_gradient(problem: CoupledProblem, weights: NDArray,
+                           edge_data: tuple | None = None) -> tuple[float, float, NDArray]:
     """``(vertex sum, edge sum, gradient of vertex + alpha * edge)`` in numpy, weights (V, N).
 
     Analytic chain rule through CIELAB (colour space "lab"; "rgb" is the identity); the
     CasADi ``"map"`` engine differentiates the same objective symbolically, and the tests
-    compare the two.
+    compare the two. ``edge_data`` is :func:`_edge_data` of the problem, computed once by
+    callers that evaluate many times.
     """
     m = problem.metric
     x = np.asarray(weights, dtype=np.float64)
@@ -185,12 +196,13 @@ def objective_and_gradient(problem: CoupledProblem, weights: NDArray) -> tuple[f
     edge = 0.0
     edges = problem.edges
     if len(edges) and problem.alpha > 0:
-        u, v = edges[:, 0], edges[:, 1]
-        de = (lab[u] - lab[v]) - (problem.target_lab[u] - problem.target_lab[v])
+        inc, tdiff = edge_data if edge_data is not None else _edge_data(problem)
+        ne = len(edges)
+        de = (inc.T @ lab.reshape(nv, -1) - tdiff).reshape(ne, s, 3)
         ep, ep2 = powers(np.einsum("esc,esc->es", de, de))
         edge = float(np.sum(ep @ w))
         ge = (problem.alpha * p * w * ep2)[..., None] * de
-        g_lab = g_lab + (_incidence(edges, nv) @ ge.reshape(len(edges), -1)).reshape(g_lab.shape)
+        g_lab = g_lab + (inc @ ge.reshape(ne, -1)).reshape(g_lab.shape)
     if fp is not None:
         gl, ga, gb = g_lab[..., 0], g_lab[..., 1], g_lab[..., 2]
         g_f = np.stack([500.0 * ga, 116.0 * gl - 500.0 * ga + 200.0 * gb, -200.0 * gb], -1)
@@ -209,6 +221,7 @@ class _ObjectiveCallback(ca.Callback):
         self._problem, self._scale = problem, scale
         self._n, self._v = problem.ink_linear.shape[0], problem.target_lab.shape[0]
         self._cache: tuple[bytes, float, NDArray] | None = None
+        self._edge_data = _edge_data(problem) if len(problem.edges) and problem.alpha > 0 else None
         self._jac: ca.Callback | None = None
         self.construct("coupled_objective", {"enable_fd": False})
 
@@ -216,7 +229,7 @@ class _ObjectiveCallback(ca.Callback):
         key = x.tobytes()
         if self._cache is None or self._cache[0] != key:
             xw = x.reshape(self._v, self._n)  # vec of (N, V) column-major = rows of (V, N)
-            vert, edge, grad = objective_and_gradient(self._problem, xw)
+            vert, edge, grad = objective_and_gradient(self._problem, xw, self._edge_data)
             total = (vert + self._problem.alpha * edge) / self._scale
             self._cache = (key, total, grad.reshape(-1) / self._scale)
         return self._cache[1], self._cache[2]
