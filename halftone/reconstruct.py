@@ -32,7 +32,6 @@ import math
 from collections.abc import Callable
 
 import numpy as np
-from scipy.signal import fftconvolve
 
 __all__ = ["HVS_FILTERS", "dots_per_degree", "hvs_kernel", "lowpass", "render_halftone",
            "hvs_error"]
@@ -92,6 +91,10 @@ def hvs_kernel(dpi: float = 600.0, viewing_distance: float = 12.0, model: str = 
 
 def lowpass(planes: np.ndarray, kernel: np.ndarray) -> np.ndarray:
     """Filter each plane of (H, W, N) with ``kernel``, reflecting at the borders."""
+    # Imported here: scipy.signal costs ~1.5 s to import, and the driver and the simulator
+    # import halftone (for the separation folder) without ever filtering.
+    from scipy.signal import fftconvolve
+
     planes = np.asarray(planes, dtype=np.float64)
     r = kernel.shape[0] // 2
     out = np.empty_like(planes)
