@@ -14,9 +14,9 @@ Example
 -------
 >>> import numpy as np
 >>> from gamut.svbrdf import map_svbrdf
->>> from gamut.testcases import figure9_gamut, figure9_cases
+>>> from gamut.testcases import figure9_cases, figure9_inkset
 >>> case = figure9_cases(16, 8)["edge"]
->>> result = map_svbrdf(case.curves(), figure9_gamut().inkset, method="clip")
+>>> result = map_svbrdf(case.curves(), figure9_inkset(), method="clip")
 >>> result.weights.shape, bool(np.allclose(result.weights.sum(-1), 1))
 ((8, 16, 2), True)
 
@@ -69,8 +69,9 @@ def map_svbrdf(curves: Any, inkset: Any, method: str = "cluster", metric: Any = 
     progress : callable, optional
         ``progress(stage, fraction)`` with ``fraction`` in [0, 1], non-decreasing.
     **params
-        The method's parameters: ``alpha`` (gradient, cluster), ``n_clusters``,
-        ``spatial_weight``, ``final_clip``, ``n_quantise`` (cluster), ``n_bases`` (compress).
+        The method's parameters: ``alpha`` (gradient, cluster; default 16), ``n_clusters``
+        (16), ``spatial_weight`` (10), ``merge_distance`` (1), ``final_clip`` ("auto"),
+        ``n_quantise`` (400) (cluster), ``n_bases`` (compress, for plain arrays).
 
     Returns
     -------
