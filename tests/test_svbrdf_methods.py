@@ -135,3 +135,11 @@ def test_bad_curves(method, inks):
 def test_gradient_refuses_large_images(inks):
     with pytest.raises(ValueError, match="use method='cluster'"):
         map_svbrdf(np.ones((200, 200, 90, 3), dtype=np.float32) * 0.1, inks, method="gradient")
+
+
+def test_real_basis_document_maps_like_its_curves(inks):
+    examples = pytest.importorskip("gamut.document.examples")
+    doc = examples.figure9(width=16, height=4)["edge"]
+    from_doc = map_svbrdf(doc, inks, method="cluster")
+    from_array = map_svbrdf(figure9_cases(16, 4)["edge"].curves(), inks, method="cluster")
+    np.testing.assert_allclose(from_doc.weights, from_array.weights, atol=1e-6)
