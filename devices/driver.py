@@ -805,7 +805,12 @@ class Printer:
                     if isinstance(reply, JobFailed):
                         raise JobFailedError(reply)
                     return len(run.packed.inks), 0, reply  # type: ignore[return-value]
-                return self._resume_point(run, state) + (None,)
+                point = self._resume_point(run, state)
+                # The status events of the dead session may be lost (paper reloaded while
+                # the cable was out): ask afresh, so a paused job whose condition has
+                # cleared is resumed rather than waited on forever.
+                self._event(self._request(StatusQuery(), (StatusReply,)))
+                return point + (None,)
             except _Lost as exc:
                 reason = str(exc)
 

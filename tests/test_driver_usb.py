@@ -53,3 +53,19 @@ def test_usb_unplug_mid_job_reconnects_and_resumes(tmp_path, page):
             result = printer.print_job(folder, band_rows=16, timeout=30)
     assert result.reconnects == 1
     assert _recorded_equal(tmp_path, result.job_id, planes)
+
+
+def test_paper_reloaded_while_unplugged_is_noticed_after_reconnecting(tmp_path, page):
+    """The STATUS_EVENT saying the paper is back is sent while no host is connected; the
+    driver must ask for the status after reconnecting, not wait for an event that is gone."""
+    planes, folder = page
+    faults = parse_faults(["paper-out@pass=1", "reload=never", "disconnect@pass=2,row=0"])
+    with _usb_sim(tmp_path, faults) as sim:
+        def progress(event):
+            if event.event == "reconnecting":
+                sim.printer.service()  # the operator reloads while the cable is out
+        with Printer.connect(sim.url, transport_options={"backend": sim.backend},
+                             reconnect_timeout=10) as printer:
+            result = printer.print_job(folder, progress=progress, band_rows=16, timeout=20)
+    assert result.reconnects == 1 and result.pauses == 1
+    assert _recorded_equal(tmp_path, result.job_id, planes)
