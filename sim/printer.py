@@ -40,6 +40,8 @@ __all__ = ["SimConfig", "SimPass", "SimJob", "SimPrinter", "DEFAULT_INKS"]
 log = logging.getLogger("sim.printer")
 
 DEFAULT_INKS = ("silver", "gold", "white", "cyan", "magenta", "yellow", "black", "gloss")
+# Finished jobs remembered for JOB_QUERY and repeated JOB_END (their rows are dropped).
+_KEPT_JOBS = 64
 _STOPPING = Condition.PAPER_OUT | Condition.RIBBON_OUT | Condition.JAM | Condition.COVER_OPEN
 _CONDITION_CODE = {
     Condition.PAPER_OUT: ErrorCode.PAPER_OUT, Condition.RIBBON_OUT: ErrorCode.RIBBON_OUT,
@@ -123,6 +125,10 @@ class SimJob:
     @property
     def stride(self) -> int:
         return (self.begin.width + 7) // 8
+
+    def release_rows(self) -> None:
+        """Forget the row data of a finished job (its progress and totals stay for JOB_QUERY)."""
+        self.rows = np.zeros(self.rows.shape[:1] + (0, self.stride), dtype=np.uint8)
 
     def progress(self) -> tuple[PassProgress, ...]:
         return tuple(PassProgress(p.rows, int(p.ended)) for p in self.passes)
@@ -384,6 +390,7 @@ class SimPrinter:
         job.done = JobDone(job.begin.job_id, len(job.passes), job.begin.height * len(job.passes),
                            job.byte_count, job.job_crc)
         self._record(job, complete=True)  # before JOB_DONE: the host may look at once
+        job.release_rows()
         self.job = None
         log.info("job %d done", job.begin.job_id)
         self._reply(job.done)
@@ -402,6 +409,7 @@ class SimPrinter:
             self.paused_job = False
         log.info("job %d failed: %s (%s)", job.begin.job_id, error.name, detail)
         self._record(job, complete=False)
+        job.release_rows()
         self._reply(job.failed)
 
     def _record(self, job: SimJob, complete: bool) -> None:
@@ -491,6 +499,8 @@ class SimPrinter:
         job = SimJob(m, [SimPass(ink) for ink in m.passes],
                      np.zeros((len(m.passes), m.height, stride), dtype=np.uint8))
         self.jobs[m.job_id] = job
+        while len(self.jobs) > _KEPT_JOBS:  # JOB_QUERY answers for recent jobs only
+            del self.jobs[next(iter(self.jobs))]
         self.job = job
         self.print_queue.clear()
         self.buffered = 0
