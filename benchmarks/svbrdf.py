@@ -56,7 +56,7 @@ print(json.dumps({
     "seconds": seconds,
     "peak_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
     "convex": bool(np.all(w >= 0) and np.allclose(w.sum(1), 1, atol=1e-5)),
-    "stages": {k: round(v / max(repeats, 1), 3) for k, v in r.timings.items()},
+    "stages": {k: round(v, 3) for k, v in r.timings.items()},  # of the last run
     "iterations": r.iterations,
 }))
 """

@@ -12,16 +12,17 @@ Heidrich and Mantiuk (2011).
    centres), added to the pixel's curve and clamped at 0.
 4. **Clip.** The displaced svBRDF is projected onto the gamut so every pixel is in gamut:
    ``final_clip="exact"`` projects every distinct displaced pixel; ``"quantised"`` (the
-   paper's choice, 400 centres on average) quantises the displaced pixels by k-means on their
-   features (no coordinates) to ``n_quantise`` centres and projects the centres' mean curves;
-   ``"auto"`` (default) is exact up to 16 384 pixels, quantised above.
+   paper's choice, 400 centres on average) quantises the input pixels by k-means on their
+   clustering features, within each cluster, to ``n_quantise`` centres in all and projects
+   the centres' mean displaced curves (see :func:`_final_quantised`); ``"auto"`` (default)
+   is exact up to 16 384 pixels, quantised above.
 
 For a basis document every pixel curve is ``b_p @ B`` and the displaced one
 ``b_p @ B + u_p @ Delta``: both are handled as coefficient rows over the stacked bases
 ``[B; Delta]`` (images by linearity, curves formed only for the few centres), so a megapixel
-never exists as curves. Then the quantisation features are those of the unclamped displaced
-curve (the clamp only binds where a displacement removes more than a pixel has) and each
-centre's curve is the clamped mean of its members' coefficients.
+never exists as curves. Then each quantisation centre's curve is the clamped mean of its
+members' coefficient rows (the clamp only binds where a displacement removes more than a
+pixel has).
 
 References
 ----------
@@ -41,7 +42,7 @@ from gamut.metric.base import lab_from_xyzn
 
 from .base import MappingContext, SvbrdfMapping, project_curves, weights_dtype
 from .coupled import CoupledProblem, solve_coupled
-from .features import FeatureBasis, assign, fit_feature_basis, kmeans, pixel_coordinates, squared_distances
+from .features import assign, fit_feature_basis, kmeans, pixel_coordinates, squared_distances
 from .interpolate import DEFAULT_POWER, inverse_distance_weights
 
 __all__ = ["map_cluster", "cluster_edges", "merge_similar", "FINAL_CLIPS", "EXACT_LIMIT"]
@@ -270,7 +271,6 @@ def map_cluster(ctx: MappingContext, n_clusters: int = 16, alpha: float = 16.0,
         chunk = 1 << 16
         for i in range(0, n_pix, chunk):
             idw[i:i + chunk] = inverse_distance_weights(squared_distances(feats[i:i + chunk], centres), idw_power)
-        del feats
 
     # 4. final clip --------------------------------------------------------------------------
     mode = final_clip if final_clip != "auto" else ("exact" if n_pix <= EXACT_LIMIT else "quantised")
@@ -279,7 +279,8 @@ def map_cluster(ctx: MappingContext, n_clusters: int = 16, alpha: float = 16.0,
             pixel_weights, n_projected = _final_exact(ctx, px, idw, delta)
         else:
             pixel_weights, n_projected, iters["quantise"] = _final_quantised(
-                ctx, px, idw, delta, basis, vlabels, rng, int(n_quantise), int(n_sample))
+                ctx, px, idw, delta, feats, vlabels, rng, int(n_quantise), int(n_sample))
+    del feats
     weights = pixel_weights.reshape(src.height, src.width, -1)
     return SvbrdfMapping(
         weights=weights, method="cluster", inkset=ctx.inkset, labels=vlabels.reshape(src.height, src.width),
@@ -324,29 +325,20 @@ def _final_exact(ctx: MappingContext, px: _Pixels, idw: NDArray, delta: NDArray)
     return w.astype(weights_dtype(src.n_pixels, ctx.n_inks))[inverse.ravel()], len(uniq)
 
 
-def _final_quantised(ctx: MappingContext, px: _Pixels, idw: NDArray, delta: NDArray, basis: FeatureBasis,
+def _final_quantised(ctx: MappingContext, px: _Pixels, idw: NDArray, delta: NDArray, feats: NDArray,
                      labels: NDArray[np.int64], rng: np.random.Generator, n_quantise: int, n_sample: int):
-    """Quantise the displaced pixels cluster by cluster (a cluster's share of ``n_quantise``
-    centres in proportion to its size, k-means on the features of its own pixels) and
-    project the centres' mean curves. Searching only the own cluster's centres makes the
-    assignment ~K times cheaper than one k-means over all pixels, and a quantisation cell never
-    mixes pixels of two regions."""
+    """Quantise the pixels cluster by cluster and project the centres' displaced curves.
+
+    As the paper does, the *input* svBRDF is quantised: k-means on the clustering features
+    (perceptual features and weighted coordinates). The inverse-distance weights, hence the
+    displacements, are functions of those same features, so pixels of one cell have nearly the
+    same displaced curve, and no second pass over the pixels' images is needed. A cluster gets
+    a share of ``n_quantise`` centres in proportion to its size, and its pixels search only its
+    own centres: ~K times cheaper than one k-means over all pixels, and a cell never mixes
+    pixels of two regions. Each centre's curve is the clamped mean of its members' displaced
+    curves (for basis documents: of their coefficient rows)."""
     src = px.src
     n_pix = src.n_pixels
-    nr = len(px.rings)
-    delta_images = px.ring_images(delta.reshape(len(delta), src.n_theta, 3)).reshape(len(delta), -1)
-
-    def images(a: int, b: int, row0: int, row1: int) -> NDArray[np.float32]:
-        if src.has_basis:
-            stacked = np.concatenate([px.basis_images, delta_images])
-            return (_coefficients(px, idw, a, b) @ stacked).reshape(-1, nr, 3)
-        curves = _displaced_band(px, idw, delta, row0, row1).reshape(-1, src.n_theta, 3)
-        return px.ring_images(curves)
-
-    feats = np.empty((n_pix, basis.components.shape[0]), dtype=np.float32)
-    for row0, row1 in px.bands():
-        a, b = row0 * src.width, row1 * src.width
-        feats[a:b] = basis.transform(_perceptual32(ctx.metric, images(a, b, row0, row1)))
     qlabels = np.empty(n_pix, dtype=np.int64)
     order = np.argsort(labels, kind="stable")
     sizes = np.bincount(labels)
