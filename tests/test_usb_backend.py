@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
+
 import pytest
 import usb.core
 
@@ -127,3 +131,13 @@ def test_get_port_status_reports_paper_empty(bus):
     assert status() & 0x20
     with pytest.raises(usb.core.USBError, match="not supported"):
         found.ctrl_transfer(0xA1, 0x55, 0, 0, 1)
+
+
+def test_list_command_prints_json_of_both_buses():
+    proc = subprocess.run([sys.executable, "-m", "devices", "list", "--json"], capture_output=True,
+                          text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    listing = json.loads(proc.stdout)
+    assert set(listing) == {"serial", "usb"}
+    assert all(p["url"].startswith("serial://") for p in listing["serial"])
+    assert all(p["url"].startswith("usb://") for p in listing["usb"])
