@@ -53,16 +53,15 @@ class ProgressPrinter:
     def __call__(self, p: Progress) -> None:
         if p.event == "band":
             percent = int(100 * p.fraction)
-            if percent == self._last_percent:
-                return
-            self._last_percent = percent
             line = (f"pass {p.pass_index + 1}/{p.pass_count} {p.ink}: rows {p.rows_sent}/{p.height}, "
                     f"job {percent}%")
             if self.tty:
-                self.stream.write("\r" + line + "\x1b[K")
-                self.stream.flush()
-            elif percent % 10 == 0:
-                print(line, file=self.stream, flush=True)
+                if percent != self._last_percent:
+                    self.stream.write("\r" + line + "\x1b[K")
+                    self.stream.flush()
+            elif percent // 10 != self._last_percent // 10:
+                print(line, file=self.stream, flush=True)  # a line per 10 % crossed
+            self._last_percent = percent
             return
         if self.tty:
             self.stream.write("\r\x1b[K")
