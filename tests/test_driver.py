@@ -216,3 +216,15 @@ def test_a_silent_port_is_a_connection_error_not_a_hang():
     finally:
         os.close(master)
         os.close(slave)
+
+
+def test_bands_fit_a_small_device_payload(rig_factory):
+    rig = rig_factory(SimPrinter(SimConfig(inks=INKS, max_payload=256)))
+    events = []
+    with Printer.connect(rig.url) as printer:
+        result = printer.print_job(_job(height=200, width=400), progress=events.append, compress=False)
+        assert result.rows == 3 * 200
+        with pytest.raises(ValueError, match="does not fit the printer's 256-byte payload"):
+            printer.print_job(_job(height=4, width=2400))  # a 300-byte row
+    rows = np.diff([0] + [e.rows_sent for e in events if e.event == "band" and e.pass_index == 0])
+    assert rows.max() * 50 + 13 <= 256  # 400 dots = 50 bytes a row, 13 bytes of BAND header
