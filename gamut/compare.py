@@ -129,15 +129,16 @@ def run_jobs(jobs: list[ComparisonJob], data: Path, out: Path, inkset: str = "al
     """Render every job into ``out``; returns the PNGs written (and writes ``summary.csv``)."""
     from .merl import read_merl_slice
 
+    for job in jobs:  # fail before any expensive work
+        slice_path = data / "merl" / f"{job.material}.slice"
+        if not slice_path.is_file():
+            raise FileNotFoundError(f"{job.material}: no MERL slice {slice_path.name} in {data / 'merl'}")
     out.mkdir(parents=True, exist_ok=True)
     inks = load_inkset(inkset)
     env = EnvironmentMetric(env_path, size=size) if env_path is not None else None
     written, summary = [], []
     for job in jobs:
-        slice_path = data / "merl" / f"{job.material}.slice"
-        if not slice_path.is_file():
-            raise FileNotFoundError(f"{job.material}: no MERL slice {slice_path.name} in {data / 'merl'}")
-        rho = read_merl_slice(slice_path, inks.n_theta)
+        rho = read_merl_slice(data / "merl" / f"{job.material}.slice", inks.n_theta)
         gamut = _gamut(inks, job.subset)
         tiles, rows, cols, dist = compare_material(rho, gamut, job.metrics, env, size)
         suffix = "" if job.subset == "all" else f"-{job.subset}"

@@ -221,7 +221,7 @@ class InkImages:
         if self.lab:
             f2 = np.where(hi, -2.0 * cb / (9.0 * zc * zc), 0.0)
             jac = _K[None, :, :] * f1[:, None, :]
-            hz = np.einsum("ska,skb->sab", jac, jac)
+            hz = np.matmul(np.swapaxes(jac, 1, 2), jac)
             hz[:, [0, 1, 2], [0, 1, 2]] += ktr * f2
         else:
             hz = np.broadcast_to(np.eye(3), (s_n, 3, 3)).copy()
@@ -230,7 +230,7 @@ class InkImages:
             with np.errstate(divide="ignore", invalid="ignore"):
                 b = np.where(q > 0, self.w * self.p * (self.p - 2.0) * q ** (half - 2.0), 0.0)
             hz += b[:, None, None] * jtr[:, :, None] * jtr[:, None, :]
-        ha = np.einsum("sab,sbn->san", hz, self.a3).reshape(-1, self.n_inks)
+        ha = np.matmul(hz, self.a3).reshape(-1, self.n_inks)
         return D, g, self.a2.T @ ha
 
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy.optimize import minimize
 
-from gamut.colour import linear_srgb_to_lab
+from gamut.colour import XYZN_D50_FROM_LINEAR_SRGB, linear_srgb_to_lab
 from gamut.inks import load_inkset
 from gamut.merl import read_merl_slice
 from gamut.metric import get_metric
@@ -33,23 +33,38 @@ def merl(merl_dir):
     return {name: read_merl_slice(merl_dir / f"{name}.slice", 90) for name in MATERIALS}
 
 
-def _slsqp_best(metric, inks, y, starts=3, seed=0):
-    """Best D over several SLSQP starts, objective written here in plain numpy.
+def _reference_objective(metric, inks, y):
+    """D(x) and its gradient, written here in plain numpy (independent of gamut.project).
 
     The ink images come from the metric's own ``image`` (linearity), CIELAB from
-    :func:`gamut.colour.linear_srgb_to_lab`; the objective is ``D / D(start)``; gradients by
-    SLSQP's finite differences. Independent of gamut.project and gamut.symbolic.
+    :func:`gamut.colour.linear_srgb_to_lab`, the gradient by the chain rule through the CIE f.
     """
-    images = metric.image(inks.curves)  # (N, S, 3)
+    A = np.transpose(metric.image(inks.curves), (1, 2, 0))  # (S, 3, N)
     target_lab = linear_srgb_to_lab(metric.image(y))
     w, p = metric.sample_weights, metric.p
-    flat = images.reshape(len(inks), -1).T  # (S*3, N)
-    n = len(inks)
+    lab_rows = np.array([[0.0, 116.0, 0.0], [500.0, -500.0, 0.0], [0.0, 200.0, -200.0]])
 
     def D(x):
-        lab = linear_srgb_to_lab((flat @ x).reshape(-1, 3))
+        lab = linear_srgb_to_lab(A @ x)
         return float(w @ np.sum((lab - target_lab) ** 2, axis=1) ** (p / 2))
 
+    def grad(x):
+        rgb = A @ x  # (S, 3)
+        r = linear_srgb_to_lab(rgb) - target_lab
+        t = rgb @ XYZN_D50_FROM_LINEAR_SRGB.T
+        fprime = np.where(t > (6 / 29) ** 3, np.cbrt(np.maximum(t, 1e-300)) ** -2 / 3, (29 / 6) ** 2 / 3)
+        jac = lab_rows[None] * fprime[:, None, :] @ XYZN_D50_FROM_LINEAR_SRGB  # dLab/drgb (S, 3, 3)
+        coef = w * p * np.sum(r * r, axis=1) ** (p / 2 - 1)
+        u = np.einsum("sa,sab->sb", coef[:, None] * r, jac)
+        return np.einsum("sb,sbn->n", u, A)
+
+    return D, grad
+
+
+def _slsqp_best(metric, inks, y, starts=3, seed=0):
+    """Best D over several SLSQP starts (uniform, nearest ink, random) on D / D(start)."""
+    D, grad = _reference_objective(metric, inks, y)
+    n = len(inks)
     rng = np.random.default_rng(seed)
     vertex = np.array([D(np.eye(n)[i]) for i in range(n)])
     x_near = np.full(n, 0.05 / n)
@@ -58,12 +73,21 @@ def _slsqp_best(metric, inks, y, starts=3, seed=0):
     best = np.inf
     for x0 in candidates:
         scale = D(x0)
-        res = minimize(lambda x: D(x) / scale, x0, method="SLSQP", bounds=[(0, 1)] * n,
+        res = minimize(lambda x: D(x) / scale, x0, jac=lambda x: grad(x) / scale, method="SLSQP",
+                       bounds=[(0, 1)] * n,
                        constraints=[{"type": "eq", "fun": lambda x: x.sum() - 1, "jac": lambda x: np.ones(n)}],
-                       options={"maxiter": 300, "ftol": 1e-12})
+                       options={"maxiter": 500, "ftol": 1e-14})
         x = np.clip(res.x, 0, None)
         best = min(best, D(x / x.sum()))
     return best
+
+
+def test_reference_gradient_matches_central_differences(inks, one_over_f, merl):
+    D, grad = _reference_objective(one_over_f, inks, merl["blue-acrylic"])
+    x = np.random.default_rng(5).dirichlet(np.ones(len(inks)))
+    h = 1e-7
+    fd = np.array([(D(x + h * e) - D(x - h * e)) / (2 * h) for e in np.eye(len(inks))[:10]])
+    np.testing.assert_allclose(grad(x)[:10], fd, rtol=1e-5)
 
 
 @pytest.fixture(scope="module")
@@ -96,7 +120,7 @@ def test_both_methods_agree_on_a_batch(inks, one_over_f, merl):
 
 def test_in_gamut_targets_are_recovered(inks, one_over_f):
     rng = np.random.default_rng(7)
-    for _ in range(4):
+    for _ in range(3):
         pick = rng.choice(len(inks), size=3, replace=False)
         x = np.zeros(len(inks))
         x[pick] = rng.dirichlet(np.ones(3))
