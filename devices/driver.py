@@ -57,6 +57,8 @@ log = logging.getLogger("devices.driver")
 #: compression).
 BAND_HEADER_SIZE = 13
 _STOPPING = Condition.PAPER_OUT | Condition.RIBBON_OUT | Condition.JAM | Condition.COVER_OPEN
+# Seconds of streaming before the measured rate caps band sizes (BandSizer.frame_seconds).
+_RATE_AFTER = 0.25
 
 
 class PrinterError(RuntimeError):
@@ -244,6 +246,11 @@ class BandSizer:
     printer acknowledged, not frames sent, so a burst sent into the window cannot grow the
     sizes before the line has proved itself.
 
+    On a slow line a band is also kept to about ``frame_seconds`` of the measured byte rate
+    (4.6 KB at 921600 baud): a frame retransmitted after a spurious timeout then costs 50 ms
+    of line rather than the 0.36 s of a 32 KiB frame, at 0.7 % of framing overhead. On a pty
+    or USB (tens of MB/s) the cap is far above the payload limit and changes nothing.
+
     Parameters
     ----------
     max_rows : int
@@ -258,19 +265,26 @@ class BandSizer:
         Frames in flight to start with.
     clean_bands : int
         Frames acknowledged without a retransmission before the sizes double.
+    frame_seconds : float
+        Line time a band may take at the measured rate.
     """
 
     def __init__(self, max_rows: int, stride: int = 1, max_in_flight: int = 32,
-                 start_bytes: int = 512, start_in_flight: int = 4, clean_bands: int = 4) -> None:
+                 start_bytes: int = 512, start_in_flight: int = 4, clean_bands: int = 4,
+                 frame_seconds: float = 0.05) -> None:
         self.max_rows = max_rows
-        self.rows = max(1, min(max_rows, start_bytes // max(1, stride)))
+        self.stride = max(1, stride)
+        self.start_bytes = start_bytes
+        self.frame_seconds = frame_seconds
+        self.rows = max(1, min(max_rows, start_bytes // self.stride))
         self.max_in_flight = max(1, max_in_flight)
         self.in_flight = max(1, min(self.max_in_flight, start_in_flight))
         self.clean_bands = clean_bands
         self._retransmissions: int | None = None
         self._acked_at_change = 0
 
-    def update(self, retransmissions: int, acknowledged: int) -> int:
+    def update(self, retransmissions: int, acknowledged: int,
+               bytes_per_second: float | None = None) -> int:
         """Feed the link's counters before a band; return that band's rows.
 
         Parameters
@@ -279,7 +293,16 @@ class BandSizer:
             The link's retransmission counter.
         acknowledged : int
             DATA frames the printer has acknowledged so far.
+        bytes_per_second : float, optional
+            Measured rate of band data through the link, once known.
         """
+        rows = self._update(retransmissions, acknowledged)
+        if bytes_per_second:
+            cap = max(self.start_bytes, int(bytes_per_second * self.frame_seconds)) // self.stride
+            rows = max(1, min(rows, cap))
+        return rows
+
+    def _update(self, retransmissions: int, acknowledged: int) -> int:
         previous, self._retransmissions = self._retransmissions, retransmissions
         if previous is not None and retransmissions > previous:
             self.rows = max(1, self.rows // 2)
@@ -709,6 +732,7 @@ class Printer:
         link = self.link
         assert link is not None
         sizer = BandSizer(self._band_rows(p.stride, band_rows), p.stride, link.peer_window)
+        started, wire_at_start = time.monotonic(), run.wire_bytes
         for i in range(start_pass, len(p.inks)):
             run.pass_index = i
             first = start_row if i == start_pass else 0
@@ -720,8 +744,11 @@ class Printer:
             while y0 < p.height:
                 self._check_run()
                 _check_deadline(deadline)
+                elapsed = time.monotonic() - started
+                rate = (run.wire_bytes - wire_at_start) / elapsed if elapsed > _RATE_AFTER else None
                 y1 = min(p.height, y0 + sizer.update(link.stats.retransmissions,
-                                                      link.stats.data_frames_sent - link.in_flight))
+                                                      link.stats.data_frames_sent - link.in_flight,
+                                                      rate))
                 raw = plane[y0:y1].tobytes()
                 data, method = raw, Compression.NONE
                 if compress:

@@ -228,3 +228,13 @@ def test_bands_fit_a_small_device_payload(rig_factory):
             printer.print_job(_job(height=4, width=2400))  # a 300-byte row
     rows = np.diff([0] + [e.rows_sent for e in events if e.event == "band" and e.pass_index == 0])
     assert rows.max() * 50 + 13 <= 256  # 400 dots = 50 bytes a row, 13 bytes of BAND header
+
+
+def test_band_sizer_caps_bands_to_a_slow_lines_frame_time():
+    sizer = BandSizer(max_rows=64, stride=512, start_bytes=512, clean_bands=1)
+    for acked in range(1, 20):
+        sizer.update(0, acked)
+    assert sizer.update(0, 20) == 64                            # grown to the payload limit
+    assert sizer.update(0, 21, bytes_per_second=92160) == 9     # 50 ms of 921600 baud: 4608 B
+    assert sizer.update(0, 22, bytes_per_second=50e6) == 64     # a pty: no cap
+    assert sizer.update(0, 23, bytes_per_second=100) == 1       # never below the start size
