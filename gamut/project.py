@@ -560,12 +560,14 @@ def _f(t):
 
 
 @numba.njit(cache=True)
-def _derivatives(a3, w, p, lab, z, r, q, g, hz_exact, hz_psd, jtr):
-    """Gradient g (N) over all inks and the per-sample Hessians (exact and PSD part) in z."""
+def _derivatives(a3, w, p, lab, z, r, q, gz, hz_exact, hz_psd, jtr):
+    """Gradient in z, gz (S, 3), and the per-sample Hessians in z (exact and PSD part).
+
+    The gradient in the weights is ``g_i = sum_{s,c} gz[s, c] a3[s, c, i]`` (:func:`_gradient`),
+    computed only for the inks that need it.
+    """
     s_n, _, n = a3.shape
     half = 0.5 * p
-    for i in range(n):
-        g[i] = 0.0
     f1 = np.empty(3)
     f2 = np.empty(3)
     for s in range(s_n):
@@ -623,9 +625,19 @@ def _derivatives(a3, w, p, lab, z, r, q, g, hz_exact, hz_psd, jtr):
         hz_exact[s, 1, 1] += a * e1
         hz_exact[s, 2, 2] += a * e2
         for c in range(3):
-            gc = a * jtr[s, c]
-            for i in range(n):
-                g[i] += gc * a3[s, c, i]
+            gz[s, c] = a * jtr[s, c]
+
+
+@numba.njit(cache=True)
+def _gradient(a3, gz, g, idx, k):
+    """g[idx[:k]] = A[:, idx[:k]]^T gz (other entries untouched)."""
+    s_n = a3.shape[0]
+    for j in range(k):
+        i = idx[j]
+        acc = 0.0
+        for s in range(s_n):
+            acc += gz[s, 0] * a3[s, 0, i] + gz[s, 1] * a3[s, 1, i] + gz[s, 2] * a3[s, 2, i]
+        g[i] = acc
 
 
 @numba.njit(cache=True)
@@ -754,6 +766,8 @@ def _solve_one(a3, w, p, lab, target, x, tol, max_iter):
     r = np.empty((s_n, 3))
     q = np.empty(s_n)
     g = np.empty(n)
+    gz = np.empty((s_n, 3))
+    everyone = np.arange(n)
     hz_e = np.empty((s_n, 3, 3))
     hz_p = np.empty((s_n, 3, 3))
     jtr = np.empty((s_n, 3))
@@ -765,8 +779,19 @@ def _solve_one(a3, w, p, lab, target, x, tol, max_iter):
     it = 0
     while it < max_iter:
         it += 1
-        _derivatives(a3, w, p, lab, z, r, q, g, hz_e, hz_p, jtr)
+        _derivatives(a3, w, p, lab, z, r, q, gz, hz_e, hz_p, jtr)
         floor = tol * D + 1e-300
+        _gradient(a3, gz, g, idx, k)
+        slope = 0.0
+        if k > 1:
+            slope = _face_step(a3, w, p, lab, target, x, idx, k, g, hz_e, hz_p, hmat, d)
+            if slope < -floor:
+                D, ok = _line_search(a3, w, p, lab, target, x, idx, k, d, slope, D, xt, z, r, q)
+                if ok:
+                    k = _compact(x, idx, k)
+                    continue
+        # The face is optimal (or Newton stalled): the full gradient prices the other inks.
+        _gradient(a3, gz, g, everyone, n)
         # Frank-Wolfe gap of the best ink outside the face: mu - g_i, mu = x.g.
         mu = 0.0
         for j in range(k):
@@ -777,24 +802,8 @@ def _solve_one(a3, w, p, lab, target, x, tol, max_iter):
             if x[i] == 0.0 and mu - g[i] > gap:
                 gap = mu - g[i]
                 best = i
-        slope = 0.0
-        if k > 1:
-            slope = _face_step(a3, w, p, lab, target, x, idx, k, g, hz_e, hz_p, hmat, d)
-            if slope < -floor:
-                D, ok = _line_search(a3, w, p, lab, target, x, idx, k, d, slope, D, xt, z, r, q)
-                if ok:
-                    k = _compact(x, idx, k)
-                    continue
         if best < 0 or gap <= floor:
-            if slope < -floor:
-                # Newton on the face was deferred in favour of an entry that is not needed.
-                D, ok = _line_search(a3, w, p, lab, target, x, idx, k, d, slope, D, xt, z, r, q)
-                if ok:
-                    k = _compact(x, idx, k)
-                    continue
-                status = 2
-                break
-            status = 0
+            status = 0 if slope >= -floor else 2
             break
         # Frank-Wolfe step towards the vertex: d = e_best - x, 1-D Newton length.
         curv = 0.0
@@ -821,12 +830,6 @@ def _solve_one(a3, w, p, lab, target, x, tol, max_iter):
             t *= 0.5
         if not accepted:
             D = _evaluate(a3, w, p, lab, target, x, idx, k, z, r, q)
-            if k > 1 and slope < -floor:
-                # The ink could not enter: fall back to the face's Newton step.
-                D, ok = _line_search(a3, w, p, lab, target, x, idx, k, d, slope, D, xt, z, r, q)
-                if ok:
-                    k = _compact(x, idx, k)
-                    continue
             status = 2
             break
         for i in range(n):
