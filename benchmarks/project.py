@@ -94,11 +94,17 @@ def run(quick: bool = False) -> list[dict]:
     project(ys[:2], inks, metric, method="batched")  # compile / load the numba cache
     project(ys[0], inks, metric, method="casadi")  # build the IPOPT solver once
 
-    times = []
+    times, cpu = [], []
     for y in ys[:n_single]:
         times.append(median_time(lambda: project(y, inks, metric, method="casadi"), repeats=3, warmup=0))
+        c0 = time.process_time()
+        project(y, inks, metric, method="casadi")
+        cpu.append(time.process_time() - c0)
     rows.append({"row": "single casadi", "targets": f"{kind} x{n_single}", "inks": len(inks), "samples": metric.n_samples,
-                 "value": float(np.median(times) * 1e3), "unit": "ms (median)"})
+                 "value": float(np.median(times) * 1e3), "unit": "ms (median wall)"})
+    # The machine is shared: CPU time of this process is the less noisy figure.
+    rows.append({"row": "single casadi (cpu)", "targets": f"{kind} x{n_single}", "inks": len(inks),
+                 "samples": metric.n_samples, "value": float(np.median(cpu) * 1e3), "unit": "ms (median cpu)"})
 
     n_loop = 20 if quick else 200
     n_batch = 100 if quick else 2000
@@ -112,17 +118,20 @@ def run(quick: bool = False) -> list[dict]:
     dt = median_time(lambda: project(batch_targets, inks, metric, method="batched"), repeats=3, warmup=0)
     rows.append({"row": "throughput batched", "targets": f"random x{n_batch}", "inks": len(inks),
                  "samples": metric.n_samples, "value": n_batch / dt, "unit": "projections/s"})
+    c0 = time.process_time()
+    project(batch_targets, inks, metric, method="batched")
+    rows.append({"row": "throughput batched (per cpu-s)", "targets": f"random x{n_batch}", "inks": len(inks),
+                 "samples": metric.n_samples, "value": n_batch / (time.process_time() - c0),
+                 "unit": "projections per cpu-second"})
 
-    n_gap = 2 if quick else 12
+    n_gap = 2 if quick else 8
     step = max(1, len(ys) // n_gap)
     subset = list(range(0, len(ys), step))[:n_gap]
     rb = project(ys, inks, metric, method="batched")
     rc = project(ys, inks, metric, method="casadi")
+    best = {i: _slsqp_best(metric, inks, ys[i]) for i in subset}
     for label, res in (("casadi", rc), ("batched", rb)):
-        gaps = []
-        for i in subset:
-            best = _slsqp_best(metric, inks, ys[i])
-            gaps.append(float(res.distance[i]) ** 4 / best - 1.0)
+        gaps = [float(res.distance[i]) ** 4 / best[i] - 1.0 for i in subset]
         rows.append({"row": f"gap {label} vs SLSQP max", "targets": f"{kind} x{len(subset)}", "inks": len(inks),
                      "samples": metric.n_samples, "value": max(gaps), "unit": "relative D"})
         rows.append({"row": f"gap {label} vs SLSQP median", "targets": f"{kind} x{len(subset)}", "inks": len(inks),

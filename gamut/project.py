@@ -350,13 +350,25 @@ class CasadiProjector:
         def value(D, sc):
             return np.log(max(D, _TINY) / sc) if log else D / sc
 
+        # IPOPT asks for the gradient and then the Hessian at the same accepted iterate: the
+        # gradient request evaluates both, the Hessian request reuses them.
+        last: dict[str, Any] = {"key": None}
+
+        def second_order(x, p):
+            key = x.tobytes() + p.tobytes()
+            if last["key"] != key:
+                t, _ = unpack(p)
+                last["value"] = img.evaluate(x.ravel(), t, 2)
+                last["key"] = key
+            return last["value"]
+
         def f(x, p):
             t, sc = unpack(p)
             return [value(img.evaluate(x.ravel(), t, 0), sc)]
 
         def grad(x, p):
-            t, sc = unpack(p)
-            D, g = img.evaluate(x.ravel(), t, 1)
+            _, sc = unpack(p)
+            D, g, _ = second_order(x, p)
             return D, (g / max(D, _TINY) if log else g / sc), sc
 
         def jac_f(x, p, _out):
@@ -368,8 +380,8 @@ class CasadiProjector:
             return [value(D, sc), g]
 
         def hess(x, p, lam_f, _lam_g):
-            t, sc = unpack(p)
-            D, g, h = img.evaluate(x.ravel(), t, 2)
+            _, sc = unpack(p)
+            D, g, h = second_order(x, p)
             if log:
                 D = max(D, _TINY)
                 h = h / D - np.outer(g / D, g / D)
