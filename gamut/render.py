@@ -63,7 +63,7 @@ def sphere_image(
     if isinstance(m, (OneOverFMetric, PointLightMetric)):
         return _radial_image(arr, m, size)
     if isinstance(m, EnvironmentMetric):
-        if m.size != size or m.n_theta != n_theta:
+        if m.size != size or m.n_theta != n_theta or m.refine != 1:
             m = EnvironmentMetric(m.envmap, n_theta=n_theta, size=size, p=m.p, normalise=m.normalise)
         out = np.zeros((size, size, 3))
         out[m.pixels[:, 0], m.pixels[:, 1]] = m.image(arr)

@@ -30,7 +30,7 @@ from gamut.merl import read_merl_slice
 from gamut.metric import EnvironmentMetric, LinearImageMetric, get_metric
 from gamut.reflectance import N_THETA
 
-__all__ = ["ValidationResult", "default_data_dir", "pearson", "spearman", "run_validation", "main"]
+__all__ = ["ValidationResult", "default_data_dir", "pearson", "spearman", "pairwise_distances", "run_validation", "main"]
 
 REPO = Path(__file__).resolve().parent.parent
 #: Analytic metrics compared with the real environments (registry names).
@@ -119,10 +119,12 @@ def run_validation(
     out_dir: str | Path | None = None,
     max_materials: int | None = None,
     max_maps: int | None = None,
-    size: int = 48,
+    size: int = 64,
     env_width: int = 256,
     n_theta: int = N_THETA,
     log=print,
+    refine: int = 8,
+    refine_radius: float = 3.0,
 ) -> ValidationResult:
     """Compute distances and correlations, write the report and the scatter plot.
 
@@ -136,6 +138,9 @@ def run_validation(
         Use only the first materials / maps (alphabetically), for quick runs.
     size, env_width : int
         Environment metric image size and map working width.
+    refine, refine_radius : int, float
+        Adaptive sampling of the environment images near bright sources' highlights (see
+        :class:`~gamut.metric.EnvironmentMetric`).
     """
     t0 = time.perf_counter()
     data = Path(data_dir) if data_dir is not None else default_data_dir()
@@ -157,15 +162,17 @@ def run_validation(
     metrics: list[tuple[str, LinearImageMetric]] = [(n, get_metric(n, n_theta=n_theta)) for n in ANALYTIC]
     for path in maps:
         t = time.perf_counter()
-        m = EnvironmentMetric(path, n_theta=n_theta, size=size, env_width=env_width)
+        m = EnvironmentMetric(
+            path, n_theta=n_theta, size=size, env_width=env_width, refine=refine, refine_radius=refine_radius
+        )
         metrics.append((m.name, m))
-        log(f"  {m.name}: operator in {time.perf_counter() - t:.1f} s")
+        log(f"  {m.name}: {m.n_samples} samples, operator in {time.perf_counter() - t:.1f} s")
     i, j = np.triu_indices(len(names), k=1)
     pairs = np.stack([i, j], axis=1)
-    dist = np.stack([m.distance(rho[i], rho[j]) for _, m in metrics])
+    dist = np.stack([pairwise_distances(m, rho, i, j) for _, m in metrics])
     # Robustness to the exposure rule: the same environment operators rescaled so the white
     # matte sphere's centre pixel (not its mean) has luminance 1; only a scalar changes.
-    alt = [_centre_exposed(m).distance(rho[i], rho[j]) for _, m in metrics if isinstance(m, EnvironmentMetric)]
+    alt = [pairwise_distances(_centre_exposed(m), rho, i, j) for _, m in metrics if isinstance(m, EnvironmentMetric)]
     result = ValidationResult(
         materials=names,
         metrics=[n for n, _ in metrics],
@@ -180,10 +187,21 @@ def run_validation(
     _scatter(result, fig)
     md = out / "validation.md"
     result.seconds = time.perf_counter() - t0
-    md.write_text(_report(result, size=size, env_width=env_width, n_theta=n_theta))
+    md.write_text(_report(result, size=size, env_width=env_width, n_theta=n_theta, refine=refine, radius=refine_radius))
     result.files = [md, fig]
     log(f"wrote {md} and {fig} in {result.seconds:.1f} s")
     return result
+
+
+def pairwise_distances(
+    metric: LinearImageMetric, rho: NDArray[np.float64], i: NDArray[np.int64], j: NDArray[np.int64], chunk: int = 64
+) -> NDArray[np.float64]:
+    """``metric.distance(rho[i], rho[j])``, rendering each material's image only once."""
+    per = metric.perceptual(rho)  # (M, S, 3)
+    out = np.empty(len(i))
+    for k in range(0, len(i), chunk):
+        out[k : k + chunk] = metric.distance_perceptual(per[i[k : k + chunk]], per[j[k : k + chunk]])
+    return out
 
 
 def _centre_exposed(m: EnvironmentMetric) -> LinearImageMetric:
@@ -259,7 +277,7 @@ def _table(res: ValidationResult, corr: NDArray[np.float64]) -> str:
     return "\n".join(lines)
 
 
-def _report(res: ValidationResult, size: int, env_width: int, n_theta: int) -> str:
+def _report(res: ValidationResult, size: int, env_width: int, n_theta: int, refine: int, radius: float) -> str:
     mp = res.mean_with_environments("pearson")
     ms = res.mean_with_environments("spearman")
     envs = res.environments
@@ -302,9 +320,11 @@ Rusinkiewicz, EGSR 2012, section 4.1 and figure 3.
   L2 in RGB); see [metric.md](metric.md).
 - **Real environments**: {len(envs)} HDR lat-long maps from the reference data's `envmaps/`
   ({', '.join(_short(e) for e in envs)}), each rendered as a {size}x{size} orthographic sphere
-  image from the horizon, looking at the map's centre, with the map reduced to {env_width} x
-  {env_width // 2} texels (area-weighted, energy kept); exposure set so that a white Lambertian
-  sphere has mean luminance 1; CIELAB (D50), L4 over the pixels.
+  image from the horizon, looking at the map's centre, with pixels within {radius:g} degrees of a
+  bright source's highlight centre split into {refine}x{refine} samples (adaptive sampling, see
+  the discussion), the map reduced to {env_width} x {env_width // 2} texels (area-weighted,
+  energy kept); exposure set so that a white Lambertian sphere has mean luminance 1; CIELAB
+  (D50), L4 over the image.
 - **Correlations**: Pearson and Spearman of the pairwise distances between every two metrics.
   Run time {res.seconds:.0f} s.
 
@@ -349,9 +369,22 @@ Caveats that could move these numbers:
 - The MERL data here are single slices at a fixed phi_d, reduced to theta_h curves at the
   smallest theta_d bins (see `gamut.merl`); grazing-angle and retro-reflective behaviour is lost,
   for every metric alike (the curves model only what the theta_h representation can).
-- The environment images are {size}x{size} pixels, and the maps are reduced to {env_width} x
-  {env_width // 2}: a sharp sun becomes a texel of {360 / env_width:.1f} degrees, which softens
-  the highlights of mirror-like materials (chrome, metals) compared with a full-resolution render.
+- Image sampling matters for maps with small, intense sources (the sun, lamps). A glossy
+  sphere's highlight of such a source is a few pixels wide, and under L4 those pixels dominate
+  the distances of glossy and metallic pairs. On a plain point-sampled pixel grid the
+  highlight is hit or missed depending on where the grid falls: for `rooitou_park_1k` (a sharp
+  sun) the correlation with the 1/f metric was 0.967 at 48 px, 0.975 at 64, 0.705 at 96,
+  0.756 at 160, 0.815 at 192 and 0.766 at 256 px, and `grace` went from 0.71 (48 px) to 0.84
+  (128 px). The validation therefore refines adaptively: pixels near the highlight centre
+  (normal = half vector) of any texel brighter than 20x the map's mean luminance are split
+  into sub-pixel samples. With 64 px and 8x8, 16x16 or 24x24 splitting (radius 3 or 6 degrees,
+  or 96 px), rooitou's distances agree with each other to a correlation >= 0.9998 (1/f
+  correlation 0.759 .. 0.770), grace's to 1.0000 (0.825 .. 0.826): converged, unlike the plain
+  grid. (Measured when the defaults were chosen.)
+- The maps are reduced to {env_width} x {env_width // 2} texels: a sharp sun becomes a texel of
+  {360 / env_width:.1f} degrees, which softens the highlights of mirror-like materials (chrome,
+  metals) compared with a full-resolution render. Going from 256 to 512 texels wide (plain 64 px
+  images) changed the mean correlations by less than 0.01.
 - Exposure matters (CIELAB is non-linear): every environment is normalised by the same rule
   (white Lambertian mean luminance 1), the 1/f image by its white-sphere centre (= 1); other
   rules change the distances and somewhat the correlations.
@@ -367,11 +400,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=None, help="output folder (default: docs/)")
     parser.add_argument("--materials", type=int, default=None, help="use only the first N materials")
     parser.add_argument("--maps", type=int, default=None, help="use only the first N environment maps")
-    parser.add_argument("--size", type=int, default=48, help="environment sphere image size (pixels)")
+    parser.add_argument("--size", type=int, default=64, help="environment sphere image size (pixels)")
+    parser.add_argument("--refine", type=int, default=8, help="sub-pixel split near bright highlights (1: off)")
     parser.add_argument("--env-width", type=int, default=256, help="environment map working width")
     args = parser.parse_args(argv)
     try:
-        run_validation(args.data, args.out, args.materials, args.maps, args.size, args.env_width)
+        run_validation(args.data, args.out, args.materials, args.maps, args.size, args.env_width, refine=args.refine)
     except (FileNotFoundError, ValueError) as exc:
         print(f"gamut.validate: error: {exc}", file=sys.stderr)
         return 2

@@ -213,3 +213,54 @@ def test_env_operator_matches_direct_render():
             th = np.degrees(np.arccos(np.clip(n @ h, -1, 1)))
             total += env.radiance[y, x] * ci * sa[y, x] * rho[min(int(th), 89)]
     np.testing.assert_allclose(img[k], total, rtol=1e-10)
+
+
+# ------------------------------------------------------------------ adaptive sampling
+
+
+def sun_env(width: int = 128) -> EnvMap:
+    """Dim sky plus one very bright texel (a sun) in front of the sphere, up and to the right."""
+    d = texel_directions(width // 2, width)
+    rad = 0.2 + 0.3 * np.clip(d[..., 1:2], 0, 1) * np.ones(3)
+    sun = np.array([0.35, 0.45, 0.82])
+    j = np.unravel_index(np.argmax(d @ (sun / np.linalg.norm(sun))), d.shape[:2])
+    rad[j] = 5000.0
+    return EnvMap(rad, name="sun")
+
+
+def test_adaptive_samples_cover_the_disk_and_refine_only_near_the_sun():
+    from gamut.metric.environment import adaptive_sphere_samples, bright_half_vectors, sphere_pixels
+
+    env = sun_env()
+    targets = bright_half_vectors(env)
+    assert len(targets) == 1
+    plain_pix, plain_n = sphere_pixels(32)
+    pix, normals, w = adaptive_sphere_samples(32, targets, 6, np.radians(3))
+    assert len(pix) > len(plain_pix)
+    # the sample areas add up to the disk's area as the plain grid's do (both ~pi)
+    assert w.sum() == pytest.approx(np.pi, rel=0.01)
+    assert w.sum() == pytest.approx(len(plain_pix) * (2 / 32) ** 2, rel=0.01)
+    np.testing.assert_allclose(np.linalg.norm(normals, axis=1), 1.0, rtol=1e-12)
+    fine = w < (2 / 32) ** 2
+    # every refined sample is near the sun's highlight centre
+    ang = np.degrees(np.arccos(np.clip(normals[fine] @ targets[0], -1, 1)))
+    assert ang.max() < 3 + 15
+    # no bright texel (a constant map): nothing is refined, the operator is the plain one
+    flat = constant_envmap(width=64)
+    a = EnvironmentMetric(flat, size=16, env_width=64, refine=6)
+    b = EnvironmentMetric(flat, size=16, env_width=64)
+    np.testing.assert_array_equal(a.operator, b.operator)
+
+
+def test_adaptive_sampling_converges_to_the_fine_grid():
+    """Chrome-like curve under a sun: the distance needs the highlight resolved. The adaptive
+    32 px x 8 metric matches a plain 256 px grid; a plain 32 px grid does not (it misses or
+    overweights the few-pixel highlight)."""
+    env = sun_env()
+    chrome = ward([0.01] * 3, [0.9] * 3, 0.02)
+    grey = ward([0.2] * 3, [0.05] * 3, 0.3)
+    fine = float(EnvironmentMetric(env, size=256, env_width=128).distance(chrome, grey))
+    adaptive = float(EnvironmentMetric(env, size=32, env_width=128, refine=8).distance(chrome, grey))
+    plain = float(EnvironmentMetric(env, size=32, env_width=128).distance(chrome, grey))
+    assert adaptive == pytest.approx(fine, rel=0.03)
+    assert abs(plain / fine - 1) > abs(adaptive / fine - 1)

@@ -44,6 +44,17 @@ def test_correlations(small_run):
     assert res.spearman[k, e] == pytest.approx(spearmanr(res.distances[k], res.distances[e])[0], rel=1e-10)
 
 
+def test_distances_are_the_metrics(small_run, merl_dir):
+    from gamut.merl import read_merl_slice
+    from gamut.metric import OneOverFMetric
+
+    res, _ = small_run
+    rho = np.stack([read_merl_slice(merl_dir / f"{n}.slice") for n in res.materials])
+    i, j = res.pairs.T
+    k = res.metrics.index("1/f")
+    np.testing.assert_allclose(res.distances[k], OneOverFMetric().distance(rho[i], rho[j]), rtol=1e-10)
+
+
 def test_cli_missing_data_is_a_clear_error(tmp_path, capsys):
     assert main(["--data", str(tmp_path / "absent"), "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err

@@ -32,8 +32,9 @@ __all__ = ["COLOUR_SPACES", "LinearImageMetric", "lab_from_xyzn"]
 #: Perceptual spaces a metric can compare samples in.
 COLOUR_SPACES = ("lab", "rgb")
 
-# Rows of pairs processed at once by distance(): bounds memory, keeps arrays cache-sized.
-_CHUNK = 2048
+# Samples (pairs x image samples) processed at once by distance(): bounds memory and keeps
+# the temporaries cache-sized (2048 pairs of a 90-sample image).
+_CHUNK_SAMPLES = 2048 * 90
 _SLOPE = (29.0 / 6.0) ** 2 / 3.0
 _OFFSET = 4.0 / 29.0
 
@@ -217,31 +218,41 @@ class LinearImageMetric:
         """Distance between linear images (..., S, 3) (e.g. convex combinations of ink images)."""
         return self.distance_perceptual(self.perceptual_from_image(image1), self.perceptual_from_image(image2))
 
+    def _op_t_as(self, dtype) -> NDArray:
+        """The transposed operator in ``dtype`` (the float32 copy is made once)."""
+        if dtype == np.float64:
+            return self._op_t
+        cached = self.__dict__.get("_op_t32")
+        if cached is None:
+            cached = self._op_t.astype(np.float32)
+            self.__dict__["_op_t32"] = cached
+        return cached
+
     def _xyzn_cf(self, rho: NDArray[np.float64], dtype=np.float64) -> NDArray:
         """Validated curves (B, n, 3) -> white-normalised XYZ images, channel-first (3, B, S).
 
-        For a channel-shared operator the colour matrix is applied to the curves first (it
-        commutes with the operator), then one GEMM (3 B, n) @ (n, S) renders all channels.
+        One GEMM (3 B, n) @ (n, S) renders all channels of a channel-shared operator (a
+        per-channel one takes three); the colour matrix is then applied elementwise.
         """
         b, n = rho.shape[0], rho.shape[1]
-        op_t = self._op_t if dtype == np.float64 else self._op_t.astype(dtype)
+        op_t = self._op_t_as(dtype)
         m = XYZN_D50_FROM_LINEAR_SRGB.astype(dtype)
+        x = np.ascontiguousarray(np.moveaxis(rho, 2, 0), dtype=dtype)  # (3, B, n)
         if op_t.shape[0] == 1:
-            x = np.ascontiguousarray(np.moveaxis(rho, 2, 0), dtype=dtype)  # (3, B, n)
             if self._diag is not None:  # diagonal operator (point light, theta_h metrics)
                 img = x * self._diag.astype(dtype)
             else:
                 img = (x.reshape(3 * b, n) @ op_t[0]).reshape(3, b, -1)
-            # colour mixing as in-place elementwise passes, not BLAS: a 3x3 product is
-            # memory-bound, and threaded BLAS on tiny matrices is slow on a busy machine
-            out = np.empty_like(img)
-            for k in range(3):
-                np.multiply(img[0], m[k, 0], out=out[k])
-                out[k] += m[k, 1] * img[1]
-                out[k] += m[k, 2] * img[2]
-            return out
-        img = np.stack([rho[..., c].astype(dtype, copy=False) @ op_t[c] for c in range(3)])  # (3, B, S)
-        return np.tensordot(m, img, axes=(1, 0))
+        else:
+            img = np.stack([x[c] @ op_t[c] for c in range(3)])
+        # colour mixing as in-place elementwise passes, not BLAS: a 3x3 product is
+        # memory-bound, and threaded BLAS on tiny or very thin matrices is slow on a busy machine
+        out = np.empty_like(img)
+        for k in range(3):
+            np.multiply(img[0], m[k, 0], out=out[k])
+            out[k] += m[k, 1] * img[1]
+            out[k] += m[k, 2] * img[2]
+        return out
 
     def _perceptual_cs(self, rho: NDArray[np.float64]) -> NDArray[np.float64]:
         """Validated curves (B, n, 3) -> perceptual samples, channel-first (3, B, S)."""
@@ -286,8 +297,9 @@ class LinearImageMetric:
             fa = a.reshape((-1,) + a.shape[-2:])
             fb = b.reshape((-1,) + b.shape[-2:])
             out = np.empty(fa.shape[0])
-            for i in range(0, fa.shape[0], _CHUNK):
-                out[i : i + _CHUNK] = self._reduce(self._pair_d2(fa[i : i + _CHUNK], fb[i : i + _CHUNK], dtype))
+            step = max(1, _CHUNK_SAMPLES // self.n_samples)
+            for i in range(0, fa.shape[0], step):
+                out[i : i + step] = self._reduce(self._pair_d2(fa[i : i + step], fb[i : i + step], dtype))
             return out.reshape(lead)
         # Different leading shapes: perceptual images of each once, then broadcast.
         pa = np.moveaxis(self._perceptual_cs(a.reshape((-1,) + a.shape[-2:])), 0, -1).reshape(la + (self.n_samples, 3))

@@ -43,7 +43,14 @@ from gamut.envmap import EnvMap, downsample, read_envmap
 from gamut.metric.base import LinearImageMetric
 from gamut.reflectance import N_THETA
 
-__all__ = ["NORMALISATIONS", "VIEW_DIRECTION", "EnvironmentMetric", "sphere_pixels"]
+__all__ = [
+    "NORMALISATIONS",
+    "VIEW_DIRECTION",
+    "EnvironmentMetric",
+    "sphere_pixels",
+    "bright_half_vectors",
+    "adaptive_sphere_samples",
+]
 
 #: Normalisation rules of the environment metric.
 NORMALISATIONS = ("mean", "centre", "none")
@@ -75,6 +82,71 @@ def sphere_pixels(size: int) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
     return np.stack([rows, cols], axis=-1), normals
 
 
+def bright_half_vectors(env: EnvMap, bright: float = 20.0, limit: int = 512) -> NDArray[np.float64]:
+    """Half vectors normalize(w_j + wo) of the texels brighter than ``bright`` times the map's
+    mean luminance (at most ``limit``, brightest first), for those facing the camera (z > 0).
+
+    A glossy sphere's highlight of such a source is centred where the normal equals its half
+    vector; that is where :func:`adaptive_sphere_samples` refines.
+    """
+    lum = env.radiance @ _LUMINANCE
+    mean = float((lum * env.solid_angles()).sum() / (4 * np.pi))
+    flat = lum.reshape(-1)
+    idx = np.flatnonzero(flat > bright * mean)
+    idx = idx[np.argsort(flat[idx])[::-1][:limit]]
+    h = env.directions().reshape(-1, 3)[idx] + VIEW_DIRECTION
+    norm = np.linalg.norm(h, axis=1)
+    h = h[norm > 1e-12] / norm[norm > 1e-12, None]
+    return h[h[:, 2] > 0]
+
+
+def adaptive_sphere_samples(
+    size: int, targets: NDArray[np.float64], factor: int, radius: float
+) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:
+    """Pixel samples of a ``size x size`` sphere image, each pixel within ``radius`` (radians,
+    in normal direction) of one of the unit vectors ``targets`` split into ``factor x factor``
+    sub-pixel samples.
+
+    Returns
+    -------
+    pixels : ndarray (S, 2) of int
+        (row, column) of the pixel each sample lies in.
+    normals : ndarray (S, 3)
+    weights : ndarray (S,)
+        Image-plane area of each sample: (2 / size)^2, or that / factor^2 when refined.
+    """
+    pixels, normals = sphere_pixels(size)
+    h = 2.0 / size
+    weights = np.full(len(pixels), h * h)
+    factor = int(factor)
+    if factor < 1:
+        raise ValueError(f"refine: expected a subdivision factor >= 1, got {factor}")
+    if factor == 1 or len(targets) == 0:
+        return pixels, normals, weights
+    # angular half-extent of a pixel in normal direction (grows towards the silhouette)
+    r = np.hypot(normals[:, 0], normals[:, 1])
+    extent = np.minimum(h / np.sqrt(np.maximum(1 - r * r, 1e-4)), 0.5)
+    cos_to_target = np.clip(normals @ np.asarray(targets, dtype=np.float64).T, -1, 1).max(axis=1)
+    refine = np.arccos(cos_to_target) < radius + extent
+    if not refine.any():
+        return pixels, normals, weights
+    sub = ((np.arange(factor) + 0.5) / factor - 0.5) * h
+    ox, oy = np.meshgrid(sub, -sub)
+    ref_pix = pixels[refine]
+    cx = normals[refine, 0][:, None] + ox.reshape(1, -1)
+    cy = normals[refine, 1][:, None] + oy.reshape(1, -1)
+    inside = cx * cx + cy * cy < 1.0
+    cx, cy = cx[inside], cy[inside]
+    sub_pix = np.repeat(ref_pix, factor * factor, axis=0)[inside.reshape(-1)]
+    sub_n = np.stack([cx, cy, np.sqrt(1 - cx * cx - cy * cy)], axis=-1)
+    keep = ~refine
+    return (
+        np.concatenate([pixels[keep], sub_pix]),
+        np.concatenate([normals[keep], sub_n]),
+        np.concatenate([weights[keep], np.full(len(sub_n), (h / factor) ** 2)]),
+    )
+
+
 class EnvironmentMetric(LinearImageMetric):
     """Sphere under a real HDR lat-long map, CIELAB, L_p over pixels (see module docstring).
 
@@ -91,15 +163,25 @@ class EnvironmentMetric(LinearImageMetric):
     p : float
         Exponent (4 as for the 1/f metric).
     normalise : {"mean", "centre", "none"}
+    refine : int
+        Adaptive sampling: pixels within ``refine_radius`` degrees (in normal direction, plus
+        the pixel's own extent) of the highlight centre of a bright texel (luminance above
+        ``bright`` times the map's mean, see :func:`bright_half_vectors`) are split into
+        ``refine x refine`` samples. 1 (default) keeps the plain pixel grid. Small intense
+        sources (lamps, the sun) make glossy highlights only a pixel or two wide; point-sampled
+        pixels then hit or miss them depending on the grid, which makes the L_4 integral, and
+        correlations built on it, jump with ``size``.
+    refine_radius, bright : float
 
     Attributes
     ----------
     envmap : EnvMap
         The working-resolution map.
     pixels : ndarray (S, 2)
-        (row, column) of each sample in the ``size x size`` image.
+        (row, column) of the pixel of each sample in the ``size x size`` image (with
+        ``refine > 1`` several samples share a pixel).
     normals : ndarray (S, 3)
-    size : int
+    size, refine : int
     scale : float
         Factor applied to physical radiance by the normalisation.
     """
@@ -112,6 +194,9 @@ class EnvironmentMetric(LinearImageMetric):
         env_width: int = 256,
         p: float = 4.0,
         normalise: str = "mean",
+        refine: int = 1,
+        refine_radius: float = 5.0,
+        bright: float = 20.0,
     ) -> None:
         if normalise not in NORMALISATIONS:
             raise ValueError(f"normalise: expected one of {NORMALISATIONS}, got {normalise!r}")
@@ -122,16 +207,19 @@ class EnvironmentMetric(LinearImageMetric):
         env = downsample(env, env_width)
         self.envmap = env
         self.size = int(size)
-        self.pixels, self.normals = sphere_pixels(self.size)
+        self.refine = int(refine)
+        targets = bright_half_vectors(env, bright) if self.refine > 1 else np.zeros((0, 3))
+        self.pixels, self.normals, weights = adaptive_sphere_samples(
+            self.size, targets, self.refine, np.radians(refine_radius)
+        )
         op = self._build(env, self.normals, n_theta)
         if normalise == "none":
             scale = 1.0
         else:
             white = op.sum(axis=2) / np.pi  # (3, S): white Lambertian image
             lum = _LUMINANCE @ white
-            w = np.full(len(self.pixels), (2.0 / self.size) ** 2)
             if normalise == "mean":
-                ref = float(lum @ w / w.sum())
+                ref = float(lum @ weights / weights.sum())
             else:
                 ref = float(lum[np.argmax(self.normals[:, 2])])
             if not ref > 0:
@@ -139,7 +227,6 @@ class EnvironmentMetric(LinearImageMetric):
             scale = 1.0 / ref
         self.scale = scale
         self.normalise = normalise
-        weights = np.full(len(self.pixels), (2.0 / self.size) ** 2)
         super().__init__(op * scale, weights, p, "lab", name=f"env:{env.name}" if env.name else "environment")
 
     @staticmethod
