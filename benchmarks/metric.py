@@ -72,8 +72,14 @@ def run(quick: bool = False) -> list[dict]:
 
     metrics = [(name, get_metric(name, n_theta=n_theta)) for name in ("1/f", "point", "theta-h-l2", "cosine")]
     env = _synthetic_env()
+    EnvironmentMetric(env, n_theta=n_theta, size=4)  # compile (or load) the numba kernel first
     t = median_time(lambda: EnvironmentMetric(env, n_theta=n_theta), repeats=repeats, warmup=0)
     row("environment", "operator build", t * 1e3, "ms", "256x128 map, 48x48 sphere (1804 samples)")
+    refined = EnvironmentMetric(env, n_theta=n_theta, size=64, refine=8, refine_radius=3.0)
+    t = median_time(
+        lambda: EnvironmentMetric(env, n_theta=n_theta, size=64, refine=8, refine_radius=3.0), repeats=repeats, warmup=0
+    )
+    row("environment", "operator build, adaptive", t * 1e3, "ms", f"64 px x 8 near the sun ({refined.n_samples} samples)")
     metrics.append(("environment", EnvironmentMetric(env, n_theta=n_theta)))
     for name, m in metrics:
         dtypes = (np.float64, np.float32) if m.colour_space == "lab" else (np.float64,)
