@@ -189,7 +189,8 @@ class LinearImageMetric:
             raise ValueError(f"image: expected shape (..., 3), got {img.shape}")
         if self.colour_space == "rgb":
             return img
-        return lab_from_xyzn(img @ XYZN_D50_FROM_LINEAR_SRGB.T)
+        # einsum's own loop rather than a tall-skinny BLAS call (slow when threads contend)
+        return lab_from_xyzn(np.einsum("...c,kc->...k", img, XYZN_D50_FROM_LINEAR_SRGB))
 
     def perceptual(self, rho: ArrayLike) -> NDArray[np.float64]:
         """Perceptual image (..., S, 3) of curves ``rho``: CIELAB, or linear sRGB for "rgb"."""
