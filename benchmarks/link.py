@@ -12,6 +12,9 @@ time runs from JOB_BEGIN to the verified JOB_DONE. Cases:
     the simulator paces its pty like an 8N1 UART at 921600 baud (92160 bytes/s); ``line %``
     is band data bytes per second over the line's byte rate (target >= 90 %: framing,
     message headers and acknowledgement stalls cost the rest).
+``pty ber 1e-4``
+    goodput with bit errors at 1e-4 in both directions (the job must still complete, bit
+    exact: the driver checks the printer's CRCs); ``retrans`` counts the repairs.
 
 The raw link alone (no driver, no simulator) is ``python -m benchmarks link_raw``. Times are
 medians of repeats (``benchmarks.median_time``); the machine is shared.
@@ -62,17 +65,20 @@ def _driver(case: str, job, sim_args: list[str], repeats: int, line_rate: float 
 
 
 def run(quick: bool = False) -> list[dict]:
-    """Measure the three cases; ``quick`` shrinks the jobs to a smoke test."""
+    """Measure the four cases; ``quick`` shrinks the jobs to a smoke test."""
     if quick:
         dense, sparse = _job(256, 1024, 0.5, INKS[:4]), _job(256, 1024, 0.02, INKS[:4])
         paced = _job(64, 1024, 0.5, INKS[:2])
+        noisy = _job(64, 1024, 0.5, INKS[:2])
         repeats = 1
     else:
         dense, sparse = _job(2048, 4096, 0.5, INKS), _job(2048, 4096, 0.02, INKS)  # 8 MiB raw each
         paced = _job(256, 4096, 0.5, INKS[:4])  # 512 KiB raw: 5.7 s of line at 921600 baud
+        noisy = _job(512, 2048, 0.5, INKS[:4])  # 512 KiB raw
         repeats = 3
     return [
         _driver("pty", dense, [], repeats),
         _driver("pty sparse", sparse, [], repeats),
         _driver("pty 921600", paced, ["--baud", "921600"], 1, line_rate=LINE_BYTES_PER_S),
+        _driver("pty ber 1e-4", noisy, ["--ber", "1e-4"], 1),
     ]

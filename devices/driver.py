@@ -240,7 +240,7 @@ class BandSizer:
     ``(1 - p) ** (8 n)``: at 1e-4 a 32 KiB frame essentially never arrives intact, while a
     512-byte frame does two times in three. A frame already sent is retransmitted at its
     size, so caution must come *before* sending: bands start at about ``start_bytes`` with
-    few frames in flight, and both double after every ``clean_bands`` frames acknowledged
+    a few frames in flight, and both double after every ``clean_bands`` frames acknowledged
     without a retransmission, up to what the payload and window allow (slow start, as TCP's
     congestion window); each retransmission seen halves both. "Clean" counts frames the
     printer acknowledged, not frames sent, so a burst sent into the window cannot grow the
@@ -263,6 +263,11 @@ class BandSizer:
         Band data size to start with.
     start_in_flight : int
         Frames in flight to start with.
+    min_in_flight : int
+        Fewest frames in flight a loss can bring it down to. Losses on a serial line are
+        noise, not congestion: frames in flight behind a lost one are what lets the printer
+        NAK the gap at once instead of the host waiting a timeout, so the window is not
+        starved (with 1 frame in flight a 1e-4 line ran 2.6x slower than with 8).
     clean_bands : int
         Frames acknowledged without a retransmission before the sizes double.
     frame_seconds : float
@@ -270,15 +275,16 @@ class BandSizer:
     """
 
     def __init__(self, max_rows: int, stride: int = 1, max_in_flight: int = 32,
-                 start_bytes: int = 512, start_in_flight: int = 4, clean_bands: int = 4,
-                 frame_seconds: float = 0.05) -> None:
+                 start_bytes: int = 512, start_in_flight: int = 8, min_in_flight: int = 8,
+                 clean_bands: int = 4, frame_seconds: float = 0.05) -> None:
         self.max_rows = max_rows
         self.stride = max(1, stride)
         self.start_bytes = start_bytes
         self.frame_seconds = frame_seconds
         self.rows = max(1, min(max_rows, start_bytes // self.stride))
         self.max_in_flight = max(1, max_in_flight)
-        self.in_flight = max(1, min(self.max_in_flight, start_in_flight))
+        self.min_in_flight = max(1, min(self.max_in_flight, min_in_flight))
+        self.in_flight = max(self.min_in_flight, min(self.max_in_flight, start_in_flight))
         self.clean_bands = clean_bands
         self._retransmissions: int | None = None
         self._acked_at_change = 0
@@ -306,7 +312,7 @@ class BandSizer:
         previous, self._retransmissions = self._retransmissions, retransmissions
         if previous is not None and retransmissions > previous:
             self.rows = max(1, self.rows // 2)
-            self.in_flight = max(1, self.in_flight // 2)
+            self.in_flight = max(self.min_in_flight, self.in_flight // 2)
             self._acked_at_change = acknowledged
         elif acknowledged - self._acked_at_change >= self.clean_bands:
             self.rows = min(self.max_rows, self.rows * 2)

@@ -167,7 +167,7 @@ def test_protocol_violations_are_clear_errors(rig_factory, printer_class, match)
 
 def test_band_sizer_halves_on_loss_and_grows_on_clean_acks():
     sizer = BandSizer(max_rows=1000, stride=8, max_in_flight=32, start_bytes=512, start_in_flight=4,
-                      clean_bands=4)
+                      min_in_flight=1, clean_bands=4)
     assert (sizer.rows, sizer.in_flight) == (64, 4)
     assert sizer.update(0, 0) == 64
     assert sizer.update(0, 3) == 64      # three frames acknowledged: not yet
@@ -183,6 +183,10 @@ def test_band_sizer_halves_on_loss_and_grows_on_clean_acks():
         acked += 4
         sizer.update(23, acked)
     assert (sizer.rows, sizer.in_flight) == (1000, 32)  # capped by the payload and window
+    floored = BandSizer(max_rows=1000, stride=8)
+    for retransmissions in range(1, 10):
+        floored.update(retransmissions, 0)
+    assert floored.in_flight == 8  # losses never starve the window below the NAK-friendly floor
 
 
 def test_bands_are_compressed_only_when_smaller(rig_factory):
