@@ -50,7 +50,7 @@ References
 from __future__ import annotations
 
 import threading
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Callable
 
 import casadi as ca
@@ -247,8 +247,6 @@ def _targets(rho: ArrayLike, n_theta: int) -> NDArray[np.float64]:
 
 def _default_metric(metric):
     if metric is None:
-        from .metric import OneOverFMetric
-
         return _shared_default()
     if isinstance(metric, str):
         from .metric import get_metric
@@ -860,11 +858,14 @@ def _solve_many(a3, w, p, lab, targets, xs, tol, max_iter, D, its, status):
         status[b] = sb
 
 
-@numba.njit(cache=True, parallel=True)
+@numba.njit(cache=True)
 def _vertex_objectives(a3, w, p, lab, targets, out):
-    """D of every single ink for every target: out (B, N)."""
+    """D of every single ink for every target: out (B, N).
+
+    Serial: it costs a few percent of the solve, and a parallel loop doubles compile time.
+    """
     s_n, _, n = a3.shape
-    for b in numba.prange(targets.shape[0]):
+    for b in range(targets.shape[0]):
         x = np.zeros(n)
         idx = np.zeros(1, dtype=np.int64)
         z = np.empty((s_n, 3))

@@ -5,7 +5,6 @@ from __future__ import annotations
 import csv
 
 import OpenImageIO as oiio
-import pytest
 
 from gamut.compare import main
 

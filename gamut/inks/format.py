@@ -43,7 +43,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -66,6 +66,7 @@ __all__ = [
     "write_inkset",
     "resample_uniform",
     "resample_samples",
+    "check_curve_values",
 ]
 
 FORMAT_NAME = "printerd-inkset"
