@@ -47,6 +47,7 @@ __all__ = [
     "power_distance_sym",
     "precolour_images",
     "perceptual_from_precoloured_sym",
+    "weights_perceptual",
     "weights_objective",
     "curves_objective",
     "distance_function",
@@ -124,6 +125,31 @@ def precolour_images(metric, curves: ArrayLike) -> NDArray[np.float64]:
 def perceptual_from_precoloured_sym(colour_space: str, linear: Sym) -> Sym:
     """Perceptual coordinates from :func:`precolour_images` coordinates (S, 3)."""
     return lab_from_xyzn_sym(linear) if colour_space == "lab" else linear
+
+
+def weights_perceptual(metric, curves: ArrayLike, name: str = "P_weights") -> ca.Function:
+    """``P(x)``: the perceptual image (S, 3) of the ink mix ``W x``.
+
+    The building block of coupled svBRDF objectives (MATH.md section 5): the difference term
+    compares ``P(x_u) - P(x_v)`` with the targets' ``metric.perceptual(y_u) - metric.perceptual(y_v)``,
+    weighted by ``metric.sample_weights`` (:func:`power_distance_sym` on the differences).
+
+    Parameters
+    ----------
+    metric : LinearImageMetric
+    curves : array_like, shape (N, n_theta, 3)
+
+    Returns
+    -------
+    casadi.Function
+        Input ``x`` (N, 1), output ``P`` (S, 3); SX inside.
+    """
+    lin = precolour_images(metric, curves)
+    n = lin.shape[0]
+    x = ca.SX.sym("x", n)
+    cols = [ca.mtimes(ca.DM(lin[:, :, c].T), x) for c in range(3)]
+    per = perceptual_from_precoloured_sym(metric.colour_space, ca.horzcat(*cols))
+    return ca.Function(name, [x], [per], ["x"], ["P"])
 
 
 def weights_objective(metric, curves: ArrayLike, name: str = "D_weights") -> ca.Function:

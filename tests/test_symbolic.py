@@ -16,6 +16,7 @@ from gamut.symbolic import (
     lab_from_xyzn_sym,
     perceptual_from_image_sym,
     weights_objective,
+    weights_perceptual,
 )
 
 D50 = colour.CCS_ILLUMINANTS["CIE 1931 2 Degree Standard Observer"]["D50"]
@@ -101,3 +102,20 @@ def test_function_maps_over_many_targets(inks):
     got = np.array(mapped(np.tile(x[:, None], (1, len(inks))), np.hstack(list(targets)))).ravel()
     expect = m.distance(np.tensordot(x, inks.curves, 1)[None], inks.curves) ** 4
     np.testing.assert_allclose(got, expect, rtol=1e-10)
+
+
+def test_weights_perceptual_for_coupled_problems(inks, metric):
+    P = weights_perceptual(metric, inks.curves)
+    rng = np.random.default_rng(4)
+    xu, xv = rng.dirichlet(np.ones(len(inks)), size=2)
+    pu, pv = np.array(P(xu)), np.array(P(xv))
+    np.testing.assert_allclose(pu, metric.perceptual(np.tensordot(xu, inks.curves, 1)), rtol=1e-10, atol=1e-10)
+    # A difference term built from it: D of the perceptual differences equals the metric's
+    # reduction (sum_s w_s |.|^p) written out in numpy.
+    u = ca.SX.sym("u", len(inks))
+    v = ca.SX.sym("v", len(inks))
+    from gamut.symbolic import power_distance_sym
+
+    diff = ca.Function("diff", [u, v], [power_distance_sym(metric, P(u), P(v))])
+    expect = np.sum(metric.sample_weights * np.sum((pu - pv) ** 2, axis=1) ** (metric.p / 2))
+    assert float(diff(xu, xv)) == pytest.approx(expect, rel=1e-10)
