@@ -124,7 +124,7 @@ def run(quick: bool = False) -> list[dict]:
                  "samples": metric.n_samples, "value": n_batch / (time.process_time() - c0),
                  "unit": "projections per cpu-second"})
 
-    n_gap = 2 if quick else 8
+    n_gap = 1 if quick else 8
     step = max(1, len(ys) // n_gap)
     subset = list(range(0, len(ys), step))[:n_gap]
     rb = project(ys, inks, metric, method="batched")
