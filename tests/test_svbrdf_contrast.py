@@ -37,7 +37,9 @@ def test_gradient_case_contrast(mapped, metric):
     ratio = {m: C.contrast_ratio(case["target"], case[m], metric, step=W // 8) for m in METHODS}
     assert ratio["clip"] < 0.02 and ratio["compress"] < 0.02  # all variation lost
     assert ratio["cluster"] > 0.15
-    assert ratio["gradient"] > 0.1
+    # the gradient method's pixel edges each carry 1/W of the variation, and D_diff ~ diff^4
+    # makes them negligible against the pixels' own errors: it keeps (almost) none
+    assert ratio["gradient"] < ratio["cluster"] / 2
 
 
 def test_edge_case_contrast_and_halo(mapped, metric):

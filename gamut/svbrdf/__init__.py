@@ -69,7 +69,7 @@ def map_svbrdf(curves: Any, inkset: Any, method: str = "cluster", metric: Any = 
     progress : callable, optional
         ``progress(stage, fraction)`` with ``fraction`` in [0, 1], non-decreasing.
     **params
-        The method's parameters: ``alpha`` (gradient, cluster; default 16), ``n_clusters``
+        The method's parameters: ``alpha`` (gradient, cluster; default 64), ``n_clusters``
         (16), ``spatial_weight`` (10), ``merge_distance`` (1), ``final_clip`` ("auto"),
         ``n_quantise`` (400) (cluster), ``n_bases`` (compress, for plain arrays).
 

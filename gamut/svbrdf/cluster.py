@@ -170,7 +170,7 @@ def _sample(n: int, n_sample: int, rng: np.random.Generator) -> NDArray[np.int64
     return np.sort(rng.choice(n, size=n_sample, replace=False)).astype(np.int64)
 
 
-def map_cluster(ctx: MappingContext, n_clusters: int = 16, alpha: float = 16.0,
+def map_cluster(ctx: MappingContext, n_clusters: int = 16, alpha: float = 64.0,
                 spatial_weight: float = 10.0, merge_distance: float = 1.0, final_clip: str = "auto", n_quantise: int = 400,
                 n_sample: int = 16384, n_components: int = 24, idw_power: float = DEFAULT_POWER,
                 ring_step: int = 3, max_iter: int = 200) -> SvbrdfMapping:

@@ -294,9 +294,33 @@ def _check_problem(problem: CoupledProblem, x0: NDArray) -> None:
         raise ValueError("edges: expected (E, 2) vertex indices in [0, V)")
 
 
+def _allowed_inks(problem: CoupledProblem, x0: NDArray, edges: NDArray, tol: float,
+                  n_nearest: int = 4) -> NDArray[np.bool_]:
+    """Inks each vertex may use (V, N): its start's support and its neighbours', plus the
+    ``n_nearest`` single inks nearest to its target. Large ink sets are mostly zeros at the
+    start; an interior point method free to move all of them at once mixes a little of every
+    ink in and stalls far from the start, while a useful change of a vertex uses inks its
+    region already needs or that resemble its target."""
+    used = x0 > tol
+    allowed = used.copy()
+    if len(edges):
+        allowed[edges[:, 0]] |= used[edges[:, 1]]
+        allowed[edges[:, 1]] |= used[edges[:, 0]]
+    m = problem.metric
+    images = problem.ink_linear
+    if m.colour_space == "lab":
+        images = images @ np.linalg.inv(XYZN_D50_FROM_LINEAR_SRGB).T
+    ink_lab = m.perceptual_from_image(images)
+    d = m.distance_perceptual(problem.target_lab[:, None], ink_lab[None])  # (V, N)
+    k = min(int(n_nearest), d.shape[1])
+    nearest = np.argsort(d, axis=1)[:, :k]
+    allowed[np.arange(len(d))[:, None], nearest] = True
+    return allowed
+
+
 def solve_coupled(problem: CoupledProblem, x0: NDArray, *, max_iter: int = 100, tol: float = 1e-6,
                   parallel: str = "serial", hessian: str = "limited-memory",
-                  engine: str = "callback") -> CoupledSolution:
+                  engine: str = "callback", support_tol: float | None = 1e-6) -> CoupledSolution:
     """Solve the coupled NLP with IPOPT, warm-started at ``x0`` (V, N) (e.g. clipping).
 
     Parameters
@@ -310,6 +334,10 @@ def solve_coupled(problem: CoupledProblem, x0: NDArray, *, max_iter: int = 100, 
         CasADi map evaluation mode (engine "map").
     engine : {"callback", "map"}
         See :data:`ENGINES`. The exact Hessian needs ``"map"``.
+    support_tol : float or None
+        A vertex may only use the inks whose start weight exceeds this at itself or at a
+        neighbour, and the 4 inks nearest to its target (see :func:`_allowed_inks`); None
+        frees every ink.
     hessian : {"limited-memory", "exact"}
         IPOPT's Hessian. L-BFGS (default) needs about three times the iterations of the exact
         sparse Hessian but each is far cheaper: CasADi's forward-over-reverse Hessian of the
@@ -373,17 +401,24 @@ def solve_coupled(problem: CoupledProblem, x0: NDArray, *, max_iter: int = 100, 
     }
     solver = ca.nlpsol("coupled", "ipopt", {"x": ca.vec(X), "f": f, "g": g}, opts)
     t_build = time.perf_counter() - t0
-    sol = solver(x0=x0.T.reshape(-1), lbx=0.0, ubx=1.0, lbg=1.0, ubg=1.0)
+    allowed = _allowed_inks(problem, x0, edges, support_tol) if support_tol is not None else np.ones_like(x0, dtype=bool)
+    sol = solver(x0=x0.T.reshape(-1), lbx=0.0, ubx=allowed.astype(np.float64).reshape(-1), lbg=1.0, ubg=1.0)
     stats = solver.stats()
     xw = np.array(sol["x"]).reshape(nv, n)
     # IPOPT's interior point may leave tiny bound violations: project back onto the simplex
     xw = np.clip(xw, 0.0, None)
     xw /= xw.sum(axis=1, keepdims=True)
     fv, fe = coupled_objective(problem, xw) if terms is None else (float(t) for t in terms(xw.T))
+    kept_start = fv + problem.alpha * fe > vert0 + problem.alpha * edge0
+    if kept_start:
+        # a non-convex problem and a quasi-Newton interior point: never return worse than
+        # the start (clipping), which IPOPT can do when it leaves a vertex of the simplex
+        xw, fv, fe = x0 / x0.sum(axis=1, keepdims=True), vert0, edge0
     return CoupledSolution(
         weights=xw, objective=fv + problem.alpha * fe, vertex_term=fv, edge_term=fe,
         iterations=int(stats.get("iter_count", -1)), status=str(stats.get("return_status", "")),
         seconds=time.perf_counter() - t0,
         diagnostics={"build_seconds": t_build, "start_vertex_term": vert0, "start_edge_term": edge0,
-                     "n_variables": n * nv, "n_edges": len(edges)},
+                     "n_variables": n * nv, "n_free": int(allowed.sum()), "n_edges": len(edges),
+                     "kept_start": bool(kept_start)},
     )

@@ -36,7 +36,7 @@ def grid_edges(height: int, width: int) -> NDArray[np.int64]:
     return np.concatenate([horizontal, vertical]).astype(np.int64)
 
 
-def map_gradient(ctx: MappingContext, alpha: float = 16.0, max_iter: int = 200,
+def map_gradient(ctx: MappingContext, alpha: float = 64.0, max_iter: int = 200,
                  tol: float = 1e-6) -> SvbrdfMapping:
     """Gradient-preserving mapping (see the module docstring).
 
