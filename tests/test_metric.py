@@ -8,6 +8,8 @@ import warnings
 import colour
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from gamut.metric import METRICS, OneOverFMetric, get_metric, one_over_f_matrix
 from gamut.metric import one_over_f as oof
@@ -298,3 +300,25 @@ def test_cache_directory_resolution(tmp_path, monkeypatch):
     assert cache_dir() == tmp_path / "printerd"
     monkeypatch.setenv("PRINTERD_CACHE", str(tmp_path / "x"))
     assert cache_dir() == tmp_path / "x"
+
+
+# ---------------------------------------------------------------------------------- properties
+
+_unit = st.floats(0.0, 1.0, allow_nan=False)
+_ward_params = st.tuples(
+    st.tuples(_unit, _unit, _unit), st.floats(0.0, 0.6), st.floats(0.02, 0.5)
+)
+
+
+@settings(max_examples=25, deadline=None)
+@given(_ward_params, _ward_params)
+def test_distance_properties_on_ward_curves(pa, pb):
+    m = get_metric("1/f")
+    a = ward([0.9 * c for c in pa[0]], [pa[1]] * 3, pa[2])
+    b = ward([0.9 * c for c in pb[0]], [pb[1]] * 3, pb[2])
+    dab = float(m.distance(a, b))
+    assert dab >= 0
+    assert dab == pytest.approx(float(m.distance(b, a)), rel=1e-12, abs=1e-12)
+    assert float(m.distance(a, a)) == 0.0
+    d32 = float(m.distance(a, b, dtype=np.float32))
+    assert d32 == pytest.approx(dab, rel=1e-3, abs=1e-3)
