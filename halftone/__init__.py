@@ -11,8 +11,8 @@ See ``docs/halftone.md``.
 """
 
 from .diffuse import DIFFUSION_METHODS, Diffuser, DiffusionMethod, diffuse
-from .folder import (SeparationFolder, SeparationFolderError, iter_bands, read_job,
-                     read_separations, write_separations)
+from .folder import (SeparationFolder, SeparationFolderError, SeparationWriter, iter_bands,
+                     read_job, read_separations, write_separations)
 from .inkstacks import InkStacks, check_inkset, empty_composite, stack_membership
 from .limits import InkLimiter, apply_ink_limits, ink_coverage
 from .pipeline import HalftoneBand, stream_halftone
@@ -45,6 +45,7 @@ __all__ = [
     "check_weights",
     "SeparationFolder",
     "SeparationFolderError",
+    "SeparationWriter",
     "iter_bands",
     "read_job",
     "read_separations",

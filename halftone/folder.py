@@ -43,6 +43,7 @@ __all__ = [
     "VERSION",
     "SeparationFolderError",
     "SeparationFolder",
+    "SeparationWriter",
     "write_separations",
     "read_separations",
     "read_job",
@@ -140,6 +141,146 @@ def _resolve_order(planes: Mapping[str, np.ndarray], inkset: Any,
     return order
 
 
+def _check_dpi(dpi: float | tuple[float, float]) -> tuple[float, float]:
+    dpi_xy = (float(dpi), float(dpi)) if np.isscalar(dpi) else tuple(float(d) for d in dpi)
+    if len(dpi_xy) != 2 or not all(np.isfinite(d) and d > 0 for d in dpi_xy):
+        raise SeparationFolderError(f"dpi: {dpi!r} must be one or two positive numbers")
+    return dpi_xy
+
+
+class SeparationWriter:
+    """Write a separation folder band by band, holding no more than one band in memory.
+
+    ``job.json`` is written by :meth:`close` only once every row of every plane has been
+    written, so a folder whose writer failed or was abandoned has no manifest and is never
+    mistaken for a complete job.
+
+    Parameters
+    ----------
+    folder
+        Destination folder (created; existing ink files in it are replaced).
+    print_order
+        Physical inks, first printed first; each names its file ``<ink>.tif``.
+    width, height
+        Plane size in dots.
+    dpi, metadata
+        As for :func:`write_separations`.
+
+    Examples
+    --------
+    >>> with SeparationWriter(path, ["cyan", "black"], 5100, 6600) as writer:  # doctest: +SKIP
+    ...     for band in bands:            # {ink: bool (rows, 5100)}, top to bottom
+    ...         writer.write_band(band)
+    """
+
+    def __init__(self, folder: str | os.PathLike, print_order: Any, width: int, height: int,
+                 *, dpi: float | tuple[float, float] = (600, 600),
+                 metadata: Mapping[str, Any] | None = None) -> None:
+        order = tuple(print_order)
+        if not order:
+            raise SeparationFolderError("print_order: no inks to write")
+        for name in order:
+            _check_ink_name(name, "print_order")
+        if len(set(order)) != len(order):
+            raise SeparationFolderError(f"print_order: duplicate inks in {list(order)}")
+        if (not all(isinstance(v, (int, np.integer)) for v in (width, height))
+                or width <= 0 or height <= 0):
+            raise SeparationFolderError(
+                f"width x height: {width!r} x {height!r} must be positive integers")
+        self.folder = Path(folder)
+        self.print_order = order
+        self.width, self.height = int(width), int(height)
+        self.dpi = _check_dpi(dpi)
+        self.metadata = dict(metadata or {})
+        self.rows_written = 0
+        self.folder.mkdir(parents=True, exist_ok=True)
+        manifest_path = self.folder / MANIFEST
+        if manifest_path.exists():  # the folder is incomplete until the new manifest lands
+            manifest_path.unlink()
+        self._outputs: dict[str, oiio.ImageOutput] = {}
+        try:
+            for name in order:
+                self._outputs[name] = self._open(self.folder / f"{name}.tif")
+        except BaseException:
+            self._close_outputs()
+            raise
+
+    def _open(self, path: Path) -> oiio.ImageOutput:
+        spec = oiio.ImageSpec(self.width, self.height, 1, oiio.UINT8)
+        spec.attribute("oiio:BitsPerSample", 1)
+        spec.attribute("compression", "zip")
+        out = oiio.ImageOutput.create(str(path))
+        if out is None or not out.open(str(path), spec):
+            raise OSError(f"{path}: cannot write: {oiio.geterror()}")
+        return out
+
+    def write_band(self, band: Mapping[str, np.ndarray]) -> None:
+        """Append the next rows: ``{ink: bool (rows, width)}`` for every ink of the order."""
+        if set(band) != set(self.print_order):
+            raise SeparationFolderError(
+                f"band: inks {sorted(band)} are not exactly the print order "
+                f"{list(self.print_order)}")
+        shapes = {np.shape(plane) for plane in band.values()}
+        shape = next(iter(shapes))
+        if len(shapes) != 1 or len(shape) != 2 or shape[1] != self.width:
+            raise SeparationFolderError(
+                f"band: plane shapes {sorted(shapes)}, expected one shape (rows, {self.width})")
+        rows = shape[0]
+        if self.rows_written + rows > self.height:
+            raise SeparationFolderError(
+                f"band: rows {self.rows_written}-{self.rows_written + rows - 1} exceed the "
+                f"height of {self.height}")
+        for name in self.print_order:
+            out = self._outputs[name]
+            dots = np.where(np.asarray(band[name], dtype=bool), np.uint8(255), np.uint8(0))
+            # One scanline per call: OpenImageIO 3.x's TIFF writer packs multi-row 1-bit
+            # writes wrongly (and can crash on wide images); single rows are packed correctly.
+            for i in range(rows):
+                if not out.write_scanline(self.rows_written + i, 0, dots[i]):
+                    raise OSError(f"{self.folder / (name + '.tif')}: writing row "
+                                  f"{self.rows_written + i} failed: {out.geterror()}")
+        self.rows_written += rows
+
+    def _close_outputs(self) -> None:
+        for out in self._outputs.values():
+            out.close()
+        self._outputs = {}
+
+    def close(self) -> Path:
+        """Finish the planes and write ``job.json``; refused if rows are missing."""
+        if not self._outputs:
+            return self.folder
+        if self.rows_written != self.height:
+            self._close_outputs()
+            raise SeparationFolderError(
+                f"{self.folder}: {self.rows_written} of {self.height} rows written; "
+                "the folder is left without job.json")
+        self._close_outputs()
+        manifest = {
+            "format": FORMAT,
+            "version": VERSION,
+            "width": self.width,
+            "height": self.height,
+            "dpi": list(self.dpi),
+            "print_order": list(self.print_order),
+            "inks": {name: f"{name}.tif" for name in self.print_order},
+            "metadata": self.metadata,
+        }
+        tmp = self.folder / (MANIFEST + ".tmp")
+        tmp.write_text(json.dumps(manifest, indent=2) + "\n")
+        os.replace(tmp, self.folder / MANIFEST)
+        return self.folder
+
+    def __enter__(self) -> SeparationWriter:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        else:  # leave no manifest: the folder is visibly incomplete
+            self._close_outputs()
+
+
 def write_separations(planes: Mapping[str, np.ndarray], folder: str | os.PathLike,
                       inkset: Any = None, *, dpi: float | tuple[float, float] = (600, 600),
                       print_order: Any = None,
@@ -165,6 +306,10 @@ def write_separations(planes: Mapping[str, np.ndarray], folder: str | os.PathLik
     -------
     Path
         The folder.
+
+    See Also
+    --------
+    SeparationWriter : the same, band by band.
     """
     if not planes:
         raise SeparationFolderError("planes: no ink planes to write")
@@ -178,50 +323,10 @@ def write_separations(planes: Mapping[str, np.ndarray], folder: str | os.PathLik
             raise SeparationFolderError(
                 f"planes[{name!r}]: shape {shape}, expected a non-empty 2-D plane like "
                 f"{order[0]!r}'s {first}")
-    dpi_xy = (float(dpi), float(dpi)) if np.isscalar(dpi) else tuple(float(d) for d in dpi)
-    if len(dpi_xy) != 2 or not all(np.isfinite(d) and d > 0 for d in dpi_xy):
-        raise SeparationFolderError(f"dpi: {dpi!r} must be one or two positive numbers")
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    manifest_path = folder / MANIFEST
-    if manifest_path.exists():  # the folder is incomplete until the new manifest lands
-        manifest_path.unlink()
     height, width = first
-    for name in order:
-        _write_plane(folder / f"{name}.tif", np.asarray(planes[name]))
-    manifest = {
-        "format": FORMAT,
-        "version": VERSION,
-        "width": int(width),
-        "height": int(height),
-        "dpi": list(dpi_xy),
-        "print_order": list(order),
-        "inks": {name: f"{name}.tif" for name in order},
-        "metadata": dict(metadata or {}),
-    }
-    tmp = folder / (MANIFEST + ".tmp")
-    tmp.write_text(json.dumps(manifest, indent=2) + "\n")
-    os.replace(tmp, manifest_path)
-    return folder
-
-
-def _write_plane(path: Path, plane: np.ndarray) -> None:
-    height, width = plane.shape
-    spec = oiio.ImageSpec(width, height, 1, oiio.UINT8)
-    spec.attribute("oiio:BitsPerSample", 1)
-    spec.attribute("compression", "zip")
-    out = oiio.ImageOutput.create(str(path))
-    if out is None or not out.open(str(path), spec):
-        raise OSError(f"{path}: cannot write: {oiio.geterror()}")
-    try:
-        rows = np.where(np.asarray(plane, dtype=bool), np.uint8(255), np.uint8(0))
-        # One scanline per call: OpenImageIO 3.x's TIFF writer packs multi-row 1-bit
-        # writes wrongly (and can crash on wide images); single rows are packed correctly.
-        for y in range(height):
-            if not out.write_scanline(y, 0, rows[y]):
-                raise OSError(f"{path}: writing row {y} failed: {out.geterror()}")
-    finally:
-        out.close()
+    with SeparationWriter(folder, order, width, height, dpi=dpi, metadata=metadata) as writer:
+        writer.write_band({name: planes[name] for name in order})
+    return Path(folder)
 
 
 def read_job(folder: str | os.PathLike) -> JobInfo:

@@ -123,3 +123,43 @@ def test_missing_or_garbage_plane_file(tmp_path):
     (tmp_path / "black.tif").unlink()
     with pytest.raises(SeparationFolderError, match="black.tif: missing plane file"):
         read_separations(tmp_path)
+
+
+def test_band_writer_equals_whole_page_writer(tmp_path):
+    from halftone import SeparationWriter
+    planes = random_planes(["gold", "magenta", "gloss"], (70, 45), seed=11)
+    with SeparationWriter(tmp_path / "bands", list(planes), 45, 70, dpi=300) as writer:
+        for y0 in range(0, 70, 16):
+            writer.write_band({ink: p[y0:y0 + 16] for ink, p in planes.items()})
+    got = read_separations(tmp_path / "bands")
+    assert got.dpi == (300.0, 300.0) and got.print_order == ("gold", "magenta", "gloss")
+    for ink, plane in planes.items():
+        np.testing.assert_array_equal(got.planes[ink], plane)
+
+
+def test_band_writer_leaves_no_manifest_when_short_or_failed(tmp_path):
+    from halftone import SeparationWriter
+    planes = random_planes(["cyan"], (10, 8))
+    writer = SeparationWriter(tmp_path / "short", ["cyan"], 8, 10)
+    writer.write_band({"cyan": planes["cyan"][:4]})
+    with pytest.raises(SeparationFolderError, match="4 of 10 rows written"):
+        writer.close()
+    assert not (tmp_path / "short" / "job.json").exists()
+    with pytest.raises(RuntimeError):
+        with SeparationWriter(tmp_path / "failed", ["cyan"], 8, 10) as writer:
+            writer.write_band({"cyan": planes["cyan"][:5]})
+            raise RuntimeError("the halftoner died")
+    assert not (tmp_path / "failed" / "job.json").exists()
+
+
+def test_band_writer_refuses_bad_bands(tmp_path):
+    from halftone import SeparationWriter
+    with SeparationWriter(tmp_path, ["cyan", "black"], 8, 4) as writer:
+        with pytest.raises(SeparationFolderError, match="not exactly the print order"):
+            writer.write_band({"cyan": np.zeros((2, 8), bool)})
+        with pytest.raises(SeparationFolderError, match=r"expected one shape \(rows, 8\)"):
+            writer.write_band({"cyan": np.zeros((2, 8), bool), "black": np.zeros((2, 7), bool)})
+        with pytest.raises(SeparationFolderError, match="exceed the height of 4"):
+            writer.write_band({"cyan": np.zeros((5, 8), bool), "black": np.zeros((5, 8), bool)})
+        writer.write_band({"cyan": np.ones((4, 8), bool), "black": np.zeros((4, 8), bool)})
+    assert read_separations(tmp_path).planes["cyan"].all()
