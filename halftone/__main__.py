@@ -14,7 +14,7 @@ import sys
 
 import numpy as np
 
-from . import DIFFUSION_METHODS, stream_halftone, write_separations
+from . import DIFFUSION_METHODS, SeparationWriter, stream_halftone
 from .resample import RESAMPLE_METHODS, printer_shape, resample_bands
 
 
@@ -53,18 +53,19 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError(f"{args.weights}: weights must have shape (H, W, N); got {weights.shape}")
         shape = printer_shape(weights.shape[:2], args.document_ppi, args.dpi)
         bands = resample_bands(weights, shape, band_rows=args.band_rows, method=args.resample)
-        planes = {ink: np.zeros(shape, dtype=bool) for ink in inkset.physical}
-        for band in stream_halftone(bands, inkset, method=args.method, limits=dict(args.limit)):
-            for ink, plane in band.planes.items():
-                planes[ink][band.row:band.row + plane.shape[0]] = plane
-        folder = write_separations(planes, args.out, inkset, dpi=(args.dpi, args.dpi),
-                                   metadata={"inkset": args.inkset, "method": args.method,
-                                             "limits": dict(args.limit)})
+        metadata = {"inkset": args.inkset, "method": args.method, "limits": dict(args.limit)}
+        # Bands go to disk as they are made: memory stays at one band, whatever the page.
+        with SeparationWriter(args.out, inkset.physical, shape[1], shape[0],
+                              dpi=(args.dpi, args.dpi), metadata=metadata) as writer:
+            for band in stream_halftone(bands, inkset, method=args.method,
+                                        limits=dict(args.limit)):
+                writer.write_band(band.planes)
+        folder = writer.folder
     except (KeyError, ValueError, OSError) as exc:
         message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
         print(f"python -m halftone: {message}", file=sys.stderr)
         return 2
-    print(f"{folder}: {shape[1]} x {shape[0]} dots, {len(planes)} separations")
+    print(f"{folder}: {shape[1]} x {shape[0]} dots, {len(inkset.physical)} separations")
     return 0
 
 
