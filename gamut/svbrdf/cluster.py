@@ -292,6 +292,7 @@ def map_cluster(ctx: MappingContext, n_clusters: int = 16, alpha: float = 64.0,
                      "cluster_weights": sol.weights,
                      "displacements": (mapped_means - means), "n_centres": len(centres),
                      "final_clip": mode, "n_projected": n_projected, "ipopt_status": sol.status,
+                     "kept_start": sol.diagnostics["kept_start"], "n_free": sol.diagnostics["n_free"],
                      "feature_variance_kept": basis.explained},
     )
 
