@@ -27,12 +27,19 @@ has many more edges per vertex that matter little (inside flat regions) and few 
 divided by the clipping start's vertex sum (a constant) so it starts near 1 whatever the
 colour scale, which keeps IPOPT's tolerances meaningful.
 
-Structure, following the CasADi guidance for large problems: the ink images are linear in the
-weights (``I(W x) = sum_i x_i I(w_i)``), so a per-vertex SX Function maps ``x_p`` to the Lab
-image; it is ``.map``-ed over all vertices in one MX node, the vertex and edge terms are two
-more mapped Functions (each edge recomputes its two vertices' Lab images inside the SX
-Function, cheaper than routing the Lab images through MX), and IPOPT runs with an L-BFGS
-Hessian (the exact sparse Hessian is available; it is slower here, see ``solve_coupled``).
+One NLP over all vertices, two ways to evaluate it (:data:`ENGINES`). The ink images are
+linear in the weights (``I(W x) = sum_i x_i I(w_i)``), so
+
+- ``"map"`` follows the CasADi guidance for large problems: a per-vertex SX Function (from
+  :mod:`gamut.symbolic`) of ``x_p`` and the target's Lab image, ``.map``-ed over all vertices
+  in one MX node, and a per-edge one mapped over the edges (each edge recomputes its two
+  vertices' Lab images inside the SX Function, cheaper than routing them through MX);
+- ``"callback"`` (default) evaluates the same objective and its analytic gradient with numpy
+  over all vertices and edges at once (the edge terms through a sparse incidence matrix),
+  behind a ``casadi.Callback``; about 8x faster per iteration.
+
+IPOPT runs with an L-BFGS Hessian, warm-started from clipping; each vertex is restricted to
+a few candidate inks and the start is kept if IPOPT ends worse (see :func:`solve_coupled`).
 
 References
 ----------
