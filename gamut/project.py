@@ -319,7 +319,7 @@ class CasadiProjector:
     max_iter : int
     """
 
-    def __init__(self, inkset, metric, tol: float = 1e-10, max_iter: int = 200, objective: str = "log",
+    def __init__(self, inkset, metric, tol: float = 1e-10, max_iter: int = 200, objective: str = "log-newton",
                  ipopt_options: dict | None = None) -> None:
         self.inkset, self.metric = inkset, metric
         self.images = InkImages.build(inkset, metric)
@@ -336,9 +336,14 @@ class CasadiProjector:
         # The objective IPOPT sees. "log": log(D / D(x0)), invariant to the scale of D, whose
         # optimum ranges over many decades (in-gamut targets reach D ~ 0), so IPOPT's absolute
         # tolerances act as relative ones; derivatives grad = g / D, H / D - g g^T / D^2.
-        # "scaled": D / D(x0).
-        log = objective == "log"
-        if objective not in ("log", "scaled"):
+        # "log-newton" (default): the same objective with H / D as its Hessian (20 instead of
+        # 22 median iterations, 32 instead of 44 at most, on MERL). "scaled": D / D(x0),
+        # which stops up to ~1 % above the optimum at IPOPT's tolerances.
+        log = objective in ("log", "log-newton")
+        # "log-newton": the Hessian of D / D(x) at x (no -g g^T / D^2 term, which is nearly
+        # null on the face at the optimum): no inertia corrections from that term.
+        psd_log = objective == "log-newton"
+        if objective not in ("log", "log-newton", "scaled"):
             raise ValueError(f"objective: expected 'log' or 'scaled', got {objective!r}")
         upper = ca.Sparsity.upper(n)
         rows, cols = np.triu_indices(n)
@@ -382,7 +387,7 @@ class CasadiProjector:
             D, g, h = second_order(x, p)
             if log:
                 D = max(D, _TINY)
-                h = h / D - np.outer(g / D, g / D)
+                h = h / D if psd_log else h / D - np.outer(g / D, g / D)
             else:
                 h = h / sc
             h *= float(lam_f.ravel()[0])
