@@ -143,3 +143,45 @@ def test_real_basis_document_maps_like_its_curves(inks):
     from_doc = map_svbrdf(doc, inks, method="cluster")
     from_array = map_svbrdf(figure9_cases(16, 4)["edge"].curves(), inks, method="cluster")
     np.testing.assert_allclose(from_doc.weights, from_array.weights, atol=1e-6)
+
+
+class _BasisDoc:
+    def __init__(self, case):
+        self.basis_curves = case.basis_curves
+        self._w = case.weights
+
+    def basis_weights(self):
+        return self._w
+
+
+class _BandDoc:
+    """A document that only reads bands of curves (no basis form)."""
+
+    def __init__(self, curves):
+        self._c = curves
+        self.height, self.width, self.n_theta = curves.shape[:3]
+        self.reads = 0
+
+    def curves_band(self, y0, y1):
+        self.reads += 1
+        return self._c[y0:y1]
+
+
+def test_basis_document_quantised_path_matches_exact(inks, metric):
+    case = figure9_cases(16, 4)["noise"]
+    exact = map_svbrdf(_BasisDoc(case), inks, method="cluster", n_clusters=6, final_clip="exact")
+    quant = map_svbrdf(_BasisDoc(case), inks, method="cluster", n_clusters=6, final_clip="quantised", n_quantise=24)
+    assert quant.diagnostics["n_projected"] <= 24 + 6  # at least one centre per cluster
+    d = metric.distance(quant.mapped_curves(), exact.mapped_curves())
+    assert float(np.mean(d)) < 2.0
+    w = quant.weights.reshape(-1, 2)
+    np.testing.assert_allclose(w.sum(1), 1.0, atol=1e-9)
+
+
+def test_band_document_maps_like_its_array(inks):
+    curves = figure9_cases(12, 3)["edge"].curves()
+    doc = _BandDoc(curves)
+    a = map_svbrdf(doc, inks, method="cluster")
+    b = map_svbrdf(curves, inks, method="cluster")
+    assert doc.reads > 0
+    np.testing.assert_allclose(a.weights, b.weights, atol=1e-9)
