@@ -237,3 +237,14 @@ def test_engines_agree_on_a_small_problem(metric, inks):
     np.testing.assert_allclose(a.weights, b.weights, atol=5e-3)
     with pytest.raises(ValueError, match="engine"):
         solve_coupled(prob, x0, engine="gpu")
+
+
+def test_merge_similar_does_not_chain(metric):
+    mats = figure9_materials()
+    a, b = mats["diffuse"], mats["specular"]
+    # a fine ramp: neighbours within 1, the ends far apart
+    ramp = np.stack([(1 - t) * a + t * b for t in np.linspace(0, 1, 60)])
+    assert float(metric.distance(ramp[0], ramp[1])) < 1.0 < float(metric.distance(ramp[0], ramp[-1]))
+    groups = merge_similar(ramp, metric, 1.0)
+    assert groups.max() > 5
+    assert np.all(np.diff(groups) >= 0)

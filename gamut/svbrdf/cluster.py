@@ -64,25 +64,26 @@ def _perceptual32(metric, image: NDArray) -> NDArray[np.float32]:
 
 def merge_similar(means: NDArray, metric, threshold: float) -> NDArray[np.int64]:
     """Group index (K,) joining clusters whose mean curves are within ``threshold`` (metric
-    distance), transitively; groups numbered in order of first member."""
+    distance) of a group's first member; groups numbered in order of first member.
+
+    Not transitive on purpose: single linkage would chain the clusters of a smooth gradient,
+    whose neighbours are all close, into one vertex.
+    """
     k = len(means)
-    parent = np.arange(k)
-
-    def root(i: int) -> int:
-        while parent[i] != i:
-            parent[i] = parent[parent[i]]
-            i = parent[i]
-        return i
-
-    if threshold > 0 and k > 1:
-        d = metric.distance(means[:, None], means[None, :])
-        for i, j in zip(*np.nonzero(np.triu(d < threshold, 1))):
-            ri, rj = root(int(i)), root(int(j))
-            if ri != rj:
-                parent[max(ri, rj)] = min(ri, rj)
-    roots = np.array([root(i) for i in range(k)])
-    _, group = np.unique(roots, return_inverse=True)
-    return group.astype(np.int64)
+    group = np.full(k, -1, dtype=np.int64)
+    if threshold <= 0 or k == 1:
+        return np.arange(k, dtype=np.int64)
+    d = metric.distance(means[:, None], means[None, :])
+    representatives: list[int] = []
+    for i in range(k):
+        for g, r in enumerate(representatives):
+            if d[i, r] < threshold:
+                group[i] = g
+                break
+        else:
+            group[i] = len(representatives)
+            representatives.append(i)
+    return group
 
 
 def cluster_edges(labels: NDArray[np.int64]) -> NDArray[np.int64]:
