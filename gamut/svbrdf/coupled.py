@@ -39,7 +39,8 @@ linear in the weights (``I(W x) = sum_i x_i I(w_i)``), so
   behind a ``casadi.Callback``; about 8x faster per iteration.
 
 IPOPT runs with an L-BFGS Hessian, warm-started from clipping; each vertex is restricted to
-a few candidate inks and the start is kept if IPOPT ends worse (see :func:`solve_coupled`).
+a few candidate inks, a second start inside the allowed face is tried when the first ends
+worse than clipping, and clipping is kept if both do (see :func:`solve_coupled`).
 
 References
 ----------
@@ -409,22 +410,31 @@ def solve_coupled(problem: CoupledProblem, x0: NDArray, *, max_iter: int = 100, 
     solver = ca.nlpsol("coupled", "ipopt", {"x": ca.vec(X), "f": f, "g": g}, opts)
     t_build = time.perf_counter() - t0
     allowed = _allowed_inks(problem, x0, edges, support_tol) if support_tol is not None else np.ones_like(x0, dtype=bool)
-    sol = solver(x0=x0.T.reshape(-1), lbx=0.0, ubx=allowed.astype(np.float64).reshape(-1), lbg=1.0, ubg=1.0)
-    stats = solver.stats()
-    xw = np.array(sol["x"]).reshape(nv, n)
-    # IPOPT's interior point may leave tiny bound violations: project back onto the simplex
-    xw = np.clip(xw, 0.0, None)
-    xw /= xw.sum(axis=1, keepdims=True)
-    fv, fe = coupled_objective(problem, xw) if terms is None else (float(t) for t in terms(xw.T))
-    kept_start = fv + problem.alpha * fe > vert0 + problem.alpha * edge0
-    if kept_start:
-        # a non-convex problem and a quasi-Newton interior point: never return worse than
-        # the start (clipping), which IPOPT can do when it leaves a vertex of the simplex
-        xw, fv, fe = x0 / x0.sum(axis=1, keepdims=True), vert0, edge0
+    ubx = allowed.astype(np.float64).reshape(-1)
+    # a non-convex problem and a quasi-Newton interior point started on a vertex of the
+    # simplex (clipping's usual answer) can end worse than its start: then retry once from a
+    # point inside the allowed face, and never return worse than the start itself
+    interior = 0.9 * x0 + 0.1 * allowed / allowed.sum(axis=1, keepdims=True)
+    best = (x0 / x0.sum(axis=1, keepdims=True), vert0, edge0)
+    iterations, status, kept_start = 0, "", True
+    for start in (x0, interior):
+        sol = solver(x0=start.T.reshape(-1), lbx=0.0, ubx=ubx, lbg=1.0, ubg=1.0)
+        stats = solver.stats()
+        iterations += int(stats.get("iter_count", 0))
+        status = str(stats.get("return_status", ""))
+        xw = np.array(sol["x"]).reshape(nv, n)
+        # IPOPT's interior point may leave tiny bound violations: project back onto the simplex
+        xw = np.clip(xw, 0.0, None)
+        xw /= xw.sum(axis=1, keepdims=True)
+        fv, fe = coupled_objective(problem, xw) if terms is None else (float(t) for t in terms(xw.T))
+        if fv + problem.alpha * fe < best[1] + problem.alpha * best[2]:
+            best, kept_start = (xw, fv, fe), False
+        if not kept_start:
+            break
+    xw, fv, fe = best
     return CoupledSolution(
         weights=xw, objective=fv + problem.alpha * fe, vertex_term=fv, edge_term=fe,
-        iterations=int(stats.get("iter_count", -1)), status=str(stats.get("return_status", "")),
-        seconds=time.perf_counter() - t0,
+        iterations=iterations, status=status, seconds=time.perf_counter() - t0,
         diagnostics={"build_seconds": t_build, "start_vertex_term": vert0, "start_edge_term": edge0,
                      "n_variables": n * nv, "n_free": int(allowed.sum()), "n_edges": len(edges),
                      "kept_start": bool(kept_start)},
