@@ -148,6 +148,8 @@ class InkImages:
     w : ndarray, shape (S,)
         Sample weights.
     p : float
+    per : ndarray, shape (N, S, 3)
+        Each ink's perceptual image (for pricing single inks).
     """
 
     lin: NDArray[np.float64]
@@ -157,6 +159,7 @@ class InkImages:
     w: NDArray[np.float64]
     p: float
     n_theta: int
+    per: NDArray[np.float64]
     names: tuple[str, ...] = ()
 
     @classmethod
@@ -174,7 +177,8 @@ class InkImages:
         a3 = np.ascontiguousarray(np.transpose(lin, (1, 2, 0)))
         return cls(lin=lin, a3=a3, a2=a3.reshape(-1, a3.shape[2]), lab=metric.colour_space == "lab",
                    w=np.ascontiguousarray(metric.sample_weights, dtype=np.float64), p=float(metric.p),
-                   n_theta=int(metric.n_theta), names=tuple(getattr(inkset, "names", ())))
+                   n_theta=int(metric.n_theta), per=np.ascontiguousarray(metric.perceptual(curves)),
+                   names=tuple(getattr(inkset, "names", ())))
 
     @property
     def n_inks(self) -> int:
@@ -500,7 +504,7 @@ def _nearest_vertices(img: "InkImages", per: NDArray[np.float64]) -> NDArray[np.
     """One-hot weights (B, N) of each target's nearest single ink (smallest D)."""
     targets = np.ascontiguousarray(per)
     vert = np.empty((targets.shape[0], img.n_inks))
-    _vertex_objectives(img.a3, img.w, img.p, img.lab, targets, vert)
+    _vertex_objectives(img.per, img.w, img.p, targets, vert)
     out = np.zeros_like(vert)
     out[np.arange(vert.shape[0]), np.argmin(vert, axis=1)] = 1.0
     return out
@@ -863,24 +867,21 @@ def _solve_many(a3, w, p, lab, targets, xs, tol, max_iter, D, its, status):
         status[b] = sb
 
 
-@numba.njit(cache=True)
-def _vertex_objectives(a3, w, p, lab, targets, out):
-    """D of every single ink for every target: out (B, N).
-
-    Serial: it costs a few percent of the solve, and a parallel loop doubles compile time.
-    """
-    s_n, _, n = a3.shape
-    for b in range(targets.shape[0]):
-        x = np.zeros(n)
-        idx = np.zeros(1, dtype=np.int64)
-        z = np.empty((s_n, 3))
-        r = np.empty((s_n, 3))
-        q = np.empty(s_n)
+@numba.njit(cache=True, parallel=True)
+def _vertex_objectives(per_inks, w, p, targets, out):
+    """D of every single ink for every target, out (B, N), from the inks' perceptual images."""
+    n, s_n, _ = per_inks.shape
+    half = 0.5 * p
+    for b in numba.prange(targets.shape[0]):
         for i in range(n):
-            x[i] = 1.0
-            idx[0] = i
-            out[b, i] = _evaluate(a3, w, p, lab, targets[b], x, idx, 1, z, r, q)
-            x[i] = 0.0
+            acc = 0.0
+            for s in range(s_n):
+                d0 = per_inks[i, s, 0] - targets[b, s, 0]
+                d1 = per_inks[i, s, 1] - targets[b, s, 1]
+                d2 = per_inks[i, s, 2] - targets[b, s, 2]
+                qq = d0 * d0 + d1 * d1 + d2 * d2
+                acc += w[s] * (qq * qq if half == 2.0 else qq**half)
+            out[b, i] = acc
 
 
 def _batched_images(inkset, metric) -> InkImages:
