@@ -161,6 +161,7 @@ class InkImages:
     n_theta: int
     per: NDArray[np.float64]
     names: tuple[str, ...] = ()
+    _work: tuple | None = None
 
     @classmethod
     def build(cls, inkset, metric) -> "InkImages":
@@ -190,6 +191,29 @@ class InkImages:
 
     def evaluate(self, x: NDArray[np.float64], target: NDArray[np.float64], order: int = 0):
         """``D`` (order 0), ``(D, grad)`` (1) or ``(D, grad, Hessian)`` (2) at weights ``x``.
+
+        The per-sample work runs in the compiled kernels of the batched solver, the two dense
+        products (``A^T g_z`` and ``A^T (H_s A)``) in BLAS; :meth:`evaluate_numpy` is the same
+        in plain numpy. Not thread-safe (work buffers are shared).
+        """
+        if self._work is None:
+            s_n, n = self.n_samples, self.n_inks
+            self._work = (np.arange(n, dtype=np.int64), np.empty((s_n, 3)), np.empty((s_n, 3)), np.empty(s_n),
+                          np.empty((s_n, 3)), np.empty((s_n, 3, 3)), np.empty((s_n, 3, 3)), np.empty((s_n, 3)))
+        idx, z, r, q, gz, hz_e, hz_p, jtr = self._work
+        xs = np.ascontiguousarray(x, dtype=np.float64)
+        t = np.ascontiguousarray(target, dtype=np.float64)
+        D = _evaluate(self.a3, self.w, self.p, self.lab, t, xs, idx, self.n_inks, z, r, q)
+        if order == 0:
+            return D
+        _derivatives(self.a3, self.w, self.p, self.lab, z, r, q, gz, hz_e, hz_p, jtr)
+        g = gz.reshape(-1) @ self.a2
+        if order == 1:
+            return D, g
+        return D, g, self.a2.T @ np.matmul(hz_e, self.a3).reshape(-1, self.n_inks)
+
+    def evaluate_numpy(self, x: NDArray[np.float64], target: NDArray[np.float64], order: int = 0):
+        """:meth:`evaluate` in plain numpy (the reference the compiled path is tested against).
 
         ``target`` is the target's perceptual image (S, 3). The Hessian is exact: with
         ``z = A x``, ``P = K f(z) + c`` (CIELAB), ``r = P - target``, ``q_s = |r_s|^2``,
@@ -298,7 +322,20 @@ class _Callback(ca.Callback):
         return self._sp_out[i]
 
     def eval(self, arg):
-        return self._fn(*[np.asarray(a.full()) for a in arg])
+        outs = self._fn(*[np.asarray(a.full()).ravel(order="F") for a in arg])
+        return [ca.DM(sp, np.ravel(v, order="F")) for sp, v in zip(self._sp_out, outs)]
+
+    def has_eval_buffer(self):
+        return True
+
+    def eval_buffer(self, arg, res):
+        # Buffers instead of DM conversions: the per-call overhead drops from ~0.1 ms to a few
+        # microseconds. Arguments and results are the nonzeros, column-major.
+        outs = self._fn(*[np.frombuffer(a, dtype=np.float64) for a in arg])
+        for buf, v in zip(res, outs):
+            if buf is not None:  # None: the caller does not want this output
+                np.frombuffer(buf, dtype=np.float64)[:] = np.ravel(v, order="F")
+        return 0
 
     def has_jacobian(self):
         return self._jac_factory is not None
@@ -349,7 +386,6 @@ class CasadiProjector:
         psd_log = objective == "log-newton"
         if objective not in ("log", "log-newton", "scaled"):
             raise ValueError(f"objective: expected 'log' or 'scaled', got {objective!r}")
-        upper = ca.Sparsity.upper(n)
         rows, cols = np.triu_indices(n)
         order = np.lexsort((rows, cols))  # CasADi stores column-major
         tri_r, tri_c = rows[order], cols[order]
@@ -394,8 +430,8 @@ class CasadiProjector:
                 h = h / D if psd_log else h / D - np.outer(g / D, g / D)
             else:
                 h = h / sc
-            h *= float(lam_f.ravel()[0])
-            return [ca.DM(upper, h[tri_r, tri_c])]
+            h *= float(lam_f[0])
+            return [h[tri_r, tri_c]]  # the nonzeros of the upper triangle, column-major
 
         self._jcb = lambda: _Callback("proj_jac_f", [sp_x, sp_p, dense(1, 1)], [dense(1, n), dense(1, 3 * s + 1)], jac_f)
         self._fcb = _Callback("proj_f", [sp_x, sp_p], [dense(1, 1)], f, jacobian=self._jcb)

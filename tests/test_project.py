@@ -187,12 +187,13 @@ def test_objective_derivatives_match_casadi_ad(inks, merl):
         ad = ca.Function("ad", [x, t], [F(x, t), g, H])
         target = metric.perceptual(merl["gold-metallic-paint"])
         xv = np.random.default_rng(0).dirichlet(np.ones(len(small)))
-        D, gn, hn = img.evaluate(xv, target, 2)
         Da, ga, ha = (np.array(v) for v in ad(xv, target))
         Da = Da.item()
-        assert D == pytest.approx(Da, rel=1e-12)
-        np.testing.assert_allclose(gn, ga.ravel(), rtol=1e-9, atol=1e-9 * np.abs(ga).max())
-        np.testing.assert_allclose(hn, ha, rtol=1e-8, atol=1e-9 * np.abs(ha).max())
+        for evaluate in (img.evaluate, img.evaluate_numpy):
+            D, gn, hn = evaluate(xv, target, 2)
+            assert D == pytest.approx(Da, rel=1e-12)
+            np.testing.assert_allclose(gn, ga.ravel(), rtol=1e-9, atol=1e-9 * np.abs(ga).max())
+            np.testing.assert_allclose(hn, ha, rtol=1e-8, atol=1e-9 * np.abs(ha).max())
 
 
 def test_batch_shapes_and_subsets(inks, one_over_f):
