@@ -39,7 +39,7 @@ __all__ = ["SimConfig", "SimPass", "SimJob", "SimPrinter", "DEFAULT_INKS"]
 
 log = logging.getLogger("sim.printer")
 
-DEFAULT_INKS = ("silver", "gold", "white", "cyan", "magenta", "yellow", "black", "gloss")
+DEFAULT_INKS = ("silver", "gold", "white", "cyan", "magenta", "yellow", "black", "finish")
 # Finished jobs remembered for JOB_QUERY and repeated JOB_END (their rows are dropped).
 _KEPT_JOBS = 64
 _STOPPING = Condition.PAPER_OUT | Condition.RIBBON_OUT | Condition.JAM | Condition.COVER_OPEN
