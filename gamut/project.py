@@ -539,8 +539,13 @@ def project_casadi(rho: ArrayLike, inkset, metric=None, x0: ArrayLike | None = N
 def _nearest_vertices(img: "InkImages", per: NDArray[np.float64]) -> NDArray[np.float64]:
     """One-hot weights (B, N) of each target's nearest single ink (smallest D)."""
     targets = np.ascontiguousarray(per)
-    vert = np.empty((targets.shape[0], img.n_inks))
-    _vertex_objectives(img.per, img.w, img.p, targets, vert)
+    if targets.shape[0] < 64:
+        # A parallel region costs more than this whole computation for a few targets.
+        d2 = np.sum((img.per[None] - targets[:, None]) ** 2, axis=-1)  # (B, N, S)
+        vert = d2 ** (0.5 * img.p) @ img.w
+    else:
+        vert = np.empty((targets.shape[0], img.n_inks))
+        _vertex_objectives(img.per, img.w, img.p, targets, vert)
     out = np.zeros_like(vert)
     out[np.arange(vert.shape[0]), np.argmin(vert, axis=1)] = 1.0
     return out
