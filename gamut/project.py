@@ -16,10 +16,10 @@ Two solvers, a registry dispatched by ``method=`` (:data:`PROJECTION_METHODS`):
 ``"casadi"``
     IPOPT through CasADi, one problem at a time; the solver is built once per
     (ink set, metric) and cached. The objective, its gradient and its exact Hessian are
-    evaluated by numpy (:class:`InkImages`) behind CasADi callbacks: the Hessian of ``D`` in
-    the weights is ``A^T blockdiag(H_s) A`` with ``A`` the dense (3S, N) ink-image matrix, a
-    single matrix product in BLAS, where an SX expression of it costs over a million
-    instructions per evaluation. IPOPT minimises ``log(D / D(x0))``, invariant to the scale
+    evaluated behind CasADi callbacks (buffer interface) by :class:`InkImages`: compiled
+    per-sample kernels and BLAS. The Hessian of ``D`` in the weights is
+    ``A^T blockdiag(H_s) A`` with ``A`` the dense (3S, N) ink-image matrix, a single matrix
+    product, where an SX expression of it costs over a million instructions per evaluation. IPOPT minimises ``log(D / D(x0))``, invariant to the scale
     of ``D`` (which spans decades), starting next to the nearest single ink. This is the
     path for single projections and the template for coupled problems
     (:mod:`gamut.symbolic` gives the same objective as a CasADi expression).
