@@ -180,8 +180,11 @@ def test_basis_document_quantised_path_matches_exact(inks, metric):
 
 def test_band_document_maps_like_its_array(inks):
     curves = figure9_cases(12, 3)["edge"].curves()
+    original = curves.copy()
     doc = _BandDoc(curves)
     a = map_svbrdf(doc, inks, method="cluster")
+    # the reader hands out views of its array: mapping must not write into them
+    np.testing.assert_array_equal(curves, original)
     b = map_svbrdf(curves, inks, method="cluster")
     assert doc.reads > 0
     np.testing.assert_allclose(a.weights, b.weights, atol=1e-9)

@@ -302,8 +302,8 @@ def _displaced_band(px: _Pixels, idw: NDArray, delta: NDArray, row0: int, row1: 
     """Clamped displaced curves (P, n_theta * 3) of rows ``row0:row1``."""
     src = px.src
     a, b = row0 * src.width, row1 * src.width
-    curves = src.band(row0, row1).reshape(b - a, -1)
-    curves += idw[a:b].astype(np.float64) @ delta
+    # A new array, never in place: a band may be a view of the caller's own curves.
+    curves = src.band(row0, row1).reshape(b - a, -1) + idw[a:b].astype(np.float64) @ delta
     return np.maximum(curves, 0.0, out=curves)
 
 
