@@ -806,10 +806,13 @@ def _compact(x, idx, k):
 
 
 @numba.njit(cache=True)
-def _solve_one(a3, w, p, lab, target, x, tol, max_iter):
+def _solve_one(a3, w, p, lab, target, x, tol, max_iter, D_floor):
     """Active-set Newton for one target; x (N,) is the start (a vertex or any point), updated.
 
-    While the Newton decrement on the current face exceeds ``tol * D``, take a Newton step
+    Converged at once when ``D <= D_floor`` (the target is reached to an imperceptible
+    distance; without it an in-gamut target, whose optimum has D = 0, would chase a relative
+    tolerance of a vanishing D until max_iter). Tolerances are relative to
+    ``max(D, D_floor)``. While the Newton decrement on the current face exceeds it, take a Newton step
     on the face (ratio test: an ink reaching zero leaves it). Once the face is optimal, the ink
     outside it with the most negative reduced gradient ``g_i - x.g`` enters by a Frank-Wolfe
     step (towards its vertex, 1-D Newton length, Armijo backtracking). Converged when no
@@ -838,9 +841,12 @@ def _solve_one(a3, w, p, lab, target, x, tol, max_iter):
     status = 1
     it = 0
     while it < max_iter:
+        if D <= D_floor:
+            status = 0
+            break
         it += 1
         _derivatives(a3, w, p, lab, z, r, q, gz, hz_e, hz_p, jtr)
-        floor = tol * D + 1e-300
+        floor = tol * max(D, D_floor) + 1e-300
         _gradient(a3, gz, g, idx, k)
         slope = 0.0
         if k > 1:
@@ -900,9 +906,9 @@ def _solve_one(a3, w, p, lab, target, x, tol, max_iter):
 
 
 @numba.njit(cache=True, parallel=True)
-def _solve_many(a3, w, p, lab, targets, xs, tol, max_iter, D, its, status):
+def _solve_many(a3, w, p, lab, targets, xs, tol, max_iter, D_floor, D, its, status):
     for b in numba.prange(targets.shape[0]):
-        Db, ib, sb = _solve_one(a3, w, p, lab, targets[b], xs[b], tol, max_iter)
+        Db, ib, sb = _solve_one(a3, w, p, lab, targets[b], xs[b], tol, max_iter, D_floor)
         D[b] = Db
         its[b] = ib
         status[b] = sb
@@ -930,13 +936,18 @@ def _batched_images(inkset, metric) -> InkImages:
 
 
 def project_batched(rho: ArrayLike, inkset, metric=None, x0: ArrayLike | None = None,
-                    tol: float = 1e-8, max_iter: int = 500) -> ProjectionResult:
+                    tol: float = 1e-8, max_iter: int = 500,
+                    distance_tol: float = 1e-6) -> ProjectionResult:
     """Project many targets with the compiled active-set Newton method (see :func:`project`).
 
     Starts at each target's nearest single ink (smallest ``D``) unless ``x0`` is given.
     ``tol`` is relative to ``D``: the Newton decrement and the most negative reduced gradient
-    must fall below ``tol * D``.
+    must fall below ``tol * max(D, distance_tol ** p)``. A target reached to a distance of
+    ``distance_tol`` (in the metric's units, e.g. CIE76 Delta E: 1e-6 is six orders of
+    magnitude below a just noticeable difference) is converged.
     """
+    if not (np.isfinite(distance_tol) and distance_tol >= 0):
+        raise ProjectionError(f"distance_tol: {distance_tol!r} must be a finite number >= 0")
     metric, lead, flat, per = _prepare(rho, inkset, metric)
     img = _batched_images(inkset, metric)
     n = img.n_inks
@@ -949,7 +960,9 @@ def project_batched(rho: ArrayLike, inkset, metric=None, x0: ArrayLike | None = 
     D = np.empty(flat.shape[0])
     its = np.empty(flat.shape[0], dtype=np.int64)
     st = np.empty(flat.shape[0], dtype=np.int64)
-    _solve_many(img.a3, img.w, img.p, img.lab, targets, xs, float(tol), int(max_iter), D, its, st)
+    D_floor = float(distance_tol) ** img.p
+    _solve_many(img.a3, img.w, img.p, img.lab, targets, xs, float(tol), int(max_iter), D_floor,
+                D, its, st)
     return _result(xs, D, its, st, lead, metric, "batched", img.names)
 
 

@@ -228,3 +228,21 @@ def test_bad_input(inks, one_over_f):
     with pytest.raises(ProjectionError, match="x0: expected non-negative finite weights"):
         project(y, inks, one_over_f, method="batched", x0=-np.ones(len(inks)))
     assert issubclass(ProjectionError, ValueError)
+
+
+def test_batched_in_gamut_targets_stop_early(inks, one_over_f):
+    # The optimum of an in-gamut target has D = 0; a tolerance relative to D alone is never
+    # met there, so every such pixel ran to max_iter. The absolute floor (distance_tol)
+    # stops it once the target is reached to an imperceptible distance.
+    rng = np.random.default_rng(11)
+    x = np.zeros((40, len(inks)))
+    for row in x:
+        pick = rng.choice(len(inks), size=3, replace=False)
+        row[pick] = rng.dirichlet(np.ones(3))
+    y = np.tensordot(x, inks.curves, 1)
+    r = project(y, inks, one_over_f, method="batched", max_iter=300)
+    assert np.all(np.asarray(r.distance) < 1e-6)
+    assert np.all(np.asarray(r.status) == 0)
+    assert int(np.max(r.iterations)) < 300
+    relative_only = project(y, inks, one_over_f, method="batched", distance_tol=0.0, max_iter=300)
+    assert np.mean(np.asarray(relative_only.iterations) == 300) > 0.5
