@@ -88,6 +88,13 @@ def _throughput(quick: bool) -> list[dict]:
                 rows.append(_row("dots per second", method, f"{h}x{w}x{N_COMPOSITES}",
                                  h * w / seconds, f"dots/s ({clock})",
                                  f"{np.dtype(dtype).name} weights, incl. weight check; 1 thread"))
+    # Both cores: two swaths diffused concurrently (one seam row of fresh error).
+    from halftone import diffuse
+    weights = page.astype(np.float32)
+    for method in ("floyd-steinberg", "ostromoukhov"):
+        t = median_time(lambda: diffuse(weights, method, swaths=2), repeats=3 if quick else 5)
+        rows.append(_row("dots per second", method, f"{h}x{w}x{N_COMPOSITES}", h * w / t,
+                         "dots/s (wall)", "float32 weights, incl. weight check; 2 swaths, 2 threads"))
     return rows
 
 

@@ -39,6 +39,7 @@ over Neugebauer primaries rather than per colorant).
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -135,7 +136,7 @@ class Diffuser:
     """
 
     def __init__(self, n_inks: int, width: int, method: str = "ostromoukhov", *,
-                 tol: float = DEFAULT_TOLERANCE, seed: int = 0) -> None:
+                 tol: float = DEFAULT_TOLERANCE, seed: int = 0, start_row: int = 0) -> None:
         if int(n_inks) < 1:
             raise ValueError(f"n_inks must be >= 1; got {n_inks}")
         if int(width) < 1:
@@ -150,7 +151,11 @@ class Diffuser:
         self.dtype = index_dtype(self.n_inks)
         self._carry = np.zeros((self.width, self.n_inks), dtype=np.float32)
         self._scratch = np.zeros((self.width, self.n_inks), dtype=np.float32)
-        self.row = 0  # page row of the next band's first row
+        if int(start_row) < 0:
+            raise ValueError(f"start_row must be >= 0; got {start_row}")
+        # Page row of the next band's first row: it sets the serpentine direction (and the
+        # modulation's noise), so a swath starting mid-page scans as that page row would.
+        self.row = int(start_row)
 
     def process(self, band: np.ndarray) -> np.ndarray:
         """Diffuse the next band (h, width, N) of weights; return its indices (h, width).
@@ -193,7 +198,7 @@ class Diffuser:
 
 
 def diffuse(weights: np.ndarray, method: str = "ostromoukhov", *, band_rows: int = 64,
-            tol: float = DEFAULT_TOLERANCE, seed: int = 0) -> np.ndarray:
+            tol: float = DEFAULT_TOLERANCE, seed: int = 0, swaths: int = 1) -> np.ndarray:
     """Halftone a whole page of composite weights into one composite index per dot.
 
     Parameters
@@ -210,6 +215,14 @@ def diffuse(weights: np.ndarray, method: str = "ostromoukhov", *, band_rows: int
         Allowed |sum - 1| and negative excursion per pixel.
     seed : int
         Seed of the threshold modulation (only ``"zhou-fang"`` uses it).
+    swaths : int
+        Horizontal swaths diffused concurrently, one thread each (the kernel releases the
+        GIL). Error diffusion is sequential along a serpentine scan, so a page cannot be
+        split without a seam: each swath starts with no incoming error, as the top of a page
+        does. The default 1 diffuses the page in one pass, exactly as streaming bands through
+        one :class:`Diffuser` does; 2 uses both cores of a two-core machine, at the cost of
+        one seam row whose dots are those of a fresh page top (coverage near it stays within
+        the same bounds, see the tests).
 
     Returns
     -------
@@ -227,9 +240,22 @@ def diffuse(weights: np.ndarray, method: str = "ostromoukhov", *, band_rows: int
         raise ValueError(f"weights must have shape (H, W, N); got shape {weights.shape}")
     if band_rows < 1:
         raise ValueError(f"band_rows must be >= 1; got {band_rows}")
+    if int(swaths) < 1:
+        raise ValueError(f"swaths must be >= 1; got {swaths}")
     h, w, n = weights.shape
-    diffuser = Diffuser(n, w, method, tol=tol, seed=seed)
-    out = np.empty((h, w), dtype=diffuser.dtype)
-    for y0 in range(0, h, band_rows):
-        out[y0:y0 + band_rows] = diffuser.process(weights[y0:y0 + band_rows])
+    out = np.empty((h, w), dtype=index_dtype(n))
+    bounds = np.linspace(0, h, min(int(swaths), max(h, 1)) + 1).round().astype(int)
+
+    def run(top: int, bottom: int) -> None:
+        diffuser = Diffuser(n, w, method, tol=tol, seed=seed, start_row=top)
+        for y0 in range(top, bottom, band_rows):
+            y1 = min(bottom, y0 + band_rows)
+            out[y0:y1] = diffuser.process(weights[y0:y1])
+
+    if len(bounds) <= 2:
+        run(0, h)
+        return out
+    with ThreadPoolExecutor(max_workers=len(bounds) - 1) as pool:
+        # list() re-raises the first swath's error (a bad pixel names page coordinates)
+        list(pool.map(run, bounds[:-1], bounds[1:]))
     return out

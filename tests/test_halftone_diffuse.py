@@ -279,3 +279,34 @@ def test_ostromoukhov_is_less_visible_than_floyd_steinberg_on_a_ramp():
     fs = halftone.hvs_error(diffuse(ramp, "floyd-steinberg"), ramp)
     ost = halftone.hvs_error(diffuse(ramp, "ostromoukhov"), ramp)
     assert ost < 0.85 * fs
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_two_swaths_are_two_fresh_pages(method):
+    # swaths=2 diffuses the halves concurrently; each half is exactly the page it would be
+    # on its own (split at an even row, so the serpentine starts the same way).
+    weights = random_weights(np.random.default_rng(5), (40, 23), 8)
+    both = diffuse(weights, method, swaths=2)
+    np.testing.assert_array_equal(both[:20], diffuse(weights[:20], method))
+    if method != "zhou-fang":  # its noise is keyed by page row, so only the top half matches
+        np.testing.assert_array_equal(both[20:], diffuse(weights[20:], method))
+    assert not np.array_equal(both, diffuse(weights, method))  # the seam is real
+
+
+@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("seed,n", [(1, 8), (10, 57)])
+def test_coverage_holds_across_the_swath_seam(method, seed, n):
+    rng = np.random.default_rng(seed)
+    weights = rng.dirichlet(np.ones(n))
+    idx = diffuse(np.broadcast_to(weights, (256, 256, n)), method, swaths=2)
+    worst = np.abs(window_fractions(idx[BURN_IN:], n) - weights).max()
+    assert worst <= 1 / 64, f"worst window deviation {worst:.4f} > 1/64"
+
+
+def test_swath_errors_name_page_rows():
+    weights = np.full((30, 4, 2), 0.5)
+    weights[25, 3] = (0.9, 0.3)
+    with pytest.raises(ValueError, match=r"row 25"):
+        diffuse(weights, swaths=2)
+    with pytest.raises(ValueError, match="swaths must be >= 1"):
+        diffuse(weights, swaths=0)
