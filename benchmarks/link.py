@@ -25,10 +25,10 @@ from __future__ import annotations
 import numpy as np
 
 from benchmarks import median_time
+from sim.printer import DEFAULT_INKS as INKS  # the simulator's loaded slots
 
 __all__ = ["run"]
 
-INKS = ("silver", "gold", "white", "cyan", "magenta", "yellow", "black", "gloss")
 LINE_BYTES_PER_S = 921600 / 10  # 8N1: 10 bits a byte
 
 

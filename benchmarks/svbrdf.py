@@ -1,6 +1,6 @@
 """svBRDF gamut mapping: cluster on 1024 x 1024, gradient on 64 x 64, clip and compress for reference.
 
-Each row runs in a fresh subprocess (``python -c``) so its peak memory (``ru_maxrss`` of that
+Each row runs in a fresh subprocess (``python -c``) so its peak memory (``VmHWM`` of that
 process, which includes the interpreter and imports, about 250 MiB) is its own; the time is the
 median of ``repeats`` runs inside the subprocess, after one warm-up run on a small copy (numba
 and CasADi compile once per process). Inputs are the figure-9 "noise" case (three basis
@@ -27,7 +27,7 @@ CASES = [
 ]
 
 _CHILD = r"""
-import json, resource, sys, time
+import json, sys, time
 import numpy as np
 from benchmarks import median_time
 from gamut.svbrdf import map_svbrdf
@@ -54,7 +54,9 @@ r = out["r"]
 w = r.weights.reshape(-1, r.weights.shape[-1])
 print(json.dumps({
     "seconds": seconds,
-    "peak_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+    # VmHWM, not ru_maxrss: Linux keeps ru_maxrss across fork and exec, so a child would
+    # report its parent's peak if that were larger
+    "peak_mib": next(int(l.split()[1]) for l in open("/proc/self/status") if l.startswith("VmHWM:")) / 1024,
     "convex": bool(np.all(w >= 0) and np.allclose(w.sum(1), 1, atol=1e-5)),
     "stages": {k: round(v, 3) for k, v in r.timings.items()},  # of the last run
     "iterations": r.iterations,
