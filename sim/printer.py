@@ -25,7 +25,7 @@ import numpy as np
 
 from devices.link import Link, LinkFailed
 from devices.messages import (
-    MESSAGE_TYPES, PROTOCOL_VERSION, Abort, Band, Compression, Condition, DeviceState, ErrorCode,
+    PROTOCOL_VERSION, Abort, Band, Compression, Condition, DeviceState, ErrorCode,
     ErrorReply, Identify, IdentifyReply, InkSlot, JobBegin, JobDone, JobEnd, JobFailed, JobQuery,
     JobState, JobStateReply, Message, PassBegin, PassEnd, PassProgress, ProtocolError, Resume,
     StatusEvent, StatusQuery, StatusReply,
@@ -224,7 +224,7 @@ class SimPrinter:
                 except TimeoutError:
                     continue
                 except ProtocolError as exc:
-                    self._reply(ErrorReply(exc.code, _type_of(exc.message_type), str(exc)[:255]))
+                    self._reply(ErrorReply(exc.code, exc.request_type, str(exc)[:255]))
                     continue
                 except LinkFailed:
                     return "closed"
@@ -672,11 +672,4 @@ _HANDLERS = {
     Resume: "_on_resume",
     JobQuery: "_on_job_query",
 }
-
-
-def _type_of(name: str) -> int:
-    for t, cls in MESSAGE_TYPES.items():
-        if cls.NAME == name:
-            return t
-    return 0
 

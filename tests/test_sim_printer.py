@@ -212,6 +212,16 @@ def test_unknown_message_type_is_answered_with_error(host):
     assert reply.error == ErrorCode.UNKNOWN_TYPE
 
 
+def test_error_names_the_request_type_it_answers(host):
+    # protocol.md 3.13: request_type is the TYPE of the request the ERROR answers, also
+    # for a type the device does not know (the host matches replies by it).
+    host.link.send(b"\x3e\x00", timeout=5)
+    assert host.expect(ErrorReply).request_type == 0x3E
+    host.link.send(b"\x01\x01\x00\x00", timeout=5)  # IDENTIFY one byte too long
+    reply = host.expect(ErrorReply)
+    assert reply.error == ErrorCode.MALFORMED and reply.request_type == Identify.TYPE
+
+
 def test_paper_out_pauses_and_resume_waits_for_the_operator():
     host = Host(SimConfig(inks=("cyan", "black")), parse_faults(["paper-out@pass=1", "reload=never"]))
     try:
