@@ -186,6 +186,35 @@ def test_forged_zip64_end_record(tmp_path):
     refused(p, "lists 10000000 members in 1000000000 bytes")
 
 
+def test_zip64_record_behind_an_ordinary_end_record(tmp_path):
+    # zipfile takes the ZIP64 record just before the locator whatever the 32-bit end record
+    # says: one that claims 3 members must not hide a ZIP64 record listing 1103.
+    items = list(basis_members(tmp_path).items()) + [(f"junk/{i}", b"") for i in range(1100)]
+    p = write_zip(tmp_path / "z64hidden.svbrdf", items, basis_manifest())
+    data = p.read_bytes()
+    at = data.rfind(b"PK\x05\x06")
+    eocd = list(struct.unpack_from("<4s4H2LH", data, at))
+    entries, cd_size, cd_offset = eocd[4], eocd[5], eocd[6]
+    zip64 = struct.pack("<4sQ2H2L4Q", b"PK\x06\x06", 44, 45, 45, 0, 0, entries, entries, cd_size, cd_offset)
+    locator = struct.pack("<4sLQL", b"PK\x06\x07", 0, at, 1)
+    eocd[3] = eocd[4] = 3
+    p.write_bytes(data[:at] + zip64 + locator + struct.pack("<4s4H2LH", *eocd))
+    with zipfile.ZipFile(p) as zf:  # the file is one zipfile reads, with every member
+        assert len(zf.infolist()) == 1103
+    refused(p, "the zip directory lists 1103 members")
+
+
+def test_end_record_at_the_edge_of_zipfiles_search_window(tmp_path):
+    # zipfile looks for the end record in the last 64 KiB + 22 bytes; the check must look
+    # in the same window, or a record one byte further from the end goes unchecked.
+    items = list(basis_members(tmp_path).items()) + [(f"junk/{i}", b"") for i in range(1100)]
+    p = write_zip(tmp_path / "edge.svbrdf", items, basis_manifest())
+    p.write_bytes(p.read_bytes() + b"\0" * (1 << 16))
+    with zipfile.ZipFile(p) as zf:
+        assert len(zf.infolist()) == 1103
+    refused(p, "the zip directory lists 1103 members")
+
+
 def test_member_declaring_more_bytes_than_its_role_needs(tmp_path):
     # A zip bomb: a kilobyte of deflate that expands to 100 MB, where the page needs < 1 kB.
     members = basis_members(tmp_path)

@@ -50,29 +50,51 @@ def _central_directory(path: Path) -> tuple[int, int] | None:
     """(entries, bytes) of the zip's central directory, from its end records; ``None`` if absent.
 
     Read before :mod:`zipfile` parses the directory, which it holds in memory whole: a file
-    claiming millions of members is refused without building them.
+    claiming millions of members is refused without building them. The records are found
+    exactly where :mod:`zipfile` looks for them (else a forged record elsewhere would be
+    checked while :mod:`zipfile` parses another): an end record with no comment at the very
+    end, else the last signature in the final 64 KiB plus a record; a ZIP64 locator just
+    before it is honoured whatever the 32-bit fields say, with the ZIP64 record read just
+    before the locator (as :mod:`zipfile` does) and at the locator's offset (as APPNOTE
+    says), the larger counts winning. ``None`` only where :mod:`zipfile` finds no end record
+    either.
     """
     size = path.stat().st_size
+    if size < _EOCD.size:
+        return None
     with open(path, "rb") as fh:
-        tail_len = min(size, _EOCD.size + 0xFFFF)  # the record plus the longest comment
-        fh.seek(size - tail_len)
-        tail = fh.read(tail_len)
-        at = tail.rfind(b"PK\x05\x06")
-        if at < 0 or at + _EOCD.size > len(tail):
-            return None
-        fields = _EOCD.unpack_from(tail, at)
-        entries, directory_bytes = fields[4], fields[5]
-        if entries == 0xFFFF or directory_bytes == 0xFFFFFFFF:
-            loc = at - _ZIP64_LOCATOR.size
-            if loc < 0 or tail[loc:loc + 4] != b"PK\x06\x07":
+        fh.seek(size - _EOCD.size)
+        record = fh.read(_EOCD.size)
+        if record[:4] == b"PK\x05\x06" and record[-2:] == b"\0\0":
+            at = size - _EOCD.size
+        else:
+            tail_len = min(size, _EOCD.size + (1 << 16))  # zipfile's window, one byte past the longest comment
+            fh.seek(size - tail_len)
+            tail = fh.read(tail_len)
+            found = tail.rfind(b"PK\x05\x06")
+            if found < 0 or found + _EOCD.size > len(tail):
                 return None
-            offset = _ZIP64_LOCATOR.unpack_from(tail, loc)[2]
-            fh.seek(offset)
-            record = fh.read(_ZIP64_EOCD.size)
-            if len(record) < _ZIP64_EOCD.size or record[:4] != b"PK\x06\x06":
-                return None
-            z = _ZIP64_EOCD.unpack(record)
-            entries, directory_bytes = z[7], z[8]
+            at = size - tail_len + found
+            record = tail[found:found + _EOCD.size]
+        fields = _EOCD.unpack(record)
+        entries, directory_bytes = max(fields[3], fields[4]), fields[5]
+        loc = at - _ZIP64_LOCATOR.size
+        if loc >= 0:
+            fh.seek(loc)
+            locator = fh.read(_ZIP64_LOCATOR.size)
+            if locator[:4] == b"PK\x06\x07":
+                offsets = {loc - _ZIP64_EOCD.size, _ZIP64_LOCATOR.unpack(locator)[2]}
+                records = []
+                for offset in sorted(o for o in offsets if 0 <= o <= size - _ZIP64_EOCD.size):
+                    fh.seek(offset)
+                    z64 = fh.read(_ZIP64_EOCD.size)
+                    if z64[:4] == b"PK\x06\x06":
+                        records.append(_ZIP64_EOCD.unpack(z64))
+                if records:
+                    # The 32-bit fields' all-ones values only say "see the ZIP64 record".
+                    entries = max([0 if entries == 0xFFFF else entries] + [max(z[6], z[7]) for z in records])
+                    directory_bytes = max([0 if directory_bytes == 0xFFFFFFFF else directory_bytes]
+                                          + [z[8] for z in records])
         return entries, directory_bytes
 
 
