@@ -153,6 +153,20 @@ def test_members_differing_only_in_case(tmp_path):
     refused(write_zip(tmp_path / "c.svbrdf", items, basis_manifest()), "ignoring case")
 
 
+@pytest.mark.parametrize("name", ["preview.png\n", "maps/w.exr\n"])
+def test_member_name_with_a_trailing_newline(tmp_path, name):
+    items = list(basis_members(tmp_path).items()) + [(name, b"x")]
+    refused(write_zip(tmp_path / "nl.svbrdf", items, basis_manifest()), "unsafe member name")
+
+
+def test_material_name_with_a_trailing_newline(tmp_path):
+    m = basis_manifest()
+    m["materials"][0]["name"] = "paper\n"
+    m["weights"][0]["materials"][0] = "paper\n"
+    refused(write_zip(tmp_path / "mnl.svbrdf", basis_members(tmp_path), m), "materials[0].name",
+            "not a material name")
+
+
 def test_symlink_member(tmp_path):
     p = write_zip(tmp_path / "s.svbrdf", basis_members(tmp_path), basis_manifest())
     with zipfile.ZipFile(p, "a") as zf:

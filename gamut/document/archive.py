@@ -155,7 +155,8 @@ class Archive:
             try:
                 check_member_name(name)
             except ValueError as exc:
-                raise DocumentError(self.source, raw[:80] or "<empty>", f"unsafe member name: {exc}") from None
+                shown = raw[:80] if raw[:80].isprintable() else ascii(raw[:80])  # one line, always
+                raise DocumentError(self.source, shown or "<empty>", f"unsafe member name: {exc}") from None
             if name.casefold() in folded:
                 other = folded[name.casefold()]
                 raise DocumentError(self.source, raw, "duplicate archive member" if other == name

@@ -65,8 +65,9 @@ IMAGE_EXTENSIONS = (".exr", ".tif", ".tiff", ".png")
 TABLE_EXTENSIONS = (".npy", ".csv")
 COLORSPACES = ("srgb", "linear")
 MM_PER_INCH = 25.4
-MATERIAL_NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
-_MEMBER_RE = re.compile(r"^[A-Za-z0-9_.-]+(/[A-Za-z0-9_.-]+)*$")
+# \Z, not $: "$" also matches before a trailing newline, which would let "paper\n" through.
+MATERIAL_NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}\Z")
+_MEMBER_RE = re.compile(r"^[A-Za-z0-9_.-]+(/[A-Za-z0-9_.-]+)*\Z")
 
 #: Analytic models a basis material may name, with each parameter's kind and range.
 #: ``rgb`` parameters are three numbers (or one, meaning grey); ranges are closed.
