@@ -248,3 +248,24 @@ def test_merge_similar_does_not_chain(metric):
     groups = merge_similar(ramp, metric, 1.0)
     assert groups.max() > 5
     assert np.all(np.diff(groups) >= 0)
+
+
+
+def test_mapping_projection_reaches_the_optimum_like_ipopt():
+    # brass-wheel pixels (gold and copper, many nearly in gamut) need up to ~145 active-set
+    # iterations; the former cap of 60 left some of them 0.1 Delta E short of the optimum
+    from gamut.svbrdf.base import MappingContext, project_curves
+    from gamut.testcases import figure13_case
+
+    case = figure13_case(16, 16)
+    n_theta = case.inkset.n_theta
+    flat = case.curves().reshape(-1, n_theta * 3)
+    curves = np.unique(flat, axis=0).reshape(-1, n_theta, 3)
+    metric = get_metric("1/f", n_theta=n_theta)
+    ctx = MappingContext(as_source(curves[None]), case.inkset, metric)
+    w, dist = project_curves(ctx, curves)
+    mapped = np.tensordot(w, case.inkset.curves, axes=(1, 0))
+    np.testing.assert_allclose(dist, metric.distance(mapped, curves), atol=1e-6)
+    # an independent solver: IPOPT through CasADi, one target at a time
+    reference = np.asarray(project(curves, case.inkset, metric, method="casadi").distance)
+    assert np.max(dist - reference) < 1e-4, np.max(dist - reference)

@@ -85,10 +85,11 @@ class MappingContext:
         self.report(name, end)
 
 
-#: Iteration cap of the batched projection. Its tolerance is relative to D = d^4, which a
-#: target inside the gamut drives to 0 (where D is also flat), so such targets run to the cap;
-#: 60 Newton iterations already reach |Delta d| < 1e-8 there (500, the default, costs 8x more).
-PROJECT_MAX_ITER = 60
+#: Iteration cap of the batched projection: :func:`gamut.project.project_batched`'s own default.
+#: In-gamut targets stop once reached to ``distance_tol``, so the cap is only a safeguard; the
+#: former cap of 60 stopped targets of many-ink or nearly-in-gamut pixels short of the optimum
+#: (327 of 1222 distinct brass-wheel pixels, by up to 0.7 Delta E) and saved no time.
+PROJECT_MAX_ITER = 500
 
 
 def project_curves(ctx: MappingContext, curves: NDArray) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
