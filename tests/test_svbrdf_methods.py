@@ -70,6 +70,25 @@ def test_compress_keeps_document_weights_over_mapped_bases(inks, metric):
     np.testing.assert_allclose(r.weights, case.weights @ xb, atol=1e-6)
 
 
+def test_compress_maps_a_pixel_of_zero_basis_weights_to_convex_weights(inks, metric):
+    # a zero weight row is a black pixel: it must get convex ink weights (its clip), not zeros
+    case = figure9_cases(10, 2)["noise"]
+    weights = case.weights.copy()
+    weights[1, 3] = 0.0
+
+    class Doc:
+        basis_curves = case.basis_curves
+
+        def basis_weights(self):
+            return weights
+
+    r = map_svbrdf(Doc(), inks, method="compress")
+    np.testing.assert_allclose(r.weights.sum(-1), 1.0, atol=1e-9)
+    black = project(np.zeros((inks.n_theta, 3)), inks, metric, method="casadi")
+    assert float(metric.distance(r.mapped_curves()[1, 3], np.zeros((inks.n_theta, 3)))) == pytest.approx(
+        float(black.distance), abs=1e-3)
+
+
 def test_compress_of_an_array_uses_extreme_pixels(inks, edge_case):
     r = map_svbrdf(edge_case.curves(), inks, method="compress")
     assert r.diagnostics["n_bases"] == 2  # two distinct materials: the two are the bases

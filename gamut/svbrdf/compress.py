@@ -8,7 +8,7 @@ and bases that project to the same place lose the detail between them (Pereira a
 Rusinkiewicz 2012, section 5).
 
 - A basis document (``basis_curves`` and weight maps) uses its own bases and weights
-  (normalised to sum 1).
+  (normalised to sum 1; a pixel whose weights are all zero is black and is clipped).
 - A plain curve array gets ``n_bases`` bases chosen among its distinct pixels by farthest-point
   sampling in the clustering feature space (greedy max-min distance, which picks extreme
   points: vertices of the hull first), and each distinct pixel's coefficients by non-negative
@@ -79,8 +79,15 @@ def map_compress(ctx: MappingContext, n_bases: int = 8) -> SvbrdfMapping:
         with ctx.stage("project bases", 0.0, 0.9):
             xb, dist = project_curves(ctx, src.basis_curves)
         with ctx.stage("combine", 0.9, 1.0):
-            c = src.weights / np.maximum(src.weights.sum(axis=-1, keepdims=True), 1e-300)
+            total = src.weights.sum(axis=-1, keepdims=True)
+            c = src.weights / np.where(total > 0, total, 1.0)
             weights = (c.reshape(-1, c.shape[-1]) @ xb).astype(dtype).reshape(src.height, src.width, -1)
+            # a pixel of all-zero weights is black, no combination of the bases: clip it
+            # (its combination would be all-zero ink weights, not a convex mix)
+            black = total[..., 0] <= 0
+            if black.any():
+                xk, _ = project_curves(ctx, np.zeros((1, src.n_theta, 3)))
+                weights[black] = xk[0].astype(dtype)
             labels = np.argmax(src.weights, axis=-1)
         diag = {"n_bases": int(len(xb)), "basis_source": "document", "basis_weights": xb}
     else:
