@@ -79,7 +79,8 @@ class EnvMap:
     name: str = ""
 
     def __post_init__(self) -> None:
-        r = np.asarray(self.radiance, dtype=np.float64)
+        # a copy: the map is read-only and must neither freeze nor alias the caller's array
+        r = np.array(self.radiance, dtype=np.float64, copy=True)
         if r.ndim != 3 or r.shape[2] != 3 or r.shape[0] < 1 or r.shape[1] < 1:
             raise EnvMapError(f"{self.name or 'envmap'}: expected radiance of shape (H, W, 3), got {r.shape}")
         if not np.all(np.isfinite(r)):

@@ -37,6 +37,14 @@ def test_read_real_map(small_map):
     np.testing.assert_array_equal(env.radiance, ref.astype(np.float64))
 
 
+def test_envmap_neither_freezes_nor_aliases_the_callers_array():
+    radiance = np.ones((4, 8, 3))
+    env = EnvMap(radiance, name="ones")
+    radiance[0, 0] = 5.0  # the caller's array stays writable
+    assert env.radiance[0, 0, 0] == 1.0  # and the map keeps what it was given
+    assert not env.radiance.flags.writeable
+
+
 def test_solid_angles_and_directions():
     env = constant_envmap(width=64)
     assert env.solid_angles().sum() == pytest.approx(4 * np.pi, rel=1e-12)
