@@ -64,8 +64,23 @@ def _serve(args: argparse.Namespace) -> int:
         raise ValueError(f"--window {args.window}: not in 1..32767")
     if not 16 <= args.max_payload <= 32768:
         raise ValueError(f"--max-payload {args.max_payload}: not in 16..32768")
-    if args.baud is not None and args.baud <= 0:
+    if args.baud is not None and not args.baud > 0:
         raise ValueError(f"--baud {args.baud}: must be positive")
+    if not all(1 <= d <= 0xFFFF for d in args.dpi):
+        raise ValueError(f"--dpi {args.dpi[0]} {args.dpi[1]}: each must be in 1..65535")
+    if not 1 <= args.max_width <= 0xFFFFFFFF:
+        raise ValueError(f"--max-width {args.max_width}: not in 1..4294967295")
+    if not args.row_time >= 0:
+        raise ValueError(f"--row-time {args.row_time}: must not be negative")
+    if args.sheets < 0:
+        raise ValueError(f"--sheets {args.sheets}: must not be negative")
+    if args.ribbon_dots < 0:
+        raise ValueError(f"--ribbon-dots {args.ribbon_dots}: must not be negative")
+    if len(inks) > 255 or len(set(inks)) != len(inks):
+        raise ValueError(f"--inks {args.inks}: at most 255 distinct inks")
+    for option, text in (("--serial", args.serial), *(("--inks", ink) for ink in inks)):
+        if len(text.encode("utf-8")) > 255:
+            raise ValueError(f"{option} {text[:20]}...: longer than the protocol's 255 UTF-8 bytes")
     config = SimConfig(inks=inks, dpi=tuple(args.dpi), max_width=args.max_width,
                        ribbon_dots=args.ribbon_dots, sheets=args.sheets, row_time=args.row_time,
                        window=args.window, max_payload=args.max_payload, serial=args.serial,
@@ -73,6 +88,9 @@ def _serve(args: argparse.Namespace) -> int:
     if args.record is not None:
         args.record.mkdir(parents=True, exist_ok=True)
     printer = SimPrinter(config, faults)
+    # Every option that reaches the wire must encode now, not at the first IDENTIFY of a
+    # connected host (the simulator would die mid-session).
+    printer.identify_reply().encode()
     server = PtyServer(printer, link_path=args.link, baudrate=args.baud)
 
     def stop(signum: int, frame: object) -> None:

@@ -233,3 +233,25 @@ def test_sim_cli_refuses_a_bad_fault_in_one_line():
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
     assert "jam@pass=x" in proc.stderr and proc.stderr.count("\n") == 1
+
+
+@pytest.mark.parametrize("option, value", [
+    ("--dpi", ["70000", "600"]),
+    ("--dpi", ["0", "600"]),
+    ("--serial", ["x" * 300]),
+    ("--max-width", ["0"]),
+    ("--inks", ["cyan,cyan"]),
+])
+def test_sim_cli_refuses_option_values_the_protocol_cannot_carry(option, value):
+    # Before, these were accepted and the simulator died (exit 2) at the first IDENTIFY
+    # of a connected host, or reported a printer no host can use.
+    proc = subprocess.Popen([sys.executable, "-m", "sim", "serve", "--pty", option, *value],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        out, err = proc.communicate(timeout=30)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.communicate(timeout=10)
+        pytest.fail(f"sim serve {option} {value[0][:10]}: kept serving")
+    assert proc.returncode == 2 and out == ""
+    assert option in err and err.count("\n") == 1 and "Traceback" not in err
