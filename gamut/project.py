@@ -557,7 +557,11 @@ def _starts(x0, batch: int, n: int) -> NDArray[np.float64] | None:
     x = np.asarray(x0, dtype=np.float64)
     if x.shape[-1] != n or not np.all(np.isfinite(x)) or np.any(x < 0) or np.any(x.sum(-1) <= 0):
         raise ProjectionError(f"x0: expected non-negative finite weights (..., {n}) with a positive sum, got shape {x.shape}")
-    x = np.broadcast_to(x.reshape(-1, n) if x.ndim > 1 else x[None], (batch, n))
+    x = x.reshape(-1, n) if x.ndim > 1 else x[None]
+    if x.shape[0] not in (1, batch):
+        raise ProjectionError(f"x0: {x.shape[0]} start(s) of {n} weights for {batch} target(s); "
+                              f"expected one start or one per target")
+    x = np.broadcast_to(x, (batch, n))
     return x / x.sum(-1, keepdims=True)
 
 

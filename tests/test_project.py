@@ -227,6 +227,8 @@ def test_bad_input(inks, one_over_f):
         project(y, inks, one_over_f, method="magic")
     with pytest.raises(ProjectionError, match="x0: expected non-negative finite weights"):
         project(y, inks, one_over_f, method="batched", x0=-np.ones(len(inks)))
+    with pytest.raises(ProjectionError, match="x0: 3 start"):
+        project(np.stack([y] * 5), inks, one_over_f, method="batched", x0=np.full((3, len(inks)), 1.0 / len(inks)))
     assert issubclass(ProjectionError, ValueError)
 
 
