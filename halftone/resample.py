@@ -28,6 +28,7 @@ ch. 10 (interpolation as convolution with non-negative kernels of unit sum).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterator
 from typing import Any
 
@@ -41,8 +42,9 @@ RESAMPLE_METHODS = ("bilinear", "nearest", "area")
 
 def printer_shape(shape: tuple[int, int], document_ppi: float, printer_dpi: float) -> tuple[int, int]:
     """(H, W) in printer dots of a document of ``shape`` pixels at ``document_ppi``."""
-    if document_ppi <= 0 or printer_dpi <= 0:
-        raise ValueError(f"document_ppi and printer_dpi must be > 0; got {document_ppi}, {printer_dpi}")
+    # "not > 0" also refuses NaN; infinities would overflow round() below.
+    if not (0 < document_ppi < math.inf and 0 < printer_dpi < math.inf):
+        raise ValueError(f"document_ppi and printer_dpi must be finite and > 0; got {document_ppi}, {printer_dpi}")
     scale = printer_dpi / document_ppi
     return max(1, round(shape[0] * scale)), max(1, round(shape[1] * scale))
 

@@ -40,3 +40,16 @@ def test_errors_are_messages_not_tracebacks(tmp_path):
     assert "Traceback" not in proc.stderr
     proc = run(str(tmp_path / "missing.npy"), str(tmp_path / "job"))
     assert proc.returncode == 2 and "cannot read as .npy" in proc.stderr
+
+
+def test_non_finite_resolutions_are_messages(tmp_path):
+    from gamut.inks import load_inkset
+
+    n = len(load_inkset("alps-reference").names)
+    np.save(tmp_path / "w.npy", np.full((3, 3, n), 1.0 / n))
+    for option in ("--dpi=inf", "--document-ppi=nan", "--dpi=-inf"):
+        proc = run(str(tmp_path / "w.npy"), str(tmp_path / "job"), option)
+        assert proc.returncode == 2, proc.stderr
+        assert "Traceback" not in proc.stderr
+        assert proc.stderr.strip().count("\n") == 0, proc.stderr
+        assert "must be finite and > 0" in proc.stderr, proc.stderr
