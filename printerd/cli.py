@@ -79,6 +79,11 @@ SUBCOMMANDS: dict[str, Callable[[argparse._SubParsersAction], None]] = {
 }
 
 
+def _one_line(text: str) -> str:
+    """``text`` with control characters escaped (a file name may hold a newline)."""
+    return "".join(c if c.isprintable() else ascii(c)[1:-1] for c in text)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="printerctl", description="Operate printerd: documents, jobs, printers.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
@@ -94,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return args.func(args)
     except CommandError as exc:
-        print(f"printerctl {args.command}: error: {exc}", file=sys.stderr)
+        print(f"printerctl {args.command}: error: {_one_line(str(exc))}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         print(f"printerctl {args.command}: interrupted", file=sys.stderr)

@@ -97,6 +97,17 @@ def test_validate_bad_document_one_line_exit_2(documents, name, fragment):
     assert "Traceback" not in proc.stderr
 
 
+def test_validate_error_stays_one_line_for_a_name_with_a_newline(tmp_path):
+    path = tmp_path / "two\nlines.svbrdf"
+    path.write_bytes(b"not a zip\n")
+    proc = printerctl("validate", str(path))
+    assert proc.returncode == 2
+    lines = proc.stderr.splitlines()
+    assert len(lines) == 1, proc.stderr
+    assert lines[0].startswith("printerctl validate: error: ") and "two\\nlines.svbrdf" in lines[0], lines[0]
+    assert "not a zip archive" in lines[0]
+
+
 def test_validate_json(documents):
     import json
 
