@@ -207,3 +207,24 @@ def test_band_document_maps_like_its_array(inks):
     b = map_svbrdf(curves, inks, method="cluster")
     assert doc.reads > 0
     np.testing.assert_allclose(a.weights, b.weights, atol=1e-9)
+
+
+def test_cluster_interpolation_weights_do_not_depend_on_the_chunking(inks, monkeypatch):
+    # the interpolation runs in chunks of 65536 pixels; each pixel's weights must be those of
+    # one call over all pixels (eps was the mean of each chunk's own nearest distances)
+    import gamut.svbrdf.cluster as cluster
+    from gamut.svbrdf.interpolate import inverse_distance_weights
+
+    calls = []
+
+    def recording(d2, power, eps=None):
+        w = inverse_distance_weights(d2, power, eps)
+        calls.append((np.array(d2), w))
+        return w
+
+    monkeypatch.setattr(cluster, "inverse_distance_weights", recording)
+    curves = figure9_cases(256, 260)["noise"].curves().astype(np.float32)
+    map_svbrdf(curves, inks, method="cluster")
+    assert len(calls) == 2  # 66560 pixels: two chunks
+    whole = inverse_distance_weights(np.concatenate([d2 for d2, _ in calls]), 4.0)
+    np.testing.assert_allclose(np.concatenate([w for _, w in calls]), whole, rtol=0, atol=1e-7)

@@ -236,7 +236,11 @@ def map_cluster(ctx: MappingContext, n_clusters: int = 16, alpha: float = 64.0,
             feats[a:b, -2:] = pixel_coordinates(src.height, src.width, row0, row1, spatial_weight)
     with ctx.stage("k-means", 0.25, 0.35):
         centres, _, iters["kmeans"] = kmeans(feats[sample], int(n_clusters), seed=ctx.seed)
-        labels, _ = assign(feats, centres)
+        labels, nearest = assign(feats, centres)
+        # one eps for every pixel (the interpolation runs in chunks): 1e-3 of the mean squared
+        # distance to the nearest centre, inverse_distance_weights' default over the whole image
+        idw_eps = max(1e-3 * float(nearest.mean()), 1e-12)
+        del nearest
         used = np.flatnonzero(np.bincount(labels, minlength=len(centres)))
         remap = np.full(len(centres), -1, dtype=np.int64)
         remap[used] = np.arange(len(used))
@@ -271,7 +275,8 @@ def map_cluster(ctx: MappingContext, n_clusters: int = 16, alpha: float = 64.0,
         idw = np.empty((n_pix, len(centres)), dtype=np.float32)
         chunk = 1 << 16
         for i in range(0, n_pix, chunk):
-            idw[i:i + chunk] = inverse_distance_weights(squared_distances(feats[i:i + chunk], centres), idw_power)
+            idw[i:i + chunk] = inverse_distance_weights(squared_distances(feats[i:i + chunk], centres), idw_power,
+                                                         idw_eps)
 
     # 4. final clip --------------------------------------------------------------------------
     mode = final_clip if final_clip != "auto" else ("exact" if n_pix <= EXACT_LIMIT else "quantised")
