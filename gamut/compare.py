@@ -86,7 +86,8 @@ def compare_material(rho: np.ndarray, inks: InkSet, metrics: tuple[str, ...], en
     ``distances[metric_used][metric_measured]`` is the distance of the projection made with
     ``metric_used`` from the target, measured with ``metric_measured``.
     """
-    metric_objs = {name: get_metric(name) for name in metrics}
+    # on the ink set's theta_h grid (a measured or resampled set need not have 90 bins)
+    metric_objs = {name: get_metric(name, n_theta=inks.n_theta) for name in metrics}
     curves = [("target", rho)]
     distances: dict[str, dict[str, float]] = {}
     for name, m in metric_objs.items():
@@ -135,7 +136,7 @@ def run_jobs(jobs: list[ComparisonJob], data: Path, out: Path, inkset: str = "al
             raise FileNotFoundError(f"{job.material}: no MERL slice {slice_path.name} in {data / 'merl'}")
     out.mkdir(parents=True, exist_ok=True)
     inks = load_inkset(inkset)
-    env = EnvironmentMetric(env_path, size=size) if env_path is not None else None
+    env = EnvironmentMetric(env_path, n_theta=inks.n_theta, size=size) if env_path is not None else None
     written, summary = [], []
     for job in jobs:
         rho = read_merl_slice(data / "merl" / f"{job.material}.slice", inks.n_theta)

@@ -6,7 +6,7 @@ import csv
 
 import OpenImageIO as oiio
 
-from gamut.compare import main
+from gamut.compare import compare_material, main
 
 
 def test_compare_one_material_with_no_foil_subset(data_dir, merl_dir, envmap_dir, tmp_path):
@@ -34,3 +34,17 @@ def test_compare_reports_a_missing_material(data_dir, tmp_path, capsys):
     rc = main(["--materials", "unobtainium", "--metrics", "1/f", "--data", str(data_dir), "--out", str(tmp_path)])
     assert rc == 1
     assert "unobtainium: no MERL slice unobtainium.slice" in capsys.readouterr().err
+
+
+def test_compare_material_on_an_ink_set_of_45_bins():
+    # the metrics follow the ink set's grid (they were built on 90 bins: "grid mismatch")
+    from gamut.inks import load_inkset
+    from gamut.reflectance import ward
+
+    inks = load_inkset("alps-reference", n_theta=45)
+    rho = ward(0.05, 0.4, 0.08, n_theta=45)
+    tiles, rows, cols, dist = compare_material(rho, inks, ("1/f", "point"), None, size=16)
+    assert len(tiles) == 2 and len(tiles[0]) == 3 and tiles[0][0].shape == (16, 16, 3)
+    # each metric's own projection is the nearest under that metric
+    assert dist["1/f"]["1/f"] <= dist["point"]["1/f"] + 1e-6
+    assert dist["point"]["point"] <= dist["1/f"]["point"] + 1e-6
