@@ -362,9 +362,9 @@ def read_job(folder: str | os.PathLike) -> JobInfo:
             f"limit of {MAX_DOTS} dots")
     dpi = manifest.get("dpi")
     if (not isinstance(dpi, list) or len(dpi) != 2
-            or not all(isinstance(d, (int, float)) and not isinstance(d, bool) and d > 0
-                       for d in dpi)):
-        raise SeparationFolderError(f"{where}: dpi: {dpi!r} must be [x, y], positive numbers")
+            or not all(isinstance(d, (int, float)) and not isinstance(d, bool)
+                       and 0 < d < float("inf") for d in dpi)):  # json.loads takes Infinity
+        raise SeparationFolderError(f"{where}: dpi: {dpi!r} must be [x, y], finite positive numbers")
     order = manifest.get("print_order")
     if not isinstance(order, list) or not order:
         raise SeparationFolderError(f"{where}: print_order: must be a non-empty list")

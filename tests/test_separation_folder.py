@@ -86,6 +86,8 @@ def _good(tmp_path):
     ("width", 0, "width"),
     ("height", "8", "height"),
     ("dpi", [600], "dpi"),
+    ("dpi", [float("inf"), 600], "dpi"),  # written as Infinity, which json.loads accepts
+    ("dpi", [600, float("nan")], "dpi"),
     ("print_order", ["cyan", "cyan"], "duplicate"),
     ("inks", {"cyan": "cyan.tif"}, "inks"),
     ("inks", {"cyan": "../cyan.tif", "black": "black.tif"}, "plain file name"),
