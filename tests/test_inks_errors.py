@@ -201,3 +201,14 @@ def test_measured_json_samples_grid(tmp_path):
     np.testing.assert_allclose(inks.curves[0, :, 0], (np.arange(90) + 0.5) / 100, rtol=1e-12)
     doc["grid"]["theta_h_deg"] = [0.0, 10.0, 5.0, 60.0, 90.0]
     _refused(tmp_path, doc, "grid.theta_h_deg: angles not strictly increasing at [2]")
+
+
+@pytest.mark.parametrize("n_theta", [0, -3, 2.5, True])
+def test_bad_n_theta_is_named(tmp_path, n_theta):
+    # was: "curves: expected shape (57, n_theta, 3), got (57, 0, 3)", numpy's "Number of
+    # samples, -2, must be non-negative", a bare TypeError; and 0 read a CSV at 90 bins
+    with pytest.raises(ValueError, match="n_theta must be a positive integer"):
+        load_inkset("alps-reference", n_theta=n_theta)
+    csv_path = write_measured_csv(load_inkset("alps-reference").subset(names=["paper"]), tmp_path / "m.csv")
+    with pytest.raises(ValueError, match="n_theta must be a positive integer"):
+        load_inkset(csv_path, n_theta=n_theta)

@@ -102,7 +102,7 @@ def load_inkset(name_or_path: str | Path, n_theta: int | None = None) -> InkSet:
     if path.suffix.lower() == ".csv":
         from ..reflectance import N_THETA
 
-        return read_measured_csv(path, n_theta=n_theta or N_THETA)
+        return read_measured_csv(path, n_theta=N_THETA if n_theta is None else n_theta)
     return read_inkset(path, n_theta=n_theta)
 
 

@@ -51,7 +51,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..reflectance import N_THETA, theta_h_midpoints
+from ..reflectance import N_THETA, _check_n_theta, theta_h_midpoints
 
 __all__ = [
     "FORMAT_NAME",
@@ -464,7 +464,11 @@ def read_inkset(path: str | Path, n_theta: int | None = None) -> InkSet:
         version, missing fields, a grid the curves do not match, NaN/infinite/negative
         values, duplicate names, or a stack naming an unknown physical ink or out of print
         order.
+    ValueError
+        An ``n_theta`` that is not a positive integer.
     """
+    if n_theta is not None:
+        n_theta = _check_n_theta(n_theta)
     path = Path(path)
     src = path.name
     try:
