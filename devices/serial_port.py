@@ -28,6 +28,7 @@ from urllib.parse import parse_qsl, unquote, urlsplit
 
 import serial
 
+from .frame import MAX_PAYLOAD, OVERHEAD
 from .transport import TRANSPORTS, Transport, TransportClosed
 
 __all__ = ["SerialOptions", "SerialTransport", "open_serial", "parse_serial_url",
@@ -235,6 +236,17 @@ class SerialTransport(Transport):
                 pass
 
 
+def _write_timeout(baudrate: int) -> float:
+    """Seconds one ``write`` may block before the port counts as dead.
+
+    A device that stops reading (hung firmware, RTS/CTS held off, a stopped process on a
+    pty) would otherwise block the writer forever, and with it the link's lock, its timers
+    and ``close``. The bound allows a few seconds beyond draining two maximal frames at
+    ``baudrate`` (8N1), the most a healthy line can hold a write back.
+    """
+    return 5.0 + 2 * 10 * (MAX_PAYLOAD + OVERHEAD) / baudrate
+
+
 def open_serial(url: str, **options: object) -> SerialTransport:
     """Open a serial transport from a URL or device path.
 
@@ -257,7 +269,7 @@ def open_serial(url: str, **options: object) -> SerialTransport:
     settings = SerialOptions.from_mapping({**query, **options})
     kwargs: dict[str, object] = dict(
         baudrate=settings.baudrate, rtscts=settings.rtscts, xonxoff=settings.xonxoff,
-        dsrdtr=settings.dsrdtr, timeout=0,
+        dsrdtr=settings.dsrdtr, timeout=0, write_timeout=_write_timeout(settings.baudrate),
     )
     if "://" not in port_name:
         kwargs["exclusive"] = settings.exclusive

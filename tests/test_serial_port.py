@@ -126,3 +126,28 @@ def test_bad_urls_are_refused():
         parse_serial_url("serial://")
     with pytest.raises(ValueError, match="not a serial URL"):
         parse_serial_url("usb://1209:0001")
+
+
+def test_a_device_that_stops_reading_fails_the_write_instead_of_hanging(pty_pair):
+    # Nobody reads the master (a hung device, a stopped simulator): the pty buffer fills.
+    # The write must end in TransportClosed within its bound, not block forever (it holds
+    # the link's lock, so the link's timers and close() would hang behind it).
+    _, path = pty_pair
+    port = open_serial(f"{path}?baud=921600")
+    outcome: list[BaseException] = []
+
+    def write() -> None:
+        try:
+            port.write(b"\x55" * (1 << 20))
+        except BaseException as exc:  # noqa: BLE001 - reported below
+            outcome.append(exc)
+
+    writer = threading.Thread(target=write, daemon=True)
+    writer.start()
+    writer.join(timeout=30)
+    stuck = writer.is_alive()
+    port.close()  # unblocks a stuck writer (EBADF), so the thread never outlives the test
+    writer.join(timeout=10)
+    assert not stuck, "write blocked on a device that stopped reading"
+    assert len(outcome) == 1 and isinstance(outcome[0], TransportClosed), outcome
+    assert "write" in str(outcome[0]).lower()
