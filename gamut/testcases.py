@@ -234,11 +234,14 @@ def restricted_gamuts(inkset: InkSet) -> dict[str, InkSet]:
 def figure13_case(width: int = 64, height: int = 64, n_theta: int = N_THETA,
                   inkset: InkSet | None = None) -> SvbrdfCase:
     """A wheel texture of brass, mapped brass and black (figure 13)."""
+    from gamut.metric import get_metric
     from gamut.project import project
 
     inks = inkset if inkset is not None else load_inkset("alps-reference", n_theta=n_theta)
     brass = cook_torrance_ggx([0.02, 0.02, 0.0], [0.91, 0.78, 0.42], 0.3, n_theta=n_theta)
-    mapped = project(brass, inks).mixed_curves(inks)
+    # the 1/f metric on the ink set's grid (project's default metric has N_THETA bins)
+    metric = None if inks.n_theta == N_THETA else get_metric("1/f", n_theta=inks.n_theta)
+    mapped = project(brass, inks, metric).mixed_curves(inks)
     black = lambert([0.0, 0.0, 0.0], n_theta=n_theta)
     yy, xx = np.meshgrid(np.linspace(-1, 1, height), np.linspace(-1, 1, width), indexing="ij")
     r = np.hypot(xx, yy)

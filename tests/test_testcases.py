@@ -83,3 +83,15 @@ def test_all_cases_names():
     assert set(cases) == {"gradient", "noise", "edge", "copper-brass", "darkened-white", "dove", "brass-wheel"}
     for case in cases.values():
         assert case.inkset.n_theta == case.basis_curves.shape[1]
+
+
+def test_all_cases_on_a_coarser_grid():
+    # figure 13's mapped brass was projected with the 90-bin default metric: "grid mismatch"
+    cases = all_cases(8, n_theta=45)
+    assert all(c.curves().shape[2] == 45 for c in cases.values())
+    wheel = cases["brass-wheel"]
+    metric45 = get_metric("1/f", n_theta=45)
+    brass, mapped = wheel.basis_curves[0], wheel.basis_curves[1]
+    # the mapped basis is the projection of brass: as near as the batched solver gets
+    ref = project(brass[None], wheel.inkset, metric45, method="batched")
+    assert float(metric45.distance(mapped, brass)) == pytest.approx(float(ref.distance[0]), abs=1e-3)
