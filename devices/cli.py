@@ -137,5 +137,9 @@ def _list(args: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.command == "send":
-        return _send(args)
+        try:
+            return _send(args)
+        except KeyboardInterrupt:  # while reading the folder or reaching the printer
+            print("python -m devices send: interrupted; the job was not confirmed", file=sys.stderr)
+            return 130
     return _list(args)

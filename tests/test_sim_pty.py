@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -255,3 +256,29 @@ def test_sim_cli_refuses_option_values_the_protocol_cannot_carry(option, value):
         pytest.fail(f"sim serve {option} {value[0][:10]}: kept serving")
     assert proc.returncode == 2 and out == ""
     assert option in err and err.count("\n") == 1 and "Traceback" not in err
+
+
+def test_send_cli_ctrl_c_while_connecting_is_130_without_a_traceback(tmp_path, job):
+    # A port where nobody answers: the CLI is inside Printer.connect (sending CONNECTs)
+    # when the interrupt comes; the docs promise exit 130 and one line, no traceback.
+    _, folder = job
+    master, slave = os.openpty()
+    try:
+        proc = subprocess.Popen([sys.executable, "-m", "devices", "send", "-q", "--port",
+                                 os.ttyname(slave), str(folder)],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            ready, _, _ = select.select([master], [], [], 30)
+            assert ready, "the CLI never sent a CONNECT"
+            assert os.read(master, 1024).startswith(b"\xa5\x5a\x03")  # a CONNECT frame
+            proc.send_signal(signal.SIGINT)
+            _, err = proc.communicate(timeout=30)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.communicate(timeout=10)
+    finally:
+        os.close(master)
+        os.close(slave)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and err.count("\n") == 1 and "interrupted" in err
