@@ -269,3 +269,23 @@ def test_mapping_projection_reaches_the_optimum_like_ipopt():
     # an independent solver: IPOPT through CasADi, one target at a time
     reference = np.asarray(project(curves, case.inkset, metric, method="casadi").distance)
     assert np.max(dist - reference) < 1e-4, np.max(dist - reference)
+
+
+def test_allowed_inks_join_every_neighbours_support(metric):
+    # vertex 0 has three neighbours with different start supports: it may use all of them
+    from gamut.inks import load_inkset
+    from gamut.svbrdf.coupled import _allowed_inks
+
+    inks = load_inkset("alps-reference")
+    n = len(inks)
+    x0 = np.zeros((4, n))
+    for v, i in enumerate((0, 10, 20, 30)):
+        x0[v, i] = 1.0
+    edges = np.array([[0, 1], [0, 2], [0, 3]], dtype=np.int64)
+    problem = _problem(metric, inks, inks.curves[[0, 10, 20, 30]], edges, 1.0)
+    allowed = _allowed_inks(problem, x0, edges, 1e-9, n_nearest=0)
+    expected = x0 > 1e-9  # brute force: own support, or'ed with each neighbour's
+    for a, b in edges:
+        expected[a] |= x0[b] > 1e-9
+        expected[b] |= x0[a] > 1e-9
+    np.testing.assert_array_equal(allowed, expected)

@@ -312,8 +312,10 @@ def _allowed_inks(problem: CoupledProblem, x0: NDArray, edges: NDArray, tol: flo
     used = x0 > tol
     allowed = used.copy()
     if len(edges):
-        allowed[edges[:, 0]] |= used[edges[:, 1]]
-        allowed[edges[:, 1]] |= used[edges[:, 0]]
+        # unbuffered: a vertex with several neighbours gets all of theirs (a[idx] |= b keeps
+        # only the last neighbour's support for a repeated index)
+        np.logical_or.at(allowed, edges[:, 0], used[edges[:, 1]])
+        np.logical_or.at(allowed, edges[:, 1], used[edges[:, 0]])
     m = problem.metric
     images = problem.ink_linear
     if m.colour_space == "lab":
