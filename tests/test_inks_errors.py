@@ -140,6 +140,27 @@ def test_npz_companion_problems(tmp_path, doc):
     _refused(tmp_path, d, "composites[0].curve: inline curve given although 'curves' names a companion file")
 
 
+
+def test_npz_companion_that_is_no_npz(tmp_path, doc):
+    # was: numpy's pickle ValueError, or "TypeError: 'numpy.ndarray' object does not support
+    # the context manager protocol" for a .npy, naming neither the manifest nor the field
+    small = read_inkset(_write(tmp_path, doc, "src.json"))
+    path = save_inkset(small, tmp_path / "inks.json", curves="npz")
+    good = (tmp_path / "inks.npz").read_bytes()
+    (tmp_path / "inks.npz").write_bytes(b"not an archive at all")
+    with pytest.raises(InkSetError, match=r"inks.json: curves.file: cannot read inks.npz as an NPZ archive"):
+        read_inkset(path)
+    (tmp_path / "inks.npz").write_bytes(good[: len(good) // 2])
+    with pytest.raises(InkSetError, match=r"inks.json: curves.file: cannot read inks.npz"):
+        read_inkset(path)
+    np.save(tmp_path / "single.npy", small.curves)
+    d = json.loads(path.read_text())
+    d["curves"]["file"] = "single.npy"
+    path.write_text(json.dumps(d))
+    with pytest.raises(InkSetError, match=r"inks.json: curves.file: single.npy is a single .npy array"):
+        read_inkset(path)
+
+
 # ---------------------------------------------------------------------------------------------
 # measured data
 

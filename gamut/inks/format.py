@@ -43,6 +43,7 @@ from __future__ import annotations
 
 import json
 import math
+import zipfile
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -531,12 +532,21 @@ def read_inkset(path: str | Path, n_theta: int | None = None) -> InkSet:
         carray = companion.get("array", "curves")
         cpath = path.parent / cfile
         try:
-            with np.load(cpath, allow_pickle=False) as z:
+            z = np.load(cpath, allow_pickle=False)
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+            # not an NPZ at all (garbage, a pickle), truncated, or unreadable
+            raise _fail(src, "curves.file", f"cannot read {cfile} as an NPZ archive: {exc}") from None
+        if not isinstance(z, np.lib.npyio.NpzFile):
+            raise _fail(src, "curves.file", f"{cfile} is a single .npy array, expected an NPZ archive")
+        try:
+            with z:
                 if carray not in z:
                     raise _fail(src, "curves.array", f"{cfile} has no array {carray!r} (has {sorted(z.files)})")
                 arr = np.asarray(z[carray], dtype=np.float64)
-        except OSError as exc:
-            raise _fail(src, "curves.file", f"cannot read {cfile}: {exc}") from None
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+            if isinstance(exc, InkSetError):
+                raise
+            raise _fail(src, "curves.file", f"cannot read {cfile}:{carray}: {exc}") from None
         if arr.shape != (len(comps), rows, 3):
             raise _fail(src, "curves", f"{cfile}:{carray} has shape {arr.shape}, expected ({len(comps)}, {rows}, 3)")
         curve_arr = arr
