@@ -765,6 +765,7 @@ class Printer:
                     self._pump_events(0.002)  # let acknowledgements come in first
                     if link.failure is not None:
                         raise _Lost(str(link.failure))
+                    _check_deadline(deadline)
                 self._send(Band(run.job_id, i, y0, y1 - y0, method, data))
                 run.rows_sent = y1
                 run.bytes_sent += len(raw)
@@ -811,9 +812,13 @@ class Printer:
                 self._drop_link()
                 time.sleep(0.2)
         self._drop_link()
+        if deadline is not None and time.monotonic() >= deadline and give_up == deadline:
+            # The job's own timeout ended the attempts, not reconnect_timeout.
+            raise TimeoutError(f"print_job: timed out while reconnecting to {self.url} "
+                               f"(connection lost: {reason})")
         raise ConnectionLostError(
             f"lost the printer at {self.url} during job {run.job_id} and could not reconnect within "
-            f"{self.reconnect_timeout:g} s ({last}); the printer may still hold the job: "
+            f"{self.reconnect_timeout:g} s ({last or reason}); the printer may still hold the job: "
             f"query job {run.job_id} when it is back")
 
     def _recover(self, run: _JobRun, reason: str, deadline: float | None) -> tuple[int, int, JobDone | None]:

@@ -282,3 +282,21 @@ def test_send_cli_ctrl_c_while_connecting_is_130_without_a_traceback(tmp_path, j
         os.close(slave)
     assert proc.returncode == 130, err
     assert "Traceback" not in err and err.count("\n") == 1 and "interrupted" in err
+
+
+def test_job_timeout_while_the_printer_is_silent_is_a_timeout(tmp_path):
+    # The printer stops answering mid-job (a stopped process: nothing reads the pty). The
+    # job's timeout is what ends it: TimeoutError, as print_job documents, not a
+    # ConnectionLostError claiming reconnect_timeout ran out when no reconnect was tried.
+    planes = random_planes(("cyan",), 400, 1024, seed=3)
+    folder = write_separations(planes, tmp_path / "big")
+    with SimProcess() as sim:
+        def stop_printer(event):
+            if event.event == "begin":
+                os.kill(sim.proc.pid, signal.SIGSTOP)
+        try:
+            with Printer.connect(sim.path, reconnect_timeout=60.0) as printer:
+                with pytest.raises(TimeoutError, match="timed out"):
+                    printer.print_job(folder, progress=stop_printer, timeout=2.0)
+        finally:
+            os.kill(sim.proc.pid, signal.SIGCONT)
