@@ -229,6 +229,24 @@ def test_end_record_at_the_edge_of_zipfiles_search_window(tmp_path):
     refused(p, "the zip directory lists 1103 members")
 
 
+@pytest.mark.parametrize("dtype", [">f8", ">f4", "<f4"])
+def test_curve_table_in_either_byte_order_loads_exactly(tmp_path, dtype):
+    # NPY records the byte order; a big-endian float64 table is a float64 table.
+    foil = (np.arange(270).reshape(90, 3) / 7.0).astype(dtype)
+    p = write_zip(tmp_path / "be.svbrdf", basis_members(tmp_path, foil=foil), basis_manifest())
+    with load(p) as doc:
+        table = doc.table("curves/foil.npy")
+        assert table.dtype == np.float64 and table.dtype.isnative
+        assert np.array_equal(table, foil.astype(np.float64))
+        assert np.array_equal(doc.basis_curves[1], foil.astype(np.float64))
+
+
+def test_curve_table_of_half_floats_refused(tmp_path):
+    foil = np.full((90, 3), 0.25, np.float16)
+    refused(write_zip(tmp_path / "f2.svbrdf", basis_members(tmp_path, foil=foil), basis_manifest()),
+            "curves/foil.npy", "expected a float64 or float32 array")
+
+
 def test_member_declaring_more_bytes_than_its_role_needs(tmp_path):
     # A zip bomb: a kilobyte of deflate that expands to 100 MB, where the page needs < 1 kB.
     members = basis_members(tmp_path)

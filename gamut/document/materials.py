@@ -49,8 +49,11 @@ def parse_table(data: bytes, member: str, n_theta: int, source: str) -> NDArray[
             arr = np.load(io.BytesIO(data), allow_pickle=False)
         except (ValueError, OSError, EOFError) as exc:
             raise DocumentError(source, member, f"not a readable .npy array: {exc}") from None
-        if not isinstance(arr, np.ndarray) or arr.dtype not in (np.float64, np.float32):
+        # float64 or float32 in either byte order (NPY records it; only the writer is fixed to "<f8").
+        if (not isinstance(arr, np.ndarray) or arr.dtype.kind != "f" or arr.dtype.itemsize not in (4, 8)
+                or arr.dtype.fields is not None):
             raise DocumentError(source, member, f"expected a float64 or float32 array, got {getattr(arr, 'dtype', arr)}")
+        arr = arr.astype(np.float64)
     else:
         arr = _parse_csv(data, member, source)
     if arr.shape != (n_theta, 3):
