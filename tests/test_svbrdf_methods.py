@@ -228,3 +228,23 @@ def test_cluster_interpolation_weights_do_not_depend_on_the_chunking(inks, monke
     assert len(calls) == 2  # 66560 pixels: two chunks
     whole = inverse_distance_weights(np.concatenate([d2 for d2, _ in calls]), 4.0)
     np.testing.assert_allclose(np.concatenate([w for _, w in calls]), whole, rtol=0, atol=1e-7)
+
+
+
+@pytest.mark.parametrize("bad", ["bins", "width", "rows"])
+def test_band_document_returning_the_wrong_shape_is_named(inks, bad):
+    # a reader's band was only checked to be (..., n, 3): a wrong width or bin count failed
+    # in a reshape or matrix product, or was read as other pixels
+    curves = figure9_cases(12, 4)["edge"].curves()
+
+    class Wrong(_BandDoc):
+        def curves_band(self, y0, y1):
+            band = self._c[y0:y1]
+            if bad == "bins":
+                return band[:, :, ::2]
+            if bad == "width":
+                return band[:, :-1]
+            return band[:-1]  # a row short
+
+    with pytest.raises(ValueError, match=r"svBRDF document rows 0:\d+: "):
+        map_svbrdf(Wrong(curves), inks, method="cluster")

@@ -69,7 +69,11 @@ class SvbrdfSource:
             # always a copy: callers may modify the band in place
             return np.array(self.curves[row0:row1], dtype=dtype, copy=True)
         if self.reader is not None:
-            band = check_curves(self.reader(row0, row1), name=f"svBRDF document rows {row0}:{row1}")
+            name = f"svBRDF document rows {row0}:{row1}"
+            band = check_curves(self.reader(row0, row1), name=name, n_theta=self.n_theta)
+            expected = (row1 - row0, self.width, self.n_theta, 3)
+            if band.shape != expected:
+                raise ValueError(f"{name}: the document returned curves of shape {band.shape}, expected {expected}")
             return band.astype(dtype, copy=False)
         w = self.weights[row0:row1].astype(dtype, copy=False)
         basis = self.basis_curves.reshape(self.basis_curves.shape[0], -1).astype(dtype, copy=False)
