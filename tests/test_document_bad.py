@@ -547,3 +547,15 @@ def test_fuzz_corrupt_image_members(pristine, data):
         assert np.isfinite(curves).all() and (curves >= 0).all()  # accepted means valid
     except DocumentError as exc:
         assert str(exc).startswith(str(path))
+
+
+@pytest.mark.parametrize("cell", ["0_5", "nan", "infinity", "0x1p-2", "1e5_0"])
+def test_csv_table_cell_that_is_not_a_decimal_number(tmp_path, cell):
+    m = basis_manifest()
+    m["materials"][1]["table"] = "curves/foil.csv"
+    members = basis_members(tmp_path)
+    del members["curves/foil.npy"]
+    members["curves/foil.csv"] = ("r,g,b\n" + "0.1,0.1,0.1\n" * 40 + f"0.1,{cell},0.1\n"
+                                  + "0.1,0.1,0.1\n" * 49).encode()
+    refused(write_zip(tmp_path / "csv.svbrdf", members, m), "curves/foil.csv", "line 42",
+            "not three decimal numbers")

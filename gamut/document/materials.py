@@ -14,6 +14,7 @@ Analytic materials name a model of :data:`MATERIAL_MODELS`; the curves come from
 from __future__ import annotations
 
 import io
+import re
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -64,6 +65,9 @@ def parse_table(data: bytes, member: str, n_theta: int, source: str) -> NDArray[
         raise DocumentError(source, member, str(exc)) from None
 
 
+_DECIMAL = re.compile(r"\s*[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?\s*\Z")
+
+
 def _parse_csv(data: bytes, member: str, source: str) -> NDArray[np.float64]:
     try:
         lines = data.decode("ascii").splitlines()
@@ -78,10 +82,10 @@ def _parse_csv(data: bytes, member: str, source: str) -> NDArray[np.float64]:
         cells = line.split(",")
         if len(cells) != 3:
             raise DocumentError(source, member, f"line {i}: {len(cells)} values, expected 3")
-        try:
-            rows.append([float(c) for c in cells])
-        except ValueError:
-            raise DocumentError(source, member, f"line {i}: not three decimal numbers") from None
+        # float() alone would also take "1_0" (as 10), "infinity" and "nan": decimal numbers only.
+        if not all(_DECIMAL.match(c) for c in cells):
+            raise DocumentError(source, member, f"line {i}: not three decimal numbers")
+        rows.append([float(c) for c in cells])
     return np.array(rows, dtype=np.float64).reshape(-1, 3)
 
 
