@@ -161,3 +161,11 @@ def test_cli_show_check_and_errors(capsys, tmp_path):
     bad.write_text('{"format": "printerd-inkset", "version": 1}')
     assert inks_main(["check", str(bad)]) == 1
     assert "bad.json: name: missing field" in capsys.readouterr().err
+
+
+def test_cli_import_into_a_missing_folder_is_an_error_not_a_traceback(ref, tmp_path, capsys):
+    csv_path = save_inkset(ref.subset(names=["paper"]), tmp_path / "m.csv")
+    out = tmp_path / "no" / "such" / "out.json"
+    assert inks_main(["import", str(csv_path), str(out)]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "out.json" in err and "cannot write" in err

@@ -57,6 +57,9 @@ def main(argv: list[str] | None = None) -> int:
     except (InkSetError, KeyError) as exc:
         print(f"error: {exc.args[0] if exc.args else exc}", file=sys.stderr)
         return 1
+    except OSError as exc:  # writing the output (a missing folder, no permission)
+        print(f"error: {exc.filename or ''}: cannot write: {exc.strerror or exc}", file=sys.stderr)
+        return 1
     return 0
 
 
