@@ -496,8 +496,15 @@ class SimPrinter:
             self._reply(ErrorReply(problem[0], m.TYPE, problem[1]))
             return
         stride = (m.width + 7) // 8
-        job = SimJob(m, [SimPass(ink) for ink in m.passes],
-                     np.zeros((len(m.passes), m.height, stride), dtype=np.uint8))
+        try:
+            rows = np.zeros((len(m.passes), m.height, stride), dtype=np.uint8)
+        except MemoryError:
+            # A valid JOB_BEGIN (height is any u32) must not kill the device: refuse it.
+            self._reply(ErrorReply(ErrorCode.INTERNAL, m.TYPE,
+                                   f"cannot hold {len(m.passes)} passes of {m.height} rows of "
+                                   f"{stride} bytes"))
+            return
+        job = SimJob(m, [SimPass(ink) for ink in m.passes], rows)
         self.jobs[m.job_id] = job
         while len(self.jobs) > _KEPT_JOBS:  # JOB_QUERY answers for recent jobs only
             del self.jobs[next(iter(self.jobs))]

@@ -304,3 +304,18 @@ def test_render_composites_in_print_order():
     assert ink_look("orange") == ink_look("orange") and not ink_look("orange").opaque
     with pytest.raises(ValueError, match="'gold'"):
         composite({"cyan": on}, print_order=["gold"])
+
+
+def test_a_job_too_big_to_hold_is_refused_and_the_printer_lives_on():
+    # height is any u32: 3 passes of 2**32 - 1 rows of 10200 dots (16 TiB) cannot be
+    # allocated. Before, the allocation error killed the simulator's serving thread (the
+    # host saw silence).
+    host = Host(SimConfig(inks=("cyan", "magenta", "black"), max_width=10_200))
+    try:
+        host.send(JobBegin(7, 10_200, 2**32 - 1, 600, 600, ("cyan", "magenta", "black")))
+        reply = host.expect(ErrorReply)
+        assert reply.error == ErrorCode.INTERNAL and reply.request_type == JobBegin.TYPE
+        assert host.thread.is_alive()
+        _begin(host, job_id=8)  # and it still takes a job
+    finally:
+        host.close()
