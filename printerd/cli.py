@@ -59,8 +59,10 @@ def _validate(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(info, indent=2))
     else:
-        print("\n".join(lines))
-        print(f"{args.file}: OK")
+        # A file name that is not UTF-8 arrives with surrogate escapes, which a strict UTF-8
+        # stdout cannot encode: show them as escapes rather than fail on a good document.
+        text = "\n".join(lines + [f"{args.file}: OK"])
+        print(text.encode("utf-8", "backslashreplace").decode("utf-8"))
     return EXIT_OK
 
 

@@ -108,6 +108,18 @@ def test_validate_error_stays_one_line_for_a_name_with_a_newline(tmp_path):
     assert "not a zip archive" in lines[0]
 
 
+def test_validate_good_document_whose_name_is_not_utf8(documents, tmp_path):
+    import os
+    import shutil
+
+    path = tmp_path / os.fsdecode(b"\xffcard.svbrdf")
+    shutil.copy(documents / "card.svbrdf", path)
+    proc = subprocess.run([sys.executable, "-m", "printerd.cli", "validate", str(path)], capture_output=True,
+                          timeout=120, env={**os.environ, "PYTHONIOENCODING": "utf-8"})
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.decode().splitlines()[-1].endswith("\\udcffcard.svbrdf: OK")
+
+
 def test_validate_json(documents):
     import json
 
