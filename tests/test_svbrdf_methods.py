@@ -131,6 +131,9 @@ def test_float32_and_basis_inputs_give_the_same_clip(inks, edge_case):
     ({"method": "gradient", "alpha": float("nan")}, "alpha"),
     ({"method": "cluster", "final_clip": "sometimes"}, "final_clip"),
     ({"method": "clip", "n_clusters": 3}, "unexpected keyword"),
+    # -1 kept all components but the last (and reported 100 % of the variance kept)
+    ({"method": "cluster", "n_components": -1}, "n_components must be a positive integer"),
+    ({"method": "cluster", "n_components": 0}, "n_components must be a positive integer"),
 ])
 def test_bad_parameters(kwargs, match, inks, edge_case):
     with pytest.raises(ValueError, match=match):

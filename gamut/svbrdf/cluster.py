@@ -218,6 +218,8 @@ def map_cluster(ctx: MappingContext, n_clusters: int = 16, alpha: float = 64.0,
         raise ValueError(f"spatial_weight must be finite and >= 0, got {spatial_weight!r}")
     if isinstance(n_quantise, bool) or not isinstance(n_quantise, (int, np.integer)) or n_quantise < 1:
         raise ValueError(f"n_quantise must be a positive integer, got {n_quantise!r}")
+    if isinstance(n_components, bool) or not isinstance(n_components, (int, np.integer)) or n_components < 1:
+        raise ValueError(f"n_components must be a positive integer, got {n_components!r}")
     rng = np.random.default_rng(ctx.seed)
     px = _Pixels(ctx, ring_step)
     metric = ctx.metric
