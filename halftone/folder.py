@@ -187,6 +187,9 @@ class SeparationWriter:
                 or width <= 0 or height <= 0):
             raise SeparationFolderError(
                 f"width x height: {width!r} x {height!r} must be positive integers")
+        if int(width) * int(height) > MAX_DOTS:  # read_job would refuse the finished folder
+            raise SeparationFolderError(
+                f"width x height = {width} x {height} exceeds the limit of {MAX_DOTS} dots")
         self.folder = Path(folder)
         self.print_order = order
         self.width, self.height = int(width), int(height)

@@ -165,3 +165,19 @@ def test_band_writer_refuses_bad_bands(tmp_path):
             writer.write_band({"cyan": np.zeros((5, 8), bool), "black": np.zeros((5, 8), bool)})
         writer.write_band({"cyan": np.ones((4, 8), bool), "black": np.zeros((4, 8), bool)})
     assert read_separations(tmp_path).planes["cyan"].all()
+
+
+def test_writer_refuses_a_plane_that_read_job_would_refuse(tmp_path):
+    from halftone.folder import MAX_DOTS, SeparationWriter
+
+    width = 50_000
+    height = MAX_DOTS // width + 1
+    with pytest.raises(SeparationFolderError, match="exceeds the limit"):
+        SeparationWriter(tmp_path / "big", ["cyan"], width, height)
+    assert not (tmp_path / "big" / "cyan.tif").exists()
+    # the largest plane the writer takes is one read_job takes
+    write_separations({"cyan": np.zeros((2, 3), bool)}, tmp_path / "job")
+    manifest = json.loads((tmp_path / "job" / "job.json").read_text())
+    manifest["width"], manifest["height"] = width, MAX_DOTS // width
+    (tmp_path / "job" / "job.json").write_text(json.dumps(manifest))
+    assert read_job(tmp_path / "job").height == MAX_DOTS // width
