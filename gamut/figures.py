@@ -64,7 +64,11 @@ def main(argv: list[str] | None = None) -> int:
             print(f"unknown case(s) {', '.join(missing)}; known: {', '.join(cases)}", file=sys.stderr)
             return 2
         cases = {k: cases[k] for k in wanted}
-    args.out.mkdir(parents=True, exist_ok=True)
+    try:
+        args.out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:  # a file of that name, no permission
+        print(f"--out {args.out}: cannot create the folder: {exc.strerror or exc}", file=sys.stderr)
+        return 2
     for name, case in cases.items():
         images = render_case(case, methods)
         for label, img in images.items():

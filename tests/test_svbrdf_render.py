@@ -62,3 +62,11 @@ def test_figures_command_writes_pngs(tmp_path):
     assert buf.spec().width == 8 and buf.spec().height > 3 * 16
     assert figures_main(["--out", str(tmp_path), "--methods", "nope"]) == 2
     assert figures_main(["--out", str(tmp_path), "--cases", "nope"]) == 2
+
+
+
+def test_figures_command_out_that_is_a_file_is_an_error_not_a_traceback(tmp_path, capsys):
+    target = tmp_path / "taken"
+    target.write_text("")
+    assert figures_main(["--out", str(target), "--size", "4", "--cases", "edge", "--methods", "clip"]) == 2
+    assert "cannot create the folder" in capsys.readouterr().err
