@@ -507,7 +507,8 @@ class Link:
             return
         if self.state != LinkState.OPEN:
             if self.role == "device":
-                self._write_frame(FrameKind.RESET)
+                # RESET carries SEQ, ACK and WINDOW 0 (protocol.md 1.2): there is no session.
+                self._send_reset()
                 self.stats.resets_sent += 1
             return
         self._last_rx = now
@@ -658,6 +659,12 @@ class Link:
     def _send_control(self, kind: FrameKind, flags: int = 0) -> None:
         try:
             self._write_frame(kind, flags=flags)
+        except LinkFailed:
+            pass
+
+    def _send_reset(self) -> None:
+        try:
+            self._write(encode_frame(FrameKind.RESET))
         except LinkFailed:
             pass
 

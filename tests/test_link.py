@@ -266,6 +266,16 @@ def test_device_answers_connect_and_resets_strangers(scripted):
     assert device.state == LinkState.OPEN and device.peer_window == 16
 
 
+def test_reset_carries_zero_ack_and_window(scripted):
+    # protocol.md 1.2: in CONNECT, CONNECT_ACK and RESET, ACK and WINDOW are 0. Before, a
+    # device without a session sent its receive credit (the declared window) in RESET.
+    host, device, delivered = scripted
+    host.data(0)
+    (reply,) = host.data(5, ack=3)
+    assert reply.kind == FrameKind.RESET
+    assert (reply.seq, reply.ack, reply.window, reply.payload) == (0, 0, 0, b"")
+
+
 def test_out_of_order_frames_are_nakked_buffered_and_delivered_in_order(scripted):
     host, device, delivered = scripted
     host.connect()
