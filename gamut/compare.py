@@ -183,6 +183,9 @@ def main(argv: list[str] | None = None) -> int:
     except (FileNotFoundError, InkSetError, ProjectionError, KeyError, ValueError) as exc:
         print(f"error: {exc.args[0] if exc.args else exc}", file=sys.stderr)
         return 1
+    except OSError as exc:  # the output folder: a file of that name, no permission
+        print(f"error: {exc.filename or args.out}: {exc.strerror or exc}", file=sys.stderr)
+        return 1
     for p in written:
         print(p)
     return 0

@@ -48,3 +48,12 @@ def test_compare_material_on_an_ink_set_of_45_bins():
     # each metric's own projection is the nearest under that metric
     assert dist["1/f"]["1/f"] <= dist["point"]["1/f"] + 1e-6
     assert dist["point"]["point"] <= dist["1/f"]["point"] + 1e-6
+
+
+def test_compare_out_that_is_a_file_is_an_error_not_a_traceback(data_dir, merl_dir, tmp_path, capsys):
+    taken = tmp_path / "taken"
+    taken.write_text("")
+    rc = main(["--materials", "aluminium", "--metrics", "1/f", "--data", str(data_dir), "--size", "8",
+               "--out", str(taken)])
+    assert rc == 1
+    assert capsys.readouterr().err.startswith("error: ")
