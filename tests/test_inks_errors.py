@@ -233,3 +233,11 @@ def test_bad_n_theta_is_named(tmp_path, n_theta):
     csv_path = write_measured_csv(load_inkset("alps-reference").subset(names=["paper"]), tmp_path / "m.csv")
     with pytest.raises(ValueError, match="n_theta must be a positive integer"):
         load_inkset(csv_path, n_theta=n_theta)
+
+
+@pytest.mark.parametrize("suffix", [".json", ".csv"])
+def test_non_utf8_file_is_named(tmp_path, suffix):
+    path = tmp_path / f"inks{suffix}"
+    path.write_bytes(b"\xff\xfe not utf-8 \x80")
+    with pytest.raises(InkSetError, match=rf"inks{suffix}: cannot read"):
+        load_inkset(path)

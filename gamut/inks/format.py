@@ -443,6 +443,15 @@ def _curve_array(value: Any, source: str, field_name: str, rows: int) -> NDArray
     return arr
 
 
+def read_inkset_text(path: Path) -> tuple[str, str]:
+    """``(file name, UTF-8 text)`` of an ink-set file; ``InkSetError`` naming it if unreadable."""
+    try:
+        return path.name, path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else exc
+        raise InkSetError(f"{path.name}: cannot read: {reason}") from None
+
+
 def read_inkset(path: str | Path, n_theta: int | None = None) -> InkSet:
     """Read an ink-set manifest (and its companion NPZ, if it names one).
 
@@ -471,11 +480,7 @@ def read_inkset(path: str | Path, n_theta: int | None = None) -> InkSet:
     if n_theta is not None:
         n_theta = _check_n_theta(n_theta)
     path = Path(path)
-    src = path.name
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise InkSetError(f"{src}: cannot read: {exc.strerror or exc}") from None
+    src, text = read_inkset_text(path)
     try:
         doc = json.loads(text)
     except json.JSONDecodeError as exc:

@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from ..reflectance import N_THETA
-from .format import InkSet, InkSetError, PhysicalInk, resample_samples
+from .format import InkSet, InkSetError, PhysicalInk, read_inkset_text, resample_samples
 from .model import PHYSICAL_INKS
 
 __all__ = ["CSV_COLUMNS", "read_measured_csv", "write_measured_csv"]
@@ -74,11 +74,7 @@ def read_measured_csv(
         not cover the grid.
     """
     path = Path(path)
-    src = path.name
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise InkSetError(f"{src}: cannot read: {exc.strerror or exc}") from None
+    src, text = read_inkset_text(path)
     lines = [(k + 1, ln) for k, ln in enumerate(text.splitlines()) if ln.strip() and not ln.lstrip().startswith("#")]
     if not lines:
         raise InkSetError(f"{src}: empty table (expected header {','.join(CSV_COLUMNS)})")
