@@ -2,24 +2,15 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 import pytest
 
 import halftone
 from halftone import DIFFUSION_METHODS, Diffuser, diffuse
 from halftone.diffuse import index_dtype
+from tests.inkstacks import Stacks
 
 METHODS = sorted(DIFFUSION_METHODS)
-
-
-@dataclass(frozen=True)
-class Stacks:
-    names: tuple[str, ...]
-    stacks: tuple[tuple[str, ...], ...]
-    physical: tuple[str, ...] = ("silver", "gold", "white", "cyan", "magenta", "yellow", "black",
-                                 "gloss")
 
 
 MASK = (1 << 64) - 1

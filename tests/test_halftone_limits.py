@@ -2,24 +2,13 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from halftone import InkLimiter, apply_ink_limits, ink_coverage
-
-PHYSICAL = ("silver", "gold", "white", "cyan", "magenta", "yellow", "black", "gloss")
-
-
-@dataclass(frozen=True)
-class Stacks:
-    names: tuple[str, ...]
-    stacks: tuple[tuple[str, ...], ...]
-    physical: tuple[str, ...] = PHYSICAL
-
+from tests.inkstacks import Stacks
 
 WITH_EMPTY = Stacks(
     names=("paper", "white", "white+cyan", "silver+cyan", "silver+white+gloss", "black"),

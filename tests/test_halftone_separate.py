@@ -2,23 +2,12 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 import pytest
 
 import halftone
 from halftone import Diffuser, diffuse, iter_separation_bands, separations
-
-PHYSICAL = ("silver", "gold", "white", "cyan", "magenta", "yellow", "black", "gloss")
-
-
-@dataclass(frozen=True)
-class Stacks:
-    names: tuple[str, ...]
-    stacks: tuple[tuple[str, ...], ...]
-    physical: tuple[str, ...] = PHYSICAL
-
+from tests.inkstacks import PHYSICAL, Stacks
 
 INKS = Stacks(
     names=("paper", "metallic-green", "gold+gloss", "white+black", "cyan", "magenta+yellow",
