@@ -1,0 +1,7 @@
+"""``python -m printerd`` is the ``printerd`` command."""
+
+import sys
+
+from printerd.main import main
+
+sys.exit(main())
