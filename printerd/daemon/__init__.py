@@ -1,0 +1,11 @@
+"""The printerd daemon: config, job journal, spool, scheduler, worker processes, the local API.
+
+Modules (one thing each):
+
+- :mod:`.config`: the TOML config and its embedded default.
+- :mod:`.journal`: the SQLite job journal (WAL, ``synchronous=FULL``, versioned schema).
+- :mod:`.engine`: :class:`~printerd.daemon.engine.Engine`, the jobs and printers, thread-safe.
+- :mod:`.api`: the HTTP/JSON API on a Unix socket (aiohttp), specified in ``docs/api.md``.
+- :mod:`.serve`: ``printerd serve``: wires config, engine, API, signals and systemd together.
+- :mod:`.errors`: the errors the engine raises and the HTTP status each maps to.
+"""
