@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import threading
+from concurrent.futures import ThreadPoolExecutor
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -11,7 +14,7 @@ from gamut.colour import XYZN_D50_FROM_LINEAR_SRGB, linear_srgb_to_lab
 from gamut.inks import load_inkset
 from gamut.merl import read_merl_slice
 from gamut.metric import get_metric
-from gamut.project import InkImages, ProjectionError, project
+from gamut.project import InkImages, ProjectionError, Projector, project
 from gamut.symbolic import weights_objective
 
 MATERIALS = ["chrome", "gold-metallic-paint", "blue-acrylic", "white-fabric", "aluminium"]
@@ -248,3 +251,51 @@ def test_batched_in_gamut_targets_stop_early(inks, one_over_f):
     assert int(np.max(r.iterations)) < 300
     relative_only = project(y, inks, one_over_f, method="batched", distance_tol=0.0, max_iter=300)
     assert np.mean(np.asarray(relative_only.iterations) == 300) > 0.5
+
+
+def test_one_projector_shared_by_threads_matches_serial(inks, one_over_f, merl):
+    # Four threads project the same targets through one Projector, in different orders and at
+    # the same time (a barrier lines them up); each must get exactly the serial results. With
+    # a shared IPOPT solver the callbacks' memo of the last iterate and the work buffers would
+    # be overwritten by the other threads' iterates.
+    projector = Projector(inks, one_over_f)
+    rng = np.random.default_rng(3)
+    x = rng.dirichlet(np.ones(len(inks)), size=4)
+    ys = np.concatenate([np.stack(list(merl.values())), np.tensordot(x, inks.curves, 1)])
+    serial_c = [projector.casadi(y) for y in ys]
+    serial_b = projector.batched(ys)
+    n_threads = 4
+    barrier = threading.Barrier(n_threads)
+
+    def work(k):
+        order = np.roll(np.arange(len(ys)), 2 * k)
+        barrier.wait(timeout=60)
+        out_c = {int(i): projector.casadi(ys[i]) for i in order}
+        out_b = projector.batched(ys[order])
+        return order, out_c, out_b
+
+    with ThreadPoolExecutor(n_threads) as pool:
+        results = list(pool.map(work, range(n_threads)))
+    for order, out_c, out_b in results:
+        for i, r in out_c.items():
+            np.testing.assert_allclose(r.weights, serial_c[i].weights, rtol=0, atol=1e-13)
+            assert float(r.distance) == pytest.approx(float(serial_c[i].distance), rel=1e-12)
+            assert int(r.iterations) == int(serial_c[i].iterations)
+        np.testing.assert_allclose(out_b.weights, serial_b.weights[order], rtol=0, atol=1e-13)
+        np.testing.assert_allclose(out_b.distance, serial_b.distance[order], rtol=1e-12)
+
+
+def test_metric_by_name_is_resolved_once(inks):
+    # A name resolves to one metric per Projector (and per one-call cache entry), so IPOPT is
+    # built once, not per call; the default rule is the svBRDF mapping's: 1/f on the ink set's grid.
+    projector = Projector(inks, "1/f")
+    assert projector.metric.name == "1/f" and projector.metric.n_theta == inks.n_theta
+    first = projector._casadi_solver(1e-10, 200)
+    projector.casadi(inks.curves[3])
+    assert projector._casadi_solver(1e-10, 200) is first
+    from gamut.project import _shared_projector
+
+    assert _shared_projector(inks, "1/f") is _shared_projector(inks, "1/f")
+    coarse = load_inkset("alps-reference", n_theta=45)
+    assert Projector(coarse).metric.n_theta == 45
+    assert float(project(coarse.curves[7], coarse).distance) < 1e-3

@@ -46,7 +46,9 @@ __all__ = [
     "EnvironmentMetric",
     "one_over_f_matrix",
     "METRICS",
+    "DEFAULT_METRIC",
     "get_metric",
+    "resolve_metric",
 ]
 
 #: Metric classes by registry name.
@@ -76,3 +78,26 @@ def get_metric(name: str, **params) -> LinearImageMetric:
         return cls(**params)
     except TypeError as exc:
         raise ValueError(f"metric {name!r}: {exc}") from None
+
+
+#: The metric used when none is given, by projection and svBRDF mapping alike.
+DEFAULT_METRIC = "1/f"
+
+
+def resolve_metric(metric: "LinearImageMetric | str | None" = None, n_theta: int | None = None) -> LinearImageMetric:
+    """The metric meant by a ``metric=`` argument: the one default-metric rule of the package.
+
+    ``None`` means :data:`DEFAULT_METRIC` (the 1/f metric, p = 4); a name is built by
+    :func:`get_metric` on the grid ``n_theta`` (the ink set's, when given); a metric object is
+    returned unchanged (callers check its grid).
+
+    Raises
+    ------
+    ValueError
+        An unknown name or parameters its metric rejects.
+    """
+    if metric is None:
+        metric = DEFAULT_METRIC
+    if isinstance(metric, str):
+        return get_metric(metric) if n_theta is None else get_metric(metric, n_theta=int(n_theta))
+    return metric

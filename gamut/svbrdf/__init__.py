@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from gamut.metric import get_metric
+from gamut.metric import resolve_metric
 
 from .base import MappingContext, Progress, SvbrdfMapping
 from .clip import map_clip
@@ -63,7 +63,7 @@ def map_svbrdf(curves: Any, inkset: Any, method: str = "cluster", metric: Any = 
         The gamut (``.curves`` (N, n_theta, 3), ``.names``).
     method : {"clip", "compress", "gradient", "cluster"}
     metric : LinearImageMetric or str, optional
-        Default the 1/f metric with p = 4.
+        See :func:`gamut.metric.resolve_metric` (default the 1/f metric with p = 4).
     seed : int
         Seed of every random choice (k-means seeding, pixel samples): same seed, same result.
     progress : callable, optional
@@ -92,10 +92,7 @@ def map_svbrdf(curves: Any, inkset: Any, method: str = "cluster", metric: Any = 
         if isinstance(alpha, bool) or not isinstance(alpha, (int, float, np.floating, np.integer)) \
                 or not np.isfinite(alpha) or alpha < 0:
             raise ValueError(f"alpha must be a finite number >= 0, got {alpha!r}")
-    if metric is None:
-        metric = get_metric("1/f", n_theta=inkset.n_theta)
-    elif isinstance(metric, str):
-        metric = get_metric(metric, n_theta=inkset.n_theta)
+    metric = resolve_metric(metric, n_theta=inkset.n_theta)
     if metric.n_theta != inkset.n_theta:
         raise ValueError(f"metric has {metric.n_theta} theta_h bins, ink set {inkset.n_theta}")
     source = as_source(curves, n_theta=inkset.n_theta)

@@ -11,8 +11,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from gamut.project import project
-from gamut.symbolic import precolour_images
+from gamut.project import Projector
 
 from .source import SvbrdfSource
 
@@ -30,7 +29,11 @@ def weights_dtype(n_pixels: int, n_inks: int) -> type:
 
 @dataclass
 class MappingContext:
-    """The inputs of one mapping, validated, with the ink images computed once."""
+    """The inputs of one mapping, validated, with the ink images computed once.
+
+    ``projector`` is the mapping's own :class:`gamut.project.Projector` (built from
+    ``inkset`` and ``metric`` when not given); every projection of the mapping goes through it.
+    """
 
     source: SvbrdfSource
     inkset: Any
@@ -38,8 +41,12 @@ class MappingContext:
     seed: int = 0
     progress: Progress | None = None
     timings: dict[str, float] = field(default_factory=dict)
-    _ink_linear: NDArray | None = None
+    projector: Projector | None = None
     _basis_images: NDArray | None = None
+
+    def __post_init__(self) -> None:
+        if self.projector is None:
+            self.projector = Projector(self.inkset, self.metric)
 
     @property
     def n_inks(self) -> int:
@@ -48,9 +55,7 @@ class MappingContext:
     @property
     def ink_linear(self) -> NDArray[np.float64]:
         """:func:`gamut.symbolic.precolour_images` of the inks, (N, S, 3)."""
-        if self._ink_linear is None:
-            self._ink_linear = precolour_images(self.metric, self.inkset.curves)
-        return self._ink_linear
+        return self.projector.images.lin
 
     def perceptual_band(self, row0: int, row1: int) -> NDArray[np.float64]:
         """``phi = metric.perceptual`` of the source pixels of rows ``row0:row1``, (P, S, 3).
@@ -85,7 +90,7 @@ class MappingContext:
         self.report(name, end)
 
 
-#: Iteration cap of the batched projection: :func:`gamut.project.project_batched`'s own default.
+#: Iteration cap of the batched projection: :meth:`gamut.project.Projector.batched`'s own default.
 #: In-gamut targets stop once reached to ``distance_tol``, so the cap is only a safeguard; the
 #: former cap of 60 stopped targets of many-ink or nearly-in-gamut pixels short of the optimum
 #: (327 of 1222 distinct brass-wheel pixels, by up to 0.7 Delta E) and saved no time.
@@ -97,7 +102,7 @@ def project_curves(ctx: MappingContext, curves: NDArray) -> tuple[NDArray[np.flo
     curves = np.ascontiguousarray(curves, dtype=np.float64)
     if len(curves) == 0:
         return np.zeros((0, ctx.n_inks)), np.zeros(0)
-    res = project(curves, ctx.inkset, ctx.metric, method="batched", max_iter=PROJECT_MAX_ITER)
+    res = ctx.projector.batched(curves, max_iter=PROJECT_MAX_ITER)
     w = np.clip(np.asarray(res.weights, dtype=np.float64), 0.0, None)
     w /= w.sum(axis=1, keepdims=True)
     return w, np.asarray(res.distance, dtype=np.float64)
