@@ -37,7 +37,18 @@ __all__ = [
     "XYZ_D50_FROM_LINEAR_SRGB",
     "XYZN_D50_FROM_LINEAR_SRGB",
     "LAB_EPSILON",
+    "LAB_SLOPE",
+    "LAB_F_OFFSET",
+    "LAB_L_SCALE",
+    "LAB_L_OFFSET",
+    "LAB_A_SCALE",
+    "LAB_B_SCALE",
+    "LAB_FROM_F",
+    "LAB_OFFSET",
     "lab_f",
+    "lab_f_prime",
+    "lab_from_f",
+    "lab_from_xyzn",
     "xyz_to_lab",
     "linear_srgb_to_xyz_d50",
     "linear_srgb_to_lab",
@@ -88,10 +99,32 @@ for _m in (SRGB_TO_XYZ_D65, BRADFORD, WHITE_D65_XYZ, WHITE_D50_XYZ, XYZ_D50_FROM
     _m.setflags(write=False)
 del _m
 
+# CIELAB (CIE 15:2004, section 8.2.1): with f the CIE function applied to each white-normalised
+# tristimulus value, L* = 116 f(Y) - 16, a* = 500 (f(X) - f(Y)), b* = 200 (f(Y) - f(Z)).
+# These constants are the package's only copy: the numpy metrics, the CasADi twin
+# (gamut.symbolic), the compiled projection kernels and the coupled svBRDF objective import
+# them (tests/test_colour.py checks that the twins agree with lab_from_xyzn).
+
 #: The CIE constant (6/29)^3: below it, f is linear.
 LAB_EPSILON: float = (6.0 / 29.0) ** 3
-_LAB_SLOPE = (29.0 / 6.0) ** 2 / 3.0  # 1 / (3 delta^2), delta = 6/29
-_LAB_OFFSET = 4.0 / 29.0
+#: Slope of f's linear segment, 1 / (3 (6/29)^2).
+LAB_SLOPE: float = (29.0 / 6.0) ** 2 / 3.0
+#: Offset of f's linear segment, 4/29 (so f is continuous at LAB_EPSILON).
+LAB_F_OFFSET: float = 4.0 / 29.0
+#: L* = LAB_L_SCALE f(Y) - LAB_L_OFFSET.
+LAB_L_SCALE: float = 116.0
+LAB_L_OFFSET: float = 16.0
+#: a* = LAB_A_SCALE (f(X) - f(Y)).
+LAB_A_SCALE: float = 500.0
+#: b* = LAB_B_SCALE (f(Y) - f(Z)).
+LAB_B_SCALE: float = 200.0
+#: The same as a matrix: ``Lab = LAB_FROM_F @ f(xyzn) + LAB_OFFSET``.
+LAB_FROM_F: NDArray[np.float64] = np.array(
+    [[0.0, LAB_L_SCALE, 0.0], [LAB_A_SCALE, -LAB_A_SCALE, 0.0], [0.0, LAB_B_SCALE, -LAB_B_SCALE]]
+)
+LAB_OFFSET: NDArray[np.float64] = np.array([-LAB_L_OFFSET, 0.0, 0.0])
+LAB_FROM_F.setflags(write=False)
+LAB_OFFSET.setflags(write=False)
 
 
 def lab_f(t: ArrayLike) -> NDArray[np.floating]:
@@ -113,14 +146,45 @@ def lab_f(t: ArrayLike) -> NDArray[np.floating]:
     t = np.asarray(t)
     if not np.issubdtype(t.dtype, np.floating):
         t = t.astype(np.float64)
-    return np.where(t > LAB_EPSILON, np.cbrt(np.maximum(t, LAB_EPSILON)), t * _LAB_SLOPE + _LAB_OFFSET)
+    if t.ndim:
+        return _lab_f_array(t)
+    return np.where(t > LAB_EPSILON, np.cbrt(np.maximum(t, LAB_EPSILON)), t * LAB_SLOPE + LAB_F_OFFSET)
+
+
+def lab_f_prime(t: ArrayLike) -> NDArray[np.floating]:
+    """The derivative of :func:`lab_f`: ``1 / (3 cbrt(t)^2)`` above ``(6/29)^3``, ``LAB_SLOPE`` below."""
+    t = np.asarray(t)
+    if not np.issubdtype(t.dtype, np.floating):
+        t = t.astype(np.float64)
+    cb = np.cbrt(np.maximum(t, LAB_EPSILON))
+    return np.where(t > LAB_EPSILON, 1.0 / (3.0 * cb * cb), LAB_SLOPE)
+
+
+def _lab_f_array(t: NDArray) -> NDArray:
+    # lab_f for arrays of ndim >= 1, fast path: cbrt everywhere, then the linear segment patched
+    # in where t <= (6/29)^3 (usually a small fraction). Same values as lab_f.
+    out = np.cbrt(t)
+    low = t <= LAB_EPSILON
+    if low.any():
+        out[low] = t[low] * LAB_SLOPE + LAB_F_OFFSET
+    return out
+
+
+def lab_from_f(f: ArrayLike, axis: int = -1) -> NDArray[np.floating]:
+    """CIELAB from ``f(X/Xw), f(Y/Yw), f(Z/Zw)`` along ``axis``."""
+    fx, fy, fz = np.moveaxis(np.asarray(f), axis, 0)
+    return np.stack([LAB_L_SCALE * fy - LAB_L_OFFSET, LAB_A_SCALE * (fx - fy), LAB_B_SCALE * (fy - fz)], axis=axis)
+
+
+def lab_from_xyzn(xyzn: ArrayLike, axis: int = -1) -> NDArray[np.floating]:
+    """CIELAB from white-normalised XYZ (X/Xw, Y/Yw, Z/Zw) along ``axis`` (float32 stays float32)."""
+    return lab_from_f(lab_f(xyzn), axis=axis)
 
 
 def xyz_to_lab(xyz: ArrayLike, white: ArrayLike = WHITE_D50_XYZ) -> NDArray[np.floating]:
     """CIE XYZ (..., 3) -> CIELAB (..., 3) relative to ``white`` (default D50, Y = 1)."""
     xyz = np.asarray(xyz, dtype=np.float64)
-    fx, fy, fz = np.moveaxis(lab_f(xyz / np.asarray(white, dtype=np.float64)), -1, 0)
-    return np.stack([116.0 * fy - 16.0, 500.0 * (fx - fy), 200.0 * (fy - fz)], axis=-1)
+    return lab_from_f(lab_f(xyz / np.asarray(white, dtype=np.float64)))
 
 
 def _as_rgb(rgb: ArrayLike, name: str) -> NDArray[np.float64]:
@@ -155,9 +219,7 @@ def linear_srgb_to_lab(rgb: ArrayLike) -> NDArray[np.float64]:
     [100.0, 0.01, 0.0]
     """
     xyzn = _as_rgb(rgb, "rgb") @ XYZN_D50_FROM_LINEAR_SRGB.T
-    f = lab_f(xyzn)
-    fx, fy, fz = f[..., 0], f[..., 1], f[..., 2]
-    return np.stack([116.0 * fy - 16.0, 500.0 * (fx - fy), 200.0 * (fy - fz)], axis=-1)
+    return lab_from_f(lab_f(xyzn))
 
 
 def delta_E_76(lab1: ArrayLike, lab2: ArrayLike) -> NDArray[np.float64]:

@@ -36,7 +36,17 @@ import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .colour import LAB_EPSILON, XYZN_D50_FROM_LINEAR_SRGB
+from .colour import (
+    LAB_A_SCALE,
+    LAB_B_SCALE,
+    LAB_EPSILON,
+    LAB_F_OFFSET,
+    LAB_L_OFFSET,
+    LAB_L_SCALE,
+    LAB_SLOPE,
+    XYZN_D50_FROM_LINEAR_SRGB,
+    lab_from_xyzn,
+)
 from .reflectance import check_curves
 
 __all__ = [
@@ -46,15 +56,13 @@ __all__ = [
     "image_sym",
     "power_distance_sym",
     "precolour_images",
+    "perceptual_from_precoloured",
     "perceptual_from_precoloured_sym",
     "weights_perceptual",
     "weights_objective",
     "curves_objective",
     "distance_function",
 ]
-
-_SLOPE = (29.0 / 6.0) ** 2 / 3.0
-_OFFSET = 4.0 / 29.0
 
 Sym = Any  # casadi.SX | casadi.MX | casadi.DM
 
@@ -65,14 +73,14 @@ def lab_f_sym(t: Sym) -> Sym:
     The cube root is taken of ``fmax(t, eps)`` so neither branch produces NaN (CasADi
     evaluates both branches of ``if_else``).
     """
-    return ca.if_else(t > LAB_EPSILON, ca.fmax(t, LAB_EPSILON) ** (1.0 / 3.0), t * _SLOPE + _OFFSET)
+    return ca.if_else(t > LAB_EPSILON, ca.fmax(t, LAB_EPSILON) ** (1.0 / 3.0), t * LAB_SLOPE + LAB_F_OFFSET)
 
 
 def lab_from_xyzn_sym(xyzn: Sym) -> Sym:
     """CIELAB (k, 3) from white-normalised XYZ (k, 3)."""
     f = lab_f_sym(xyzn)
     fx, fy, fz = f[:, 0], f[:, 1], f[:, 2]
-    return ca.horzcat(116.0 * fy - 16.0, 500.0 * (fx - fy), 200.0 * (fy - fz))
+    return ca.horzcat(LAB_L_SCALE * fy - LAB_L_OFFSET, LAB_A_SCALE * (fx - fy), LAB_B_SCALE * (fy - fz))
 
 
 def perceptual_from_image_sym(colour_space: str, image: Sym) -> Sym:
@@ -120,6 +128,15 @@ def precolour_images(metric, curves: ArrayLike) -> NDArray[np.float64]:
     if metric.colour_space == "lab":
         img = img @ XYZN_D50_FROM_LINEAR_SRGB.T
     return img
+
+
+def perceptual_from_precoloured(colour_space: str, linear: ArrayLike) -> NDArray[np.float64]:
+    """Perceptual coordinates (..., S, 3) from :func:`precolour_images` coordinates, in numpy.
+
+    CIELAB of the white-normalised XYZ for a CIELAB metric, the linear sRGB itself for an RGB
+    one: ``metric.perceptual`` without the linear steps already taken.
+    """
+    return lab_from_xyzn(np.asarray(linear)) if colour_space == "lab" else np.asarray(linear)
 
 
 def perceptual_from_precoloured_sym(colour_space: str, linear: Sym) -> Sym:

@@ -102,3 +102,58 @@ def test_delta_e_76_against_colour_science():
 def test_bad_shape_raises():
     with pytest.raises(ValueError, match=r"\(\.\.\., 3\)"):
         linear_srgb_to_lab(np.ones((4, 2)))
+
+
+def _xyzn_samples() -> np.ndarray:
+    # Both branches of f, the junction, slightly negative values (noisy radiances) and
+    # highlights above the white.
+    rng = np.random.default_rng(5)
+    eps = (6 / 29) ** 3
+    around = eps * np.array([0.0, 0.5, 1.0 - 1e-12, 1.0, 1.0 + 1e-12, 2.0])
+    values = np.concatenate([around, [-1e-3, -1e-6, 1.0, 3.0], rng.uniform(-0.01, 2.0, 200)])
+    return rng.permutation(np.resize(values, 3 * 70)).reshape(70, 3)
+
+
+def test_colour_core_is_colour_science_cielab():
+    from gamut.colour import LAB_FROM_F, LAB_OFFSET, lab_from_xyzn
+
+    xyzn = np.abs(_xyzn_samples())
+    ref = colour.XYZ_to_Lab(xyzn * colour.xy_to_XYZ(D50_XY), illuminant=D50_XY)
+    np.testing.assert_allclose(lab_from_xyzn(xyzn), ref, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(lab_f(xyzn) @ LAB_FROM_F.T + LAB_OFFSET, ref, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(lab_from_xyzn(xyzn.T.astype(np.float32), axis=0).T, ref, rtol=0, atol=2e-3)
+    assert lab_from_xyzn(xyzn.astype(np.float32)).dtype == np.float32
+
+
+def test_numba_and_casadi_twins_agree_with_the_colour_core():
+    # The compiled projection kernel (its CIELAB residual with a zero target) and the CasADi
+    # expression of gamut.symbolic, each against gamut.colour.lab_from_xyzn; f' of the coupled
+    # objective's chain rule against gamut.colour.lab_f_prime and a central difference.
+    import casadi as ca
+
+    from gamut.colour import lab_f_prime, lab_from_xyzn
+    from gamut.project.objective import _evaluate
+    from gamut.svbrdf.coupled import _lab_and_jacobian
+    from gamut.symbolic import lab_f_sym, lab_from_xyzn_sym
+
+    xyzn = _xyzn_samples()
+    ours = lab_from_xyzn(xyzn)
+    s = len(xyzn)
+    a3 = np.zeros((s, 3, 3))
+    a3[:, [0, 1, 2], [0, 1, 2]] = xyzn  # z_s = diag(xyzn_s) @ ones(3)
+    z, r, q = np.empty((s, 3)), np.empty((s, 3)), np.empty(s)
+    _evaluate(a3, np.ones(s), 2.0, True, np.zeros((s, 3)), np.ones(3), np.arange(3), 3, z, r, q)
+    np.testing.assert_allclose(r, ours, rtol=0, atol=1e-12)
+    sym = ca.SX.sym("t", s, 3)
+    fn = ca.Function("lab", [sym], [lab_from_xyzn_sym(sym)])
+    np.testing.assert_allclose(np.array(fn(xyzn)), ours, rtol=0, atol=1e-12)
+    t = ca.SX.sym("t")
+    f_sym = ca.Function("f", [t], [lab_f_sym(t)])
+    np.testing.assert_allclose([float(f_sym(v)) for v in xyzn.ravel()], lab_f(xyzn).ravel(), rtol=0, atol=1e-15)
+    lab, fp = _lab_and_jacobian(xyzn)
+    np.testing.assert_allclose(lab, ours, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(fp, lab_f_prime(xyzn), rtol=1e-14)
+    h = 1e-7
+    away = np.abs(xyzn - (6 / 29) ** 3) > 1e-5
+    numeric = (lab_f(xyzn + h) - lab_f(xyzn - h)) / (2 * h)
+    np.testing.assert_allclose(lab_f_prime(xyzn)[away], numeric[away], rtol=1e-6)

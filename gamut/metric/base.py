@@ -24,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from gamut.colour import LAB_EPSILON, XYZN_D50_FROM_LINEAR_SRGB
+from gamut.colour import LAB_A_SCALE, LAB_B_SCALE, LAB_L_SCALE, XYZN_D50_FROM_LINEAR_SRGB, lab_f, lab_from_xyzn
 from gamut.reflectance import check_curves
 
 __all__ = ["COLOUR_SPACES", "LinearImageMetric", "lab_from_xyzn"]
@@ -35,18 +35,6 @@ COLOUR_SPACES = ("lab", "rgb")
 # Samples (pairs x image samples) processed at once by distance(): bounds memory and keeps
 # the temporaries cache-sized (2048 pairs of a 90-sample image).
 _CHUNK_SAMPLES = 2048 * 90
-_SLOPE = (29.0 / 6.0) ** 2 / 3.0
-_OFFSET = 4.0 / 29.0
-
-
-def _f(t: NDArray) -> NDArray:
-    """CIE f (same as :func:`gamut.colour.lab_f`), fast path: cbrt everywhere, then the
-    linear segment patched in where ``t <= (6/29)^3`` (usually a small fraction)."""
-    out = np.cbrt(t)
-    low = t <= LAB_EPSILON
-    if low.any():
-        out[low] = t[low] * _SLOPE + _OFFSET
-    return out
 
 
 def _lab_d2(fa: NDArray, fb: NDArray) -> NDArray:
@@ -56,16 +44,10 @@ def _lab_d2(fa: NDArray, fb: NDArray) -> NDArray:
     dz = fa[2] - fb[2]
     dx -= dy  # a* / 500
     dz -= dy  # -b* / 200
-    dy *= 116.0
-    dx *= 500.0
-    dz *= 200.0
+    dy *= LAB_L_SCALE
+    dx *= LAB_A_SCALE
+    dz *= LAB_B_SCALE
     return dy * dy + dx * dx + dz * dz
-
-
-def lab_from_xyzn(xyzn: NDArray, axis: int = -1) -> NDArray:
-    """CIELAB from white-normalised XYZ (X/Xw, Y/Yw, Z/Zw) along ``axis``."""
-    fx, fy, fz = np.moveaxis(_f(xyzn), axis, 0)
-    return np.stack([116.0 * fy - 16.0, 500.0 * (fx - fy), 200.0 * (fy - fz)], axis=axis)
 
 
 class LinearImageMetric:
@@ -266,8 +248,8 @@ class LinearImageMetric:
         if self.colour_space == "rgb":
             diff = self._image_cs(a) - self._image_cs(b)
             return np.einsum("bsc,bsc->bs", diff, diff)
-        fa = _f(self._xyzn_cf(a, dtype))
-        fb = _f(self._xyzn_cf(b, dtype))
+        fa = lab_f(self._xyzn_cf(a, dtype))
+        fb = lab_f(self._xyzn_cf(b, dtype))
         return _lab_d2(fa, fb).astype(np.float64, copy=False)
 
     def distance(self, rho1: ArrayLike, rho2: ArrayLike, dtype: type = np.float64) -> NDArray[np.float64]:

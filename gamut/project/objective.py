@@ -25,7 +25,17 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..colour import LAB_EPSILON
+from ..colour import (
+    LAB_A_SCALE,
+    LAB_B_SCALE,
+    LAB_EPSILON,
+    LAB_F_OFFSET,
+    LAB_FROM_F,
+    LAB_L_OFFSET,
+    LAB_L_SCALE,
+    LAB_OFFSET,
+    LAB_SLOPE,
+)
 from ..reflectance import check_curves
 from ..symbolic import precolour_images
 
@@ -39,11 +49,16 @@ class ProjectionError(ValueError):
 #: Status codes of :attr:`ProjectionResult.status`.
 STATUS = {0: "converged", 1: "iteration limit", 2: "line search stalled", 3: "solver failed"}
 
-# CIELAB: Lab = K f(xyzn) + LAB_OFFSET, f the CIE function (elementwise).
-_K = np.array([[0.0, 116.0, 0.0], [500.0, -500.0, 0.0], [0.0, 200.0, -200.0]])
-_LAB_OFFSET = np.array([-16.0, 0.0, 0.0])
-_SLOPE = (29.0 / 6.0) ** 2 / 3.0
-_F_OFFSET = 4.0 / 29.0
+# CIELAB: Lab = K f(xyzn) + LAB_OFFSET, f the CIE function (elementwise); gamut.colour's
+# constants, which the compiled kernels below read as compile-time constants.
+_K = LAB_FROM_F
+_LAB_OFFSET = LAB_OFFSET
+_SLOPE = LAB_SLOPE
+_F_OFFSET = LAB_F_OFFSET
+_L = LAB_L_SCALE
+_L0 = LAB_L_OFFSET
+_A = LAB_A_SCALE
+_B = LAB_B_SCALE
 
 
 @dataclass(frozen=True)
@@ -294,9 +309,9 @@ def _evaluate(a3, w, p, lab, target, x, idx, k, z, r, q):
             fx = _f(z[s, 0])
             fy = _f(z[s, 1])
             fz = _f(z[s, 2])
-            r[s, 0] = 116.0 * fy - 16.0 - target[s, 0]
-            r[s, 1] = 500.0 * (fx - fy) - target[s, 1]
-            r[s, 2] = 200.0 * (fy - fz) - target[s, 2]
+            r[s, 0] = _L * fy - _L0 - target[s, 0]
+            r[s, 1] = _A * (fx - fy) - target[s, 1]
+            r[s, 2] = _B * (fy - fz) - target[s, 2]
         else:
             for c in range(3):
                 r[s, c] = z[s, c] - target[s, c]
@@ -347,18 +362,18 @@ def _derivatives(a3, w, p, lab, z, r, q, gz, hz_exact, hz_psd, jtr):
                 else:
                     f1[c] = _SLOPE
                     f2[c] = 0.0
-            ktr0 = 500.0 * r[s, 1]
-            ktr1 = 116.0 * r[s, 0] - 500.0 * r[s, 1] + 200.0 * r[s, 2]
-            ktr2 = -200.0 * r[s, 2]
+            ktr0 = _A * r[s, 1]
+            ktr1 = _L * r[s, 0] - _A * r[s, 1] + _B * r[s, 2]
+            ktr2 = -_B * r[s, 2]
             jtr[s, 0] = ktr0 * f1[0]
             jtr[s, 1] = ktr1 * f1[1]
             jtr[s, 2] = ktr2 * f1[2]
             # J^T J with J = K diag(f1): (K^T K)_ab f1_a f1_b
-            ktk00 = 500.0 * 500.0
-            ktk01 = -500.0 * 500.0
-            ktk11 = 116.0 * 116.0 + 500.0 * 500.0 + 200.0 * 200.0
-            ktk12 = -200.0 * 200.0
-            ktk22 = 200.0 * 200.0
+            ktk00 = _A * _A
+            ktk01 = -_A * _A
+            ktk11 = _L * _L + _A * _A + _B * _B
+            ktk12 = -_B * _B
+            ktk22 = _B * _B
             m00 = ktk00 * f1[0] * f1[0]
             m01 = ktk01 * f1[0] * f1[1]
             m02 = 0.0

@@ -37,8 +37,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from gamut.colour import XYZN_D50_FROM_LINEAR_SRGB
-from gamut.metric.base import lab_from_xyzn
+from gamut.colour import XYZN_D50_FROM_LINEAR_SRGB, lab_from_xyzn
 
 from .base import MappingContext, SvbrdfMapping, project_curves, weights_dtype
 from .coupled import CoupledProblem, solve_coupled

@@ -64,8 +64,8 @@ import numpy as np
 from scipy import sparse
 from numpy.typing import NDArray
 
-from gamut.colour import LAB_EPSILON, XYZN_D50_FROM_LINEAR_SRGB
-from gamut.symbolic import perceptual_from_precoloured_sym, power_distance_sym
+from gamut.colour import LAB_A_SCALE, LAB_B_SCALE, LAB_EPSILON, LAB_L_SCALE, LAB_SLOPE, lab_f, lab_from_f
+from gamut.symbolic import perceptual_from_precoloured, perceptual_from_precoloured_sym, power_distance_sym
 
 __all__ = ["CoupledProblem", "CoupledSolution", "solve_coupled", "coupled_objective",
            "objective_and_gradient", "ENGINES"]
@@ -75,9 +75,6 @@ __all__ = ["CoupledProblem", "CoupledSolution", "solve_coupled", "coupled_object
 #: gradient vectorised in numpy behind a ``casadi.Callback`` (10-50x faster per evaluation:
 #: the SX virtual machine spends most of its time in per-sample scalar instructions).
 ENGINES = ("callback", "map")
-
-_LAB_SLOPE = (29.0 / 6.0) ** 2 / 3.0
-_LAB_OFFSET = 4.0 / 29.0
 
 @dataclass
 class CoupledProblem:
@@ -122,10 +119,7 @@ class CoupledSolution:
 def coupled_objective(problem: CoupledProblem, weights: NDArray) -> tuple[float, float]:
     """Unscaled ``(vertex term, edge term)`` sums in numpy: the independent check."""
     m = problem.metric
-    images = np.einsum("vn,nsc->vsc", weights, problem.ink_linear)
-    if m.colour_space == "lab":
-        images = images @ np.linalg.inv(XYZN_D50_FROM_LINEAR_SRGB).T
-    lab = m.perceptual_from_image(images)
+    lab = perceptual_from_precoloured(m.colour_space, np.einsum("vn,nsc->vsc", weights, problem.ink_linear))
     w = m.sample_weights
     p = m.p
     vert = np.sum(w * np.sum((lab - problem.target_lab) ** 2, axis=-1) ** (p / 2), axis=-1).sum()
@@ -140,13 +134,11 @@ def coupled_objective(problem: CoupledProblem, weights: NDArray) -> tuple[float,
 
 def _lab_and_jacobian(xyzn: NDArray) -> tuple[NDArray, NDArray]:
     """CIELAB of white-normalised XYZ (..., 3) and ``f'`` (..., 3) for the chain rule."""
-    big = xyzn > LAB_EPSILON
-    safe = np.maximum(xyzn, LAB_EPSILON)
-    cbrt = np.cbrt(safe)
-    f = np.where(big, cbrt, xyzn * _LAB_SLOPE + _LAB_OFFSET)
-    fp = np.where(big, 1.0 / (3.0 * cbrt * cbrt), _LAB_SLOPE)
-    lab = np.stack([116.0 * f[..., 1] - 16.0, 500.0 * (f[..., 0] - f[..., 1]), 200.0 * (f[..., 1] - f[..., 2])], -1)
-    return lab, fp
+    f = lab_f(xyzn)
+    # f' = 1 / (3 cbrt(t)^2) = 1 / (3 f^2) on the cube-root branch (gamut.colour.lab_f_prime).
+    with np.errstate(divide="ignore"):  # f may be 0 on the linear branch, which is not taken
+        fp = np.where(xyzn > LAB_EPSILON, 1.0 / (3.0 * f * f), LAB_SLOPE)
+    return lab_from_f(f), fp
 
 
 def _incidence(edges: NDArray, nv: int) -> sparse.csr_matrix:
@@ -213,7 +205,7 @@ def objective_and_gradient(problem: CoupledProblem, weights: NDArray,
         g_lab = g_lab + (inc @ ge.reshape(ne, -1)).reshape(g_lab.shape)
     if fp is not None:
         gl, ga, gb = g_lab[..., 0], g_lab[..., 1], g_lab[..., 2]
-        g_f = np.stack([500.0 * ga, 116.0 * gl - 500.0 * ga + 200.0 * gb, -200.0 * gb], -1)
+        g_f = np.stack([LAB_A_SCALE * ga, LAB_L_SCALE * gl - LAB_A_SCALE * ga + LAB_B_SCALE * gb, -LAB_B_SCALE * gb], -1)
         g_lin = g_f * fp
     else:
         g_lin = g_lab
@@ -317,10 +309,7 @@ def _allowed_inks(problem: CoupledProblem, x0: NDArray, edges: NDArray, tol: flo
         np.logical_or.at(allowed, edges[:, 0], used[edges[:, 1]])
         np.logical_or.at(allowed, edges[:, 1], used[edges[:, 0]])
     m = problem.metric
-    images = problem.ink_linear
-    if m.colour_space == "lab":
-        images = images @ np.linalg.inv(XYZN_D50_FROM_LINEAR_SRGB).T
-    ink_lab = m.perceptual_from_image(images)
+    ink_lab = perceptual_from_precoloured(m.colour_space, problem.ink_linear)
     d = m.distance_perceptual(problem.target_lab[:, None], ink_lab[None])  # (V, N)
     k = min(int(n_nearest), d.shape[1])
     nearest = np.argsort(d, axis=1)[:, :k]
