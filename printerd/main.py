@@ -20,6 +20,7 @@ __all__ = ["SUBCOMMANDS", "build_parser", "main"]
 #: name -> "module:function adding the subparser"
 SUBCOMMANDS: dict[str, str] = {
     "serve": "printerd.daemon.serve:add_parser",
+    "install-units": "printerd.install:add_parser",
 }
 
 
