@@ -21,6 +21,7 @@ __all__ = ["SUBCOMMANDS", "build_parser", "main"]
 SUBCOMMANDS: dict[str, str] = {
     "serve": "printerd.daemon.serve:add_parser",
     "install-units": "printerd.install:add_parser",
+    "cups": "printerd.cups.install:add_parser",
 }
 
 

@@ -1,0 +1,356 @@
+"""``printerd cups install`` / ``printerd cups uninstall``: the backend, the MIME files, a queue.
+
+``install`` writes a small executable ``printerd`` into CUPS's ``ServerBin/backend`` (mode
+0755, owned by root, so cupsd runs it as its unprivileged ``User``, ``lp``), copies
+``printerd.types`` and ``printerd.convs`` into the ``ServerRoot``, checks that the backend
+runs as that user, and creates or updates the queue with
+``lpadmin -p QUEUE -E -v printerd:/PRINTER -o printer-error-policy=abort-job`` (no PPD, no
+``-m raw``): enabled and accepting, and a bad document aborts its own job instead of stopping
+the queue. Running it again brings everything up to date. ``uninstall`` removes the queue(s)
+and, when no printerd queue is left, the backend and the MIME files.
+
+Which cupsd: the client commands follow ``CUPS_SERVER`` as usual; the folders are
+``--serverbin`` / ``--serverroot``, else ``CUPS_SERVERBIN`` / ``CUPS_SERVERROOT``, else
+``cups-config --serverbin`` and ``/etc/cups``. See ``docs/cups.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+from printerd.cups.backend import SCHEME, device_uri
+
+__all__ = ["InstallError", "MIME_FILES", "backend_script", "default_serverbin", "default_serverroot",
+           "install", "uninstall", "printerd_queues", "add_parser"]
+
+#: The MIME files, shipped beside this module and copied into the ServerRoot.
+MIME_FILES = ("printerd.types", "printerd.convs")
+_HERE = Path(__file__).resolve().parent
+_PACKAGE_ROOT = _HERE.parent.parent  # the folder holding the printerd package
+
+
+class InstallError(Exception):
+    """Installing or uninstalling cannot go on; the message says why, in one line."""
+
+
+# -- where ---------------------------------------------------------------------------------
+
+def default_serverbin() -> Path:
+    """CUPS's ServerBin: ``CUPS_SERVERBIN``, else ``cups-config --serverbin``, else the usual folder."""
+    if os.environ.get("CUPS_SERVERBIN"):
+        return Path(os.environ["CUPS_SERVERBIN"])
+    if shutil.which("cups-config"):
+        r = subprocess.run(["cups-config", "--serverbin"], capture_output=True, text=True)
+        if r.returncode == 0 and r.stdout.strip():
+            return Path(r.stdout.strip())
+    for candidate in ("/usr/lib/cups", "/usr/libexec/cups"):
+        if Path(candidate, "backend").is_dir():
+            return Path(candidate)
+    return Path("/usr/lib/cups")
+
+
+def default_serverroot() -> Path:
+    """CUPS's ServerRoot: ``CUPS_SERVERROOT``, else ``/etc/cups``."""
+    return Path(os.environ.get("CUPS_SERVERROOT") or "/etc/cups")
+
+
+def _cups_user(serverroot: Path) -> str:
+    """The ``User`` cupsd runs backends as (cups-files.conf), ``lp`` by default."""
+    try:
+        for line in (serverroot / "cups-files.conf").read_text().splitlines():
+            words = line.split()
+            if len(words) == 2 and words[0] == "User":
+                return words[1]
+    except OSError:
+        pass
+    return "lp"
+
+
+# -- the backend file ------------------------------------------------------------------------
+
+def backend_script(python: str, socket: str | None) -> str:
+    """The text of the executable installed as ``ServerBin/backend/printerd``.
+
+    A shebang to ``python`` in isolated mode (``-I``: no PYTHONPATH, no user site from cupsd's
+    environment), the folder holding this printerd on ``sys.path``, the daemon's socket.
+    """
+    lines = [
+        f"#!{python} -I",
+        "# The printerd CUPS backend (backend(7)), written by `printerd cups install`.",
+        "# cupsd runs it as its User (lp): keep it mode 0755, owned by root.",
+        "import os, sys",
+        f"sys.path.insert(0, {str(_PACKAGE_ROOT)!r})",
+    ]
+    if socket:
+        lines.append(f"os.environ.setdefault('PRINTERD_SOCKET', {socket!r})")
+    lines += ["from printerd.cups.backend import main", "sys.exit(main())", ""]
+    return "\n".join(lines)
+
+
+def _write_file(path: Path, data: bytes, mode: int) -> bool:
+    """Write ``path`` atomically with ``mode`` (owned by root when we are); False if unchanged."""
+    try:
+        if path.read_bytes() == data and (path.stat().st_mode & 0o7777) == mode:
+            return False
+    except OSError:
+        pass
+    if not path.parent.is_dir():
+        raise InstallError(f"{path.parent} is not a folder: is CUPS installed there? (see --serverbin, --serverroot)")
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}-", dir=path.parent)
+    except OSError as exc:
+        raise InstallError(f"cannot write in {path.parent}: {exc.strerror} (run as root)") from None
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.chmod(tmp, mode)
+        if os.geteuid() == 0:
+            os.chown(tmp, 0, 0)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return True
+
+
+def _remove(path: Path) -> bool:
+    try:
+        path.unlink()
+        return True
+    except FileNotFoundError:
+        return False
+    except OSError as exc:
+        raise InstallError(f"cannot remove {path}: {exc.strerror} (run as root)") from None
+
+
+def _check_as(user: str, backend: Path) -> str:
+    """Run ``backend --check`` as ``user`` (as cupsd will): its report, or InstallError."""
+    if os.geteuid() != 0:
+        return f"not checked as {user} (not root)"
+    try:
+        r = subprocess.run([str(backend), "--check"], user=user, group=user, extra_groups=[],
+                           capture_output=True, text=True, timeout=60, cwd="/",
+                           env={"PATH": "/usr/bin:/bin", "LC_ALL": "C"})
+    except (OSError, KeyError) as exc:
+        raise InstallError(f"{user} cannot run {backend}: {exc}; pass --python with an interpreter "
+                           f"{user} can run (e.g. /usr/bin/python3)") from None
+    if r.returncode != 0:
+        last = (r.stderr.strip().splitlines() or ["no output"])[-1]
+        raise InstallError(f"{user} cannot run {backend} (exit {r.returncode}: {last}); "
+                           f"pass --python with an interpreter {user} can run, and make the printerd "
+                           f"sources readable by {user}")
+    return r.stdout.strip()
+
+
+# -- cupsd -------------------------------------------------------------------------------------
+
+def _cups(*cmd: str) -> subprocess.CompletedProcess:
+    tool = shutil.which(cmd[0]) or shutil.which(cmd[0], path="/usr/sbin:/sbin")
+    if tool is None:
+        raise InstallError(f"{cmd[0]} is not installed (Debian package cups-client)")
+    env = dict(os.environ, LC_ALL="C")
+    env.pop("LANG", None)
+    return subprocess.run([tool, *cmd[1:]], capture_output=True, text=True, env=env, timeout=120)
+
+
+def _cups_failure(r: subprocess.CompletedProcess) -> InstallError:
+    text = " ".join((r.stderr or r.stdout).split()) or f"exit status {r.returncode}"
+    low = text.lower()
+    if any(k in low for k in ("forbidden", "unauthorized", "not authorized", "not allowed")):
+        return InstallError(f"you may not administer cupsd ({text}): run as root or as a member "
+                            f"of its SystemGroup (lpadmin)")
+    if any(k in low for k in ("unable to connect", "connection refused", "no such file",
+                              "not running", "bad file descriptor")):
+        return InstallError(f"cupsd is not running or not reachable ({text})")
+    return InstallError(text)
+
+
+def _check_scheduler() -> None:
+    r = _cups("lpstat", "-r")
+    if r.returncode != 0 or "is running" not in r.stdout:
+        server = os.environ.get("CUPS_SERVER", "the default server")
+        raise InstallError(f"cupsd is not running or not reachable at {server} "
+                           f"({' '.join((r.stdout + r.stderr).split())})")
+
+
+def printerd_queues() -> dict[str, str]:
+    """Queue -> device URI of every queue whose device is a printerd: URI."""
+    r = _cups("lpstat", "-v")
+    queues = {}
+    for line in r.stdout.splitlines():
+        # "device for QUEUE: URI"
+        if line.startswith("device for ") and ": " in line:
+            name, _, uri = line[len("device for "):].partition(": ")
+            if uri.strip().startswith(f"{SCHEME}:"):
+                queues[name.strip()] = uri.strip()
+    return queues
+
+
+# -- the commands -------------------------------------------------------------------------------
+
+def install(queue: str | None = None, printer: str | None = None, *, serverbin: Path | None = None,
+            serverroot: Path | None = None, socket: str | None = None, python: str | None = None,
+            operator_timeout: float | None = None) -> list[str]:
+    """Install the backend and MIME files and create or update the queue; what was done.
+
+    Parameters
+    ----------
+    queue : str, optional
+        The CUPS queue's name; default: the printer's name.
+    printer : str, optional
+        The daemon's printer; default: its first printer (asks the daemon).
+    serverbin, serverroot : Path, optional
+        CUPS's folders (:func:`default_serverbin`, :func:`default_serverroot`).
+    socket : str, optional
+        The daemon's socket, written into the backend; default ``PRINTERD_SOCKET`` if set,
+        else the client's default.
+    python : str, optional
+        The interpreter the backend runs with; default this one. It must be executable by
+        cupsd's User.
+    operator_timeout : float, optional
+        Seconds a job may wait for an operator before the queue stops (the device URI's
+        ``operator-timeout``).
+
+    Raises
+    ------
+    InstallError
+        cupsd not running, not allowed to administer it, a folder not writable, the backend
+        not runnable as cupsd's User, the daemon's printer unknown.
+    """
+    serverbin = Path(serverbin or default_serverbin())
+    serverroot = Path(serverroot or default_serverroot())
+    socket = socket or os.environ.get("PRINTERD_SOCKET") or None
+    python = python or sys.executable
+    _check_scheduler()
+    done = []
+
+    if printer is None:
+        printer = _first_printer(socket)
+    if not printer or "/" in printer:
+        raise InstallError(f"bad printer name {printer!r}")
+    queue = queue or printer
+
+    backend = serverbin / "backend" / SCHEME
+    if _write_file(backend, backend_script(python, socket).encode(), 0o755):
+        done.append(f"installed the backend {backend}")
+    user = _cups_user(serverroot)
+    done.append(f"backend as {user}: {_check_as(user, backend)}")
+
+    mime_changed = False
+    for name in MIME_FILES:
+        if _write_file(serverroot / name, (_HERE / name).read_bytes(), 0o644):
+            done.append(f"installed {serverroot / name}")
+            mime_changed = True
+    if mime_changed:
+        done.append("cupsd reads MIME types when it starts: restart it (e.g. systemctl restart cups) "
+                    "so that lp types .svbrdf files; printing works before that")
+
+    uri = device_uri(printer)
+    if operator_timeout is not None:
+        uri += f"?operator-timeout={operator_timeout:g}"
+    r = _cups("lpadmin", "-p", queue, "-E", "-v", uri, "-D", f"printerd {printer}",
+              "-o", "printer-error-policy=abort-job")
+    if r.returncode != 0:
+        raise _cups_failure(r)
+    # -E on lpadmin enables and accepts; said again so that a queue rejecting jobs from an
+    # earlier life is brought back too.
+    for tool in ("cupsaccept", "cupsenable"):
+        r = _cups(tool, queue)
+        if r.returncode != 0:
+            raise _cups_failure(r)
+    done.append(f"queue {queue} -> {uri}, enabled and accepting")
+    return done
+
+
+def _first_printer(socket: str | None) -> str:
+    try:
+        from printerd.client import Client
+
+        printers = Client(socket).printers()
+    except Exception as exc:  # noqa: BLE001 - one line, and what to do
+        raise InstallError(f"cannot ask printerd for its printers ({exc}): start it or pass --printer") from None
+    if isinstance(printers, dict):
+        printers = printers.get("printers", [])
+    if not printers:
+        raise InstallError("printerd has no printers: configure one or pass --printer")
+    return str(printers[0]["name"])
+
+
+def uninstall(queue: str | None = None, *, serverbin: Path | None = None,
+              serverroot: Path | None = None) -> list[str]:
+    """Remove the queue (default: every printerd queue) and, when none is left, the files."""
+    serverbin = Path(serverbin or default_serverbin())
+    serverroot = Path(serverroot or default_serverroot())
+    _check_scheduler()
+    done = []
+    queues = printerd_queues()
+    targets = [queue] if queue else sorted(queues)
+    for name in targets:
+        if name not in queues:
+            done.append(f"no printerd queue {name}")
+            continue
+        r = _cups("lpadmin", "-x", name)
+        if r.returncode != 0:
+            raise _cups_failure(r)
+        done.append(f"removed queue {name}")
+        del queues[name]
+    if queues:
+        done.append(f"kept the backend and MIME files: still used by {', '.join(sorted(queues))}")
+        return done
+    for path in [serverbin / "backend" / SCHEME] + [serverroot / n for n in MIME_FILES]:
+        if _remove(path):
+            done.append(f"removed {path}")
+    return done
+
+
+# -- command line ---------------------------------------------------------------------------------
+
+def _run(args: argparse.Namespace) -> int:
+    try:
+        if args.cups_command == "install":
+            done = install(args.queue, args.printer, serverbin=args.serverbin, serverroot=args.serverroot,
+                           socket=args.socket, python=args.python, operator_timeout=args.operator_timeout)
+        else:
+            done = uninstall(args.queue, serverbin=args.serverbin, serverroot=args.serverroot)
+    except InstallError as exc:
+        print(f"printerd cups {args.cups_command}: error: {exc}", file=sys.stderr)
+        return 1
+    for line in done:
+        print(line)
+    return 0
+
+
+def _positive(text: str) -> float:
+    value = float(text)
+    if not value > 0:
+        raise argparse.ArgumentTypeError("must be a positive number of seconds")
+    return value
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Add ``printerd cups install|uninstall`` to the ``printerd`` command."""
+    p = sub.add_parser("cups", help="install or remove the CUPS backend and queue",
+                       description="Connect CUPS to printerd: the backend, the MIME type, a queue (docs/cups.md).")
+    cups = p.add_subparsers(dest="cups_command", metavar="ACTION", required=True)
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--queue", help="the CUPS queue (install: default the printer's name; "
+                                        "uninstall: default every printerd queue)")
+    common.add_argument("--serverbin", type=Path, help="CUPS's ServerBin folder (default: CUPS_SERVERBIN, "
+                                                       "cups-config --serverbin)")
+    common.add_argument("--serverroot", type=Path, help="CUPS's ServerRoot folder (default: CUPS_SERVERROOT, /etc/cups)")
+    i = cups.add_parser("install", parents=[common], help="install the backend and MIME files, create the queue")
+    i.add_argument("--printer", help="the daemon's printer (default: its first)")
+    i.add_argument("--socket", help="the daemon's socket, written into the backend (default: PRINTERD_SOCKET)")
+    i.add_argument("--python", help="the interpreter the backend runs with; cupsd's User (lp) must "
+                                    "be able to run it (default: this one)")
+    i.add_argument("--operator-timeout", type=_positive, metavar="SECONDS",
+                   help="stop the queue when a job waits this long for an operator (default: 3600)")
+    cups.add_parser("uninstall", parents=[common], help="remove the queue(s), then the backend and MIME files")
+    p.set_defaults(func=_run)
