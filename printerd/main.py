@@ -32,10 +32,26 @@ def _one_line(text: str) -> str:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="printerd", description="Run printerd: the daemon and its tools.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for target in SUBCOMMANDS.values():
+    for name, target in SUBCOMMANDS.items():
         module, _, func = target.partition(":")
-        getattr(importlib.import_module(module), func)(sub)
+        try:
+            add = getattr(importlib.import_module(module), func)
+        except ImportError as exc:
+            # A command whose module (or one of its dependencies) is missing says so when it
+            # is asked for, and leaves the other commands working.
+            p = sub.add_parser(name, help=f"(unavailable: {exc})", add_help=False, prefix_chars="\0")
+            p.add_argument("rest", nargs=argparse.REMAINDER)
+            p.set_defaults(func=_unavailable(exc))
+            continue
+        add(sub)
     return parser
+
+
+def _unavailable(exc: ImportError):
+    def run(args: argparse.Namespace) -> int:
+        print(f"printerd {args.command}: unavailable: {_one_line(f'{type(exc).__name__}: {exc}')}", file=sys.stderr)
+        return 1
+    return run
 
 
 def main(argv: list[str] | None = None) -> int:
