@@ -12,11 +12,22 @@ ending raises. It follows ``docs/protocol.md`` section 4 for the hard cases:
 - **disconnect mid-job**: the driver reopens the transport, reconnects, asks ``JOB_QUERY``
   and resumes from the first pass the device has not verified, at the row it has; a job the
   device lost fails cleanly (:class:`JobLostError`), never silently short;
-- **protocol violations** by the device: :class:`DeviceProtocolError`.
+- **protocol violations** by the device: :class:`DeviceProtocolError`;
+- **a host that gives up** (timeout, Ctrl-C, any exception out of :meth:`Printer.print_job`
+  while the printer is still reachable) aborts the job on the device, so the printer is not
+  left busy with it; a job left behind anyway (the printer was unreachable, or
+  ``abort_on_give_up=False``) is seen by a later session with :meth:`Printer.current_job`
+  and dropped with :meth:`Printer.abort_job` (``python -m devices abort``).
+
+Threading rules (``docs/devices.md``, "Threads"): a :class:`Printer` is used by one thread at
+a time; :meth:`Printer.resume` and :meth:`Printer.abort` may be called from any thread while
+:meth:`Printer.print_job` runs; any other call from a second thread while a job or request
+runs raises :class:`PrinterBusyError` instead of interleaving with it.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import queue
@@ -24,31 +35,31 @@ import secrets
 import threading
 import time
 import zlib
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from . import packbits
-from . import serial_port as _serial_port  # noqa: F401  (registers serial:// in TRANSPORTS)
-from . import usb_port as _usb_port  # noqa: F401  (registers usb:// in TRANSPORTS)
-from .link import Link, LinkFailed
+from .errors import DeviceError, LinkFailed, PrinterError, TransportError
+from .link import Link
 from .messages import (
     PROTOCOL_VERSION, Band, Compression, Condition, DeviceState, ErrorCode, ErrorReply, Identify,
     IdentifyReply, JobBegin, JobDone, JobEnd, JobFailed, JobQuery, JobState, JobStateReply,
     Message, PassBegin, PassEnd, ProtocolError, Resume, StatusEvent, StatusQuery, StatusReply,
     Abort,
 )
-from .transport import Transport, TransportError, open_transport
+from .transport import Transport, open_transport
 
 if TYPE_CHECKING:
     from halftone.folder import SeparationFolder
 
 __all__ = [
-    "PrinterError", "DeviceProtocolError", "JobRejectedError", "JobFailedError", "JobLostError",
-    "ConnectionLostError", "Progress", "JobResult", "PackedJob", "pack_job", "Printer", "BandSizer",
-    "BAND_HEADER_SIZE",
+    "DeviceError", "PrinterError", "DeviceProtocolError", "JobRejectedError", "JobFailedError",
+    "JobAbortedError", "RibbonOutError", "JamError", "JobLostError", "ConnectionLostError",
+    "PrinterBusyError", "Progress", "JobResult", "PackedJob", "pack_job", "Printer", "BandSizer",
+    "BAND_HEADER_SIZE", "ABORT_WAIT",
 ]
 
 log = logging.getLogger("devices.driver")
@@ -59,10 +70,21 @@ BAND_HEADER_SIZE = 13
 _STOPPING = Condition.PAPER_OUT | Condition.RIBBON_OUT | Condition.JAM | Condition.COVER_OPEN
 # Seconds of streaming before the measured rate caps band sizes (BandSizer.frame_seconds).
 _RATE_AFTER = 0.25
-
-
-class PrinterError(RuntimeError):
-    """A job could not be printed; the message says why."""
+# The driver's waits. None of them bounds an outcome (the caller's timeouts and the link's
+# dead-peer detection do); they only say how often a waiting loop looks up from its wait.
+#: Seconds one ``Link.send`` may wait for window space before device events are handled.
+_SEND_SLICE = 0.2
+#: Seconds to wait for acknowledgements while the frames in flight are at the band sizer's
+#: limit: short, because the next band goes out as soon as one arrives.
+_WINDOW_SLICE = 0.002
+#: Seconds per wait for a device message while waiting for a reply or for JOB_DONE.
+_EVENT_SLICE = 0.1
+#: Pause between attempts to reach a printer again after a disconnect.
+_RECONNECT_PAUSE = 0.2
+#: Seconds the link handshake may take beyond ``reply_timeout`` when opening a session.
+_HANDSHAKE_GRACE = 5.0
+#: Seconds a host that gives up on a job waits for the device to confirm its ``ABORT``.
+ABORT_WAIT = 5.0
 
 
 class DeviceProtocolError(PrinterError):
@@ -78,7 +100,17 @@ class JobRejectedError(PrinterError):
 
 
 class JobFailedError(PrinterError):
-    """The device ended the job with ``JOB_FAILED`` (``failed`` is the message)."""
+    """The device ended the job with ``JOB_FAILED`` (``failed`` is the message).
+
+    ``JobFailedError(failed)`` returns the subclass for the code where there is one
+    (:class:`JobAbortedError`, :class:`RibbonOutError`, :class:`JamError`), so a caller can
+    catch the condition by type; ``code`` carries it for every other one.
+    """
+
+    def __new__(cls, failed: JobFailed, *args: object) -> "JobFailedError":
+        if cls is JobFailedError:
+            cls = _FAILED_BY_CODE.get(failed.error, JobFailedError)
+        return super().__new__(cls, failed, *args)
 
     def __init__(self, failed: JobFailed) -> None:
         self.failed = failed
@@ -89,12 +121,37 @@ class JobFailedError(PrinterError):
             + (f": {failed.detail}" if failed.detail else ""))
 
 
+class JobAbortedError(JobFailedError):
+    """``JOB_FAILED`` code ``ABORTED``: this host (:meth:`Printer.abort`) or another aborted it."""
+
+
+class RibbonOutError(JobFailedError):
+    """``JOB_FAILED`` code ``RIBBON_OUT``: a ribbon ran out during a pass."""
+
+
+class JamError(JobFailedError):
+    """``JOB_FAILED`` code ``JAM``: the media jammed."""
+
+
+_FAILED_BY_CODE = {ErrorCode.ABORTED: JobAbortedError, ErrorCode.RIBBON_OUT: RibbonOutError,
+                   ErrorCode.JAM: JamError}
+
+
 class JobLostError(PrinterError):
     """The device no longer knows the job (it restarted); nothing of it may be assumed printed."""
 
 
 class ConnectionLostError(PrinterError):
     """The printer went away and could not be reached again in time."""
+
+
+class PrinterBusyError(PrinterError):
+    """This :class:`Printer` is already running a job or a request in another thread.
+
+    One :meth:`Printer.print_job` at a time, and no other request beside it (the replies
+    would be taken by the wrong caller); read :attr:`Printer.last_status` or the progress
+    events instead. Not to be confused with the device's ``BUSY`` (:class:`JobRejectedError`).
+    """
 
 
 @dataclass(frozen=True)
@@ -216,10 +273,10 @@ def pack_job(job: "SeparationFolder | str | os.PathLike") -> PackedJob:
         If the dpi is not integral (the protocol carries whole dots per inch).
     """
     if not hasattr(job, "planes"):
-        # Imported here: halftone's package import is heavy (scipy) and a SeparationFolder
-        # already in memory does not need it.
+        # Imported here: a SeparationFolder already in memory does not need the reader.
         from halftone.folder import read_separations
 
+        _check_one_bit(job)
         job = read_separations(job)
     dpi = tuple(float(d) for d in job.dpi)
     if any(d != int(d) or not 0 < d < 65536 for d in dpi):
@@ -231,6 +288,30 @@ def pack_job(job: "SeparationFolder | str | os.PathLike") -> PackedJob:
     for r in rows:
         job_crc = zlib.crc32(r, job_crc)
     return PackedJob(inks, rows, job.width, job.height, (int(dpi[0]), int(dpi[1])), crcs, job_crc)
+
+
+def _check_one_bit(folder: "str | os.PathLike") -> None:
+    """Refuse a folder whose planes are not 1-bit images (the format's rule).
+
+    The reader thresholds what it is given, so an 8-bit contone TIFF would print as a
+    thresholded picture with exit 0; the separations must be halftoned already.
+    """
+    import OpenImageIO as oiio  # noqa: PLC0415  (only needed for folders read from disk)
+    from halftone.folder import SeparationFolderError, read_job
+
+    job = read_job(folder)
+    for name in job.print_order:
+        path = job.files[name]
+        inp = oiio.ImageInput.open(str(path))
+        if inp is None:
+            continue  # missing or unreadable: read_separations names the problem
+        try:
+            bits = inp.spec().get_int_attribute("oiio:BitsPerSample", 0)
+        finally:
+            inp.close()
+        if bits != 1:
+            raise SeparationFolderError(f"{path}: {bits} bits per sample; separation planes must be "
+                                        "1-bit (halftoned) TIFFs")
 
 
 class BandSizer:
@@ -343,13 +424,16 @@ class _JobRun:
     failed: JobFailed | None = None
     done: JobDone | None = None
     lost: str | None = None
+    begun: bool = False  # JOB_BEGIN sent: the device may hold the job from here on
 
 
 class Printer:
     """A connected printer.
 
-    Use :meth:`connect`. Thread-safety: one :meth:`print_job` at a time; :meth:`resume` and
-    :meth:`abort` may be called from other threads (e.g. a UI) while it runs.
+    Use :meth:`connect`. Thread-safety: one thread at a time makes requests (every method
+    but :meth:`resume`, :meth:`abort` and :meth:`close`); a second thread calling one while a
+    job or request runs gets :class:`PrinterBusyError`. :meth:`resume` and :meth:`abort` may be
+    called from any thread (e.g. a UI) while :meth:`print_job` runs.
 
     Parameters
     ----------
@@ -363,16 +447,46 @@ class Printer:
         Seconds to keep trying to reach the printer again after a disconnect.
     reply_timeout : float
         Seconds to wait for the answer to a request.
+    connect_timeout : float, optional
+        Seconds to keep sending CONNECTs to a printer that does not answer before giving up
+        (default: the link's ``connect_attempts`` times ``connect_interval``, 2 s).
+
+    Attributes
+    ----------
+    identity : IdentifyReply
+        The printer's last ``IDENTIFY`` answer.
+    last_status : StatusReply or StatusEvent
+        The latest status seen (replies and events), readable from any thread.
+    left_behind : int or None
+        Id of a job the last :meth:`print_job` gave up on without the device confirming its
+        abort (the printer was unreachable, or ``abort_on_give_up=False``): it may still be
+        on the printer, see :meth:`current_job` and :meth:`abort_job`. None otherwise.
+    stale_events : int
+        ``JOB_DONE``/``JOB_FAILED``/``ERROR`` messages about another job than the running
+        one (an earlier session's, e.g. the answer to its last ``ABORT``), ignored.
     """
 
     def __init__(self, url: str, transport_options: Mapping[str, object] | None = None,
                  link_options: Mapping[str, object] | None = None, reconnect_timeout: float = 15.0,
-                 reply_timeout: float = 5.0) -> None:
+                 reply_timeout: float = 5.0, connect_timeout: float | None = None) -> None:
+        for name, value in (("reconnect_timeout", reconnect_timeout), ("reply_timeout", reply_timeout),
+                            ("connect_timeout", connect_timeout)):
+            if value is not None and not (isinstance(value, (int, float)) and 0 < value < float("inf")):
+                raise ValueError(f"{name}: {value!r} is not a positive number of seconds")
         self.url = url
         self.transport_options = dict(transport_options or {})
         self.link_options = dict(link_options or {})
+        if connect_timeout is not None:
+            interval = float(self.link_options.get("connect_interval", 0.25))  # type: ignore[arg-type]
+            self.link_options.setdefault("connect_attempts", max(1, int(-(-connect_timeout // interval))))
         self.reconnect_timeout = reconnect_timeout
         self.reply_timeout = reply_timeout
+        self.connect_timeout = connect_timeout
+        self.left_behind: int | None = None
+        self.stale_events = 0
+        # Held by the thread making requests (print_job holds it for the whole job); see
+        # _exclusive. Re-entrant: print_job's own requests take it again.
+        self._owner_lock = threading.RLock()
         self.transport: Transport | None = None
         self.link: Link | None = None
         self.identity: IdentifyReply | None = None
@@ -413,7 +527,8 @@ class Printer:
                          on_error=self._inbox.put, **self.link_options)  # type: ignore[arg-type]
         # Handshake first, polling in this thread; the background thread then takes over
         # (starting it first would begin a second handshake with a new nonce).
-        self.link.connect(timeout=self.reply_timeout + 5.0)
+        handshake = self.reply_timeout if self.connect_timeout is None else self.connect_timeout
+        self.link.connect(timeout=handshake + _HANDSHAKE_GRACE)
         self.link.start()
         self.identity = self._request(Identify(PROTOCOL_VERSION), (IdentifyReply,))
         if self.identity.protocol_version != PROTOCOL_VERSION:
@@ -444,15 +559,32 @@ class Printer:
 
     # --- requests ---------------------------------------------------------------------------
 
+    @contextlib.contextmanager
+    def _exclusive(self, what: str) -> Iterator[None]:
+        """Hold the request lock for ``what``, or raise PrinterBusyError if another thread has it."""
+        if not self._owner_lock.acquire(blocking=False):
+            run = self._run
+            doing = f"job {run.job_id}" if run is not None else "a request"
+            raise PrinterBusyError(f"{what}: this Printer is running {doing} in another thread; "
+                                   "one job or request at a time (read last_status instead)")
+        try:
+            yield
+        finally:
+            self._owner_lock.release()
+
     def _send(self, message: Message) -> None:
-        """Send one message, processing device events while the window is full."""
+        """Send one message, handling device events while the window is full.
+
+        Events handled here only update state (``_event``); requests they call for (resume,
+        abort) are made by the job loop (``_service``), never from inside another request.
+        """
         link = self.link
         if link is None:
             raise _Lost("not connected")
         while True:
             self._pump_events(0.0)
             try:
-                link.send(message, timeout=0.2)
+                link.send(message, timeout=_SEND_SLICE)
                 return
             except TimeoutError:
                 continue  # window full: the device is busy or paused
@@ -472,15 +604,24 @@ class Printer:
         return item
 
     def _request(self, message: Message, replies: tuple[type, ...]) -> Message:
-        """Send ``message`` and return the first reply of a type in ``replies`` (or ERROR)."""
+        """Send ``message`` and return the first reply of a type in ``replies`` (or ERROR).
+
+        A reply that names a job (``JOB_STATE``, ``JOB_FAILED``, ``JOB_DONE``) must name the
+        request's job; anything else arriving meanwhile is handled as an event.
+        """
+        job_id = getattr(message, "job_id", None)
         self._send(message)
         deadline = time.monotonic() + self.reply_timeout
         while True:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 raise DeviceProtocolError(f"no reply to {message.NAME} within {self.reply_timeout} s")
-            reply = self._next_message(min(remaining, 0.1))
+            reply = self._next_message(min(remaining, _EVENT_SLICE))
             if reply is None:
+                continue
+            if job_id is not None and isinstance(reply, (JobStateReply, JobFailed, JobDone)) \
+                    and reply.job_id != job_id:
+                self._event(reply)
                 continue
             if isinstance(reply, replies) or isinstance(reply, ErrorReply) and reply.request_type == message.TYPE:
                 if isinstance(reply, ErrorReply) and ErrorReply not in replies:
@@ -489,22 +630,75 @@ class Printer:
                 return reply
             self._event(reply)
 
+    def _ask(self, what: str, message: Message, replies: tuple[type, ...]) -> Message:
+        """A request outside a job: exclusive, and a lost link is ConnectionLostError."""
+        with self._exclusive(what):
+            try:
+                return self._request(message, replies)
+            except _Lost as exc:
+                raise ConnectionLostError(f"{self.url}: {exc}") from exc
+
     def status(self) -> StatusReply:
         """Ask the printer for its status."""
-        try:
-            reply = self._request(StatusQuery(), (StatusReply,))
-        except _Lost as exc:
-            raise ConnectionLostError(f"{self.url}: {exc}") from exc
+        reply = self._ask("status", StatusQuery(), (StatusReply,))
         self.last_status = reply
         return reply  # type: ignore[return-value]
 
     def ink_levels(self) -> dict[str, int]:
         """Ink -> ribbon level in percent (255: unknown), asked afresh with IDENTIFY."""
-        try:
-            self.identity = self._request(Identify(PROTOCOL_VERSION), (IdentifyReply,))  # type: ignore[assignment]
-        except _Lost as exc:
-            raise ConnectionLostError(f"{self.url}: {exc}") from exc
+        self.identity = self._ask("ink_levels", Identify(PROTOCOL_VERSION), (IdentifyReply,))  # type: ignore[assignment]
         return {slot.name: slot.level for slot in self.identity.inks}
+
+    def current_job(self) -> JobStateReply | None:
+        """The job the printer holds (receiving or paused), whoever sent it; None if none.
+
+        ``STATUS_QUERY`` names the device's current job, ``JOB_QUERY`` gives its state and
+        per-pass progress. A job a host left behind (a crash, a cable pulled for good, a
+        ``print_job(..., abort_on_give_up=False)``) shows up here in a new session: resume it
+        with :meth:`print_job` and the same ``job_id`` only if you still have its
+        separations, else drop it with :meth:`abort_job`. Jobs already done or failed are
+        not current (ask :meth:`job_state` for those).
+        """
+        status = self.status()
+        if not status.job_id:
+            return None
+        state = self.job_state(status.job_id)
+        return state if state.state in (JobState.RECEIVING, JobState.PAUSED) else None
+
+    def job_state(self, job_id: int) -> JobStateReply:
+        """``JOB_QUERY``: the device's state of ``job_id`` (``UNKNOWN`` if it never saw it)."""
+        return self._ask("job_state", JobQuery(job_id), (JobStateReply,))  # type: ignore[return-value]
+
+    def abort_job(self, job_id: int | None = None) -> JobFailed | None:
+        """Abort ``job_id`` (default: the printer's current job) and wait for the device's answer.
+
+        For a job another session left behind; the job :meth:`print_job` is running is
+        aborted with :meth:`abort`. Returns the device's ``JOB_FAILED`` (code ``ABORTED``;
+        for a job that had already ended, its own ``JOB_FAILED``, or code ``BAD_STATE`` if it
+        printed), or None when there is no such job (no current job, or ``ERROR
+        UNKNOWN_JOB``).
+
+        Raises
+        ------
+        ConnectionLostError, DeviceProtocolError
+        PrinterBusyError
+            If :meth:`print_job` runs in another thread.
+        """
+        with self._exclusive("abort_job"):
+            if job_id is None:
+                current = self.current_job()
+                if current is None:
+                    return None
+                job_id = current.job_id
+            reply = self._ask("abort_job", Abort(job_id, ErrorCode.ABORTED), (JobFailed, ErrorReply))
+        if isinstance(reply, ErrorReply):
+            if reply.error == ErrorCode.UNKNOWN_JOB:
+                return None
+            raise DeviceProtocolError(f"printer answered ABORT of job {job_id} with ERROR "
+                                      f"{reply.error.name}: {reply.detail}")
+        if self.left_behind == job_id:
+            self.left_behind = None
+        return reply  # type: ignore[return-value]
 
     def resume(self) -> None:
         """Ask the running job to resume after a pause (any thread)."""
@@ -517,7 +711,7 @@ class Printer:
     # --- events -----------------------------------------------------------------------------
 
     def _pump_events(self, timeout: float) -> None:
-        """Handle every message waiting (waiting up to ``timeout`` for the first)."""
+        """Handle every message waiting (waiting up to ``timeout`` for the first); no requests."""
         first = True
         while True:
             message = self._next_message(timeout if first else 0.0)
@@ -525,6 +719,10 @@ class Printer:
             if message is None:
                 break
             self._event(message)
+
+    def _service(self, timeout: float) -> None:
+        """The job loop's step: handle events, then make the requests they call for."""
+        self._pump_events(timeout)
         self._act_on_requests()
 
     def _report(self, event: str, message: str = "", status: Message | None = None) -> None:
@@ -568,20 +766,33 @@ class Printer:
             if run is not None and m.job_id == run.job_id:
                 run.failed = m
             else:
-                raise DeviceProtocolError(f"JOB_FAILED for job {m.job_id}, which is not running")
+                self._stale(m)
         elif isinstance(m, JobDone):
             if run is not None and m.job_id == run.job_id:
                 run.done = m
             else:
-                raise DeviceProtocolError(f"JOB_DONE for job {m.job_id}, which is not running")
+                self._stale(m)
+        elif isinstance(m, JobStateReply):
+            self._stale(m)  # always awaited by _request: one arriving here answers a given-up request
         elif isinstance(m, ErrorReply):
-            if run is not None and m.error in (ErrorCode.UNKNOWN_JOB, ErrorCode.JOB_LOST):
+            if m.request_type in (Abort.TYPE, JobQuery.TYPE, Resume.TYPE):
+                # The answer to a request another session (or a given-up job) made: these
+                # are always awaited by _request, so one arriving here is late.
+                self._stale(m)
+            elif run is not None and m.error in (ErrorCode.UNKNOWN_JOB, ErrorCode.JOB_LOST):
                 run.lost = f"{m.error.name}: {m.detail}"
             else:
                 raise DeviceProtocolError(f"printer sent ERROR {m.error.name} for message type "
                                           f"{m.request_type:#04x}: {m.detail}")
         else:
             raise DeviceProtocolError(f"printer sent {m.NAME}, which nothing asked for")
+
+    def _stale(self, m: Message) -> None:
+        # An earlier session's job ending (the device answers an ABORT whose host has gone,
+        # or a job finishes after its host gave up): not this job's business, and not a
+        # protocol violation by the device.
+        self.stale_events += 1
+        log.info("ignored %s of job %s, which is not running", m.NAME, getattr(m, "job_id", "?"))
 
     def _act_on_requests(self) -> None:
         run = self._run
@@ -642,7 +853,8 @@ class Printer:
                   progress: Callable[[Progress], None] | None = None,
                   on_pause: Callable[[Message], bool] | None = None, *,
                   band_rows: int | None = None, compress: bool = True,
-                  job_id: int | None = None, timeout: float | None = None) -> JobResult:
+                  job_id: int | None = None, timeout: float | None = None,
+                  abort_on_give_up: bool = True) -> JobResult:
         """Print one job and return when the printer confirmed all of it.
 
         Parameters
@@ -663,19 +875,39 @@ class Printer:
             Job id (random by default).
         timeout : float, optional
             Give up (abort) when the whole job takes longer.
+        abort_on_give_up : bool
+            When the call ends without the device having ended the job (``timeout``, an
+            exception out of ``progress``, ``KeyboardInterrupt``, a protocol error), send
+            ``ABORT`` and wait up to :data:`ABORT_WAIT` seconds for the device to confirm, so
+            the printer is free for the next job. With False the job is left on the device,
+            resumable by a later ``print_job`` with the same ``job_id`` (``JOB_BEGIN`` with
+            identical fields is answered with its state). Either way, :attr:`left_behind`
+            names the job if it may still be on the printer.
 
         Raises
         ------
         ValueError
-            The job does not suit this printer (ink, dpi, width).
-        JobRejectedError, JobFailedError, JobLostError, ConnectionLostError, DeviceProtocolError
+            The job does not suit this printer (ink, dpi, width), or a plane is not 1-bit.
+        JobRejectedError, JobFailedError (JobAbortedError, RibbonOutError, JamError, ...),
+        JobLostError, ConnectionLostError, DeviceProtocolError
+        PrinterBusyError
+            Another thread is running a job or request on this Printer.
         TimeoutError
             ``timeout`` passed.
         """
+        with self._exclusive("print_job"):
+            return self._print_job(job, progress, on_pause, band_rows, compress, job_id, timeout,
+                                   abort_on_give_up)
+
+    def _print_job(self, job, progress, on_pause, band_rows, compress, job_id, timeout,
+                   abort_on_give_up) -> JobResult:
+        if timeout is not None and not (isinstance(timeout, (int, float)) and timeout > 0):
+            raise ValueError(f"timeout: {timeout!r} is not a positive number of seconds")
         if self.link is None:
             raise ConnectionLostError(f"{self.url}: not connected")
         packed = job if isinstance(job, PackedJob) else pack_job(job)
         self._check_job(packed)
+        self.left_behind = None
         job_id = job_id if job_id is not None else (secrets.randbits(32) or 1)
         run = _JobRun(packed, job_id, progress, on_pause)
         self._run = run
@@ -685,8 +917,10 @@ class Printer:
         deadline = None if timeout is None else started + timeout
         try:
             begin = JobBegin(job_id, packed.width, packed.height, packed.dpi[0], packed.dpi[1], packed.inks)
+            run.begun = True
             reply = self._with_reconnect(lambda: self._request(begin, (JobStateReply, ErrorReply)), run, deadline)
             if isinstance(reply, ErrorReply):
+                run.begun = False  # refused: the device does not hold it
                 raise JobRejectedError(reply.error, reply.detail)
             self._report("begin", f"job {job_id}: {len(packed.inks)} passes of "
                                   f"{packed.width}x{packed.height} dots")
@@ -710,20 +944,44 @@ class Printer:
                 levels = {}
             return JobResult(job_id, done.pass_count, done.rows, done.byte_count, done.crc32,
                              run.wire_bytes, seconds, run.reconnects, run.pauses, levels)
-        except TimeoutError:
-            self._abort_quietly(run)
+        except BaseException as exc:
+            if run.begun and run.failed is None and run.done is None and run.lost is None \
+                    and not isinstance(exc, (JobLostError, JobFailedError)):
+                self.left_behind = run.job_id
+                if abort_on_give_up:
+                    self._give_up(run)
             raise
         finally:
             self._run = None
 
-    def _abort_quietly(self, run: _JobRun) -> None:
-        """Best effort: tell the printer to drop a job the host gives up on."""
+    def _give_up(self, run: _JobRun) -> None:
+        """Abort a job this host stops sending, and wait (bounded) for the device to confirm.
+
+        Runs while an exception (possibly KeyboardInterrupt) propagates, so it raises
+        nothing of its own: a printer that cannot be told keeps the job, and
+        :attr:`left_behind` says so. Messages other than the answer are dropped: the job is
+        over for this host.
+        """
+        link = self.link
+        if link is None or link.failure is not None:
+            return
+        deadline = time.monotonic() + ABORT_WAIT
         try:
-            if self.link is not None and run.failed is None and run.done is None:
-                self.link.send(Abort(run.job_id), timeout=1.0)
-                self.link.flush(timeout=1.0)
-        except (LinkFailed, TimeoutError):
-            pass
+            link.send(Abort(run.job_id, ErrorCode.ABORTED), timeout=ABORT_WAIT)
+            while (remaining := deadline - time.monotonic()) > 0:
+                try:
+                    m = self._inbox.get(timeout=min(remaining, _EVENT_SLICE))
+                except queue.Empty:
+                    if link.failure is not None:
+                        return
+                    continue
+                if isinstance(m, (JobFailed, JobDone)) and m.job_id == run.job_id \
+                        or isinstance(m, ErrorReply) and m.request_type == Abort.TYPE:
+                    # JOB_FAILED(ABORTED); UNKNOWN_JOB: it never began; JOB_DONE: printed after all.
+                    self.left_behind = None
+                    return
+        except (DeviceError, TimeoutError, ValueError) as exc:
+            log.info("could not abort job %d: %s", run.job_id, exc)
 
     def _with_reconnect(self, action: Callable[[], Message], run: _JobRun, deadline: float | None) -> Message:
         while True:
@@ -748,6 +1006,7 @@ class Printer:
             plane = p.rows[i]
             y0 = first
             while y0 < p.height:
+                self._act_on_requests()  # abort/resume asked for by events or other threads
                 self._check_run()
                 _check_deadline(deadline)
                 elapsed = time.monotonic() - started
@@ -762,7 +1021,7 @@ class Printer:
                     if len(encoded) < len(raw):
                         data, method = encoded, Compression.PACKBITS
                 while link.in_flight >= sizer.in_flight:
-                    self._pump_events(0.002)  # let acknowledgements come in first
+                    self._service(_WINDOW_SLICE)  # let acknowledgements come in first
                     if link.failure is not None:
                         raise _Lost(str(link.failure))
                     _check_deadline(deadline)
@@ -782,7 +1041,7 @@ class Printer:
         while run.done is None:
             self._check_run()
             _check_deadline(deadline)
-            self._pump_events(0.1)
+            self._service(_EVENT_SLICE)
         return run.done
 
     def _verify(self, run: _JobRun, done: JobDone) -> None:
@@ -810,7 +1069,7 @@ class Printer:
             except (TransportError, LinkFailed, TimeoutError, _Lost, DeviceProtocolError) as exc:
                 last = exc
                 self._drop_link()
-                time.sleep(0.2)
+                time.sleep(_RECONNECT_PAUSE)
         self._drop_link()
         if deadline is not None and time.monotonic() >= deadline and give_up == deadline:
             # The job's own timeout ended the attempts, not reconnect_timeout.

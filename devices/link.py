@@ -29,6 +29,7 @@ from collections import deque
 from dataclasses import dataclass
 from typing import Any, Callable
 
+from .errors import LinkFailed, NotConnected  # defined there, re-exported here
 from .frame import FLAG_ACK_REQUESTED, MAX_PAYLOAD, Frame, FrameKind, FrameParser, encode_frame
 from .messages import Message, ProtocolError, decode_message
 from .rto import CLOCK_GRANULARITY, RtoEstimator
@@ -47,14 +48,6 @@ LINK_VERSION = 1
 _CONNECT = struct.Struct("<HIHHH")  # version, nonce, window, max_payload, reserved
 _SEQ_MOD = 1 << 16
 _HALF = 1 << 15
-
-
-class LinkFailed(ConnectionError):
-    """The link is dead: peer silent, reset by the peer, retries exhausted or transport closed."""
-
-
-class NotConnected(LinkFailed):
-    """A device-side link has no session with a host (nothing can be sent)."""
 
 
 class LinkState:

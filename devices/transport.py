@@ -21,6 +21,8 @@ from typing import Callable
 
 import numpy as np
 
+from .errors import TransportClosed, TransportError  # defined there, re-exported here
+
 __all__ = [
     "Transport",
     "TransportError",
@@ -34,14 +36,6 @@ __all__ = [
     "open_transport",
     "url_scheme",
 ]
-
-
-class TransportError(OSError):
-    """A transport failed (cannot open, I/O error)."""
-
-
-class TransportClosed(TransportError):
-    """The transport was closed, locally or by the peer going away."""
 
 
 class Transport(abc.ABC):

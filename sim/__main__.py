@@ -3,6 +3,10 @@
 ``serve`` prints the path of its tty (a stable symlink to the current pseudo-terminal) as the
 first line on stdout, then serves until SIGTERM or SIGINT. SIGUSR1 is the operator: reload
 paper, clear a jam. Fault specs are described in ``sim.faults`` and ``docs/simulator.md``.
+
+Exit status: 0 after a signal stopped it, 2 for a bad option (one line naming it, including
+a ``--link`` that is a user's file or another simulator's link), 1 when the environment fails
+(an unwritable ``--record`` folder), 130 on Ctrl-C before it started serving.
 """
 
 from __future__ import annotations
@@ -10,20 +14,34 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import math
 import signal
 import sys
 import threading
 from dataclasses import replace
 from pathlib import Path
 
-from .faults import parse_faults
-from .printer import DEFAULT_INKS, SimConfig, SimPrinter
+try:
+    from .faults import parse_faults
+    from .printer import DEFAULT_INKS, SimConfig, SimPrinter
+except KeyboardInterrupt:  # Ctrl-C while numpy and the protocol load: no traceback
+    if __name__ != "__main__":
+        raise
+    print("python -m sim: interrupted", file=sys.stderr)
+    sys.exit(130)
 
 __all__ = ["main", "build_parser"]
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, with a usage error as one line (the usage block is ``--help``'s)."""
+
+    def error(self, message: str):  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message} (--help for usage)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m sim", description="The simulated printer.")
+    parser = _Parser(prog="python -m sim", description="The simulated printer.")
     sub = parser.add_subparsers(dest="command", required=True)
     serve = sub.add_parser("serve", help="serve the simulated printer on a pseudo-terminal")
     serve.add_argument("--pty", action="store_true", required=True,
@@ -64,14 +82,14 @@ def _serve(args: argparse.Namespace) -> int:
         raise ValueError(f"--window {args.window}: not in 1..32767")
     if not 16 <= args.max_payload <= 32768:
         raise ValueError(f"--max-payload {args.max_payload}: not in 16..32768")
-    if args.baud is not None and not args.baud > 0:
-        raise ValueError(f"--baud {args.baud}: must be positive")
+    if args.baud is not None and not (math.isfinite(args.baud) and args.baud > 0):
+        raise ValueError(f"--baud {args.baud}: must be a finite rate above 0")
     if not all(1 <= d <= 0xFFFF for d in args.dpi):
         raise ValueError(f"--dpi {args.dpi[0]} {args.dpi[1]}: each must be in 1..65535")
     if not 1 <= args.max_width <= 0xFFFFFFFF:
         raise ValueError(f"--max-width {args.max_width}: not in 1..4294967295")
-    if not args.row_time >= 0:
-        raise ValueError(f"--row-time {args.row_time}: must not be negative")
+    if not (math.isfinite(args.row_time) and args.row_time >= 0):
+        raise ValueError(f"--row-time {args.row_time}: must be a finite number of seconds, not negative")
     if args.sheets < 0:
         raise ValueError(f"--sheets {args.sheets}: must not be negative")
     if args.ribbon_dots < 0:
@@ -85,13 +103,18 @@ def _serve(args: argparse.Namespace) -> int:
                        ribbon_dots=args.ribbon_dots, sheets=args.sheets, row_time=args.row_time,
                        window=args.window, max_payload=args.max_payload, serial=args.serial,
                        record=args.record)
-    if args.record is not None:
-        args.record.mkdir(parents=True, exist_ok=True)
     printer = SimPrinter(config, faults)
     # Every option that reaches the wire must encode now, not at the first IDENTIFY of a
     # connected host (the simulator would die mid-session).
     printer.identify_reply().encode()
     server = PtyServer(printer, link_path=args.link, baudrate=args.baud)
+    server.claim()  # a user's file or another simulator's link: refused before anything else
+    if args.record is not None:
+        try:
+            args.record.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            server.cleanup()
+            raise _Environment(f"--record {args.record}: {exc.strerror or exc}") from None
 
     def stop(signum: int, frame: object) -> None:
         server.stop()
@@ -112,15 +135,26 @@ def _serve(args: argparse.Namespace) -> int:
     return 0
 
 
+class _Environment(Exception):
+    """The machine, not the options, failed (exit 1)."""
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    logging.basicConfig(level=logging.INFO if getattr(args, "verbose", False) else logging.WARNING,
-                        format="sim: %(message)s", stream=sys.stderr)
     try:
+        args = build_parser().parse_args(argv)
+        logging.basicConfig(level=logging.INFO if getattr(args, "verbose", False) else logging.WARNING,
+                            format="sim: %(message)s", stream=sys.stderr)
         return _serve(args)
-    except (ValueError, OSError) as exc:
+    except KeyboardInterrupt:  # before the handlers of _serve are installed
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        print("python -m sim: interrupted", file=sys.stderr)
+        return 130
+    except ValueError as exc:
         print(f"python -m sim: {exc}", file=sys.stderr)
         return 2
+    except (_Environment, OSError) as exc:
+        print(f"python -m sim: {exc}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -10,8 +10,10 @@ reconnects by reopening the same name.
 
 from __future__ import annotations
 
+import hashlib
 import os
 import select
+import socket
 import tempfile
 import threading
 import time
@@ -23,7 +25,7 @@ from devices.transport import Transport, TransportClosed
 
 from .printer import SimPrinter
 
-__all__ = ["PtyTransport", "PtyServer"]
+__all__ = ["PtyTransport", "PtyServer", "LinkPathError"]
 
 # Bytes per paced step: small enough that bytes trickle in as on a real line.
 _PACE_PIECE = 256
@@ -33,6 +35,10 @@ _WRITE_STALL = 2.0
 # Lateness of the paced line clock that is caught up (sleep overshoot on a busy machine);
 # a longer gap means the line was idle.
 _CATCH_UP = 0.02
+
+
+class LinkPathError(ValueError):
+    """The ``--link`` path cannot be used: a file that is not ours, or another server's link."""
 
 
 class PtyTransport(Transport):
@@ -148,18 +154,64 @@ class PtyServer:
         self.transport: PtyTransport | None = None
         self.sessions = 0
         self._stop = threading.Event()
+        self._claim: socket.socket | None = None
+        self._slave_path: str | None = None
+
+    def claim(self) -> None:
+        """Take the link path, or raise :class:`LinkPathError` saying why it cannot be taken.
+
+        The path is replaced only if it is absent or a symlink to a pseudo-terminal (a
+        server's link, possibly left by one that was killed): a user's file, folder or other
+        symlink is never replaced. A live server's link is never taken over: each server
+        holds a lock named by the link's path (a Linux abstract socket, which the kernel
+        releases when the process dies, so a killed server's link is free again at once).
+        """
+        if self._claim is not None:
+            return
+        path = self.link_path
+        if path.is_symlink():
+            target = os.readlink(path)
+            if not target.startswith("/dev/pts/"):
+                raise LinkPathError(f"--link {path}: a symlink to {target}, not a simulator's "
+                                    "tty link; refusing to replace it")
+        elif path.exists():
+            raise LinkPathError(f"--link {path}: exists and is not a symlink; refusing to replace it")
+        if not path.parent.is_dir():
+            raise LinkPathError(f"--link {path}: no folder {path.parent}")
+        key = hashlib.sha256(os.fsencode(os.path.realpath(path.parent) + "/" + path.name)).hexdigest()
+        lock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        try:
+            lock.bind(b"\0printerd-sim-link-" + key.encode())
+        except OSError:
+            lock.close()
+            raise LinkPathError(f"--link {path}: another simulator serves this link; "
+                                "stop it or choose another path") from None
+        self._claim = lock
 
     def _open(self) -> PtyTransport:
         transport = PtyTransport(self.baudrate)
-        tmp = self.link_path.with_name(self.link_path.name + ".new")
-        if tmp.is_symlink() or tmp.exists():
-            tmp.unlink()
-        tmp.symlink_to(transport.slave_path)
-        os.replace(tmp, self.link_path)  # atomic: a host never sees the name missing
+        # A name of our own next to the link (a user's "NAME.new" is not ours to remove).
+        tmp = self.link_path.with_name(f".{self.link_path.name}.{os.getpid()}.new")
+        try:
+            if tmp.is_symlink():
+                tmp.unlink()
+            tmp.symlink_to(transport.slave_path)
+            os.replace(tmp, self.link_path)  # atomic: a host never sees the name missing
+        except BaseException:
+            transport.close()
+            raise
+        self._slave_path = transport.slave_path
         return transport
 
     def serve(self, ready: Callable[[Path], None] | None = None) -> None:
-        """Serve until :meth:`stop`; call ``ready(link_path)`` once the first pty exists."""
+        """Serve until :meth:`stop`; call ``ready(link_path)`` once the first pty exists.
+
+        Raises
+        ------
+        LinkPathError
+            If the link path cannot be taken (see :meth:`claim`).
+        """
+        self.claim()
         try:
             while not self._stop.is_set():
                 self.transport = self._open()
@@ -180,12 +232,16 @@ class PtyServer:
         self._stop.set()
 
     def cleanup(self) -> None:
-        """Remove the symlink (and the temporary folder made for it)."""
+        """Remove our symlink (only if it is still ours) and the temporary folder made for it."""
         try:
-            if self.link_path.is_symlink():
+            if self._slave_path is not None and self.link_path.is_symlink() \
+                    and os.readlink(self.link_path) == self._slave_path:
                 self.link_path.unlink()
         except OSError:
             pass
+        if self._claim is not None:
+            self._claim.close()
+            self._claim = None
         if self._own_dir is not None:
             try:
                 os.rmdir(self._own_dir)

@@ -261,11 +261,15 @@ def test_sim_cli_refuses_option_values_the_protocol_cannot_carry(option, value):
 def test_send_cli_ctrl_c_while_connecting_is_130_without_a_traceback(tmp_path, job):
     # A port where nobody answers: the CLI is inside Printer.connect (sending CONNECTs)
     # when the interrupt comes; the docs promise exit 130 and one line, no traceback.
+    # --connect-timeout far beyond the test's own deadline: the CLI is still connecting when
+    # the interrupt lands however loaded the machine is (with the 2 s of CONNECTs it had, a
+    # busy machine let it give up first: exit 1). The test waits on the CONNECT frame, an
+    # event, not on the retry schedule; tests/test_devices_cli.py covers the other moments.
     _, folder = job
     master, slave = os.openpty()
     try:
-        proc = subprocess.Popen([sys.executable, "-m", "devices", "send", "-q", "--port",
-                                 os.ttyname(slave), str(folder)],
+        proc = subprocess.Popen([sys.executable, "-m", "devices", "send", "-q", "--connect-timeout", "600",
+                                 "--port", os.ttyname(slave), str(folder)],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         try:
             ready, _, _ = select.select([master], [], [], 30)
