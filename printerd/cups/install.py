@@ -210,7 +210,7 @@ def install(queue: str | None = None, printer: str | None = None, *, serverbin: 
         CUPS's folders (:func:`default_serverbin`, :func:`default_serverroot`).
     socket : str, optional
         The daemon's socket, written into the backend; default ``PRINTERD_SOCKET`` if set,
-        else the client's default.
+        else the daemon's default (:func:`printerd.client.socket_path`).
     python : str, optional
         The interpreter the backend runs with; default this one. It must be executable by
         cupsd's User.
@@ -226,7 +226,7 @@ def install(queue: str | None = None, printer: str | None = None, *, serverbin: 
     """
     serverbin = Path(serverbin or default_serverbin())
     serverroot = Path(serverroot or default_serverroot())
-    socket = socket or os.environ.get("PRINTERD_SOCKET") or None
+    socket = socket or _default_socket()
     python = python or sys.executable
     _check_scheduler()
     done = []
@@ -267,6 +267,20 @@ def install(queue: str | None = None, printer: str | None = None, *, serverbin: 
             raise _cups_failure(r)
     done.append(f"queue {queue} -> {uri}, enabled and accepting")
     return done
+
+
+def _default_socket() -> str | None:
+    """The socket the client would use here (``PRINTERD_SOCKET`` or the daemon's default).
+
+    Written into the backend, which may run under an interpreter that cannot load the
+    daemon's config (the system's Python, without the daemon's dependencies).
+    """
+    try:
+        from printerd.client import socket_path
+
+        return str(socket_path())
+    except Exception:  # noqa: BLE001 - then the backend finds it itself, as the client does
+        return None
 
 
 def _first_printer(socket: str | None) -> str:
