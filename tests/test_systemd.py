@@ -165,25 +165,37 @@ def test_watchdog_from_environ_consumes_the_variables(monkeypatch):
     assert Watchdog.from_environ() is None
 
 
+class StampedNotifier(Notifier):
+    """A real notifier that also notes when each datagram left (the receiver may lag)."""
+
+    def __init__(self, address: str) -> None:
+        super().__init__(address)
+        self.sent_at: list[float] = []
+
+    def notify(self, *lines: str) -> bool:
+        self.sent_at.append(time.monotonic())
+        return super().notify(*lines)
+
+
 def test_watchdog_task_pings_at_half_the_interval(path_manager):
-    wd = Watchdog(0.2, notifier=Notifier(path_manager.address))
+    notifier = StampedNotifier(path_manager.address)
+    wd = Watchdog(0.2, notifier=notifier)
 
     async def main():
         task = asyncio.create_task(wd.run())
         try:
-            arrivals = []
             for _ in range(3):
                 lines, pid = await asyncio.to_thread(path_manager.receive)
-                arrivals.append(time.monotonic())
                 assert lines == ["WATCHDOG=1"] and pid == os.getpid()
-            return arrivals
         finally:
             task.cancel()
 
-    arrivals = asyncio.run(main())
-    # Never faster than half the interval (a lower bound holds however loaded the machine is).
-    assert all(b - a >= 0.1 * 0.9 for a, b in zip(arrivals, arrivals[1:]))
-    assert wd.pings >= 3
+    asyncio.run(main())
+    assert wd.period == 0.1 and wd.pings >= 3
+    # Never sent faster than half the interval: asyncio.sleep never returns early, so this
+    # lower bound holds however loaded the machine is.
+    sent = notifier.sent_at
+    assert all(b - a >= 0.1 * 0.99 for a, b in zip(sent, sent[1:]))
 
 
 def test_watchdog_withholds_pings_while_unhealthy(path_manager):
@@ -249,11 +261,20 @@ def _listening(path: Path) -> socket.socket:
     return s
 
 
-def _ask(path: Path) -> bytes:
-    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as c:
-        c.settimeout(30)
-        c.connect(str(path))
-        return c.recv(100)
+def _ask(path: Path, timeout: float = 30) -> bytes:
+    """Connect (retrying while the socket is bound but not yet listening) and read the answer."""
+    deadline = time.monotonic() + timeout
+    while True:
+        with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as c:
+            c.settimeout(timeout)
+            try:
+                c.connect(str(path))
+            except (ConnectionRefusedError, FileNotFoundError):
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.02)
+                continue
+            return c.recv(100)
 
 
 def test_listen_fds_takes_real_inherited_sockets(tmp_path):
@@ -293,12 +314,8 @@ def test_listen_fds_under_systemd_socket_activate(tmp_path):
                               "-E", "PYTHONPATH=" + env["PYTHONPATH"], sys.executable, str(script)],
                              env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.monotonic() + 30
-        while not path.exists():  # it binds, then waits for the first connection to exec us
-            assert child.poll() is None, child.stderr.read()
-            assert time.monotonic() < deadline
-            time.sleep(0.02)
-        assert _ask(path) == b"printerd.socket"
+        # It binds and listens, then waits for the first connection before it execs us.
+        assert _ask(path) == b"printerd.socket", child.stderr.read() if child.poll() is not None else ""
         report = json.loads(child.stdout.readline())
         assert [f[:4] for f in report["fds"]] == [[3, "printerd.socket", str(path), True]]
         assert report["env"]["LISTEN_FDS"] is None
