@@ -44,6 +44,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from gamut.registry import Registry
+
 from . import kernels
 from .validate import (DEFAULT_TOLERANCE, NOT_NORMALISED, OK, check_shape, diagnose_pixel,
                        raise_invalid)
@@ -77,7 +79,7 @@ class DiffusionMethod:
                                    default_factory=lambda: np.zeros(kernels.LEVELS, np.float32))
 
 
-DIFFUSION_METHODS: dict[str, DiffusionMethod] = {
+DIFFUSION_METHODS: Registry[DiffusionMethod] = Registry("method", {
     "floyd-steinberg": DiffusionMethod(
         "floyd-steinberg", kernels.coefficient_table("floyd-steinberg"), False,
         "Floyd and Steinberg (1976), Proc. SID 17(2)"),
@@ -88,7 +90,7 @@ DIFFUSION_METHODS: dict[str, DiffusionMethod] = {
         "zhou-fang", kernels.coefficient_table("zhou-fang"), True,
         "Zhou and Fang (2003), SIGGRAPH, variable coefficients with threshold modulation",
         kernels.modulation_table("zhou-fang")),
-}
+})
 
 
 def index_dtype(n_inks: int) -> np.dtype:
@@ -101,10 +103,7 @@ def index_dtype(n_inks: int) -> np.dtype:
 
 
 def _method(method: str) -> DiffusionMethod:
-    try:
-        return DIFFUSION_METHODS[method]
-    except KeyError:
-        raise ValueError(f"unknown method {method!r}; known: {', '.join(DIFFUSION_METHODS)}") from None
+    return DIFFUSION_METHODS.lookup(method)
 
 
 class Diffuser:

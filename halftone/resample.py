@@ -29,15 +29,17 @@ ch. 10 (interpolation as convolution with non-negative kernels of unit sum).
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from functools import partial
 from typing import Any
 
 import numpy as np
 from numba import njit
 
+from gamut.registry import Registry
+
 __all__ = ["RESAMPLE_METHODS", "printer_shape", "resample_bands", "source_rows"]
 
-RESAMPLE_METHODS = ("bilinear", "nearest", "area")
 
 
 def printer_shape(shape: tuple[int, int], document_ppi: float, printer_dpi: float) -> tuple[int, int]:
@@ -175,8 +177,7 @@ def resample_bands(source: Any, out_shape: tuple[int, int], *, band_rows: int = 
     ValueError
         Unknown method, bad shapes or band size.
     """
-    if method not in RESAMPLE_METHODS:
-        raise ValueError(f"unknown method {method!r}; known: {', '.join(RESAMPLE_METHODS)}")
+    RESAMPLE_METHODS.lookup(method)
     shape = tuple(getattr(source, "shape", ()))
     if len(shape) != 3 or shape[0] < 1 or shape[1] < 1 or shape[2] < 1:
         raise ValueError(f"source must have a shape (H, W, N) with H, W, N >= 1; got {shape}")
@@ -185,26 +186,7 @@ def resample_bands(source: Any, out_shape: tuple[int, int], *, band_rows: int = 
         raise ValueError(f"out_shape must be positive; got {out_shape}")
     if band_rows < 1:
         raise ValueError(f"band_rows must be >= 1; got {band_rows}")
-    h_in, w_in, _ = shape
-    if method == "area":
-        yield from _area_bands(source, shape, h_out, w_out, band_rows, dtype)
-        return
-    ry0, ry1, fy = _taps(h_in, h_out, method)
-    cx0, cx1, fx = _taps(w_in, w_out, method)
-    wy0, wy1 = (1 - fy).astype(dtype), fy.astype(dtype)
-    wx0, wx1 = (1 - fx).astype(dtype), fx.astype(dtype)
-    for y0 in range(0, h_out, band_rows):
-        y1 = min(h_out, y0 + band_rows)
-        r0 = int(ry0[y0:y1].min())
-        r1 = int(ry1[y0:y1].max()) + 1
-        rows = np.asarray(source[r0:r1], dtype=dtype)
-        if rows.shape != (r1 - r0, w_in, shape[2]):
-            raise ValueError(f"source[{r0}:{r1}] has shape {rows.shape}; expected "
-                             f"{(r1 - r0, w_in, shape[2])}")
-        out = np.empty((y1 - y0, w_out, shape[2]), dtype=dtype)
-        _interpolate(rows, ry0[y0:y1] - r0, ry1[y0:y1] - r0, wy0[y0:y1], wy1[y0:y1], cx0, cx1,
-                     wx0, wx1, out)
-        yield out
+    yield from RESAMPLE_METHODS.lookup(method)(source, shape, h_out, w_out, band_rows, dtype)
 
 
 def _read_rows(source: Any, r0: int, r1: int, shape: tuple, dtype: Any) -> np.ndarray:
@@ -231,3 +213,32 @@ def _area_bands(source: Any, shape: tuple, h_out: int, w_out: int, band_rows: in
         _box(rows, y_start[y0:y1] - lo, y_count[y0:y1], y_index[lo:hi] - r0, y_weight[lo:hi],
              x_start, x_count, x_index, x_weight, vert, out)
         yield out
+
+
+def _tap_bands(method: str, source: Any, shape: tuple, h_out: int, w_out: int, band_rows: int,
+               dtype: Any) -> Iterator[np.ndarray]:
+    """Bands of the two-tap rules ("bilinear", "nearest"): separable interpolation."""
+    ry0, ry1, fy = _taps(shape[0], h_out, method)
+    cx0, cx1, fx = _taps(shape[1], w_out, method)
+    wy0, wy1 = (1 - fy).astype(dtype), fy.astype(dtype)
+    wx0, wx1 = (1 - fx).astype(dtype), fx.astype(dtype)
+    for y0 in range(0, h_out, band_rows):
+        y1 = min(h_out, y0 + band_rows)
+        r0 = int(ry0[y0:y1].min())
+        r1 = int(ry1[y0:y1].max()) + 1
+        rows = np.asarray(source[r0:r1], dtype=dtype)
+        if rows.shape != (r1 - r0, shape[1], shape[2]):
+            raise ValueError(f"source[{r0}:{r1}] has shape {rows.shape}; expected "
+                             f"{(r1 - r0, shape[1], shape[2])}")
+        out = np.empty((y1 - y0, w_out, shape[2]), dtype=dtype)
+        _interpolate(rows, ry0[y0:y1] - r0, ry1[y0:y1] - r0, wy0[y0:y1], wy1[y0:y1], cx0, cx1,
+                     wx0, wx1, out)
+        yield out
+
+
+#: Resampling rules by name: ``fn(source, shape, h_out, w_out, band_rows, dtype)`` yielding bands.
+RESAMPLE_METHODS: Registry[Callable[..., Iterator[np.ndarray]]] = Registry("method", {
+    "bilinear": partial(_tap_bands, "bilinear"),
+    "nearest": partial(_tap_bands, "nearest"),
+    "area": _area_bands,
+})

@@ -35,6 +35,7 @@ from gamut.metric.base import COLOUR_SPACES, LinearImageMetric
 from gamut.metric.baselines import CosineMetric, PointLightMetric, ThetaHL2Metric
 from gamut.metric.environment import EnvironmentMetric
 from gamut.metric.one_over_f import OneOverFMetric, one_over_f_matrix
+from gamut.registry import Registry
 
 __all__ = [
     "COLOUR_SPACES",
@@ -52,14 +53,14 @@ __all__ = [
 ]
 
 #: Metric classes by registry name.
-METRICS: dict[str, type[LinearImageMetric]] = {
+METRICS: Registry[type[LinearImageMetric]] = Registry("metric", {
     "1/f": OneOverFMetric,
     "one-over-f": OneOverFMetric,
     "point": PointLightMetric,
     "theta-h-l2": ThetaHL2Metric,
     "cosine": CosineMetric,
     "environment": EnvironmentMetric,
-}
+})
 
 
 def get_metric(name: str, **params) -> LinearImageMetric:
@@ -70,14 +71,7 @@ def get_metric(name: str, **params) -> LinearImageMetric:
     ValueError
         For an unknown name (the known ones are listed) or parameters the metric rejects.
     """
-    try:
-        cls = METRICS[name]
-    except (KeyError, TypeError):
-        raise ValueError(f"unknown metric {name!r}; known: {', '.join(METRICS)}") from None
-    try:
-        return cls(**params)
-    except TypeError as exc:
-        raise ValueError(f"metric {name!r}: {exc}") from None
+    return METRICS.call(name, **params)
 
 
 #: The metric used when none is given, by projection and svBRDF mapping alike.

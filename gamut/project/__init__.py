@@ -38,6 +38,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..metric import resolve_metric
+from ..registry import Registry
 from .batched import solve_batched
 from .casadi import CasadiProjector
 from .objective import (
@@ -150,11 +151,7 @@ class Projector:
         """
         if method is None:
             method = "casadi" if np.ndim(rho) == 2 else "batched"
-        try:
-            solve = PROJECTION_METHODS[method]
-        except (KeyError, TypeError):
-            raise ProjectionError(f"unknown projection method {method!r}; known: {', '.join(PROJECTION_METHODS)}") from None
-        return solve(self, rho, **options)
+        return PROJECTION_METHODS.call(method, self, rho, **options)
 
     def casadi(self, rho: ArrayLike, x0: ArrayLike | None = None, start: str = "nearest", tol: float = 1e-10,
                max_iter: int = 200) -> ProjectionResult:
@@ -210,10 +207,10 @@ class Projector:
 
 
 #: Projection methods by name: ``fn(projector, rho, **options) -> ProjectionResult``.
-PROJECTION_METHODS: dict[str, Callable[..., ProjectionResult]] = {
+PROJECTION_METHODS: Registry[Callable[..., ProjectionResult]] = Registry("projection method", {
     "casadi": Projector.casadi,
     "batched": Projector.batched,
-}
+}, error=ProjectionError)
 
 
 # The one-call functions keep the Projectors of the last few (ink set, metric) pairs, so that

@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from gamut.metric import resolve_metric
+from gamut.registry import Registry
 
 from .base import MappingContext, Progress, SvbrdfMapping
 from .clip import map_clip
@@ -42,12 +43,12 @@ from .source import SvbrdfSource, as_source
 __all__ = ["map_svbrdf", "MAPPING_METHODS", "SvbrdfMapping", "SvbrdfSource", "as_source"]
 
 #: Mapping methods by name: ``fn(ctx, **params) -> SvbrdfMapping``.
-MAPPING_METHODS: dict[str, Callable[..., SvbrdfMapping]] = {
+MAPPING_METHODS: Registry[Callable[..., SvbrdfMapping]] = Registry("svBRDF mapping method", {
     "clip": map_clip,
     "compress": map_compress,
     "gradient": map_gradient,
     "cluster": map_cluster,
-}
+})
 
 
 def map_svbrdf(curves: Any, inkset: Any, method: str = "cluster", metric: Any = None, seed: int = 0,
@@ -83,10 +84,8 @@ def map_svbrdf(curves: Any, inkset: Any, method: str = "cluster", metric: Any = 
         An unknown method or parameter, non-finite or negative curves, an empty image, more
         clusters than pixels, ``alpha < 0``, a grid that differs from the ink set's.
     """
-    try:
-        fn = MAPPING_METHODS[method]
-    except (KeyError, TypeError):
-        raise ValueError(f"unknown svBRDF mapping method {method!r}; known: {', '.join(MAPPING_METHODS)}") from None
+    fn = MAPPING_METHODS.lookup(method)
+    MAPPING_METHODS.check_params(method, params, n_positional=1)
     if "alpha" in params:
         alpha = params["alpha"]
         if isinstance(alpha, bool) or not isinstance(alpha, (int, float, np.floating, np.integer)) \
@@ -97,11 +96,6 @@ def map_svbrdf(curves: Any, inkset: Any, method: str = "cluster", metric: Any = 
         raise ValueError(f"metric has {metric.n_theta} theta_h bins, ink set {inkset.n_theta}")
     source = as_source(curves, n_theta=inkset.n_theta)
     ctx = MappingContext(source, inkset, metric, seed=int(seed), progress=progress)
-    try:
-        result = fn(ctx, **params)
-    except TypeError as exc:
-        if "unexpected keyword argument" in str(exc):
-            raise ValueError(f"method {method!r}: {exc}") from None
-        raise
+    result = fn(ctx, **params)
     ctx.report("done", 1.0)
     return result
