@@ -12,6 +12,7 @@ package would put under ``/usr/lib``):
 ``printerd.tmpfiles``   ``etc/tmpfiles.d/printerd.conf`` (if shipped)
 ``70-printerd.rules``   ``etc/udev/rules.d/70-printerd.rules``
 ``printerd.modules-load`` ``etc/modules-load.d/printerd.conf``
+``printerd.toml``       ``etc/printerd/printerd.toml`` (only if absent)
 ======================  ========================================
 
 ``ExecStart=`` of the service is rewritten to run the ``printerd`` of the Python environment
@@ -28,7 +29,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-__all__ = ["UNIT_FILES", "InstallItem", "units_dir", "printerd_command", "exec_start_line", "plan", "add_parser"]
+__all__ = ["UNIT_FILES", "KEEP_IF_PRESENT", "InstallItem", "units_dir", "printerd_command", "exec_start_line", "plan", "add_parser"]
 
 #: source file in ``systemd/`` -> destination relative to the target root
 UNIT_FILES: dict[str, str] = {
@@ -38,7 +39,11 @@ UNIT_FILES: dict[str, str] = {
     "printerd.tmpfiles": "etc/tmpfiles.d/printerd.conf",
     "70-printerd.rules": "etc/udev/rules.d/70-printerd.rules",
     "printerd.modules-load": "etc/modules-load.d/printerd.conf",
+    "printerd.toml": "etc/printerd/printerd.toml",
 }
+
+#: files that belong to the administrator once written: never overwritten
+KEEP_IF_PRESENT = frozenset({"printerd.toml"})
 
 #: the ExecStart= of the shipped service, whose program is replaced on install
 SHIPPED_PROGRAM = "/usr/bin/printerd"
@@ -161,6 +166,9 @@ def _install_units(args: argparse.Namespace) -> int:
               file=sys.stderr)
     for item in items:
         old = item.destination.read_text(encoding="utf-8") if item.destination.is_file() else None
+        if old is not None and old != item.text and item.source.name in KEEP_IF_PRESENT:
+            print(f"kept {item.destination} (yours; the shipped one is {item.source})")
+            continue
         verb = "unchanged" if old == item.text else ("would write" if args.dry_run else "wrote")
         if not args.dry_run and old != item.text:
             try:

@@ -17,6 +17,9 @@ Three small protocols of systemd, spoken without a dependency (no ``libsystemd``
   ``$LISTEN_PID`` and ``$LISTEN_FDNAMES``. :func:`listen_fds` returns them as
   :class:`socket.socket` objects; :func:`activated_unix_socket` picks the daemon's one.
 
+:class:`SystemdManager` puts the three together for ``printerd serve`` (the
+``ServiceManager`` of :mod:`printerd.daemon.serve`).
+
 The variables are read from :data:`os.environ`; the notify and listen variables are removed
 once used (``unset_environment``), so that the daemon's worker processes neither inherit the
 sockets' descriptors nor speak for the main process (the unit also says
@@ -52,6 +55,7 @@ __all__ = [
     "listen_fds",
     "activated_unix_socket",
     "monotonic_usec",
+    "SystemdManager",
 ]
 
 log = logging.getLogger(__name__)
@@ -425,3 +429,85 @@ def activated_unix_socket(path: str | os.PathLike[str] | None = None, *,
                         stream[0].socket.getsockname() or "an unnamed socket", want)
         return stream[0].socket
     raise ValueError(f"socket activation passed {len(stream)} Unix stream sockets and none is bound to {want}")
+
+
+# -- the daemon's service manager --------------------------------------------------------------
+
+class SystemdManager:
+    """``printerd serve``'s service manager when it is systemd (or nothing at all).
+
+    It has the methods of :class:`printerd.daemon.serve.ServiceManager`, each called at one
+    moment of the daemon's life, and each a no-op without the matching variable: without
+    ``$NOTIFY_SOCKET``, ``$WATCHDOG_USEC`` and ``$LISTEN_FDS`` the daemon behaves exactly as
+    when it runs by hand.
+
+    Parameters
+    ----------
+    notifier : Notifier, optional
+        Default: ``$NOTIFY_SOCKET``, which is then removed from the environment (with the
+        watchdog's variables) so that worker processes and the simulated printer's process
+        neither inherit nor use it.
+
+    Notes
+    -----
+    The notifications, per sd_notify(3):
+
+    - ``READY=1`` after the API answers on its socket, with a first ``STATUS=``;
+    - ``STATUS=...`` whenever the daemon reports a change (queue length, printer states);
+    - ``RELOADING=1`` with ``MONOTONIC_USEC=`` on SIGHUP, then ``READY=1`` when the config
+      is applied or was refused (the running one is kept, and ``STATUS=`` says why);
+    - ``STOPPING=1`` on SIGTERM, while the daemon drains;
+    - ``WATCHDOG=1`` every half ``WatchdogSec=``, from the event loop, while
+      :attr:`healthy` (set by the daemon: its engine's threads are alive) holds.
+    """
+
+    def __init__(self, notifier: Notifier | None = None) -> None:
+        self.notifier = notifier if notifier is not None else Notifier()
+        os.environ.pop("NOTIFY_SOCKET", None)
+        self.healthy: Callable[[], bool] | None = None
+        self.watchdog = Watchdog.from_environ(healthy=self._healthy, notifier=self.notifier)
+        self._task: asyncio.Task | None = None
+        self._last_status: str | None = None
+
+    def _healthy(self) -> bool:
+        return self.healthy is None or bool(self.healthy())
+
+    def listen_socket(self, config) -> socket.socket | None:
+        """The API socket passed by socket activation (``printerd.socket``), or ``None``."""
+        return activated_unix_socket(getattr(config, "socket", None))
+
+    def ready(self, config) -> None:
+        """The API answers: ``READY=1``."""
+        self._last_status = f"serving on {getattr(config, 'socket', '?')}"
+        self.notifier.notify("READY=1", f"STATUS={self._last_status}")
+
+    def reloading(self) -> None:
+        """SIGHUP: ``RELOADING=1`` (with the clock systemd compares it to)."""
+        self.notifier.notify("RELOADING=1", f"MONOTONIC_USEC={monotonic_usec()}", "STATUS=reloading the config")
+
+    def reloaded(self, ok: bool, message: str = "") -> None:
+        """The reload is over: ``READY=1``, and a status saying how it went."""
+        text = ("config reloaded" + (f": {message}" if message else "")) if ok else \
+            f"config reload failed, running config kept: {message}"
+        self.notifier.notify("READY=1", f"STATUS={text}")
+
+    def stopping(self) -> None:
+        """SIGTERM: ``STOPPING=1`` while the daemon drains."""
+        self.notifier.notify("STOPPING=1", "STATUS=stopping: finishing the jobs printing now")
+
+    def status(self, text: str) -> None:
+        """``STATUS=text``, sent only when it changed."""
+        if text != self._last_status:
+            self._last_status = text
+            self.notifier.notify(f"STATUS={text}")
+
+    def start_watchdog(self, loop: asyncio.AbstractEventLoop) -> None:
+        """Ping from ``loop`` if ``WatchdogSec=`` asked for it."""
+        if self.watchdog is not None and self._task is None:
+            self._task = loop.create_task(self.watchdog.run(), name="systemd-watchdog")
+
+    def stop_watchdog(self) -> None:
+        """Stop pinging: call it last, after the drain (systemd may watch a draining service)."""
+        if self._task is not None:
+            self._task.cancel()
+            self._task = None

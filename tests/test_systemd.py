@@ -361,3 +361,66 @@ def test_activated_unix_socket_picks_the_configured_path(tmp_path):
     finally:
         for s in (a, b, udp):
             s.close()
+
+
+# -- SystemdManager (printerd serve's service manager) -----------------------------------------
+
+class _Config:  # the one field of printerd.daemon.config.Config the manager reads
+    def __init__(self, socket):
+        self.socket = socket
+
+
+def test_systemd_manager_speaks_for_the_daemon_and_hides_the_variables(path_manager, monkeypatch, tmp_path):
+    monkeypatch.setenv("NOTIFY_SOCKET", path_manager.address)
+    monkeypatch.setenv("WATCHDOG_USEC", "60000000")
+    monkeypatch.setenv("WATCHDOG_PID", str(os.getpid()))
+    sm = systemd.SystemdManager()
+    assert not {"NOTIFY_SOCKET", "WATCHDOG_USEC", "WATCHDOG_PID"} & set(os.environ)  # workers won't inherit
+    assert sm.watchdog.interval == 60.0
+    assert sm.listen_socket(_Config(tmp_path / "api.sock")) is None  # not socket-activated
+    sm.ready(_Config(tmp_path / "api.sock"))
+    sm.status("2 jobs queued; sim: processing")
+    sm.status("2 jobs queued; sim: processing")  # unchanged: not sent again
+    sm.reloading()
+    sm.reloaded(False, "printerd.toml: workers: must be a positive integer")
+    sm.stopping()
+    got = [path_manager.receive()[0] for _ in range(5)]
+    assert got[0] == ["READY=1", f"STATUS=serving on {tmp_path / 'api.sock'}"]
+    assert got[1] == ["STATUS=2 jobs queued; sim: processing"]
+    assert got[2][0] == "RELOADING=1" and got[2][2] == "STATUS=reloading the config"
+    usec = int(got[2][1].removeprefix("MONOTONIC_USEC="))
+    assert abs(usec / 1e6 - time.clock_gettime(time.CLOCK_MONOTONIC)) < 60
+    assert got[3] == ["READY=1", "STATUS=config reload failed, running config kept: "
+                                 "printerd.toml: workers: must be a positive integer"]
+    assert got[4][0] == "STOPPING=1"
+    assert not path_manager.pending()
+
+
+def test_systemd_manager_pings_from_the_loop_only_while_healthy(path_manager, monkeypatch):
+    monkeypatch.setenv("NOTIFY_SOCKET", path_manager.address)
+    monkeypatch.setenv("WATCHDOG_USEC", "100000")
+    sm = systemd.SystemdManager()
+    alive = {"engine": False}
+    sm.healthy = lambda: alive["engine"]
+
+    async def main():
+        sm.start_watchdog(asyncio.get_running_loop())
+        await asyncio.sleep(0.3)  # several periods: nothing may arrive while unhealthy
+        assert not path_manager.pending()
+        alive["engine"] = True
+        lines, _ = await asyncio.to_thread(path_manager.receive)
+        sm.stop_watchdog()
+        await asyncio.sleep(0)
+        return lines
+
+    assert asyncio.run(main()) == ["WATCHDOG=1"]
+
+
+def test_systemd_manager_without_systemd_does_nothing(tmp_path):
+    sm = systemd.SystemdManager()
+    assert sm.watchdog is None and not sm.notifier.enabled
+    assert sm.listen_socket(_Config(tmp_path / "api.sock")) is None
+    sm.ready(_Config(tmp_path / "api.sock"))  # no socket anywhere: must simply not fail
+    sm.stopping()
+    sm.start_watchdog(None)  # no watchdog asked for: the loop is not even touched
+    sm.stop_watchdog()

@@ -72,8 +72,9 @@ def test_install_units_runs_this_installations_printerd(installed):
     written = service_of(installed).read_text().splitlines()
     assert len(shipped) == len(written)
     changed = [(a, b) for a, b in zip(shipped, written) if a != b]
-    assert changed == [("ExecStart=/usr/bin/printerd serve", changed[0][1])]
-    program = changed[0][1].removeprefix("ExecStart=").split()[0]
+    assert changed == [("ExecStart=/usr/bin/printerd serve --config /etc/printerd/printerd.toml", changed[0][1])]
+    program, *args = changed[0][1].removeprefix("ExecStart=").split()
+    assert args == ["serve", "--config", "/etc/printerd/printerd.toml"]
     assert program == install.printerd_command()[0]
     assert os.access(program, os.X_OK)
 
@@ -86,6 +87,17 @@ def test_install_units_dry_run_writes_nothing_and_a_rerun_changes_nothing(tmp_pa
     assert again.returncode == 0
     assert again.stdout.count("unchanged") == sum(p.is_file() for p in installed.rglob("*")) >= 5
     assert "wrote" not in again.stdout
+
+
+def test_install_units_keeps_the_administrators_config(tmp_path):
+    config = tmp_path / "etc/printerd/printerd.toml"
+    config.parent.mkdir(parents=True)
+    config.write_text('spool = "/srv/printerd"\n')
+    done = run_install_units("--prefix", str(tmp_path))
+    assert done.returncode == 0, done.stderr
+    assert f"kept {config}" in done.stdout
+    assert config.read_text() == 'spool = "/srv/printerd"\n'
+    assert (tmp_path / "etc/systemd/system/printerd.service").is_file()
 
 
 def test_install_units_reports_a_root_it_cannot_write(tmp_path):
@@ -202,4 +214,4 @@ def test_udev_rule_matches_what_the_unit_allows():
     # The USB printer match is the one systemd's own rules use for printer.target.
     assert any('ENV{DEVTYPE}=="usb_device", ENV{ID_USB_INTERFACES}=="*:0701??:*"' in r for r in rules)
     allowed = set(re.findall(r"^DeviceAllow=char-(\S+) rw$", service, re.M))
-    assert allowed == {"usb_device", "usb", "ttyUSB", "ttyACM"}
+    assert allowed == {"usb_device", "usb", "ttyUSB", "ttyACM", "ttyS", "pts"}
