@@ -14,7 +14,6 @@ import json
 import os
 import shutil
 import socket
-import struct
 import subprocess
 import sys
 import textwrap
@@ -26,41 +25,9 @@ import pytest
 
 from printerd import systemd
 from printerd.systemd import Notifier, Watchdog, activated_unix_socket, listen_fds, notify, watchdog_interval
+from sdnotify import Manager
 
 REPO = Path(__file__).resolve().parent.parent
-
-
-class Manager:
-    """The manager's end of the notify protocol: a datagram socket that reports credentials."""
-
-    def __init__(self, address: str) -> None:
-        self.address = address  # as in NOTIFY_SOCKET
-        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_PASSCRED, 1)
-        self.sock.bind("\0" + address[1:] if address.startswith("@") else address)
-
-    def receive(self, timeout: float = 10.0) -> tuple[list[str], int]:
-        """One datagram: its assignments and the sender's pid."""
-        self.sock.settimeout(timeout)
-        data, ancdata, _, _ = self.sock.recvmsg(4096, socket.CMSG_SPACE(12))
-        pid = None
-        for level, kind, payload in ancdata:
-            if level == socket.SOL_SOCKET and kind == socket.SCM_CREDENTIALS:
-                pid, _uid, _gid = struct.unpack("3i", payload[:12])
-        return data.decode("utf-8").split("\n"), pid
-
-    def pending(self) -> bool:
-        self.sock.setblocking(False)
-        try:
-            self.sock.recv(4096, socket.MSG_PEEK)
-            return True
-        except BlockingIOError:
-            return False
-        finally:
-            self.sock.setblocking(True)
-
-    def close(self) -> None:
-        self.sock.close()
 
 
 @pytest.fixture

@@ -7,8 +7,6 @@ with Debian's ``systemd`` package (installed by .ci/run); the tests skip without
 
 from __future__ import annotations
 
-import argparse
-import ctypes
 import os
 import re
 import shutil
@@ -28,14 +26,10 @@ needs_analyze = pytest.mark.skipif(shutil.which("systemd-analyze") is None,
 
 
 def run_install_units(*argv: str) -> subprocess.CompletedProcess:
-    """``printerd install-units ARGV`` in this interpreter (so ExecStart names its printerd)."""
-    code = ("import argparse, sys\n"
-            "from printerd import install\n"
-            "p = argparse.ArgumentParser(prog='printerd'); install.add_parser(p.add_subparsers(dest='command'))\n"
-            "a = p.parse_args(sys.argv[1:]); sys.exit(a.func(a))\n")
+    """``python -m printerd install-units ARGV`` (this interpreter, so ExecStart names its printerd)."""
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]))
-    return subprocess.run([sys.executable, "-c", code, "install-units", *argv], capture_output=True, text=True,
-                          env=env, timeout=120)
+    return subprocess.run([sys.executable, "-m", "printerd", "install-units", *argv], capture_output=True,
+                          text=True, env=env, timeout=120)
 
 
 @pytest.fixture(scope="module")
