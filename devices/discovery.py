@@ -8,13 +8,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import usb.core
-import usb.util
 from serial.tools import list_ports
 
-from .usb_port import find_printers, get_device_id, parse_device_id, printer_interface
 from .transport import TransportClosed
+
+if TYPE_CHECKING:
+    import usb.core
 
 __all__ = ["SerialPortInfo", "UsbPrinterInfo", "list_serial_ports", "list_usb_printers"]
 
@@ -54,6 +55,8 @@ class UsbPrinterInfo:
     @property
     def model(self) -> str | None:
         """``MDL`` field of the 1284 id."""
+        from .usb_port import parse_device_id
+
         return parse_device_id(self.device_id).get("MDL") if self.device_id else None
 
 
@@ -69,6 +72,8 @@ def list_serial_ports() -> list[SerialPortInfo]:
 
 
 def _string(dev: usb.core.Device, attribute: str) -> str | None:
+    import usb.core
+
     try:
         return getattr(dev, attribute)
     except (usb.core.USBError, ValueError, NotImplementedError):
@@ -90,6 +95,11 @@ def _sysfs_device_id(dev: usb.core.Device, interface: int) -> str | None:
 
 
 def _read_device_id(dev: usb.core.Device, detach: bool) -> tuple[str | None, str]:
+    import usb.core
+    import usb.util
+
+    from .usb_port import get_device_id, printer_interface
+
     intf = printer_interface(dev)
     number = intf.bInterfaceNumber
     try:
@@ -122,7 +132,16 @@ def list_usb_printers(backend: object = None, detach: bool = False) -> list[UsbP
         When a kernel driver (``usblp``) holds the printer interface and sysfs does not
         publish its id, detach the driver for the GET_DEVICE_ID request and reattach it.
         Off by default: detaching would break a job the system is printing through it.
+
+    pyusb is optional: without it the list is empty too.
     """
+    try:
+        import usb.core
+        import usb.util
+
+        from .usb_port import find_printers
+    except ImportError:
+        return []
     try:
         devices = find_printers(backend=backend)
     except TransportClosed:

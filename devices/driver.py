@@ -450,6 +450,10 @@ class Printer:
     connect_timeout : float, optional
         Seconds to keep sending CONNECTs to a printer that does not answer before giving up
         (default: the link's ``connect_attempts`` times ``connect_interval``, 2 s).
+    transport_factory : callable, optional
+        ``f(url) -> Transport`` used for every (re)connection instead of
+        :func:`devices.transport.open_transport` with ``transport_options`` (an in-process
+        device, a transport wrapped with faults), so no global registry need be patched.
 
     Attributes
     ----------
@@ -468,7 +472,8 @@ class Printer:
 
     def __init__(self, url: str, transport_options: Mapping[str, object] | None = None,
                  link_options: Mapping[str, object] | None = None, reconnect_timeout: float = 15.0,
-                 reply_timeout: float = 5.0, connect_timeout: float | None = None) -> None:
+                 reply_timeout: float = 5.0, connect_timeout: float | None = None,
+                 transport_factory: Callable[[str], Transport] | None = None) -> None:
         for name, value in (("reconnect_timeout", reconnect_timeout), ("reply_timeout", reply_timeout),
                             ("connect_timeout", connect_timeout)):
             if value is not None and not (isinstance(value, (int, float)) and 0 < value < float("inf")):
@@ -482,6 +487,7 @@ class Printer:
         self.reconnect_timeout = reconnect_timeout
         self.reply_timeout = reply_timeout
         self.connect_timeout = connect_timeout
+        self.transport_factory = transport_factory
         self.left_behind: int | None = None
         self.stale_events = 0
         # Held by the thread making requests (print_job holds it for the whole job); see
@@ -518,7 +524,10 @@ class Printer:
 
     def _open(self) -> None:
         self._drop_link()
-        self.transport = open_transport(self.url, **self.transport_options)
+        if self.transport_factory is not None:
+            self.transport = self.transport_factory(self.url)
+        else:
+            self.transport = open_transport(self.url, **self.transport_options)
         reset = getattr(self.transport, "reset_input", None)
         if reset is not None:
             reset()  # bytes an earlier session left in the tty buffer

@@ -47,6 +47,9 @@ __all__ = [
 LINK_VERSION = 1
 _CONNECT = struct.Struct("<HIHHH")  # version, nonce, window, max_payload, reserved
 _SEQ_MOD = 1 << 16
+# Marks, among a poll's deliveries, where a host opened a new session (on_connect is called
+# there, outside the lock, in order with the messages).
+_NEW_SESSION = object()
 _HALF = 1 << 15
 
 
@@ -131,7 +134,8 @@ class Link:
         was received and acknowledged; the application decides what to answer). Without
         it, queue mode queues the error and :meth:`receive` raises it.
     on_connect : callable, optional
-        Called (device role) when a host opens a new session.
+        Called (device role) when a host opens a new session, from the polling thread and
+        outside the link's lock, like ``on_message``; it must not block.
     decode : callable
         Payload -> message; :func:`devices.messages.decode_message` by default.
     initial_rto, min_rto, max_rto : float
@@ -421,16 +425,19 @@ class Link:
                 self.stats.bytes_discarded = ps.bytes_discarded
                 if self.on_message is None:
                     # Queue before acknowledging, so the ACK's credit counts these messages.
-                    self._rx_queue.extend(deliveries)
-                    if deliveries:
+                    messages = [d for d in deliveries if d is not _NEW_SESSION]
+                    self._rx_queue.extend(messages)
+                    if messages:
                         self._cond.notify_all()
-                    deliveries = []
+                    deliveries = [d for d in deliveries if d is _NEW_SESSION]
                 if self._ack_due and self.state == LinkState.OPEN:
                     self._send_control(FrameKind.ACK)
             self._timers(now)
             self._pump()
         for item in deliveries:
-            if isinstance(item, ProtocolError):
+            if item is _NEW_SESSION:
+                self.on_connect()  # type: ignore[misc]
+            elif isinstance(item, ProtocolError):
                 if self.on_error is not None:
                     self.on_error(item)
             else:
@@ -488,7 +495,7 @@ class Link:
         kind = frame.kind
         if kind == FrameKind.CONNECT:
             if self.role == "device":
-                self._on_connect(frame, now)
+                self._on_connect(frame, now, deliveries)
             return
         if kind == FrameKind.CONNECT_ACK:
             if self.role == "host" and self.state == LinkState.CONNECTING:
@@ -516,7 +523,7 @@ class Link:
         if frame.flags & FLAG_ACK_REQUESTED:
             self._ack_due = True
 
-    def _on_connect(self, frame: Frame, now: float) -> None:
+    def _on_connect(self, frame: Frame, now: float, deliveries: list[Any]) -> None:
         try:
             version, nonce, window, max_payload, _ = _CONNECT.unpack(frame.payload)
         except struct.error:
@@ -544,9 +551,10 @@ class Link:
         except LinkFailed:
             return
         # After CONNECT_ACK is on the wire: DATA the callback sends must not overtake it
-        # (a connecting host ignores DATA).
+        # (a connecting host ignores DATA). Called, like on_message, after the lock is
+        # released (docs/devices.md, "Threads"), in order with the session's messages.
         if new_session and self.on_connect is not None:
-            self.on_connect()
+            deliveries.append(_NEW_SESSION)
 
     def _on_connect_ack(self, frame: Frame, now: float) -> None:
         try:

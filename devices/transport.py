@@ -338,12 +338,16 @@ def open_transport(url: str, **options: object) -> Transport:
         If no transport is registered for the scheme.
     """
     scheme = url_scheme(url)
+    missing: dict[str, ImportError] = {}
     if scheme not in TRANSPORTS:
         for module in TRANSPORT_MODULES:
             try:
                 importlib.import_module(module)
-            except ImportError:  # an optional backend (e.g. pyusb) missing: its schemes stay unknown
-                continue
+            except ImportError as exc:  # an optional backend (pyusb) missing: its schemes stay unknown
+                missing[module] = exc
+    if scheme == "usb" and "usb" not in TRANSPORTS and "devices.usb_port" in missing:
+        raise TransportError(f"url {url!r}: USB needs pyusb, which is not installed "
+                             f"({missing['devices.usb_port']})")
     try:
         factory = TRANSPORTS[scheme]
     except KeyError:

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from devices.driver import BandSizer, ConnectionLostError, DeviceProtocolError, JobFailedError, Printer
 from devices.messages import ErrorCode, IdentifyReply, JobDone, PassBegin
-from devices.transport import TRANSPORTS, loopback_pair
+from devices.transport import loopback_pair
 from halftone.folder import SeparationFolder
 from sim.faults import Faults, parse_faults
 from sim.printer import SimConfig, SimPrinter
@@ -28,7 +28,8 @@ def _job(height: int = 96, width: int = 40, inks=INKS, dpi=(600.0, 600.0)) -> Se
 
 
 class Rig:
-    """A SimPrinter serving in a thread behind a ``simN://`` URL the driver opens."""
+    """A SimPrinter serving in a thread; the driver reaches it through ``rig.connect()``
+    (a ``transport_factory``, so no global registry is patched)."""
 
     def __init__(self, printer: SimPrinter) -> None:
         self.printer = printer
@@ -38,14 +39,15 @@ class Rig:
         self.stop = threading.Event()
         self.thread = threading.Thread(target=printer.serve, args=(device_end, self.stop), daemon=True)
         self.thread.start()
-        TRANSPORTS[self.scheme] = lambda url, **options: self.host_end
 
     @property
     def url(self) -> str:
         return f"{self.scheme}://printer"
 
+    def connect(self, **options) -> Printer:
+        return Printer.connect(self.url, transport_factory=lambda url: self.host_end, **options)
+
     def close(self) -> None:
-        TRANSPORTS.pop(self.scheme, None)
         self.stop.set()
         for end in self._ends:
             end.close()
@@ -71,7 +73,7 @@ def test_progress_reports_every_band_in_order(rig_factory):
     rig = rig_factory()
     job = _job()
     events = []
-    with Printer.connect(rig.url) as printer:
+    with rig.connect() as printer:
         result = printer.print_job(job, progress=events.append, band_rows=10)
     bands = [e for e in events if e.event == "band"]
     stride = 5
@@ -93,13 +95,16 @@ def test_on_pause_can_hold_the_job_until_resume_is_called(rig_factory):
         statuses.append(status)
         if len(statuses) == 1:
             rig.printer.service()  # the operator reloads, but the user has not said go
+        else:
+            paper_back.set()
         return False
 
-    with Printer.connect(rig.url) as printer:
+    with rig.connect() as printer:
+        paper_back = threading.Event()
+
         def resume_later():
             # Resume only once the device has reported the paper back.
-            while len(statuses) < 2:
-                threading.Event().wait(0.01)
+            assert paper_back.wait(20), "the device never reported the paper back"
             printer.resume()
 
         t = threading.Thread(target=resume_later, daemon=True)
@@ -112,7 +117,7 @@ def test_on_pause_can_hold_the_job_until_resume_is_called(rig_factory):
 
 def test_abort_from_a_progress_callback(rig_factory):
     rig = rig_factory()
-    with Printer.connect(rig.url) as printer:
+    with rig.connect() as printer:
         def progress(event):
             if event.event == "pass" and event.pass_index == 1:
                 printer.abort()
@@ -130,7 +135,7 @@ def test_abort_from_a_progress_callback(rig_factory):
 ])
 def test_unsuitable_jobs_are_refused_before_anything_is_sent(rig_factory, job, match):
     rig = rig_factory()
-    with Printer.connect(rig.url) as printer:
+    with rig.connect() as printer:
         with pytest.raises(ValueError, match=match):
             printer.print_job(job())
     assert rig.printer.jobs == {}
@@ -160,7 +165,7 @@ class Chatty(SimPrinter):
 ])
 def test_protocol_violations_are_clear_errors(rig_factory, printer_class, match):
     rig = rig_factory(printer_class(SimConfig(inks=INKS)))
-    with Printer.connect(rig.url) as printer:
+    with rig.connect() as printer:
         with pytest.raises(DeviceProtocolError, match=match):
             printer.print_job(_job(), timeout=20)
 
@@ -194,7 +199,7 @@ def test_bands_are_compressed_only_when_smaller(rig_factory):
     rng = np.random.default_rng(0)
     sparse = {ink: rng.random((96, 400)) < 0.01 for ink in INKS}
     dense = {ink: rng.random((96, 400)) < 0.5 for ink in INKS}
-    with Printer.connect(rig.url) as printer:
+    with rig.connect() as printer:
         small = printer.print_job(SeparationFolder(sparse, (600.0, 600.0), INKS))
         full = printer.print_job(SeparationFolder(dense, (600.0, 600.0), INKS))
         raw = printer.print_job(SeparationFolder(sparse, (600.0, 600.0), INKS), compress=False)
@@ -205,7 +210,7 @@ def test_bands_are_compressed_only_when_smaller(rig_factory):
 
 def test_identity_is_kept_after_connect(rig_factory):
     rig = rig_factory()
-    with Printer.connect(rig.url) as printer:
+    with rig.connect() as printer:
         assert isinstance(printer.identity, IdentifyReply)
         assert printer.status().job_id == 0
         assert set(printer.ink_levels()) == set(INKS) | {"white"}
@@ -225,7 +230,7 @@ def test_a_silent_port_is_a_connection_error_not_a_hang():
 def test_bands_fit_a_small_device_payload(rig_factory):
     rig = rig_factory(SimPrinter(SimConfig(inks=INKS, max_payload=256)))
     events = []
-    with Printer.connect(rig.url) as printer:
+    with rig.connect() as printer:
         result = printer.print_job(_job(height=200, width=400), progress=events.append, compress=False)
         assert result.rows == 3 * 200
         with pytest.raises(ValueError, match="does not fit the printer's 256-byte payload"):
@@ -242,3 +247,51 @@ def test_band_sizer_caps_bands_to_a_slow_lines_frame_time():
     assert sizer.update(0, 21, bytes_per_second=92160) == 9     # 50 ms of 921600 baud: 4608 B
     assert sizer.update(0, 22, bytes_per_second=50e6) == 64     # a pty: no cap
     assert sizer.update(0, 23, bytes_per_second=100) == 1       # never below the start size
+
+
+def test_one_job_at_a_time_a_second_thread_gets_printer_busy(rig_factory):
+    # "One print_job at a time" was documented, not enforced: a second thread's requests
+    # would take the first job's replies. Now they are refused with a clear error.
+    from devices.driver import PrinterBusyError
+
+    rig = rig_factory()
+    outcomes = {}
+    with rig.connect() as printer:
+        def meanwhile(event):
+            if event.event == "pass" and event.pass_index == 1 and not outcomes:
+                def other():
+                    for name, call in (("print_job", lambda: printer.print_job(_job())),
+                                       ("status", printer.status), ("abort_job", printer.abort_job)):
+                        try:
+                            call()
+                            outcomes[name] = None
+                        except PrinterBusyError as exc:
+                            outcomes[name] = str(exc)
+                t = threading.Thread(target=other)
+                t.start()
+                t.join(20)
+        result = printer.print_job(_job(), progress=meanwhile, band_rows=8, timeout=20)
+        assert printer.status() is not None  # free again once the job is over
+    assert set(outcomes) == {"print_job", "status", "abort_job"}
+    for name, message in outcomes.items():
+        assert message is not None and f"job {result.job_id}" in message and name in message
+
+
+def test_device_errors_have_one_root_and_keep_their_builtin_bases(rig_factory):
+    from devices.errors import DeviceError, LinkFailed, NotConnected, PrinterError, TransportClosed, TransportError
+    from devices.driver import JamError, JobAbortedError, JobFailedError, RibbonOutError
+    from devices.messages import JobFailed
+
+    for cls, builtin in ((TransportError, OSError), (TransportClosed, OSError), (LinkFailed, ConnectionError),
+                         (NotConnected, ConnectionError), (PrinterError, RuntimeError),
+                         (ConnectionLostError, RuntimeError), (DeviceProtocolError, RuntimeError)):
+        assert issubclass(cls, DeviceError) and issubclass(cls, builtin), cls
+    for code, cls in ((ErrorCode.ABORTED, JobAbortedError), (ErrorCode.RIBBON_OUT, RibbonOutError),
+                      (ErrorCode.JAM, JamError), (ErrorCode.PASS_CRC_MISMATCH, JobFailedError)):
+        exc = JobFailedError(JobFailed(7, code, 1, 2))
+        assert type(exc) is cls and exc.code == code and "job 7 failed" in str(exc)
+    # The condition's type is what print_job raises.
+    rig = rig_factory()
+    with rig.connect() as printer:
+        with pytest.raises(JobAbortedError):
+            printer.print_job(_job(), progress=lambda e: e.event == "pass" and printer.abort(), timeout=20)

@@ -657,3 +657,26 @@ def test_live_peer_on_a_line_that_eats_big_frames_is_not_called_silent(links):
         host.send(band(0, 1000), timeout=5)
         host.flush(timeout=10)
     assert host.stats.probes_sent >= 1
+
+
+def test_on_connect_is_called_outside_the_links_lock(links):
+    # Like on_message: a callback that waits for another thread which needs the link (to
+    # send, or to read its state) must not deadlock on the lock the polling thread holds.
+    a, b = loopback_pair()
+    outcome = []
+
+    def on_connect():
+        def other():
+            with device._lock:
+                outcome.append("lock taken")
+        t = threading.Thread(target=other)
+        t.start()
+        t.join(5)
+        outcome.append("joined" if not t.is_alive() else "blocked")
+
+    device = links(b, "device", on_connect=on_connect).start()
+    host = links(a, "host").start()
+    host.connect(timeout=10)
+    host.send(StatusQuery(), timeout=5)
+    assert device.receive(timeout=10) == StatusQuery()
+    assert outcome == ["lock taken", "joined"]

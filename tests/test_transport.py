@@ -56,7 +56,12 @@ def test_blocked_reader_wakes_on_peer_close():
 
     t = threading.Thread(target=reader)
     t.start()
-    time.sleep(0.05)
+    # Close only once the reader is blocked in read (waiting on the pipe's condition), or
+    # the test could pass with a read that began after the close.
+    deadline = time.monotonic() + 5
+    while not b._rx.cond._waiters:  # noqa: SLF001  (the state the test is about)
+        assert time.monotonic() < deadline and t.is_alive(), "the reader never blocked"
+        threading.Event().wait(0.001)
     a.close()
     t.join(timeout=5.0)
     assert not t.is_alive() and len(errors) == 1
@@ -135,5 +140,49 @@ def test_open_transport_imports_the_backends_it_needs():
         "    pass\n"
         "assert 'serial' in TRANSPORTS\n"
     )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+
+
+def test_pyusb_is_optional():
+    # pyusb is imported only for usb:// and USB discovery. A fresh interpreter where it
+    # cannot be imported still loads the driver and the CLI, opens serial URLs, lists no
+    # USB printers, and says what is missing for usb://.
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "class NoUsb:\n"
+        "    def find_spec(self, name, path=None, target=None):\n"
+        "        if name == 'usb' or name.startswith('usb.'):\n"
+        "            raise ImportError('No module named usb (blocked by the test)')\n"
+        "sys.meta_path.insert(0, NoUsb())\n"
+        "import devices.driver, devices.cli, devices.discovery\n"
+        "from devices.transport import open_transport\n"
+        "from devices.errors import TransportError\n"
+        "assert devices.discovery.list_usb_printers() == []\n"
+        "try:\n"
+        "    open_transport('usb://1209:0001')\n"
+        "except TransportError as exc:\n"
+        "    assert 'pyusb' in str(exc), exc\n"
+        "else:\n"
+        "    raise AssertionError('usb:// opened without pyusb')\n"
+        "try:\n"
+        "    open_transport('/nonexistent/tty-printerd-test')\n"
+        "except TransportError as exc:\n"
+        "    assert 'tty-printerd-test' in str(exc)\n"
+        "print('ok')\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0 and proc.stdout == "ok\n", proc.stderr
+
+
+def test_the_driver_does_not_import_pyusb():
+    import subprocess
+    import sys
+
+    code = ("import sys, devices.driver, devices.cli, devices.discovery, sim.pty_server\n"
+            "assert 'usb' not in sys.modules, 'usb imported'\n")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
