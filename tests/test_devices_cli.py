@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import os
 import queue
+import re
 import select
 import signal
 import subprocess
@@ -149,14 +150,19 @@ def test_ctrl_c_while_waiting_for_job_begin_aborts_the_job(device, job):
 
 @pytest.mark.parametrize("delay", [0.0, 0.05, 0.15, 0.3, 0.6])
 def test_ctrl_c_during_start_up_is_never_a_traceback(device, job, delay):
-    # Before Python installs its SIGINT handler the signal kills the process (the shell
-    # reports 130); after, the CLI exits 130 with one line, whichever import or step it was in.
+    # Once the CLI's first line runs, it exits 130 with one line, whichever import or step
+    # it was in. Before that the interpreter decides: before Python installs its SIGINT
+    # handler the signal kills the process (the shell reports 130); while CPython itself
+    # is still initialising (importing `site`) it reports "Fatal Python error:
+    # init_import_site" and exits 1, before any code of ours exists to catch it.
     proc = _devices("send", "-q", "--connect-timeout", "600", "--port", device.path, str(job))
     select.select([], [], [], delay)  # a moment of start-up, not a synchronisation
     proc.send_signal(signal.SIGINT)
     code, err = _finish(proc)
     if code == -signal.SIGINT:
         assert err == ""
+    elif code == 1 and err.startswith("Fatal Python error: init_import_site"):
+        assert not re.search(r"[/\\](devices|sim)[/\\]\w+\.py", err), err  # no frame of ours
     else:
         _assert_interrupted(code, err)
 
