@@ -933,16 +933,19 @@ class Printer:
                 raise JobRejectedError(reply.error, reply.detail)
             self._report("begin", f"job {job_id}: {len(packed.inks)} passes of "
                                   f"{packed.width}x{packed.height} dots")
-            start_pass, start_row = 0, 0
-            while True:
+            start_pass, start_row, done = 0, 0, None
+            if isinstance(reply, JobStateReply) and _held_before(reply):
+                # The device already holds this job: the host restarted mid-job (the same
+                # JOB_BEGIN again is answered with the job's state). Continue where the
+                # device says, as after a reconnect; never print a pass twice.
+                start_pass, start_row, done = self._with_reconnect_point(
+                    lambda: self._continue(run, reply), run, deadline)
+            while done is None:
                 try:
                     self._stream(run, start_pass, start_row, band_rows, compress, deadline)
                     done = self._wait_done(run, deadline)
-                    break
                 except _Lost as exc:
                     start_pass, start_row, done = self._recover(run, str(exc), deadline)
-                    if done is not None:
-                        break
             self._verify(run, done)
             seconds = time.monotonic() - started
             self._report("done", f"job {job_id} printed in {seconds:.2f} s")
@@ -1099,26 +1102,37 @@ class Printer:
                 if state.state == JobState.UNKNOWN:
                     raise JobLostError(f"job {run.job_id}: the printer lost it (restarted?) after "
                                        f"the connection dropped; no part of it may be assumed printed")
-                if state.state == JobState.FAILED:
-                    reply = self._request(JobEnd(run.job_id, len(run.packed.inks), run.packed.job_crc),
-                                          (JobFailed, JobDone))
-                    if isinstance(reply, JobFailed):
-                        raise JobFailedError(reply)
-                    raise DeviceProtocolError(f"JOB_STATE said FAILED, JOB_END got {reply.NAME}")
-                if state.state == JobState.DONE:
-                    reply = self._request(JobEnd(run.job_id, len(run.packed.inks), run.packed.job_crc),
-                                          (JobDone, JobFailed))
-                    if isinstance(reply, JobFailed):
-                        raise JobFailedError(reply)
-                    return len(run.packed.inks), 0, reply  # type: ignore[return-value]
-                point = self._resume_point(run, state)
-                # The status events of the dead session may be lost (paper reloaded while
-                # the cable was out): ask afresh, so a paused job whose condition has
-                # cleared is resumed rather than waited on forever.
-                self._event(self._request(StatusQuery(), (StatusReply,)))
-                return point + (None,)
+                return self._continue(run, state)
             except _Lost as exc:
                 reason = str(exc)
+
+    def _with_reconnect_point(self, action: Callable[[], tuple[int, int, JobDone | None]], run: _JobRun,
+                              deadline: float | None) -> tuple[int, int, JobDone | None]:
+        try:
+            return action()
+        except _Lost as exc:
+            return self._recover(run, str(exc), deadline)
+
+    def _continue(self, run: _JobRun, state: JobStateReply) -> tuple[int, int, JobDone | None]:
+        """Where to go on with a job the device holds in ``state``: (pass, row, JOB_DONE if printed)."""
+        if state.state == JobState.FAILED:
+            reply = self._request(JobEnd(run.job_id, len(run.packed.inks), run.packed.job_crc),
+                                  (JobFailed, JobDone))
+            if isinstance(reply, JobFailed):
+                raise JobFailedError(reply)
+            raise DeviceProtocolError(f"JOB_STATE said FAILED, JOB_END got {reply.NAME}")
+        if state.state == JobState.DONE:
+            reply = self._request(JobEnd(run.job_id, len(run.packed.inks), run.packed.job_crc),
+                                  (JobDone, JobFailed))
+            if isinstance(reply, JobFailed):
+                raise JobFailedError(reply)
+            return len(run.packed.inks), 0, reply  # type: ignore[return-value]
+        point = self._resume_point(run, state)
+        # The status events of the dead session may be lost (paper reloaded while
+        # the cable was out): ask afresh, so a paused job whose condition has
+        # cleared is resumed rather than waited on forever.
+        self._event(self._request(StatusQuery(), (StatusReply,)))
+        return point + (None,)
 
     def _resume_point(self, run: _JobRun, state: JobStateReply) -> tuple[int, int]:
         p = run.packed
@@ -1135,6 +1149,11 @@ class Printer:
                 return i, progress.rows
         run.bytes_sent = p.byte_count
         return len(p.inks), 0
+
+
+def _held_before(reply: JobStateReply) -> bool:
+    """Whether a JOB_BEGIN reply shows a job the device had before (not a fresh one)."""
+    return reply.state != JobState.RECEIVING or any(p.rows or p.ended for p in reply.passes)
 
 
 def _check_deadline(deadline: float | None) -> None:

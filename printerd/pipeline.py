@@ -351,7 +351,8 @@ def halftone_to_folder(mapped: Mapped, inkset: "InkSet | str", out_dir: str | os
 
 
 def print_folder(folder: str | os.PathLike, printer: "Printer", *, progress: ProgressCallback | None = None,
-                 cancel: CancelCheck = None, **options: Any) -> "JobResult":
+                 cancel: CancelCheck = None, on_event: Callable[[Any], None] | None = None,
+                 **options: Any) -> "JobResult":
     """Print the separation folder on a connected :class:`devices.driver.Printer`.
 
     Parameters
@@ -361,6 +362,9 @@ def print_folder(folder: str | os.PathLike, printer: "Printer", *, progress: Pro
     printer : devices.driver.Printer
     progress, cancel
         See the module docstring; on cancellation the printer is told to abort the job.
+    on_event : callable, optional
+        Called with each :class:`devices.driver.Progress` as it comes (paused, resumed,
+        reconnecting, ...), for callers that follow the device's state.
     **options
         Passed to :meth:`~devices.driver.Printer.print_job` (``job_id``, ``on_pause``,
         ``timeout``, ``band_rows``, ...).
@@ -386,6 +390,8 @@ def print_folder(folder: str | os.PathLike, printer: "Printer", *, progress: Pro
 
     def on_progress(p: Any) -> None:
         nonlocal cancelled
+        if on_event is not None:
+            on_event(p)
         if not cancelled:
             try:
                 check()

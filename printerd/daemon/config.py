@@ -1,0 +1,371 @@
+"""The daemon's TOML config (``printerd serve --config FILE``) and its embedded default.
+
+Every key, its type and its default is listed in ``docs/daemon.md``; :func:`load_config`
+refuses unknown keys and wrong types with one line naming the file and the key, so a typo
+never silently falls back to a default. Without a file, :func:`default_config` runs one
+simulated printer with the spool and socket under ``$XDG_RUNTIME_DIR/printerd`` (or a
+per-user folder in the temporary directory when that is unset).
+"""
+
+from __future__ import annotations
+
+import grp
+import os
+import re
+import tempfile
+import tomllib
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+from printerd.pipeline import HalftoneSettings, MapSettings
+
+__all__ = ["Config", "PrinterConfig", "ConfigError", "load_config", "default_config", "parse_config",
+           "runtime_dir"]
+
+#: Printer names: what fits an URL path segment and an IPP printer-name.
+_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+_SIZE = re.compile(r"^\s*(\d+(?:\.\d+)?)\s*([kKmMgG]?)i?[bB]?\s*$")
+_DURATION = re.compile(r"^\s*(\d+(?:\.\d+)?)\s*([smhd]?)\s*$")
+_UNITS = {"": 1, "k": 1 << 10, "m": 1 << 20, "g": 1 << 30}
+_SECONDS = {"": 1, "s": 1, "m": 60, "h": 3600, "d": 86400}
+
+
+class ConfigError(ValueError):
+    """A config file that cannot be used; the message names the file and the key."""
+
+
+@dataclass(frozen=True)
+class PrinterConfig:
+    """One ``[printers.NAME]`` table.
+
+    Attributes
+    ----------
+    name : str
+    device : str
+        ``"sim"`` (start ``python -m sim serve --pty`` as a child), a serial path or
+        transport URL (``/dev/ttyUSB0``, ``serial:///dev/ttyS0?baud=921600``), or USB as
+        ``usb:VID:PID[:SERIAL]`` (or ``usb://VID:PID?serial=...``).
+    inkset : str
+        Shipped ink-set name or ink-set file.
+    dpi : int
+        The printer's resolution; separations are made at it.
+    sim_options : tuple of str
+        Extra arguments of ``python -m sim serve`` (``device = "sim"`` only).
+    reconnect_timeout : float
+        Seconds the driver keeps reconnecting within a job before the job is stopped
+        (the printer thread then keeps trying on its own).
+    auto_resume : bool
+        Resume a job stopped by a device condition as soon as the condition clears,
+        without the operator's ``resume``.
+    mapping, halftone : settings, optional
+        Per-printer overrides of the global defaults.
+    """
+
+    name: str
+    device: str = "sim"
+    inkset: str = "alps-reference"
+    dpi: int = 150
+    sim_options: tuple[str, ...] = ()
+    reconnect_timeout: float = 15.0
+    auto_resume: bool = False
+    mapping: MapSettings | None = None
+    halftone: HalftoneSettings | None = None
+
+    @property
+    def url(self) -> str:
+        """The transport URL of ``device`` (``usb:VID:PID:SERIAL`` -> ``usb://VID:PID?serial=SERIAL``)."""
+        d = self.device
+        if d.startswith("usb:") and not d.startswith("usb://"):
+            parts = d[4:].split(":")
+            url = "usb://" + ":".join(parts[:2])
+            return url + (f"?serial={parts[2]}" if len(parts) > 2 and parts[2] else "")
+        return d
+
+
+@dataclass(frozen=True)
+class Config:
+    """The daemon's whole configuration (see ``docs/daemon.md``).
+
+    Attributes
+    ----------
+    printers : tuple of PrinterConfig
+        In file order; the first is the default printer.
+    spool : Path
+        Documents, separations and the journal (``journal.sqlite``).
+    socket : Path
+        The API's Unix socket.
+    socket_mode : int
+        Its permission bits (default ``0o660``).
+    socket_group : str or None
+        Its group (default ``"printerd"`` if that group exists).
+    operator_group : str or None
+        Members may cancel, hold and release anyone's jobs and pause/resume printers
+        (default ``"lpadmin"`` if that group exists).
+    max_document_bytes : int
+        Largest document accepted (413 above it).
+    workers : int
+        Worker processes for validating, mapping and halftoning.
+    prepare_ahead : int
+        Jobs per printer prepared (mapped and halftoned) ahead of the one printing.
+    retention : float
+        Seconds a finished job is kept in the journal.
+    mapping, halftone
+        Default settings of new jobs.
+    source : str
+        The file read, or ``"<default>"``.
+    """
+
+    printers: tuple[PrinterConfig, ...]
+    spool: Path
+    socket: Path
+    socket_mode: int = 0o660
+    socket_group: str | None = None
+    operator_group: str | None = None
+    max_document_bytes: int = 256 << 20
+    workers: int = 1
+    prepare_ahead: int = 1
+    retention: float = 86400.0
+    mapping: MapSettings = field(default_factory=MapSettings)
+    halftone: HalftoneSettings = field(default_factory=HalftoneSettings)
+    source: str = "<default>"
+
+    @property
+    def journal(self) -> Path:
+        """The SQLite job journal."""
+        return self.spool / "journal.sqlite"
+
+    def printer(self, name: str) -> PrinterConfig:
+        for p in self.printers:
+            if p.name == name:
+                return p
+        raise KeyError(name)
+
+    def mapping_for(self, printer: PrinterConfig) -> MapSettings:
+        return printer.mapping or self.mapping
+
+    def halftone_for(self, printer: PrinterConfig) -> HalftoneSettings:
+        return printer.halftone or self.halftone
+
+
+def runtime_dir() -> Path:
+    """``$XDG_RUNTIME_DIR/printerd``, or ``<tmp>/printerd-<uid>`` when that is unset."""
+    xdg = os.environ.get("XDG_RUNTIME_DIR")
+    if xdg:
+        return Path(xdg) / "printerd"
+    return Path(tempfile.gettempdir()) / f"printerd-{os.getuid()}"
+
+
+def _group_if_exists(name: str) -> str | None:
+    try:
+        grp.getgrnam(name)
+    except KeyError:
+        return None
+    return name
+
+
+def default_config() -> Config:
+    """The embedded default: one simulated printer, spool and socket under :func:`runtime_dir`."""
+    base = runtime_dir()
+    return Config(printers=(PrinterConfig("sim"),), spool=base / "spool", socket=base / "printerd.sock",
+                  socket_group=_group_if_exists("printerd"), operator_group=_group_if_exists("lpadmin"))
+
+
+class _Table:
+    """Typed access to one TOML table, refusing unknown keys (messages name file and key)."""
+
+    def __init__(self, data: Any, where: str, source: str) -> None:
+        if not isinstance(data, dict):
+            raise ConfigError(f"{source}: {where or 'the file'} must be a table")
+        self.data, self.where, self.source, self.used = data, where, source, set()
+
+    def key(self, name: str) -> str:
+        return f"{self.where}.{name}" if self.where else name
+
+    def error(self, name: str, problem: str) -> ConfigError:
+        return ConfigError(f"{self.source}: {self.key(name)}: {problem}")
+
+    def get(self, name: str, kinds: type | tuple[type, ...], default: Any) -> Any:
+        self.used.add(name)
+        if name not in self.data:
+            return default
+        value = self.data[name]
+        kinds = kinds if isinstance(kinds, tuple) else (kinds,)
+        if isinstance(value, bool) and bool not in kinds or not isinstance(value, kinds):
+            names = " or ".join(k.__name__.replace("str", "string").replace("int", "integer")
+                                .replace("float", "number").replace("list", "array")
+                                .replace("dict", "table").replace("bool", "boolean") for k in kinds)
+            raise self.error(name, f"must be {names}, got {value!r}")
+        return value
+
+    def finish(self) -> None:
+        unknown = sorted(set(self.data) - self.used)
+        if unknown:
+            raise self.error(unknown[0], "unknown key (see docs/daemon.md)")
+
+
+def _size(t: _Table, name: str, default: int) -> int:
+    value = t.get(name, (int, str), default)
+    if isinstance(value, str):
+        m = _SIZE.match(value)
+        if not m:
+            raise t.error(name, f"{value!r} is not a size (bytes, or e.g. \"256M\")")
+        value = int(float(m.group(1)) * _UNITS[m.group(2).lower()])
+    if value <= 0:
+        raise t.error(name, "must be positive")
+    return value
+
+
+def _duration(t: _Table, name: str, default: float) -> float:
+    value = t.get(name, (int, float, str), default)
+    if isinstance(value, str):
+        m = _DURATION.match(value)
+        if not m:
+            raise t.error(name, f"{value!r} is not a duration (seconds, or e.g. \"7d\", \"12h\")")
+        value = float(m.group(1)) * _SECONDS[m.group(2)]
+    if value < 0:
+        raise t.error(name, "must not be negative")
+    return float(value)
+
+
+def _mode(t: _Table, name: str, default: int) -> int:
+    value = t.get(name, (int, str), default)
+    if isinstance(value, str):
+        try:
+            value = int(value, 8)
+        except ValueError:
+            raise t.error(name, f"{value!r} is not an octal mode like \"0660\"") from None
+    if not 0 <= value <= 0o777:
+        raise t.error(name, f"{value:o} is not a permission mode 0..777")
+    return value
+
+
+def _group(t: _Table, name: str, default: str | None) -> str | None:
+    value = t.get(name, str, default)
+    return value or None
+
+
+def _mapping(t: _Table, base: MapSettings) -> MapSettings:
+    method = t.get("method", str, base.method)
+    metric = t.get("metric", str, base.metric)
+    clusters = t.get("clusters", int, base.n_clusters)
+    seed = t.get("seed", int, base.seed)
+    params = t.get("params", dict, dict(base.params))
+    if clusters < 1:
+        raise t.error("clusters", "must be a positive integer")
+    t.finish()
+    return MapSettings(method, metric, clusters, seed, tuple(sorted(params.items())))
+
+
+def _halftone(t: _Table, base: HalftoneSettings) -> HalftoneSettings:
+    method = t.get("method", str, base.method)
+    band_rows = t.get("band-rows", int, base.band_rows)
+    resample = t.get("resample", str, base.resample)
+    limits = t.get("limits", dict, dict(base.limits))
+    if band_rows < 1:
+        raise t.error("band-rows", "must be a positive integer")
+    for ink, cap in limits.items():
+        if isinstance(cap, bool) or not isinstance(cap, (int, float)) or not 0 < cap <= 1:
+            raise t.error(f"limits.{ink}", f"must be a coverage in (0, 1], got {cap!r}")
+    t.finish()
+    return HalftoneSettings(method, band_rows, resample, tuple(sorted((k, float(v)) for k, v in limits.items())))
+
+
+def parse_config(data: dict[str, Any], source: str = "<config>", base_dir: Path | None = None) -> Config:
+    """Build a :class:`Config` from parsed TOML ``data``; relative paths are taken from ``base_dir``."""
+    default = default_config()
+    top = _Table(data, "", source)
+
+    def path(name: str, fallback: Path) -> Path:
+        value = top.get(name, str, None)
+        if value is None:
+            return fallback
+        p = Path(os.path.expanduser(value))
+        return p if p.is_absolute() or base_dir is None else base_dir / p
+
+    spool = path("spool", default.spool)
+    socket = path("socket", default.socket)
+    mapping, halftone = default.mapping, default.halftone
+    if "mapping" in data:
+        mapping = _mapping(_Table(top.get("mapping", dict, {}), "mapping", source), mapping)
+    if "halftone" in data:
+        halftone = _halftone(_Table(top.get("halftone", dict, {}), "halftone", source), halftone)
+    printers_table = _Table(top.get("printers", dict, {}), "printers", source)
+    printers = []
+    for name in printers_table.data:
+        if not _NAME.match(name):
+            raise printers_table.error(name, "a printer name is 1-64 letters, digits, '_', '.', '-'")
+        t = _Table(printers_table.get(name, dict, {}), f"printers.{name}", source)
+        device = t.get("device", str, "sim")
+        inkset = t.get("inkset", str, "alps-reference")
+        if inkset.endswith((".json", ".csv")) and not os.path.isabs(inkset) and base_dir is not None:
+            inkset = str(base_dir / inkset)
+        dpi = t.get("dpi", int, 150)
+        if not 1 <= dpi <= 65535:
+            raise t.error("dpi", f"{dpi} is not in 1..65535")
+        options = t.get("sim-options", list, [])
+        if not all(isinstance(o, str) for o in options):
+            raise t.error("sim-options", "must be an array of strings")
+        if options and device != "sim":
+            raise t.error("sim-options", f"only for device = \"sim\" (device is {device!r})")
+        reconnect = t.get("reconnect-timeout", (int, float), 15.0)
+        auto_resume = t.get("auto-resume", bool, False)
+        pm = ph = None
+        if "mapping" in t.data:
+            pm = _mapping(_Table(t.get("mapping", dict, {}), f"printers.{name}.mapping", source), mapping)
+        if "halftone" in t.data:
+            ph = _halftone(_Table(t.get("halftone", dict, {}), f"printers.{name}.halftone", source), halftone)
+        t.finish()
+        if device.startswith("usb:") and not device.startswith("usb://"):
+            parts = device[4:].split(":")
+            if len(parts) not in (2, 3) or not all(re.fullmatch(r"[0-9A-Fa-f]{1,4}", p) for p in parts[:2]):
+                raise t.error("device", f"{device!r}: write usb:VID:PID[:SERIAL] with hexadecimal ids")
+        printers.append(PrinterConfig(name, device, inkset, dpi, tuple(options), float(reconnect),
+                                      auto_resume, pm, ph))
+    if not printers:
+        printers = list(default.printers)
+    cfg = Config(
+        printers=tuple(printers), spool=spool, socket=socket,
+        socket_mode=_mode(top, "socket-mode", 0o660),
+        socket_group=_group(top, "socket-group", default.socket_group),
+        operator_group=_group(top, "operator-group", default.operator_group),
+        max_document_bytes=_size(top, "max-document-size", 256 << 20),
+        workers=top.get("workers", int, 1),
+        prepare_ahead=top.get("prepare-ahead", int, 1),
+        retention=_duration(top, "retention", 86400.0),
+        mapping=mapping, halftone=halftone, source=source,
+    )
+    top.finish()
+    if cfg.workers < 1:
+        raise top.error("workers", "must be a positive integer")
+    if cfg.prepare_ahead < 0:
+        raise top.error("prepare-ahead", "must not be negative")
+    return cfg
+
+
+def load_config(path: str | os.PathLike | None) -> Config:
+    """Read the config at ``path`` (``None``: :func:`default_config`).
+
+    Raises
+    ------
+    ConfigError
+        Unreadable file, TOML syntax error, unknown key or wrong type: one line naming the
+        file and the key.
+    """
+    if path is None:
+        return default_config()
+    p = Path(path)
+    try:
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ConfigError(f"{p}: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{p}: not UTF-8 text (byte {exc.start})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{p}: {exc}") from None
+    return parse_config(data, str(p), p.resolve().parent)
+
+
+def with_spool(config: Config, spool: Path, socket: Path | None = None) -> Config:
+    """``config`` with another spool (and socket): for tests and ``printerd demo``."""
+    return replace(config, spool=spool, socket=socket if socket is not None else config.socket)

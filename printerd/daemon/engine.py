@@ -1,0 +1,610 @@
+"""The engine: jobs and printers, thread-safe, behind the local API.
+
+:class:`Engine` owns the spool, the journal, the worker pool and one thread per printer.
+Every public method is quick (a journal transaction at most) and safe from any thread;
+the API calls them through ``asyncio.to_thread``. Authorization (owner or operator) is the
+API's business; the engine keeps ``owner_uid`` on every job.
+
+A job's life (IPP job states, RFC 8011; ``state_reasons`` in brackets)::
+
+    pending [job-queued] --hold--> pending-held [job-hold-until-specified] --release--> pending
+    pending --worker--> processing [job-transforming]   stage validating, mapping, halftoning
+            --> processing [job-queued-for-marker]      separations ready, waiting for the printer
+            --> processing [job-printing]               stage printing
+            --> completed [job-completed-successfully]
+    device condition --> processing-stopped [media-empty | marker-supply-empty | media-jam
+                                             | door-open | printer-stopped]  --resume--> processing
+    bad document --> aborted [document-format-error], message = the validator's one line
+    cancel --> canceled [job-canceled-by-user]
+
+Crash safety: the journal is the truth. At start, a job that was being prepared restarts
+its preparation (same settings, same seed, same dots); a job whose separation folder is
+complete goes to its printer, which continues it where the device says (the same device
+job id, so the device answers the repeated ``JOB_BEGIN`` with what it already holds).
+Memory stays bounded however many jobs are queued: documents wait in the spool, and only
+``prepare-ahead`` jobs per printer are prepared beyond the one printing.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import threading
+import time
+from collections.abc import Callable
+from concurrent.futures import CancelledError, Future
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import replace
+from typing import Any
+
+from .config import Config, PrinterConfig
+from .errors import BadRequest, Conflict, NotFound, TooLarge, Unavailable
+from .journal import JOB_FIELDS, TERMINAL_STATES, Journal
+from .printers import PrinterRunner
+from .spool import Spool
+from .workers import BadDocument, WorkerPool, prepare_job
+
+__all__ = ["Engine", "STAGE_SPANS"]
+
+log = logging.getLogger("printerd.engine")
+
+#: Share of a job's whole progress each stage spans.
+STAGE_SPANS = {"queued": (0.0, 0.0), "validating": (0.0, 0.05), "mapping": (0.05, 0.45),
+               "halftoning": (0.45, 0.6), "printing": (0.6, 1.0), "done": (1.0, 1.0)}
+_PROGRESS_EVERY = 0.1   # seconds between progress events of one job
+_RETENTION_EVERY = 30.0  # seconds between retention sweeps
+_MAX_WORKER_DEATHS = 2  # a document that kills its worker this often is aborted
+
+
+def _version() -> str:
+    try:
+        from importlib.metadata import version
+
+        return version("printerd")
+    except Exception:
+        return "0.1.0"
+
+
+def _one_line(text: str, limit: int = 500) -> str:
+    text = " ".join(str(text).split())
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+class Engine:
+    """The daemon's jobs and printers (see the module docstring).
+
+    Parameters
+    ----------
+    config : Config
+    """
+
+    def __init__(self, config: Config) -> None:
+        self.config = config
+        self.spool = Spool(config.spool)
+        self.journal = Journal(config.journal)
+        self._wlock = threading.RLock()      # every state change, journal write included
+        self._jobs: dict[int, dict[str, Any]] = {}
+        self._subscribers: list[Callable[[dict], None]] = []
+        self._runners: dict[str, PrinterRunner] = {}
+        self._preparing: dict[int, Future] = {}
+        self._deaths: dict[int, int] = {}
+        self._last_progress: dict[int, float] = {}
+        self._pool: WorkerPool | None = None
+        self._wake = threading.Condition()
+        self._scheduler: threading.Thread | None = None
+        self._stopping = threading.Event()
+        self._accepting = False
+        self._started = time.time()
+        self._started_mono = time.monotonic()
+
+    # --- lifecycle --------------------------------------------------------------------------
+
+    def start(self) -> None:
+        """Recover the journal, start the workers, the printers and the scheduler."""
+        with self._wlock:
+            for row in self.journal.all():
+                self._jobs[row["id"]] = row
+            for job_id, row in list(self._jobs.items()):
+                if row["state"] in TERMINAL_STATES or row["state"] in ("pending", "pending-held"):
+                    continue
+                if row["prepared"] and self.spool.separations_complete(job_id):
+                    self._set(job_id, state="processing", state_reasons=["job-queued-for-marker"],
+                              stage="halftoning", stage_detail="separations ready; waiting for the printer",
+                              progress=STAGE_SPANS["halftoning"][1], message="")
+                else:  # its preparation was cut short: do it again (same settings, same dots)
+                    self._set(job_id, state="pending", state_reasons=["job-queued"], stage="queued",
+                              stage_detail="", progress=0.0, prepared=0, message="")
+            active = {i for i, r in self._jobs.items() if r["state"] not in TERMINAL_STATES}
+            self.spool.clean(active, set(self._jobs))
+        self._pool = WorkerPool(self.config.workers, self._worker_progress)
+        self._pool.warm()
+        for pc in self.config.printers:
+            self._start_runner(pc)
+        self._scheduler = threading.Thread(target=self._schedule, name="printerd-scheduler", daemon=True)
+        self._scheduler.start()
+        self._accepting = True
+        log.info("engine started: %d printers, %d active jobs", len(self._runners), len(active))
+
+    def _start_runner(self, pc: PrinterConfig) -> None:
+        runner = PrinterRunner(self, pc)
+        self._runners[pc.name] = runner
+        runner.start()
+
+    def stop(self, drain: bool = True, timeout: float = 30.0) -> None:
+        """Stop accepting jobs and shut down.
+
+        With ``drain`` the jobs printing now are finished first (up to ``timeout`` seconds);
+        every other job stays in the journal and is taken up at the next start. Jobs being
+        prepared are abandoned and prepared again then.
+        """
+        self._accepting = False
+        self._stopping.set()
+        with self._wake:
+            self._wake.notify_all()
+        if self._scheduler is not None:
+            self._scheduler.join(5.0)
+        if self._pool is not None:
+            self._pool.close()
+        runners = list(self._runners.values())
+        for r in runners:
+            r.stop()
+            if not drain:
+                r.abandon()
+        deadline = time.monotonic() + (timeout if drain else 5.0)
+        for r in runners:
+            if not r.join(max(0.0, deadline - time.monotonic())):
+                r.abandon()
+                r.join(5.0)
+        for r in runners:
+            r.close_child()
+        self.journal.close()
+        log.info("engine stopped")
+
+    def reload(self, new_config: Config) -> None:
+        """Take a new config (SIGHUP) without losing a job.
+
+        New jobs get the new mapping and halftone defaults (accepted jobs keep theirs).
+        Added printers start; removed or changed printers stop after the job they print, and
+        changed ones start again with their new settings. Jobs of a removed printer stay
+        pending until it comes back. The spool and the socket are kept (they need a restart).
+        """
+        with self._wlock:
+            old = self.config
+            self.config = replace(new_config, spool=old.spool, socket=old.socket)
+            new = {p.name: p for p in self.config.printers}
+            for name, runner in list(self._runners.items()):
+                if new.get(name) != runner.config:
+                    runner.stop()
+                    del self._runners[name]
+                    threading.Thread(target=self._replace_runner, args=(runner,), daemon=True,
+                                     name=f"reload-{name}").start()
+            for name, pc in new.items():
+                if name not in self._runners and not any(t.name == f"reload-{name}" for t in threading.enumerate()):
+                    self._start_runner(pc)
+        self._kick()
+
+    def _replace_runner(self, runner: PrinterRunner) -> None:
+        runner.join(None)
+        runner.close_child()
+        with self._wlock:
+            pc = next((p for p in self.config.printers if p.name == runner.name), None)
+            if pc is not None and not self._stopping.is_set() and runner.name not in self._runners:
+                self._start_runner(pc)
+        self._printer_changed(runner.name)
+        self._kick()
+
+    # --- events -----------------------------------------------------------------------------
+
+    def subscribe(self, callback: Callable[[dict], None]) -> Callable[[], None]:
+        """Call ``callback(event)`` on every change (from engine threads; it must not block).
+
+        Events are ``{"type": "job", "job": Job}`` and ``{"type": "printer", "printer": Printer}``.
+        Returns the function that unsubscribes.
+        """
+        with self._wlock:
+            self._subscribers.append(callback)
+
+        def unsubscribe() -> None:
+            with self._wlock:
+                if callback in self._subscribers:
+                    self._subscribers.remove(callback)
+
+        return unsubscribe
+
+    def _emit(self, event: dict) -> None:
+        for cb in list(self._subscribers):
+            try:
+                cb(event)
+            except Exception:  # a subscriber's failure is its own
+                log.exception("event subscriber failed")
+
+    def _job_event(self, job_id: int) -> None:
+        self._emit({"type": "job", "job": self._public(self._jobs[job_id])})
+
+    def _printer_changed(self, name: str) -> None:
+        runner = self._runners.get(name)
+        if runner is not None:
+            with self._wlock:
+                self._emit({"type": "printer", "printer": self._describe(runner)})
+
+    # --- state changes (under _wlock; each is one journal transaction) -----------------------
+
+    def _set(self, job_id: int, **fields: Any) -> dict[str, Any]:
+        with self._wlock:
+            row = self.journal.update(job_id, **fields)
+            self._jobs[job_id] = row
+            self._job_event(job_id)
+            return row
+
+    def _kick(self) -> None:
+        with self._wake:
+            self._wake.notify_all()
+
+    def _finish(self, job_id: int, state: str, reasons: list[str], message: str, *, result: Any = None) -> None:
+        with self._wlock:
+            row = self._jobs.get(job_id)
+            if row is None or row["state"] in TERMINAL_STATES:
+                return
+            fields: dict[str, Any] = dict(state=state, state_reasons=reasons, message=_one_line(message),
+                                          completed=time.time())
+            if state == "completed":
+                fields.update(stage="done", stage_detail="", progress=1.0)
+                if result is not None:
+                    fields["printed_job_id"] = result.job_id
+            self._set(job_id, **fields)
+            self.spool.forget(job_id)
+            self._last_progress.pop(job_id, None)
+            self._deaths.pop(job_id, None)
+        runner = self._runners.get(self._jobs[job_id]["printer"])
+        if runner is not None:
+            self._printer_changed(runner.name)
+        self._kick()
+
+    def _claim(self, printer: str) -> dict[str, Any] | None:
+        """The next job ready to print on ``printer`` (called by its thread), or None."""
+        with self._wlock:
+            for job_id in sorted(self._jobs):
+                row = self._jobs[job_id]
+                if (row["printer"] == printer and row["prepared"]
+                        and row["state"] in ("processing", "processing-stopped")):
+                    return dict(row)
+        return None
+
+    def _printing(self, job_id: int, device_id: int) -> dict[str, Any] | None:
+        """The printer thread starts (or restarts) printing the job; None if it has ended."""
+        with self._wlock:
+            row = self._jobs.get(job_id)
+            if row is None or row["state"] in TERMINAL_STATES:
+                return None
+            fields: dict[str, Any] = dict(state="processing", state_reasons=["job-printing"], stage="printing",
+                                          message="", printed_job_id=device_id)
+            if row["stage"] != "printing":
+                fields.update(progress=STAGE_SPANS["printing"][0], stage_detail="starting")
+            return dict(self._set(job_id, **fields))
+
+    def _stopped(self, job_id: int, reasons: list[str], message: str, *, clear_device_job: bool = False) -> None:
+        with self._wlock:
+            row = self._jobs.get(job_id)
+            if row is None or row["state"] in TERMINAL_STATES:
+                return
+            fields: dict[str, Any] = {}
+            if clear_device_job:
+                fields["printed_job_id"] = None
+            if row["state"] != "processing-stopped" or row["state_reasons"] != reasons \
+                    or row["message"] != message or fields:
+                self._set(job_id, state="processing-stopped", state_reasons=reasons,
+                          message=_one_line(message), **fields)
+
+    def _resumed(self, job_id: int) -> None:
+        with self._wlock:
+            row = self._jobs.get(job_id)
+            if row is not None and row["state"] == "processing-stopped":
+                self._set(job_id, state="processing", state_reasons=["job-printing"], message="")
+
+    def _lost(self, job_id: int, message: str) -> None:
+        with self._wlock:
+            if self._jobs.get(job_id, {}).get("state") not in TERMINAL_STATES:
+                self._set(job_id, printed_job_id=None, message=_one_line(f"printing again from the start: {message}"))
+
+    def _print_progress(self, job_id: int, fraction: float, detail: str) -> None:
+        lo, hi = STAGE_SPANS["printing"]
+        self._progress(job_id, "printing", lo + (hi - lo) * min(max(fraction, 0.0), 1.0), detail)
+
+    def _progress(self, job_id: int, stage: str, overall: float, detail: str) -> None:
+        """In-memory progress (not journalled), with a throttled event."""
+        with self._wlock:
+            row = self._jobs.get(job_id)
+            if row is None or row["state"] in TERMINAL_STATES:
+                return
+            row["stage_detail"] = _one_line(detail, 200)
+            row["progress"] = max(row["progress"], overall) if row["stage"] == stage else overall
+            now = time.monotonic()
+            if now - self._last_progress.get(job_id, 0.0) >= _PROGRESS_EVERY or overall >= STAGE_SPANS[stage][1]:
+                self._last_progress[job_id] = now
+                self._job_event(job_id)
+
+    def _worker_progress(self, job_id: int, stage: str, fraction: float, detail: str) -> None:
+        if stage not in STAGE_SPANS:
+            return
+        lo, hi = STAGE_SPANS[stage]
+        overall = lo + (hi - lo) * min(max(fraction, 0.0), 1.0)
+        with self._wlock:
+            row = self._jobs.get(job_id)
+            if row is None or job_id not in self._preparing or row["state"] != "processing":
+                return
+            if row["stage"] != stage:  # a stage change is journalled
+                self._set(job_id, stage=stage, stage_detail=_one_line(detail, 200), progress=overall)
+            else:
+                self._progress(job_id, stage, overall, detail)
+
+    # --- preparation (worker processes) ------------------------------------------------------
+
+    def _schedule(self) -> None:
+        last_sweep = 0.0
+        while not self._stopping.is_set():
+            try:
+                if time.monotonic() - last_sweep > _RETENTION_EVERY:
+                    last_sweep = time.monotonic()
+                    self._sweep()
+                self._dispatch()
+            except Exception:
+                log.exception("scheduler")
+            with self._wake:
+                if not self._stopping.is_set():
+                    self._wake.wait(1.0)
+
+    def _sweep(self) -> None:
+        ids = self.journal.delete_finished_before(time.time() - self.config.retention)
+        with self._wlock:
+            for i in ids:
+                self._jobs.pop(i, None)
+
+    def _dispatch(self) -> None:
+        """Start preparing the next jobs, within the workers and the per-printer lookahead."""
+        with self._wlock:
+            if self._stopping.is_set() or self._pool is None:
+                return
+            for pc in self.config.printers:
+                runner = self._runners.get(pc.name)
+                active = [r for i, r in sorted(self._jobs.items())
+                          if r["printer"] == pc.name and r["state"] not in TERMINAL_STATES]
+                ahead = sum(1 for r in active if r["id"] in self._preparing
+                            or (r["prepared"] and (runner is None or r["id"] != runner.current_job)))
+                room = self.config.prepare_ahead + 1 - ahead
+                for row in active:
+                    if room <= 0 or len(self._preparing) >= self.config.workers:
+                        break
+                    if row["state"] == "pending" and not row["prepared"] and row["id"] not in self._preparing:
+                        self._prepare(row)
+                        room -= 1
+
+    def _prepare(self, row: dict[str, Any]) -> None:
+        job_id = row["id"]
+        s = row["settings"]
+        fields: dict[str, Any] = dict(state="processing", state_reasons=["job-transforming"], stage="validating",
+                                      stage_detail="", progress=0.0, message="")
+        if row["started"] is None:
+            fields["started"] = time.time()
+        self.spool.cancel_flag(job_id).unlink(missing_ok=True)
+        self.spool.drop_separations(job_id)
+        self._set(job_id, **fields)
+        assert self._pool is not None
+        try:
+            future = self._pool.submit(
+                prepare_job, job_id, str(self.spool.document(job_id)), row["title"], s["inkset"], s["dpi"],
+                s["mapping"], s["halftone"], str(self.spool.separation(job_id)), str(self.spool.cancel_flag(job_id)))
+        except (BrokenProcessPool, RuntimeError) as exc:
+            self._set(job_id, state="pending", state_reasons=["job-queued"], stage="queued",
+                      message=_one_line(f"waiting for a worker: {exc}"))
+            return
+        self._preparing[job_id] = future
+        future.add_done_callback(lambda f, job_id=job_id: self._prepared(job_id, f))
+
+    def _prepared(self, job_id: int, future: Future) -> None:
+        """A worker finished (pool thread)."""
+        with self._wlock:
+            self._preparing.pop(job_id, None)
+            row = self._jobs.get(job_id)
+            if row is None or row["state"] in TERMINAL_STATES:
+                self.spool.forget(job_id)
+                self._kick()
+                return
+            try:
+                future.result()
+            except BadDocument as exc:
+                self._finish(job_id, "aborted", ["document-format-error"], str(exc))
+            except (BrokenProcessPool, CancelledError) as exc:
+                if self._stopping.is_set():
+                    return  # journal says processing, unprepared: prepared again at the next start
+                self._deaths[job_id] = self._deaths.get(job_id, 0) + 1
+                if self._pool is not None:
+                    self._pool.reset()
+                if self._deaths[job_id] >= _MAX_WORKER_DEATHS:
+                    self._finish(job_id, "aborted", ["aborted-by-system"],
+                                 f"the worker process preparing the job died {self._deaths[job_id]} times "
+                                 f"({type(exc).__name__})")
+                else:
+                    self._set(job_id, state="pending", state_reasons=["job-queued"], stage="queued",
+                              stage_detail="", progress=0.0)
+            except Exception as exc:  # noqa: BLE001 - the job fails, the daemon stays up
+                from printerd.pipeline import Cancelled
+
+                if isinstance(exc, Cancelled):
+                    self._set(job_id, state="pending", state_reasons=["job-queued"], stage="queued", progress=0.0)
+                else:
+                    log.warning("job %d: preparation failed: %s: %s", job_id, type(exc).__name__, exc)
+                    self._finish(job_id, "aborted", ["aborted-by-system"], f"{type(exc).__name__}: {exc}")
+            else:
+                self._set(job_id, prepared=1, state="processing", state_reasons=["job-queued-for-marker"],
+                          stage="halftoning", stage_detail="separations ready; waiting for the printer",
+                          progress=STAGE_SPANS["halftoning"][1])
+                runner = self._runners.get(row["printer"])
+                if runner is not None:
+                    runner.wake()
+        self._kick()
+
+    # --- the public API ---------------------------------------------------------------------
+
+    @staticmethod
+    def _public(row: dict[str, Any]) -> dict[str, Any]:
+        job = {k: row[k] for k in JOB_FIELDS}
+        job["state_reasons"] = list(job["state_reasons"])
+        return job
+
+    def _row(self, job_id: int) -> dict[str, Any]:
+        try:
+            return self._jobs[int(job_id)]
+        except (KeyError, TypeError, ValueError):
+            raise NotFound(f"no job {job_id}") from None
+
+    def _runner(self, name: str) -> PrinterRunner:
+        runner = self._runners.get(name)
+        if runner is None:
+            raise NotFound(f"no printer {name!r}")
+        return runner
+
+    def submit(self, document: bytes, *, printer: str | None = None, title: str = "", hold: bool = False,
+               owner_uid: int, owner: str, requesting_user: str | None = None, origin: str = "api") -> dict:
+        """Accept a job: returns the Job once its document is durable in the spool and its row
+        committed.
+
+        Raises
+        ------
+        Unavailable
+            Shutting down, or the printer is not accepting.
+        TooLarge
+            Over ``max-document-size``.
+        BadRequest
+            An empty document or a bad title.
+        NotFound
+            No such printer.
+        """
+        if not self._accepting:
+            raise Unavailable("printerd is not accepting jobs (starting or shutting down)")
+        size = len(document)
+        cfg = self.config
+        if size > cfg.max_document_bytes:
+            raise TooLarge(f"the document is {size} bytes; max-document-size is {cfg.max_document_bytes}")
+        if size == 0:
+            raise BadRequest("the document is empty")
+        if not isinstance(title, str) or len(title) > 1024:
+            raise BadRequest("title: at most 1024 characters")
+        title = "".join(c if c.isprintable() else " " for c in title)
+        name = printer if printer is not None else cfg.printers[0].name
+        try:
+            pc = cfg.printer(name)
+        except KeyError:
+            raise NotFound(f"no printer {name!r}") from None
+        runner = self._runners.get(name)
+        if runner is not None and not runner.accepting:
+            raise Unavailable(f"printer {name!r} is not accepting jobs")
+        settings = {"inkset": pc.inkset, "dpi": pc.dpi, "mapping": cfg.mapping_for(pc).as_dict(),
+                    "halftone": cfg.halftone_for(pc).as_dict()}
+        upload = self.spool.write_upload(document)
+        try:
+            with self._wlock:
+                with self.journal.transaction() as db:
+                    row = self.journal.insert(dict(
+                        printer=name, title=title, owner_uid=int(owner_uid), owner=str(owner),
+                        requesting_user=str(requesting_user or owner), origin=str(origin),
+                        state="pending-held" if hold else "pending",
+                        state_reasons=["job-hold-until-specified"] if hold else ["job-queued"],
+                        stage="queued", size=size, created=time.time(), settings=settings), db)
+                    self.spool.accept(upload, row["id"])
+                self._jobs[row["id"]] = row
+                self._job_event(row["id"])
+                public = self._public(row)
+        finally:
+            upload.unlink(missing_ok=True)
+        if runner is not None:
+            self._printer_changed(name)
+        self._kick()
+        return public
+
+    def jobs(self, all: bool = False, printer: str | None = None) -> list[dict]:  # noqa: A002 - the API's name
+        """Jobs in id order: active ones, or (``all``) the finished ones kept too."""
+        with self._wlock:
+            return [self._public(r) for i, r in sorted(self._jobs.items())
+                    if (all or r["state"] not in TERMINAL_STATES) and (printer is None or r["printer"] == printer)]
+
+    def job(self, job_id: int) -> dict:
+        with self._wlock:
+            return self._public(self._row(job_id))
+
+    def cancel(self, job_id: int) -> dict:
+        """Cancel a job that has not finished (Conflict otherwise)."""
+        with self._wlock:
+            row = self._row(job_id)
+            job_id = row["id"]
+            if row["state"] in TERMINAL_STATES:
+                raise Conflict(f"job {job_id} is already {row['state']}")
+            runner = self._runners.get(row["printer"])
+            if runner is not None and runner.current_job == job_id:
+                runner.cancel_current()
+                if "processing-to-stop-point" not in row["state_reasons"]:
+                    self._set(job_id, state_reasons=row["state_reasons"] + ["processing-to-stop-point"])
+            else:
+                if job_id in self._preparing:
+                    self.spool.set_cancel(job_id)
+                self._finish(job_id, "canceled", ["job-canceled-by-user"], "canceled")
+            return self._public(self._jobs[job_id])
+
+    def hold(self, job_id: int) -> dict:
+        """pending -> pending-held (Conflict from any state but pending and pending-held)."""
+        with self._wlock:
+            row = self._row(job_id)
+            if row["state"] == "pending":
+                self._set(row["id"], state="pending-held", state_reasons=["job-hold-until-specified"],
+                          message="held")
+            elif row["state"] != "pending-held":
+                raise Conflict(f"job {row['id']} is {row['state']}; only a pending job can be held")
+            return self._public(self._jobs[row["id"]])
+
+    def release(self, job_id: int) -> dict:
+        """pending-held -> pending (Conflict if the job is not held)."""
+        with self._wlock:
+            row = self._row(job_id)
+            if row["state"] != "pending-held":
+                raise Conflict(f"job {row['id']} is {row['state']}, not held")
+            self._set(row["id"], state="pending", state_reasons=["job-queued"], message="")
+            public = self._public(self._jobs[row["id"]])
+        self._kick()
+        return public
+
+    def _describe(self, runner: PrinterRunner) -> dict:
+        queued = sum(1 for r in self._jobs.values()
+                     if r["printer"] == runner.name and r["state"] not in TERMINAL_STATES
+                     and r["id"] != runner.current_job)
+        return runner.describe(queued)
+
+    def printers(self) -> list[dict]:
+        with self._wlock:
+            return [self._describe(r) for r in self._runners.values()]
+
+    def printer(self, name: str) -> dict:
+        with self._wlock:
+            return self._describe(self._runner(name))
+
+    def pause(self, name: str) -> dict:
+        """Start no new job on ``name`` (the one printing finishes)."""
+        with self._wlock:
+            runner = self._runner(name)
+            runner.paused = True
+        self._printer_changed(name)
+        return self.printer(name)
+
+    def resume(self, name: str) -> dict:
+        """Clear a pause and continue a processing-stopped job (now, or when its condition clears)."""
+        with self._wlock:
+            runner = self._runner(name)
+        runner.resume()
+        self._printer_changed(name)
+        self._kick()
+        return self.printer(name)
+
+    def status(self) -> dict:
+        with self._wlock:
+            return {"version": _version(), "pid": os.getpid(),
+                    "uptime": round(time.monotonic() - self._started_mono, 3),
+                    "queue_length": sum(1 for r in self._jobs.values() if r["state"] not in TERMINAL_STATES),
+                    "printers": [self._describe(r) for r in self._runners.values()]}

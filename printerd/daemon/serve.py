@@ -1,0 +1,162 @@
+"""``printerd serve [--config FILE]``: config, engine, API, signals (and systemd) wired together.
+
+Signals are handled on the asyncio loop (``loop.add_signal_handler``), never in a Python
+signal handler running between two bytecodes of some thread:
+
+- ``SIGTERM`` / ``SIGINT``: stop accepting, finish the jobs printing now (up to
+  ``--drain-timeout`` seconds), leave every other job in the journal, exit 0;
+- ``SIGHUP``: read the config file again and apply it (:meth:`Engine.reload`); a config
+  that does not load is reported and the running one kept.
+
+The service manager's notifications are in one place, :class:`ServiceManager` (filled in
+by :mod:`printerd.systemd`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import logging
+import signal
+import sys
+from pathlib import Path
+from typing import Any
+
+from .config import Config, ConfigError, load_config
+
+__all__ = ["add_parser", "serve", "run", "ServiceManager"]
+
+log = logging.getLogger("printerd.serve")
+
+
+class ServiceManager:
+    """Where the daemon tells its service manager (systemd) what it is doing.
+
+    Each method is called at one moment of the daemon's life; they do nothing without a
+    service manager. :meth:`listen_socket` may hand over a socket the manager opened
+    (socket activation), or return None to let the API bind ``config.socket``.
+    """
+
+    def listen_socket(self, config: Config) -> Any:
+        """A listening socket passed by the service manager, or None."""
+        return None
+
+    def ready(self, config: Config) -> None:
+        """The engine runs and the API answers."""
+
+    def reloading(self) -> None:
+        """SIGHUP received; the config is being read again."""
+
+    def reloaded(self, ok: bool, message: str = "") -> None:
+        """The reload finished (``ok``) or failed (``message`` says why)."""
+
+    def stopping(self) -> None:
+        """SIGTERM received; draining."""
+
+    def status(self, text: str) -> None:
+        """A one-line status for the service manager."""
+
+    def start_watchdog(self, loop: asyncio.AbstractEventLoop) -> None:
+        """Start pinging the watchdog, if the manager asked for one."""
+
+    def stop_watchdog(self) -> None:
+        """Stop pinging."""
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Register ``printerd serve``."""
+    p = sub.add_parser("serve", help="run the daemon: job journal, printers, local API",
+                       description="Run printerd: accept jobs on the local API socket, prepare them in "
+                                   "worker processes and print them. Without --config the embedded "
+                                   "default runs one simulated printer (see docs/daemon.md).")
+    p.add_argument("--config", type=Path, help="the TOML config file (default: the embedded default)")
+    p.add_argument("--drain-timeout", type=float, default=60.0, metavar="SECONDS",
+                   help="on SIGTERM, wait this long for the jobs printing now (default 60)")
+    p.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
+    p.set_defaults(func=_main)
+
+
+def _main(args: argparse.Namespace) -> int:
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                        format="printerd: %(name)s: %(message)s", stream=sys.stderr)
+    try:
+        config = load_config(args.config)
+    except ConfigError as exc:
+        print(f"printerd serve: error: {exc}", file=sys.stderr)
+        return 2
+    return asyncio.run(serve(config, config_path=args.config, drain_timeout=args.drain_timeout))
+
+
+def _service_manager() -> ServiceManager:
+    try:
+        from printerd.systemd import SystemdManager  # type: ignore[attr-defined]
+    except ImportError:
+        return ServiceManager()
+    return SystemdManager()
+
+
+async def serve(config: Config, *, config_path: Path | None = None, drain_timeout: float = 60.0,
+                manager: ServiceManager | None = None) -> int:
+    """Run the daemon until SIGTERM/SIGINT; return the exit status."""
+    from .engine import Engine
+
+    manager = manager or _service_manager()
+    loop = asyncio.get_running_loop()
+    engine = Engine(config)
+    await asyncio.to_thread(engine.start)
+    server = None
+    try:
+        try:
+            from .api import make_app, serve_unix
+        except ImportError as exc:  # pragma: no cover - the API module ships with the engine
+            raise RuntimeError(f"the API module is missing: {exc}") from None
+        app = make_app(engine, config)
+        server = await serve_unix(app, config.socket, mode=config.socket_mode, group=config.socket_group,
+                                  sock=manager.listen_socket(config))
+        stop = asyncio.Event()
+
+        def on_term() -> None:
+            log.info("stopping: finishing the jobs printing now")
+            manager.stopping()
+            stop.set()
+
+        async def reload() -> None:
+            manager.reloading()
+            if config_path is None:
+                manager.reloaded(True, "no config file: nothing to read again")
+                return
+            try:
+                new = await asyncio.to_thread(load_config, config_path)
+                await asyncio.to_thread(engine.reload, new)
+            except (ConfigError, OSError, ValueError) as exc:
+                log.error("reload failed, keeping the running config: %s", exc)
+                manager.reloaded(False, str(exc))
+                return
+            log.info("config reloaded from %s", config_path)
+            manager.reloaded(True)
+
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            loop.add_signal_handler(sig, on_term)
+        loop.add_signal_handler(signal.SIGHUP, lambda: loop.create_task(reload()))
+        manager.start_watchdog(loop)
+        manager.ready(config)
+        print(f"printerd: serving on {config.socket}", file=sys.stderr, flush=True)
+        await stop.wait()
+        for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
+            loop.remove_signal_handler(sig)
+    finally:
+        # The engine drains first, while the API still answers status queries (submissions
+        # get 503); then the API stops.
+        manager.stop_watchdog()
+        await asyncio.to_thread(engine.stop, True, drain_timeout)
+        if server is not None:
+            await server.stop()
+    return 0
+
+
+def run(argv: list[str] | None = None) -> int:
+    """``printerd serve`` without the dispatcher (tests)."""
+    parser = argparse.ArgumentParser(prog="printerd")
+    add_parser(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(["serve", *(argv or [])])
+    return args.func(args)

@@ -1,0 +1,215 @@
+"""Worker processes: validate -> map -> halftone, one job at a time per process.
+
+The pool is a :class:`concurrent.futures.ProcessPoolExecutor` started with ``forkserver``
+(never ``fork``: the daemon has threads and open sockets), kept warm across jobs, so numba's
+kernels and CasADi load once per worker. A job's GIL time and memory stay in its worker;
+the daemon's threads (API, printers) keep answering.
+
+Workers report progress on one multiprocessing queue, read by a thread of the engine:
+``(job_id, stage, fraction, detail)``. A job is asked to stop by the existence of its cancel
+flag file in the spool (no shared state to lose when a process dies). A worker that dies
+(OOM killer, ``kill -9``) breaks the pool; :class:`WorkerPool` then starts a new one and the
+jobs it held are retried by the engine.
+"""
+
+from __future__ import annotations
+
+import functools
+import multiprocessing
+import os
+import queue
+import threading
+from collections.abc import Callable
+from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+from pathlib import Path
+from typing import Any
+
+__all__ = ["WorkerPool", "PrepareResult", "BadDocument", "prepare_job"]
+
+_progress_queue: Any = None
+
+
+class BadDocument(Exception):
+    """The document failed validation; ``str()`` is the validator's one line."""
+
+
+class PrepareResult(dict):
+    """What a worker returns: ``shape`` (height, width) in dots and ``passes``."""
+
+
+def _init_worker(progress_queue: Any) -> None:
+    global _progress_queue
+    _progress_queue = progress_queue
+    # A worker must not outlive the daemon (kill -9 of the daemon: no one reads its results).
+    _die_with_parent()
+    # Import the heavy parts once, at start, not inside the first job.
+    import halftone  # noqa: F401
+    import gamut.svbrdf  # noqa: F401
+
+
+def _die_with_parent() -> None:
+    try:
+        import ctypes
+        import signal
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # not Linux: the pool's pipes end it instead
+        pass
+
+
+@functools.lru_cache(maxsize=8)
+def _inkset(name: str) -> Any:
+    from printerd.pipeline import load_inkset
+
+    return load_inkset(name)
+
+
+def prepare_job(job_id: int, document: str, title: str, inkset: str, dpi: int, mapping: dict,
+                halftone: dict, out_dir: str, cancel_flag: str) -> PrepareResult:
+    """Validate, map and halftone one job into ``out_dir`` (in a worker process).
+
+    Raises
+    ------
+    BadDocument
+        The document is invalid (message: the validator's line).
+    printerd.pipeline.Cancelled
+        The cancel flag appeared.
+    """
+    from gamut.document import DocumentError
+    from printerd import pipeline
+
+    flag = Path(cancel_flag)
+    last: dict[str, float] = {}
+
+    def progress(stage: str, fraction: float, detail: str) -> None:
+        if _progress_queue is None:
+            return
+        # At most ~20 reports a second per stage, and always the first and last of a stage.
+        import time
+
+        now = time.monotonic()
+        if fraction not in (0.0, 1.0) and now - last.get(stage, 0.0) < 0.05:
+            return
+        last[stage] = now
+        _progress_queue.put((job_id, stage, float(fraction), detail))
+
+    ink = _inkset(inkset)
+    map_settings = pipeline.MapSettings.from_dict(mapping)
+    half = pipeline.HalftoneSettings.from_dict(halftone)
+    try:
+        mapped = pipeline.map_document(document, ink, map_settings, progress=progress, cancel=flag.exists,
+                                       source=title or os.path.basename(document))
+    except DocumentError as exc:
+        raise BadDocument(str(exc)) from None
+    out = Path(out_dir)
+    if out.exists():  # a complete folder from before a crash: deterministic, so keep it
+        import shutil
+
+        shutil.rmtree(out)
+    pipeline.halftone_to_folder(mapped, ink, out, dpi=dpi, settings=half, progress=progress, cancel=flag.exists,
+                                metadata={"printerd_job": job_id, "title": title})
+    from halftone.folder import read_job
+
+    info = read_job(out)
+    return PrepareResult(shape=[info.height, info.width], passes=list(info.print_order))
+
+
+class WorkerPool:
+    """A warm pool of worker processes that restarts itself when a worker dies.
+
+    Parameters
+    ----------
+    workers : int
+        Processes.
+    on_progress : callable
+        ``on_progress(job_id, stage, fraction, detail)``, called from a reader thread.
+    """
+
+    def __init__(self, workers: int, on_progress: Callable[[int, str, float, str], None]) -> None:
+        self.workers = workers
+        self.on_progress = on_progress
+        self._ctx = multiprocessing.get_context("forkserver")
+        self._queue = self._ctx.Queue()
+        self._lock = threading.Lock()
+        self._pool: ProcessPoolExecutor | None = None
+        self._closed = False
+        self._reader = threading.Thread(target=self._read, name="printerd-progress", daemon=True)
+        self._reader.start()
+
+    def _executor(self) -> ProcessPoolExecutor:
+        with self._lock:
+            if self._closed:
+                raise RuntimeError("worker pool closed")
+            if self._pool is None:
+                self._pool = ProcessPoolExecutor(self.workers, mp_context=self._ctx, initializer=_init_worker,
+                                                 initargs=(self._queue,))
+            return self._pool
+
+    def submit(self, fn: Callable[..., Any], *args: Any) -> Future:
+        """Run ``fn(*args)`` in a worker; a broken pool is replaced once and the call retried."""
+        for attempt in (0, 1):
+            pool = self._executor()
+            try:
+                return pool.submit(fn, *args)
+            except BrokenProcessPool:
+                self.reset(pool)
+        raise BrokenProcessPool("worker processes keep dying")
+
+    def warm(self) -> None:
+        """Start the worker processes now (they import numba and friends once)."""
+        pool = self._executor()
+        for _ in range(self.workers):
+            pool.submit(os.getpid)
+
+    def reset(self, broken: ProcessPoolExecutor | None = None) -> None:
+        """Drop a broken pool (the next :meth:`submit` starts a new one)."""
+        with self._lock:
+            if broken is None or self._pool is broken:
+                pool, self._pool = self._pool, None
+            else:
+                return
+        if pool is not None:
+            pool.shutdown(wait=False, cancel_futures=True)
+
+    def _read(self) -> None:
+        while True:
+            try:
+                item = self._queue.get()
+            except (EOFError, OSError, ValueError):
+                return
+            if item is None:
+                return
+            try:
+                self.on_progress(*item)
+            except Exception:  # a progress report must never kill the reader
+                pass
+
+    def close(self) -> None:
+        """Stop the workers (jobs they hold are abandoned; the engine restarts them later)."""
+        with self._lock:
+            self._closed = True
+            pool, self._pool = self._pool, None
+        if pool is not None:
+            processes = list(getattr(pool, "_processes", {}).values())
+            pool.shutdown(wait=False, cancel_futures=True)
+            for p in processes:  # a worker deep in a mapping would finish it first: end it now
+                try:
+                    p.kill()
+                except (OSError, AttributeError):
+                    pass
+            for p in processes:
+                try:
+                    p.join(5.0)
+                except (OSError, AttributeError, AssertionError):
+                    pass
+        try:
+            self._queue.put(None)
+        except (OSError, ValueError):
+            pass
+        self._reader.join(2.0)
+        try:
+            self._queue.close()
+        except (OSError, ValueError):
+            pass
