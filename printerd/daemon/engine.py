@@ -263,12 +263,12 @@ class Engine:
     def _claim(self, printer: str) -> dict[str, Any] | None:
         """The next job ready to print on ``printer`` (called by its thread), or None."""
         with self._wlock:
-            for job_id in sorted(self._jobs):
-                row = self._jobs[job_id]
-                if (row["printer"] == printer and row["prepared"]
-                        and row["state"] in ("processing", "processing-stopped")):
-                    return dict(row)
-        return None
+            ready = [r for i, r in sorted(self._jobs.items())
+                     if r["printer"] == printer and r["prepared"] and r["state"] in ("processing", "processing-stopped")]
+            # A job the device may hold already (it has a device job id: the daemon restarted
+            # mid-print) goes first: the device refuses any other job until it is finished.
+            ready.sort(key=lambda r: (r["printed_job_id"] is None, r["id"]))
+            return dict(ready[0]) if ready else None
 
     def _printing(self, job_id: int, device_id: int) -> dict[str, Any] | None:
         """The printer thread starts (or restarts) printing the job; None if it has ended."""

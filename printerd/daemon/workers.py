@@ -5,7 +5,7 @@ The pool is a :class:`concurrent.futures.ProcessPoolExecutor` started with ``for
 kernels and CasADi load once per worker. A job's GIL time and memory stay in its worker;
 the daemon's threads (API, printers) keep answering.
 
-Workers report progress on one multiprocessing queue, read by a thread of the engine:
+Workers report progress on one pipe, read by a thread of the engine:
 ``(job_id, stage, fraction, detail)``. A job is asked to stop by the existence of its cancel
 flag file in the spool (no shared state to lose when a process dies). A worker that dies
 (OOM killer, ``kill -9``) breaks the pool; :class:`WorkerPool` then starts a new one and the
@@ -93,7 +93,7 @@ def prepare_job(job_id: int, document: str, title: str, inkset: str, dpi: int, m
         if fraction not in (0.0, 1.0) and now - last.get(stage, 0.0) < 0.05:
             return
         last[stage] = now
-        _progress_queue.put((job_id, stage, float(fraction), detail))
+        _progress_queue.send((job_id, stage, float(fraction), detail[:200]))
 
     ink = _inkset(inkset)
     map_settings = pipeline.MapSettings.from_dict(mapping)
@@ -131,7 +131,9 @@ class WorkerPool:
         self.workers = workers
         self.on_progress = on_progress
         self._ctx = multiprocessing.get_context("forkserver")
-        self._queue = self._ctx.Queue()
+        # A pipe, not a multiprocessing.Queue: no semaphore to leak when the daemon is killed;
+        # each report is one small write (< PIPE_BUF), atomic among the writers.
+        self._reports, self._writer = self._ctx.Pipe(duplex=False)
         self._lock = threading.Lock()
         self._pool: ProcessPoolExecutor | None = None
         self._closed = False
@@ -144,7 +146,7 @@ class WorkerPool:
                 raise RuntimeError("worker pool closed")
             if self._pool is None:
                 self._pool = ProcessPoolExecutor(self.workers, mp_context=self._ctx, initializer=_init_worker,
-                                                 initargs=(self._queue,))
+                                                 initargs=(self._writer,))
             return self._pool
 
     def submit(self, fn: Callable[..., Any], *args: Any) -> Future:
@@ -176,7 +178,7 @@ class WorkerPool:
     def _read(self) -> None:
         while True:
             try:
-                item = self._queue.get()
+                item = self._reports.recv()
             except (EOFError, OSError, ValueError):
                 return
             if item is None:
@@ -192,24 +194,21 @@ class WorkerPool:
             self._closed = True
             pool, self._pool = self._pool, None
         if pool is not None:
-            processes = list(getattr(pool, "_processes", {}).values())
+            processes = list((getattr(pool, "_processes", None) or {}).values())
             pool.shutdown(wait=False, cancel_futures=True)
             for p in processes:  # a worker deep in a mapping would finish it first: end it now
                 try:
                     p.kill()
                 except (OSError, AttributeError):
                     pass
-            for p in processes:
-                try:
-                    p.join(5.0)
-                except (OSError, AttributeError, AssertionError):
-                    pass
+            pool.shutdown(wait=True)  # reaps the processes and the pool's queues
         try:
-            self._queue.put(None)
+            self._writer.send(None)
         except (OSError, ValueError):
             pass
         self._reader.join(2.0)
-        try:
-            self._queue.close()
-        except (OSError, ValueError):
-            pass
+        for end in (self._writer, self._reports):
+            try:
+                end.close()
+            except OSError:
+                pass
