@@ -313,7 +313,8 @@ class PrinterRunner:
                     result = pipeline.print_folder(
                         folder, self.device, progress=lambda s, f, d: self._progress(job_id, f, d),
                         cancel=self._cancel_current, on_pause=lambda status: self._on_pause(job_id, status),
-                        on_event=lambda p: self._on_event(job_id, p), job_id=device_id)
+                        on_event=lambda p: self._on_event(job_id, p), job_id=device_id,
+                        abort_on_give_up=False)  # the job stays resumable: the journal has its device id
                 except pipeline.Cancelled:
                     eng._finish(job_id, "canceled", ["job-canceled-by-user"], "canceled; the printer dropped it")
                     return
