@@ -270,6 +270,12 @@ class Engine:
             ready.sort(key=lambda r: (r["printed_job_id"] is None, r["id"]))
             return dict(ready[0]) if ready else None
 
+    def _device_job_known(self, device_id: int) -> bool:
+        """Whether an active job has ``device_id`` as its device job id."""
+        with self._wlock:
+            return any(r["printed_job_id"] == device_id and r["state"] not in TERMINAL_STATES
+                       for r in self._jobs.values())
+
     def _printing(self, job_id: int, device_id: int) -> dict[str, Any] | None:
         """The printer thread starts (or restarts) printing the job; None if it has ended."""
         with self._wlock:

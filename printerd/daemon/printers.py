@@ -350,7 +350,10 @@ class PrinterRunner:
                     continue
                 except JobRejectedError as exc:
                     if exc.code.name == "BUSY":
-                        # Another job is left on the device (a host that went away): wait.
+                        # Another job is on the device. Left behind by a host that went away
+                        # and unknown to the journal: drop it. One of ours: wait for it.
+                        if self._drop_left_behind():
+                            continue
                         eng._stopped(job_id, ["printer-stopped"], str(exc))
                         self._wake.wait(2.0)
                         self._wake.clear()
@@ -377,6 +380,21 @@ class PrinterRunner:
             self.current_job = None
             self.device_paused = False
             self._changed()
+
+    def _drop_left_behind(self) -> bool:
+        """Abort the device's current job if no active job of the journal is it; True if dropped."""
+        from devices.driver import PrinterError
+
+        try:
+            current = self.device.current_job()
+            if current is None or self.engine._device_job_known(current.job_id):
+                return False
+            log.warning("%s: aborting device job %d, left behind by another host", self.name, current.job_id)
+            self.device.abort_job(current.job_id)
+            return True
+        except (PrinterError, OSError) as exc:
+            log.info("%s: cannot drop the job left on the device: %s", self.name, exc)
+            return False
 
     def _progress(self, job_id: int, fraction: float, detail: str) -> None:
         self.engine._print_progress(job_id, fraction, detail)
