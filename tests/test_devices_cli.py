@@ -346,3 +346,39 @@ def test_sim_unwritable_record_folder_is_exit_1(tmp_path):
     blocker.write_text("")
     proc = _sim("--record", str(blocker / "rec"))
     assert proc.returncode == 1 and "--record" in proc.stderr and proc.stderr.count("\n") == 1
+
+
+def test_a_job_left_behind_is_resumed_by_print_job_with_its_id(tmp_path, slow_job):
+    # The daemon's case: it prints with abort_on_give_up=False and, after a restart, calls
+    # print_job again with the job's device id. The device answers the repeated JOB_BEGIN
+    # with the job's state and the driver goes on from there, sending no pass twice.
+    from halftone.folder import read_separations
+
+    record = tmp_path / "rec"
+    with SimProcess("--record", record) as sim:
+        with Printer.connect(sim.path) as printer:
+            with pytest.raises(KeyboardInterrupt):
+                printer.print_job(slow_job, job_id=4242, abort_on_give_up=False, band_rows=32,
+                                  progress=lambda e: e.event == "pass" and e.pass_index == 3 and _interrupt())
+            assert printer.left_behind == 4242
+        with Printer.connect(sim.path) as printer:
+            state = printer.current_job()
+            assert state is not None and state.job_id == 4242 and [p.ended for p in state.passes[:3]] == [1, 1, 1]
+            events = []
+            result = printer.print_job(slow_job, job_id=4242, progress=events.append)
+            assert printer.left_behind is None
+            # Once more with the id (a daemon restarted after the job ended): the device
+            # says DONE, the driver confirms the totals and sends no band.
+            again = printer.print_job(slow_job, job_id=4242)
+            assert again.wire_bytes == 0 and again.crc32 == result.crc32
+    sent = read_separations(slow_job)
+    got = read_separations(record / "job-4242")
+    assert all(np.array_equal(got.planes[ink], sent.planes[ink]) for ink in INKS)
+    stride = (64 + 7) // 8
+    assert result.wire_bytes <= 2 * 600 * stride  # passes 3 and 4 only (uncompressed at most)
+    assert [e.pass_index for e in events if e.event == "pass"] == [3, 4]
+    assert [p.name for p in record.iterdir()] == ["job-4242"]  # recorded once
+
+
+def _interrupt():
+    raise KeyboardInterrupt
