@@ -37,9 +37,10 @@ import time
 import zlib
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
-
 import numpy as np
+import OpenImageIO as oiio
+
+from halftone.folder import SeparationFolder, SeparationFolderError, read_job, read_separations
 
 from . import packbits
 from .errors import DeviceError, LinkFailed, PrinterError, TransportError
@@ -51,9 +52,6 @@ from .messages import (
     Abort,
 )
 from .transport import Transport, open_transport
-
-if TYPE_CHECKING:
-    from halftone.folder import SeparationFolder
 
 __all__ = [
     "DeviceError", "PrinterError", "DeviceProtocolError", "JobRejectedError", "JobFailedError",
@@ -273,9 +271,6 @@ def pack_job(job: "SeparationFolder | str | os.PathLike") -> PackedJob:
         If the dpi is not integral (the protocol carries whole dots per inch).
     """
     if not hasattr(job, "planes"):
-        # Imported here: a SeparationFolder already in memory does not need the reader.
-        from halftone.folder import read_separations
-
         _check_one_bit(job)
         job = read_separations(job)
     dpi = tuple(float(d) for d in job.dpi)
@@ -296,9 +291,6 @@ def _check_one_bit(folder: "str | os.PathLike") -> None:
     The reader thresholds what it is given, so an 8-bit contone TIFF would print as a
     thresholded picture with exit 0; the separations must be halftoned already.
     """
-    import OpenImageIO as oiio  # noqa: PLC0415  (only needed for folders read from disk)
-    from halftone.folder import SeparationFolderError, read_job
-
     job = read_job(folder)
     for name in job.print_order:
         path = job.files[name]

@@ -39,6 +39,7 @@ import numpy as np
 import OpenImageIO as oiio
 
 __all__ = [
+    "PHYSICAL_INKS",
     "FORMAT",
     "VERSION",
     "SeparationFolderError",
@@ -49,6 +50,13 @@ __all__ = [
     "read_job",
     "iter_bands",
 ]
+
+#: The physical inks of the reference printer, in print order (foils first, the clear finish
+#: last): the default ``print_order`` of the simulator and of the test ink sets. Defined here,
+#: in the format both sides share, because devices and sim read separation folders but not
+#: ink sets; ``gamut.inks.PHYSICAL_INKS`` (names with their layer kinds, which the reflectance
+#: model needs) lists the same names, as tests/test_separation_folder.py checks.
+PHYSICAL_INKS: tuple[str, ...] = ("silver", "gold", "white", "cyan", "magenta", "yellow", "black", "finish")
 
 FORMAT = "printerd-separations"
 VERSION = 1

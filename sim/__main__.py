@@ -12,12 +12,10 @@ a ``--link`` that is a user's file or another simulator's link), 1 when the envi
 from __future__ import annotations
 
 import argparse
-import importlib
 import logging
 import math
 import signal
 import sys
-import threading
 from dataclasses import replace
 from pathlib import Path
 
@@ -125,11 +123,6 @@ def _serve(args: argparse.Namespace) -> int:
 
     def ready(path: Path) -> None:
         print(path, flush=True)
-        if args.record is not None:
-            # Recording needs halftone, whose import is slow (scipy): load it while the
-            # host connects rather than when the first job is done.
-            threading.Thread(target=importlib.import_module, args=("halftone.folder",),
-                             daemon=True).start()
 
     server.serve(ready)
     return 0

@@ -31,6 +31,7 @@ from devices.messages import (
     StatusEvent, StatusQuery, StatusReply,
 )
 from devices.transport import Transport
+from halftone.folder import PHYSICAL_INKS, write_separations
 
 from .faults import DelayedTransport, FaultAt, Faults, LineFaultTransport
 from .render import write_png
@@ -39,7 +40,8 @@ __all__ = ["SimConfig", "SimPass", "SimJob", "SimPrinter", "DEFAULT_INKS"]
 
 log = logging.getLogger("sim.printer")
 
-DEFAULT_INKS = ("silver", "gold", "white", "cyan", "magenta", "yellow", "black", "finish")
+#: Physical inks loaded by default: the reference printer's (``halftone.folder.PHYSICAL_INKS``).
+DEFAULT_INKS = PHYSICAL_INKS
 # Finished jobs remembered for JOB_QUERY and repeated JOB_END (their rows are dropped).
 _KEPT_JOBS = 64
 _STOPPING = Condition.PAPER_OUT | Condition.RIBBON_OUT | Condition.JAM | Condition.COVER_OPEN
@@ -416,9 +418,6 @@ class SimPrinter:
         folder = self.config.record
         if folder is None:
             return
-        # Imported here: halftone's package import is heavy (scipy) and only recording needs it.
-        from halftone.folder import write_separations
-
         b = job.begin
         planes = {}
         for i, p in enumerate(job.passes):

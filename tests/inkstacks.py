@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-PHYSICAL = ("silver", "gold", "white", "cyan", "magenta", "yellow", "black", "gloss")
+from halftone.folder import PHYSICAL_INKS as PHYSICAL
 
 
 @dataclass(frozen=True)

@@ -11,14 +11,14 @@ from halftone import InkLimiter, apply_ink_limits, ink_coverage
 from tests.inkstacks import Stacks
 
 WITH_EMPTY = Stacks(
-    names=("paper", "white", "white+cyan", "silver+cyan", "silver+white+gloss", "black"),
-    stacks=((), ("white",), ("white", "cyan"), ("silver", "cyan"), ("silver", "white", "gloss"),
+    names=("paper", "white", "white+cyan", "silver+cyan", "silver+white+finish", "black"),
+    stacks=((), ("white",), ("white", "cyan"), ("silver", "cyan"), ("silver", "white", "finish"),
             ("black",)),
 )
 NO_EMPTY = Stacks(
-    names=("white", "white+cyan", "cyan", "magenta", "silver+white", "gloss"),
+    names=("white", "white+cyan", "cyan", "magenta", "silver+white", "finish"),
     stacks=(("white",), ("white", "cyan"), ("cyan",), ("magenta",), ("silver", "white"),
-            ("gloss",)),
+            ("finish",)),
 )
 
 

@@ -10,10 +10,10 @@ from halftone import Diffuser, diffuse, iter_separation_bands, separations
 from tests.inkstacks import PHYSICAL, Stacks
 
 INKS = Stacks(
-    names=("paper", "metallic-green", "gold+gloss", "white+black", "cyan", "magenta+yellow",
-           "silver", "gloss"),
-    stacks=((), ("silver", "cyan", "yellow", "gloss"), ("gold", "gloss"), ("white", "black"),
-            ("cyan",), ("magenta", "yellow"), ("silver",), ("gloss",)),
+    names=("paper", "metallic-green", "gold+finish", "white+black", "cyan", "magenta+yellow",
+           "silver", "finish"),
+    stacks=((), ("silver", "cyan", "yellow", "finish"), ("gold", "finish"), ("white", "black"),
+            ("cyan",), ("magenta", "yellow"), ("silver",), ("finish",)),
 )
 
 
@@ -62,7 +62,7 @@ def test_bad_indices_and_inksets():
     with pytest.raises(ValueError, match=r"indices\[5, 0\]"):
         bands = [np.zeros((4, 2), np.uint8), np.array([[0, 0], [9, 0]], np.uint8)]
         list(iter_separation_bands(bands, INKS))
-    unordered = Stacks(names=("a",), stacks=(("gloss", "cyan"),))
+    unordered = Stacks(names=("a",), stacks=(("finish", "cyan"),))
     with pytest.raises(ValueError, match="not in print order"):
         separations(np.zeros((1, 1), np.uint8), unordered)
     unknown = Stacks(names=("a",), stacks=(("blue",),))
@@ -75,7 +75,7 @@ def test_bad_indices_and_inksets():
 def test_stream_halftone_equals_stages_run_one_after_the_other():
     rng = np.random.default_rng(3)
     doc = rng.dirichlet(np.ones(8), size=(10, 9))
-    limits = {"gloss": 0.3}
+    limits = {"finish": 0.3}
     page = np.concatenate(list(halftone.resample_bands(doc, (40, 36), band_rows=40)))
     expected = diffuse(halftone.apply_ink_limits(page, INKS, limits))
     for prefetch in (0, 1, 3):

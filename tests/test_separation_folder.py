@@ -181,3 +181,38 @@ def test_writer_refuses_a_plane_that_read_job_would_refuse(tmp_path):
     manifest["width"], manifest["height"] = width, MAX_DOTS // width
     (tmp_path / "job" / "job.json").write_text(json.dumps(manifest))
     assert read_job(tmp_path / "job").height == MAX_DOTS // width
+
+
+def test_one_physical_ink_list():
+    # The folder module holds the names (devices and sim read folders, not ink sets); gamut
+    # sits below halftone and keeps the names with their layer kinds: they must be the same.
+    from gamut.inks import load_inkset
+    from gamut.inks.model import PHYSICAL_INKS as MODEL_INKS
+    from halftone.folder import PHYSICAL_INKS
+    from sim.printer import DEFAULT_INKS
+
+    assert tuple(ink.name for ink in MODEL_INKS) == PHYSICAL_INKS
+    assert DEFAULT_INKS == PHYSICAL_INKS
+    assert tuple(load_inkset("alps-reference").physical) == PHYSICAL_INKS
+
+
+def test_device_side_imports_do_not_load_numba():
+    # devices and sim read and write separation folders; importing the format must not load
+    # halftone's compiled kernels (numba takes seconds to import and compile). Run in a fresh
+    # interpreter: this one has numba loaded already.
+    import subprocess
+    import sys
+
+    code = ("import sys, devices, sim, halftone, halftone.folder, sim.printer, sim.__main__, devices.messages, "
+            "devices.link, devices.transport\n"
+            "heavy = sorted(m for m in ('numba', 'scipy', 'halftone.kernels', 'halftone.diffuse') if m in sys.modules)\n"
+            "print(','.join(heavy))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
+    assert out.stdout.strip() == "", f"imported: {out.stdout.strip()}"
+    # The lazy names still resolve, to the real objects.
+    import halftone
+    from halftone.diffuse import Diffuser
+
+    assert halftone.Diffuser is Diffuser and "Diffuser" in dir(halftone)
+    with pytest.raises(AttributeError, match="no attribute 'nope'"):
+        halftone.nope
