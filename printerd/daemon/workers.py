@@ -44,7 +44,8 @@ def _init_worker(progress_queue: Any) -> None:
     # A worker must not outlive the daemon (kill -9 of the daemon: no one reads its results).
     _die_with_parent()
     # Import the heavy parts once, at start, not inside the first job.
-    import halftone  # noqa: F401
+    import halftone.pipeline  # noqa: F401  (halftone's package import is light; this loads the kernels)
+    import halftone.resample  # noqa: F401
     import gamut.svbrdf  # noqa: F401
 
 
