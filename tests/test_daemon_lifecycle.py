@@ -1,0 +1,89 @@
+"""printerd serve's lifecycle: SIGTERM drains the job printing and keeps the queue, SIGHUP
+reloads the config without losing a job, and preparation stays bounded however many jobs
+wait."""
+
+from __future__ import annotations
+
+import signal
+
+import pytest
+
+from gamut.document import save
+from gamut.document.examples import card
+from printerd.daemon.config import load_config
+from printerd.daemon.engine import Engine
+from sim.testing import SimProcess
+
+from daemon_util import Daemon, wait_until, write_config
+
+DPI = 100
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    path = tmp_path_factory.mktemp("doc") / "card.svbrdf"
+    save(card(ppi=20.0), path)
+    return path.read_bytes()
+
+
+def test_sigterm_finishes_the_printing_job_keeps_the_queue_and_exits_0(tmp_path, data):
+    record, link = tmp_path / "printed", tmp_path / "tty"
+    with SimProcess("--record", str(record), "--dpi", str(DPI), str(DPI), "--link", str(link),
+                    "--row-time", "0.002"):
+        config = write_config(tmp_path / "d", device=str(link))
+        daemon = Daemon(config).start()
+        client = daemon.client()
+        first = client.submit(data)["id"]
+        second = client.submit(data)["id"]
+        wait_until(lambda: client.job(first)["stage"] == "printing", message="first job printing")
+        assert daemon.terminate() == 0
+        # restart: the first job completed before the exit, the second is still there and prints
+        with Daemon(config) as daemon:
+            client = daemon.client()
+            assert client.job(first)["state"] == "completed"
+            assert client.job(second)["state"] in ("pending", "processing")
+            assert client.wait(second)["state"] == "completed"
+    assert len(list(record.iterdir())) == 2
+
+
+def test_sighup_adds_a_printer_without_losing_a_job(tmp_path, data):
+    link_a, link_b = tmp_path / "tty-a", tmp_path / "tty-b"
+    with SimProcess("--dpi", str(DPI), str(DPI), "--link", str(link_a)), \
+            SimProcess("--dpi", str(DPI), str(DPI), "--link", str(link_b)):
+        config = write_config(tmp_path / "d", device=str(link_a))
+        with Daemon(config) as daemon:
+            client = daemon.client()
+            held = client.submit(data, hold=True)["id"]
+            config.write_text(config.read_text() + f'\n[printers.q]\ndevice = "{link_b}"\ndpi = {DPI}\n')
+            daemon.proc.send_signal(signal.SIGHUP)
+            wait_until(lambda: [p["name"] for p in client.printers()] == ["p", "q"], message="q added")
+            on_q = client.submit(data, printer="q")["id"]
+            assert client.wait(on_q)["state"] == "completed"
+            assert client.job(held)["state"] == "pending-held"  # untouched by the reload
+            config.write_text("this is = not TOML [")
+            daemon.proc.send_signal(signal.SIGHUP)  # a broken config is refused, the old one kept
+            wait_until(lambda: "reload failed" in daemon.log.read_text(), message="reload refused")
+            client.release(held)
+            assert client.wait(held)["state"] == "completed"
+            assert [p["name"] for p in client.printers()] == ["p", "q"]
+
+
+def test_preparation_is_bounded_by_prepare_ahead_however_many_jobs_wait(tmp_path, data):
+    with SimProcess("--dpi", str(DPI), str(DPI)) as sim:
+        engine = Engine(load_config(write_config(tmp_path / "d", device=sim.path, extra="prepare-ahead = 1")))
+        engine.start()
+        try:
+            engine.pause("p")
+            ids = [engine.submit(data, owner_uid=1000, owner="alice")["id"] for _ in range(6)]
+            ready = lambda: [j["id"] for j in engine.jobs() if "job-queued-for-marker" in j["state_reasons"]]  # noqa: E731
+            wait_until(lambda: len(ready()) == 2, message="two jobs prepared")
+            engine._dispatch()  # one more scheduler pass: it starts nothing
+            assert ready() == ids[:2]
+            assert [j["state"] for j in engine.jobs()][2:] == ["pending"] * 4
+            engine.resume("p")
+            wait_until(lambda: all(j["state"] == "completed" for j in engine.jobs(all=True)), timeout=120,
+                       message="all printed")
+            order = sorted(engine.jobs(all=True), key=lambda j: j["completed"])
+            assert [j["id"] for j in order] == ids  # first come, first printed
+        finally:
+            engine.stop()
