@@ -1,20 +1,18 @@
 """Command line: ``python -m devices send|status|abort|list`` (see :mod:`devices.cli`)."""
+# The first statement is the guard: a Ctrl-C while the command loads (numpy, pyserial) is
+# exit 130 and one line from here on. Before it, the interpreter itself is starting (runpy,
+# site) and no code of the project can catch the signal.
+try:
+    import sys
 
-from __future__ import annotations
+    from devices.cli import main
+except KeyboardInterrupt:
+    import signal
+    import sys
 
-import signal
-import sys
-
-
-def _run() -> int:
-    try:
-        from .cli import main  # numpy, pyserial: a Ctrl-C can come while they load
-    except KeyboardInterrupt:
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-        print("python -m devices: interrupted; nothing was sent", file=sys.stderr)
-        return 130
-    return main()
-
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    print("python -m devices: interrupted; nothing was sent", file=sys.stderr)
+    raise SystemExit(130) from None
 
 if __name__ == "__main__":
-    sys.exit(_run())
+    sys.exit(main())

@@ -163,6 +163,9 @@ def _send(args: argparse.Namespace) -> int:
         raise _Failure(_naming(args.folder, str(exc)), EXIT_USAGE) from None
     except OSError as exc:
         raise _Failure(_naming(args.folder, exc.strerror or str(exc)), EXIT_USAGE) from None
+    except RecursionError:  # json's decoder on absurdly nested job.json
+        raise _Failure(f"{args.folder / 'job.json'}: nested too deeply to be a job description",
+                       EXIT_USAGE) from None
     progress = None if args.quiet else ProgressPrinter(sys.stderr)
     printer = _connect(args, reconnect_timeout=args.reconnect_timeout)
     try:

@@ -150,21 +150,27 @@ def test_ctrl_c_while_waiting_for_job_begin_aborts_the_job(device, job):
 
 @pytest.mark.parametrize("delay", [0.0, 0.05, 0.15, 0.3, 0.6])
 def test_ctrl_c_during_start_up_is_never_a_traceback(device, job, delay):
-    # Once the CLI's first line runs, it exits 130 with one line, whichever import or step
-    # it was in. Before that the interpreter decides: before Python installs its SIGINT
-    # handler the signal kills the process (the shell reports 130); while CPython itself
-    # is still initialising (importing `site`) it reports "Fatal Python error:
-    # init_import_site" and exits 1, before any code of ours exists to catch it.
+    # Once the CLI's first statement runs, it exits 130 with one line, whichever import
+    # or step it was in.
     proc = _devices("send", "-q", "--connect-timeout", "600", "--port", device.path, str(job))
     select.select([], [], [], delay)  # a moment of start-up, not a synchronisation
     proc.send_signal(signal.SIGINT)
     code, err = _finish(proc)
-    if code == -signal.SIGINT:
-        assert err == ""
-    elif code == 1 and err.startswith("Fatal Python error: init_import_site"):
-        assert not re.search(r"[/\\](devices|sim)[/\\]\w+\.py", err), err  # no frame of ours
-    else:
+    if not _interpreters_own(code, err):
         _assert_interrupted(code, err)
+
+
+def _interpreters_own(code: int, err: str) -> bool:
+    """Whether a start-up interrupt was handled by CPython before any project code ran.
+
+    Before Python installs its SIGINT handler the signal kills the process (the shell
+    reports 130); while CPython imports ``site`` it reports "Fatal Python error:
+    init_import_site" (exit 1); in runpy, before the package's ``__main__`` starts, it
+    prints runpy's own traceback. None of these may show a frame of the project.
+    """
+    ours = re.search(r"[/\\](devices|sim)[/\\]\w+\.py", err)
+    assert not ours, err
+    return code == -signal.SIGINT or code == 1 and err.startswith("Fatal Python error: init_import_site")
 
 
 # --- the printer is never left wedged ---------------------------------------------------------
@@ -382,3 +388,35 @@ def test_a_job_left_behind_is_resumed_by_print_job_with_its_id(tmp_path, slow_jo
 
 def _interrupt():
     raise KeyboardInterrupt
+
+
+def test_a_deeply_nested_job_json_is_bad_input(tmp_path):
+    folder = tmp_path / "nested"
+    folder.mkdir()
+    (folder / "job.json").write_text("[" * 100_000 + "]" * 100_000)
+    proc = _run("send", "--port", str(tmp_path / "tty"), str(folder))
+    assert proc.returncode == 2 and "job.json" in proc.stderr and proc.stderr.count("\n") == 1
+
+
+@pytest.mark.parametrize("delay", [0.0, 0.05, 0.1, 0.2, 0.3])
+def test_sim_ctrl_c_at_start_up_is_never_a_traceback_of_ours(tmp_path, delay):
+    # Serving, SIGINT is the normal stop (exit 0, link removed); before that, 130 and one
+    # line; before the project's first statement, the interpreter's own (_interpreters_own).
+    link = tmp_path / "tty"
+    proc = subprocess.Popen([sys.executable, "-m", "sim", "serve", "--pty", "--link", str(link)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    select.select([], [], [], delay)  # a moment of start-up, not a synchronisation
+    proc.send_signal(signal.SIGINT)
+    code, err = _finish(proc)
+    if _interpreters_own(code, err):
+        return
+    assert code in (0, 130), (code, err)
+    assert err == ("" if code == 0 else "python -m sim: interrupted\n")
+    assert not link.exists()
+
+
+def test_sim_ctrl_c_while_serving_stops_it_cleanly(tmp_path):
+    with SimProcess("--link", tmp_path / "tty") as sim:
+        sim.signal(signal.SIGINT)
+        assert sim.proc.wait(DEADLINE) == 0
+        assert sim.log() == "" and not (tmp_path / "tty").exists()
