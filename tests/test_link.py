@@ -128,9 +128,15 @@ def test_window_limits_frames_in_flight_and_blocks_send(links):
         host.send(band(i, 10), timeout=5)
     with pytest.raises(TimeoutError):
         host.send(band(4, 10), timeout=0.3)
-    time.sleep(1.3)  # longer than dead_after: zero-window probes keep the link alive
+    # Zero-window probes keep the link alive past dead_after: wait for the probes (the
+    # event) over more than dead_after of the link's clock, not for a fixed sleep.
+    stalled_at, probes = time.monotonic(), host.stats.probes_sent
+    deadline = stalled_at + 20
+    while host.stats.probes_sent < probes + 3 or time.monotonic() - stalled_at <= 1.0:
+        assert host.connected, host.failure
+        assert time.monotonic() < deadline, "no zero-window probes"
+        threading.Event().wait(0.01)
     assert host.connected and host.in_flight <= 4
-    assert host.stats.probes_sent > 0
     got = [device.receive(timeout=5) for _ in range(4)]
     host.send(band(5, 10), timeout=5)  # the withdrawn band 4 was never sent
     assert [m.first_row for m in got] == [0, 1, 2, 3]
@@ -387,22 +393,23 @@ def test_host_retransmits_on_nak_and_on_timeout(links):
 
 
 def test_connect_to_nothing_fails_in_bounded_time(links):
-    a, _b = loopback_pair()
+    a, b = loopback_pair()
     host = links(a, "host", connect_interval=0.05, connect_attempts=4)
-    start = time.monotonic()
+    # Bounded by the link's own rule (4 CONNECTs, then LinkFailed), not by the caller's
+    # timeout (that would be TimeoutError); counted on the wire, not timed.
     with pytest.raises(LinkFailed, match="no CONNECT_ACK after 4 CONNECTs"):
-        host.connect(timeout=5)
-    assert time.monotonic() - start < 2.0
+        host.connect(timeout=30)
+    frames = FrameParser().feed(b.read(1 << 16, timeout=1.0))
+    assert [f.kind for f in frames] == [FrameKind.CONNECT] * 4
 
 
 def test_silent_peer_fails_the_host_in_bounded_time(links):
     host, device = connected_pair(links, host_kwargs={"dead_after": 0.3, "max_retries": 100})
     device.close()  # stops answering, sends nothing
-    start = time.monotonic()
+    # LinkFailed, not the flush's TimeoutError: dead_after ended it, not the caller's wait.
     with pytest.raises(LinkFailed, match="peer silent"):
-        host.send(StatusQuery(), timeout=5)
-        host.flush(timeout=5)
-    assert time.monotonic() - start < 2.0
+        host.send(StatusQuery(), timeout=30)
+        host.flush(timeout=30)
     with pytest.raises(LinkFailed):
         host.send(StatusQuery(), timeout=5)
 
