@@ -8,8 +8,8 @@ rule), zero-window probes, keepalive and dead-peer detection.
 The same :class:`Link` serves the host (``role="host"``: connects, probes, fails on a dead
 peer) and the device (``role="device"``: answers connects, resets when it has no session).
 It is driven by :meth:`Link.poll` (one read-process-timers step), either from a background
-thread (:meth:`Link.start`) or from the caller's own loop; :meth:`send`, :meth:`flush` and
-:meth:`receive` drive ``poll`` themselves when no thread runs.
+thread (:meth:`Link.start`) or from the caller's own loop; :meth:`Link.send`, :meth:`Link.flush` and
+:meth:`Link.receive` drive ``poll`` themselves when no thread runs.
 
 References
 ----------

@@ -15,12 +15,12 @@ so that CIELAB is ``lab_from_xyzn(f(XYZ / XYZ_white))``.
 
 References
 ----------
-.. [1] IEC 61966-2-1:1999, Multimedia systems and equipment -- Colour measurement and
+.. [sRGB] IEC 61966-2-1:1999, Multimedia systems and equipment -- Colour measurement and
    management -- Default RGB colour space -- sRGB.
-.. [2] CIE 15:2004, Colorimetry, section 8.2.1 (CIELAB).
-.. [3] K. M. Lam, Metamerism and colour constancy, PhD thesis, University of Bradford, 1985
+.. [CIE15] CIE 15:2004, Colorimetry, section 8.2.1 (CIELAB).
+.. [Lam85] K. M. Lam, Metamerism and colour constancy, PhD thesis, University of Bradford, 1985
    (the Bradford transform).
-.. [4] T. Pereira and S. Rusinkiewicz, Gamut mapping spatially varying reflectance with an
+.. [PR12] T. Pereira and S. Rusinkiewicz, Gamut mapping spatially varying reflectance with an
    improved BRDF similarity metric, Computer Graphics Forum 31(4), 2012.
 """
 

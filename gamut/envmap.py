@@ -17,8 +17,8 @@ energy sum_j L_j dOmega_j (per channel) is unchanged.
 
 References
 ----------
-.. [1] P. Debevec, Rendering synthetic objects into real scenes, SIGGRAPH 1998 (light probes).
-.. [2] G. Ward, Real pixels, Graphics Gems II, 1991 (the Radiance RGBE .hdr format).
+.. [Deb98] P. Debevec, Rendering synthetic objects into real scenes, SIGGRAPH 1998 (light probes).
+.. [War91] G. Ward, Real pixels, Graphics Gems II, 1991 (the Radiance RGBE .hdr format).
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """CasADi twin of the colour pipeline and of any linear image metric.
 
 Optimisers (the projection of one BRDF onto an ink gamut, and the coupled svBRDF problems of
-MATH.md section 5) need the metric as a differentiable expression. This module rebuilds, in
+docs/math.md, section 5) need the metric as a differentiable expression. This module rebuilds, in
 CasADi symbols (SX or MX), exactly what :class:`gamut.metric.LinearImageMetric` computes in
 numpy:
 
@@ -147,7 +147,7 @@ def perceptual_from_precoloured_sym(colour_space: str, linear: Sym) -> Sym:
 def weights_perceptual(metric, curves: ArrayLike, name: str = "P_weights") -> ca.Function:
     """``P(x)``: the perceptual image (S, 3) of the ink mix ``W x``.
 
-    The building block of coupled svBRDF objectives (MATH.md section 5): the difference term
+    The building block of coupled svBRDF objectives (docs/math.md, section 5): the difference term
     compares ``P(x_u) - P(x_v)`` with the targets' ``metric.perceptual(y_u) - metric.perceptual(y_v)``,
     weighted by ``metric.sample_weights`` (:func:`power_distance_sym` on the differences).
 

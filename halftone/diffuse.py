@@ -24,17 +24,17 @@ numbers are a counter-based hash of (seed, page row, column, composite).
 
 References
 ----------
-Floyd, R. W. and Steinberg, L. (1976). An adaptive algorithm for spatial greyscale. Proc. SID
-17(2), 75-77.
-Ostromoukhov, V. (2001). A simple and efficient error-diffusion algorithm. SIGGRAPH 2001.
-Zhou, B. and Fang, X. (2003). Improving mid-tone quality of variable-coefficient error
-diffusion using threshold modulation. SIGGRAPH 2003, 437-444.
-Steele, G. L., Lea, D. and Flood, C. H. (2014). Fast splittable pseudorandom number
-generators. OOPSLA 2014 (splitmix64).
-Shaked, D., Arad, N., Fitzhugh, A. and Sobel, I. (1996). Color diffusion: error diffusion for
-color halftones. HP Labs technical report HPL-96-128R1 (vector error diffusion).
-Morovic, J., Lammens, J. et al. (2011). HANS: Halftone area Neugebauer separation (halftoning
-over Neugebauer primaries rather than per colorant).
+.. [FS76] R. W. Floyd, L. Steinberg, "An adaptive algorithm for spatial greyscale", Proc. SID
+   17(2), 75-77, 1976.
+.. [Ost01] V. Ostromoukhov, "A simple and efficient error-diffusion algorithm", SIGGRAPH 2001.
+.. [ZF03] B. Zhou, X. Fang, "Improving mid-tone quality of variable-coefficient error
+   diffusion using threshold modulation", SIGGRAPH 2003, 437-444.
+.. [SLF14] G. L. Steele, D. Lea, C. H. Flood, "Fast splittable pseudorandom number
+   generators", OOPSLA 2014 (splitmix64).
+.. [SAFS96] D. Shaked, N. Arad, A. Fitzhugh, I. Sobel, "Color diffusion: error diffusion for
+   color halftones", HP Labs technical report HPL-96-128R1, 1996 (vector error diffusion).
+.. [ML11] J. Morovic, J. Lammens et al., "HANS: Halftone area Neugebauer separation", 2011
+   (halftoning over Neugebauer primaries rather than per colorant).
 """
 
 from __future__ import annotations
@@ -93,13 +93,13 @@ DIFFUSION_METHODS: Registry[DiffusionMethod] = Registry("method", {
 })
 
 
-def index_dtype(n_inks: int) -> np.dtype:
-    """Smallest unsigned dtype holding composite indices 0..n_inks-1 (uint8 or uint16)."""
-    if n_inks <= 256:
+def index_dtype(n_composites: int) -> np.dtype:
+    """Smallest unsigned dtype holding composite indices 0..n_composites-1 (uint8 or uint16)."""
+    if n_composites <= 256:
         return np.dtype(np.uint8)
-    if n_inks <= 65536:
+    if n_composites <= 65536:
         return np.dtype(np.uint16)
-    raise ValueError(f"n_inks = {n_inks}: at most 65536 composites")
+    raise ValueError(f"n_composites = {n_composites}: at most 65536 composites")
 
 
 def _method(method: str) -> DiffusionMethod:
@@ -114,7 +114,7 @@ class Diffuser:
 
     Parameters
     ----------
-    n_inks : int
+    n_composites : int
         Number of composites N.
     width : int
         Page width in dots.
@@ -134,22 +134,22 @@ class Diffuser:
     (2, 4)
     """
 
-    def __init__(self, n_inks: int, width: int, method: str = "ostromoukhov", *,
+    def __init__(self, n_composites: int, width: int, method: str = "ostromoukhov", *,
                  tol: float = DEFAULT_TOLERANCE, seed: int = 0, start_row: int = 0) -> None:
-        if int(n_inks) < 1:
-            raise ValueError(f"n_inks must be >= 1; got {n_inks}")
+        if int(n_composites) < 1:
+            raise ValueError(f"n_composites must be >= 1; got {n_composites}")
         if int(width) < 1:
             raise ValueError(f"width must be >= 1; got {width}")
         self.method = _method(method)
-        self.n_inks = int(n_inks)
+        self.n_composites = int(n_composites)
         self.width = int(width)
         self.tol = float(tol)
         if not 0 <= int(seed) < 2**63:
             raise ValueError(f"seed must be in [0, 2**63); got {seed}")
         self.seed = int(seed)
-        self.dtype = index_dtype(self.n_inks)
-        self._carry = np.zeros((self.width, self.n_inks), dtype=np.float32)
-        self._scratch = np.zeros((self.width, self.n_inks), dtype=np.float32)
+        self.dtype = index_dtype(self.n_composites)
+        self._carry = np.zeros((self.width, self.n_composites), dtype=np.float32)
+        self._scratch = np.zeros((self.width, self.n_composites), dtype=np.float32)
         if int(start_row) < 0:
             raise ValueError(f"start_row must be >= 0; got {start_row}")
         # Page row of the next band's first row: it sets the serpentine direction (and the
@@ -162,9 +162,9 @@ class Diffuser:
         Raises ``ValueError`` naming the first bad pixel (page coordinates) and leaves the
         state as it was, so a corrected band can be fed again.
         """
-        band = check_shape(band, self.n_inks)
+        band = check_shape(band, self.n_composites)
         if band.shape[1] != self.width:
-            raise ValueError(f"band must have shape (h, {self.width}, {self.n_inks}); got {band.shape}")
+            raise ValueError(f"band must have shape (h, {self.width}, {self.n_composites}); got {band.shape}")
         h = band.shape[0]
         out = np.empty((h, self.width), dtype=self.dtype)
         if h == 0:

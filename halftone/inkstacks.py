@@ -5,8 +5,8 @@ halftone knows ink sets but not BRDFs, so it asks only for names and stacks. Any
 
 References
 ----------
-Matusik, W. et al. (2009). Printing spatially-varying reflectance. ACM TOG 28(5), 128
-(composite inks as stacks of physical layers at one dot).
+.. [MAG09] W. Matusik et al., "Printing spatially-varying reflectance", ACM TOG 28(5), 128,
+   2009 (composite inks as stacks of physical layers at one dot).
 """
 
 from __future__ import annotations

@@ -16,10 +16,10 @@ vectorised check of each row.
 
 References
 ----------
-Floyd, R. W. and Steinberg, L. (1976). An adaptive algorithm for spatial greyscale.
-Proceedings of the Society for Information Display 17(2), 75-77.
-Ostromoukhov, V. (2001). A simple and efficient error-diffusion algorithm. SIGGRAPH 2001,
-567-572 (the variable-coefficient table below is the paper's, levels 0-127; 128-255 mirror).
+.. [FS76] R. W. Floyd, L. Steinberg, "An adaptive algorithm for spatial greyscale",
+   Proceedings of the Society for Information Display 17(2), 75-77, 1976.
+.. [Ost01] V. Ostromoukhov, "A simple and efficient error-diffusion algorithm", SIGGRAPH 2001,
+   567-572 (the variable-coefficient table below is the paper's, levels 0-127; 128-255 mirror).
 """
 
 from __future__ import annotations

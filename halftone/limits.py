@@ -18,9 +18,9 @@ weights stay convex. A pixel under its caps is unchanged.
 
 References
 ----------
-Morovic, J., Morovic, P. and Arnabat, J. (2012). HANS - controlling inkjet print attributes via
-Neugebauer primary area coverages. IEEE TIP 21(2), 688-696 (coverage per colorant as a sum of
-area coverages of the primaries containing it).
+.. [MMA12] J. Morovic, P. Morovic, J. Arnabat, "HANS -- controlling inkjet print attributes via
+   Neugebauer primary area coverages", IEEE TIP 21(2), 688-696, 2012 (coverage per colorant as
+   a sum of area coverages of the primaries containing it).
 """
 
 from __future__ import annotations
@@ -64,7 +64,7 @@ class InkLimiter:
     def __init__(self, inkset: InkStacks, limits: Mapping[str, float]) -> None:
         member = stack_membership(inkset)
         physical = list(inkset.physical)
-        self.n_inks = len(inkset.names)
+        self.n_composites = len(inkset.names)
         self.limits: dict[str, float] = {}
         for ink, cap in limits.items():
             if ink not in physical:
@@ -76,7 +76,7 @@ class InkLimiter:
         # Print order, so the result does not depend on the mapping's order.
         self._rows = [(physical.index(ink), self.limits[ink]) for ink in physical if ink in self.limits]
         self._member = member
-        limited = np.zeros(self.n_inks, dtype=bool)
+        limited = np.zeros(self.n_composites, dtype=bool)
         for p, _ in self._rows:
             limited |= member[p]
         self.empty = empty_composite(inkset)
@@ -84,7 +84,7 @@ class InkLimiter:
         self._free = np.flatnonzero(self.free)
         self._caps = np.array([cap for _, cap in self._rows], dtype=np.float64)
         self._inside_count = np.array([member[p].sum() for p, _ in self._rows], dtype=np.int64)
-        self._inside = np.zeros((len(self._rows), self.n_inks), dtype=np.int64)
+        self._inside = np.zeros((len(self._rows), self.n_composites), dtype=np.int64)
         for lim, (p, _) in enumerate(self._rows):
             idx = np.flatnonzero(member[p])
             self._inside[lim, :idx.size] = idx
@@ -96,12 +96,12 @@ class InkLimiter:
                  row_offset: int = 0) -> np.ndarray:
         """Return limited weights: a new array of the input's float dtype (float32 stays
         float32, halving a band's memory), after validating the input."""
-        w = check_weights(weights, self.n_inks, tol=tol, row_offset=row_offset)
+        w = check_weights(weights, self.n_composites, tol=tol, row_offset=row_offset)
         out = np.empty_like(w)
         if not self._rows:
             out[...] = w
             return out
-        _limit_pixels(w.reshape(-1, self.n_inks), out.reshape(-1, self.n_inks),
+        _limit_pixels(w.reshape(-1, self.n_composites), out.reshape(-1, self.n_composites),
                       self._inside, self._inside_count, self._caps, self._free,
                       -1 if self.empty is None else self.empty)
         return out

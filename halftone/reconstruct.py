@@ -19,11 +19,12 @@ Filters (``HVS_FILTERS``), both normalised to unit DC gain:
 
 References
 ----------
-Näsänen, R. (1984). Visibility of halftone dot textures. IEEE Trans. SMC 14(6), 920-924.
-Analoui, M. and Allebach, J. P. (1992). Model-based halftoning using direct binary search.
-Proc. SPIE 1666, 96-108.
-Kim, S. H. and Allebach, J. P. (2002). Impact of HVS models on model-based halftoning. IEEE
-TIP 11(3), 258-269.
+.. [Näs84] R. Näsänen, "Visibility of halftone dot textures", IEEE Trans. SMC 14(6), 920-924,
+   1984.
+.. [AA92] M. Analoui, J. P. Allebach, "Model-based halftoning using direct binary search",
+   Proc. SPIE 1666, 96-108, 1992.
+.. [KA02] S. H. Kim, J. P. Allebach, "Impact of HVS models on model-based halftoning", IEEE
+   TIP 11(3), 258-269, 2002.
 """
 
 from __future__ import annotations
@@ -104,10 +105,10 @@ def lowpass(planes: np.ndarray, kernel: np.ndarray) -> np.ndarray:
     return out
 
 
-def render_halftone(indices: np.ndarray, n_inks: int, kernel: np.ndarray) -> np.ndarray:
+def render_halftone(indices: np.ndarray, n_composites: int, kernel: np.ndarray) -> np.ndarray:
     """Continuous-tone rendering (H, W, N) of a halftone: its one-hot planes, low-passed."""
     idx = np.asarray(indices)
-    onehot = np.zeros(idx.shape + (n_inks,))
+    onehot = np.zeros(idx.shape + (n_composites,))
     np.put_along_axis(onehot, idx[..., None].astype(np.int64), 1.0, axis=-1)
     return lowpass(onehot, kernel)
 

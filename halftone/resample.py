@@ -22,8 +22,8 @@ downsampling use ``"area"`` (bilinear then skips pixels and aliases).
 
 References
 ----------
-Burger, W. and Burge, M. J. (2009). Principles of Digital Image Processing: Core Algorithms,
-ch. 10 (interpolation as convolution with non-negative kernels of unit sum).
+.. [BB09] W. Burger, M. J. Burge, "Principles of Digital Image Processing: Core Algorithms",
+   2009, chapter 10 (interpolation as convolution with non-negative kernels of unit sum).
 """
 
 from __future__ import annotations

@@ -68,27 +68,27 @@ def raise_invalid(code: int, y: int, x: int, ink: int, value: float, *, tol: flo
         raise ValueError(f"{name} do not sum to 1 at {where}: sum {value!r} (tolerance {tol})")
 
 
-def check_shape(weights: np.ndarray, n_inks: int, name: str = "weights") -> np.ndarray:
-    """Return ``weights`` as an array, raising ``ValueError`` unless it is float (H, W, n_inks)."""
+def check_shape(weights: np.ndarray, n_composites: int, name: str = "weights") -> np.ndarray:
+    """Return ``weights`` as an array, raising ``ValueError`` unless it is float (H, W, n_composites)."""
     arr = np.asarray(weights)
     if arr.ndim != 3:
         raise ValueError(f"{name} must have shape (H, W, N); got shape {arr.shape}")
-    if arr.shape[2] != n_inks:
-        raise ValueError(f"{name} has {arr.shape[2]} inks on its last axis; the ink set has {n_inks}")
+    if arr.shape[2] != n_composites:
+        raise ValueError(f"{name} has {arr.shape[2]} inks on its last axis; the ink set has {n_composites}")
     if not np.issubdtype(arr.dtype, np.floating):
         raise ValueError(f"{name} must be floating point; got dtype {arr.dtype}")
     return arr
 
 
-def check_weights(weights: np.ndarray, n_inks: int, *, tol: float = DEFAULT_TOLERANCE,
+def check_weights(weights: np.ndarray, n_composites: int, *, tol: float = DEFAULT_TOLERANCE,
                   row_offset: int = 0, name: str = "weights") -> np.ndarray:
-    """Validate weights of shape (H, W, n_inks); return them as a C-contiguous float array.
+    """Validate weights of shape (H, W, n_composites); return them as a C-contiguous float array.
 
     Parameters
     ----------
     weights : array_like, shape (H, W, N)
         Per-pixel composite-ink weights.
-    n_inks : int
+    n_composites : int
         Number of composites of the ink set (N must equal it).
     tol : float
         Allowed |sum - 1| per pixel and allowed negative value per weight.
@@ -103,7 +103,7 @@ def check_weights(weights: np.ndarray, n_inks: int, *, tol: float = DEFAULT_TOLE
         Wrong shape, ink count or dtype; a NaN/infinite, negative, or not-summing-to-1 pixel
         (the first one in row-major order, as ``(row, column)`` and, where it applies, the ink).
     """
-    arr = np.ascontiguousarray(check_shape(weights, n_inks, name))
+    arr = np.ascontiguousarray(check_shape(weights, n_composites, name))
     if arr.dtype not in (np.float32, np.float64):
         arr = arr.astype(np.float64)
     raise_invalid(*first_invalid(arr, float(tol)), tol=tol, row_offset=row_offset, name=name)

@@ -27,10 +27,10 @@ sockets' descriptors nor speak for the main process (the unit also says
 
 References
 ----------
-.. [1] sd_notify(3), sd_watchdog_enabled(3), sd_listen_fds(3), systemd.service(5),
-   systemd.socket(5): https://www.freedesktop.org/software/systemd/man/
-.. [2] "The sd_notify protocol", systemd's docs/NOTIFY.md (the wire format, and that a
-   datagram must be sent with the sender's credentials).
+.. [systemd] sd_notify(3), sd_watchdog_enabled(3), sd_listen_fds(3), systemd.service(5),
+   systemd.socket(5): https://www.freedesktop.org/software/systemd/man/; "The sd_notify
+   protocol", systemd's docs/NOTIFY.md (the wire format, and that a datagram must be sent
+   with the sender's credentials).
 """
 
 from __future__ import annotations

@@ -15,7 +15,7 @@ svBRDF mapping) may precompute images and call :meth:`LinearImageMetric.distance
 
 References
 ----------
-.. [1] T. Pereira and S. Rusinkiewicz, Gamut mapping spatially varying reflectance with an
+.. [PR12] T. Pereira and S. Rusinkiewicz, Gamut mapping spatially varying reflectance with an
    improved BRDF similarity metric, Computer Graphics Forum 31(4), 2012, section 4.
 """
 

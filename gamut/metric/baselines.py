@@ -21,13 +21,13 @@ pipeline, the validation and the batched evaluation:
 
 References
 ----------
-.. [1] W. Matusik, B. Ajdin, J. Gu, J. Lawrence, H. Lensch, F. Pellacini, S. Rusinkiewicz,
+.. [MAG09] W. Matusik, B. Ajdin, J. Gu, J. Lawrence, H. Lensch, F. Pellacini, S. Rusinkiewicz,
    Printing spatially-varying reflectance, ACM Trans. Graph. 28(5), 2009.
-.. [2] F. Pellacini and J. Lawrence, AppWand: editing measured materials using
+.. [PL07] F. Pellacini and J. Lawrence, AppWand: editing measured materials using
    appearance-driven optimization, ACM Trans. Graph. 26(3), 2007.
-.. [3] T. Pereira and S. Rusinkiewicz, Gamut mapping spatially varying reflectance with an
+.. [PR12] T. Pereira and S. Rusinkiewicz, Gamut mapping spatially varying reflectance with an
    improved BRDF similarity metric, Computer Graphics Forum 31(4), 2012.
-.. [4] S. Rusinkiewicz, A new change of variables for efficient BRDF representation, 1998
+.. [Rus98] S. Rusinkiewicz, A new change of variables for efficient BRDF representation, 1998
    (dwi dwo = 4 cos(theta_d) dw_h dw_d).
 """
 

@@ -24,9 +24,9 @@ The ground truth the 1/f metric is meant to predict (Pereira and Rusinkiewicz 20
 
 References
 ----------
-.. [1] T. Pereira and S. Rusinkiewicz, Gamut mapping spatially varying reflectance with an
+.. [PR12] T. Pereira and S. Rusinkiewicz, Gamut mapping spatially varying reflectance with an
    improved BRDF similarity metric, Computer Graphics Forum 31(4), 2012, section 4.1.
-.. [2] A. Ngan, F. Durand and W. Matusik, Image-driven navigation of analytical BRDF models,
+.. [NDM06] A. Ngan, F. Durand and W. Matusik, Image-driven navigation of analytical BRDF models,
    EGSR 2006.
 """
 

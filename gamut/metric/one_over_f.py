@@ -26,9 +26,9 @@ that the white Lambertian sphere (rho = 1/pi) has I(0) = 1.
 
 References
 ----------
-.. [1] T. Pereira and S. Rusinkiewicz, Gamut mapping spatially varying reflectance with an
+.. [PR12] T. Pereira and S. Rusinkiewicz, Gamut mapping spatially varying reflectance with an
    improved BRDF similarity metric, Computer Graphics Forum 31(4), 2012, sections 4.1-4.2.
-.. [2] S. Rusinkiewicz, A new change of variables for efficient BRDF representation,
+.. [Rus98] S. Rusinkiewicz, A new change of variables for efficient BRDF representation,
    Eurographics Rendering Workshop, 1998.
 """
 

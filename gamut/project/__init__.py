@@ -123,7 +123,7 @@ class Projector:
 
     @property
     def n_composites(self) -> int:
-        return self.images.n_inks
+        return self.images.n_composites
 
     def _prepare(self, rho):
         y = check_targets(rho, self.metric.n_theta)
@@ -164,7 +164,7 @@ class Projector:
         """
         lead, flat, per = self._prepare(rho)
         img = self.images
-        n = img.n_inks
+        n = img.n_composites
         starts = check_starts(x0, flat.shape[0], n)
         if starts is None:
             if start == "uniform":
@@ -197,7 +197,7 @@ class Projector:
         lead, flat, per = self._prepare(rho)
         img = self.images
         targets = np.ascontiguousarray(per)
-        starts = check_starts(x0, flat.shape[0], img.n_inks)
+        starts = check_starts(x0, flat.shape[0], img.n_composites)
         if starts is None:
             xs = nearest_vertices(img, targets)
         else:

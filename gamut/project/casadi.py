@@ -102,7 +102,7 @@ class CasadiProjector:
                  ipopt_options: dict | None = None) -> None:
         self.images = images
         self._work = images.workspace()
-        n, s = self.images.n_inks, self.images.n_samples
+        n, s = self.images.n_composites, self.images.n_samples
         self._n, self._s = n, s
         dense = ca.Sparsity.dense
         sp_x, sp_p = dense(n, 1), dense(3 * s + 1, 1)

@@ -148,7 +148,7 @@ class InkImages:
                    names=tuple(getattr(inkset, "names", ())))
 
     @property
-    def n_inks(self) -> int:
+    def n_composites(self) -> int:
         return int(self.a3.shape[2])
 
     @property
@@ -157,7 +157,7 @@ class InkImages:
 
     def workspace(self) -> tuple:
         """Work buffers for :meth:`evaluate`: one per thread (or per solver) that evaluates."""
-        s_n, n = self.n_samples, self.n_inks
+        s_n, n = self.n_samples, self.n_composites
         return (np.arange(n, dtype=np.int64), np.empty((s_n, 3)), np.empty((s_n, 3)), np.empty(s_n),
                 np.empty((s_n, 3)), np.empty((s_n, 3, 3)), np.empty((s_n, 3, 3)), np.empty((s_n, 3)))
 
@@ -175,14 +175,14 @@ class InkImages:
         idx, z, r, q, gz, hz_e, hz_p, jtr = work
         xs = np.ascontiguousarray(x, dtype=np.float64)
         t = np.ascontiguousarray(target, dtype=np.float64)
-        D = _evaluate(self.a3, self.w, self.p, self.lab, t, xs, idx, self.n_inks, z, r, q)
+        D = _evaluate(self.a3, self.w, self.p, self.lab, t, xs, idx, self.n_composites, z, r, q)
         if order == 0:
             return D
         _derivatives(self.a3, self.w, self.p, self.lab, z, r, q, gz, hz_e, hz_p, jtr)
         g = gz.reshape(-1) @ self.a2
         if order == 1:
             return D, g
-        return D, g, self.a2.T @ np.matmul(hz_e, self.a3).reshape(-1, self.n_inks)
+        return D, g, self.a2.T @ np.matmul(hz_e, self.a3).reshape(-1, self.n_composites)
 
     def evaluate_numpy(self, x: NDArray[np.float64], target: NDArray[np.float64], order: int = 0):
         """:meth:`evaluate` in plain numpy (the reference the compiled path is tested against).
@@ -230,7 +230,7 @@ class InkImages:
             with np.errstate(divide="ignore", invalid="ignore"):
                 b = np.where(q > 0, self.w * self.p * (self.p - 2.0) * q ** (half - 2.0), 0.0)
             hz += b[:, None, None] * jtr[:, :, None] * jtr[:, None, :]
-        ha = np.matmul(hz, self.a3).reshape(-1, self.n_inks)
+        ha = np.matmul(hz, self.a3).reshape(-1, self.n_composites)
         return D, g, self.a2.T @ ha
 
 
@@ -254,7 +254,7 @@ def nearest_vertices(img: InkImages, per: NDArray[np.float64]) -> NDArray[np.flo
         d2 = np.sum((img.per[None] - targets[:, None]) ** 2, axis=-1)  # (B, N, S)
         vert = d2 ** (0.5 * img.p) @ img.w
     else:
-        vert = np.empty((targets.shape[0], img.n_inks))
+        vert = np.empty((targets.shape[0], img.n_composites))
         _vertex_objectives(img.per, img.w, img.p, targets, vert)
     out = np.zeros_like(vert)
     out[np.arange(vert.shape[0]), np.argmin(vert, axis=1)] = 1.0
@@ -337,7 +337,7 @@ def _f(t):
 def _derivatives(a3, w, p, lab, z, r, q, gz, hz_exact, hz_psd, jtr):
     """Gradient in z, gz (S, 3), and the per-sample Hessians in z (exact and PSD part).
 
-    The gradient in the weights is ``g_i = sum_{s,c} gz[s, c] a3[s, c, i]`` (:func:`_gradient`),
+    The gradient in the weights is ``g_i = sum_{s,c} gz[s, c] a3[s, c, i]`` (:func:`gamut.project.batched._gradient`),
     computed only for the inks that need it.
     """
     s_n, _, n = a3.shape

@@ -1,6 +1,6 @@
 """svBRDF gamut mapping: per-pixel ink weights for a whole spatially varying BRDF.
 
-Four methods (Pereira and Rusinkiewicz 2012, section 5; MATH.md section 5), a registry
+Four methods (Pereira and Rusinkiewicz 2012, section 5; docs/math.md, section 5), a registry
 dispatched by name as colour-science does:
 
 ============== ===============================================================================

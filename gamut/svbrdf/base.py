@@ -21,10 +21,10 @@ __all__ = ["MappingContext", "SvbrdfMapping", "Progress", "weights_dtype", "proj
 Progress = Callable[[str, float], None]
 
 
-def weights_dtype(n_pixels: int, n_inks: int) -> type:
+def weights_dtype(n_pixels: int, n_composites: int) -> type:
     """float64 for small results, float32 above 4 M weights (a 1024 x 1024 page of 57 inks is
     then 228 MiB instead of 456 MiB); rows are convex to float32 rounding."""
-    return np.float64 if n_pixels * n_inks <= (4 << 20) else np.float32
+    return np.float64 if n_pixels * n_composites <= (4 << 20) else np.float32
 
 
 @dataclass
@@ -49,7 +49,7 @@ class MappingContext:
             self.projector = Projector(self.inkset, self.metric)
 
     @property
-    def n_inks(self) -> int:
+    def n_composites(self) -> int:
         return len(self.inkset.names)
 
     @property
@@ -101,7 +101,7 @@ def project_curves(ctx: MappingContext, curves: NDArray) -> tuple[NDArray[np.flo
     """Batched projection of (K, n_theta, 3) curves: weights (K, N) and distances (K,)."""
     curves = np.ascontiguousarray(curves, dtype=np.float64)
     if len(curves) == 0:
-        return np.zeros((0, ctx.n_inks)), np.zeros(0)
+        return np.zeros((0, ctx.n_composites)), np.zeros(0)
     res = ctx.projector.batched(curves, max_iter=PROJECT_MAX_ITER)
     w = np.clip(np.asarray(res.weights, dtype=np.float64), 0.0, None)
     w /= w.sum(axis=1, keepdims=True)

@@ -1,4 +1,4 @@
-"""Clipping: every pixel projected onto the gamut alone (alpha = 0 in MATH.md section 5).
+"""Clipping: every pixel projected onto the gamut alone (alpha = 0 in docs/math.md, section 5).
 
 Identical pixels are projected once: the unique rows of the basis weights for a basis
 document, of the curves otherwise (band by band, then across bands), through the batched
@@ -48,7 +48,7 @@ def map_clip(ctx: MappingContext) -> SvbrdfMapping:
         uniq, inverse = unique_pixels(ctx)
     with ctx.stage("project", 0.1, 1.0):
         w, dist = project_curves(ctx, uniq.reshape(-1, src.n_theta, 3))
-    weights = w.astype(weights_dtype(src.n_pixels, ctx.n_inks))[inverse].reshape(src.height, src.width, -1)
+    weights = w.astype(weights_dtype(src.n_pixels, ctx.n_composites))[inverse].reshape(src.height, src.width, -1)
     counts = np.bincount(inverse, minlength=len(uniq))
     return SvbrdfMapping(
         weights=weights, method="clip", inkset=ctx.inkset,

@@ -330,7 +330,7 @@ def _final_exact(ctx: MappingContext, px: _Pixels, idw: NDArray, delta: NDArray)
         uniq, inverse = np.unique(np.concatenate(rows), axis=0, return_inverse=True)
         curves = uniq
     w, _ = project_curves(ctx, curves.reshape(-1, src.n_theta, 3))
-    return w.astype(weights_dtype(src.n_pixels, ctx.n_inks))[inverse.ravel()], len(uniq)
+    return w.astype(weights_dtype(src.n_pixels, ctx.n_composites))[inverse.ravel()], len(uniq)
 
 
 def _final_quantised(ctx: MappingContext, px: _Pixels, idw: NDArray, delta: NDArray, feats: NDArray,
@@ -387,6 +387,6 @@ def _final_quantised(ctx: MappingContext, px: _Pixels, idw: NDArray, delta: NDAr
                 sums[:, j] += np.bincount(qlabels[a:b], weights=band[:, j], minlength=k)
         curves = sums[used] / counts[used, None]
     w, _ = project_curves(ctx, curves.reshape(-1, src.n_theta, 3))
-    full = np.zeros((k, ctx.n_inks))
+    full = np.zeros((k, ctx.n_composites))
     full[used] = w
-    return full.astype(weights_dtype(n_pix, ctx.n_inks))[qlabels], int(used.sum()), iterations
+    return full.astype(weights_dtype(n_pix, ctx.n_composites))[qlabels], int(used.sum()), iterations

@@ -74,7 +74,7 @@ def map_compress(ctx: MappingContext, n_bases: int = 8) -> SvbrdfMapping:
         Bases chosen for a plain curve array (ignored for a basis document).
     """
     src = ctx.source
-    dtype = weights_dtype(src.n_pixels, ctx.n_inks)
+    dtype = weights_dtype(src.n_pixels, ctx.n_composites)
     if src.has_basis:
         with ctx.stage("project bases", 0.0, 0.9):
             xb, dist = project_curves(ctx, src.basis_curves)

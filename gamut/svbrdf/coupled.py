@@ -1,4 +1,4 @@
-"""The coupled svBRDF mapping problem of MATH.md section 5, as one sparse CasADi NLP.
+"""The coupled svBRDF mapping problem of docs/math.md, section 5, as one sparse CasADi NLP.
 
 Over vertices ``V`` (pixels or cluster means) and edges ``E`` (neighbours),
 
@@ -50,7 +50,7 @@ References
    variational approach", IEEE TIP 14(6), 2005.
 .. [LHM11] C. Lau, W. Heidrich, R. Mantiuk, "Cluster-based color space optimizations",
    ICCV 2011.
-.. [AGH19] J. Andersson, J. Gillis, G. Horn, J. Rawlings, M. Diehl, "CasADi: a software
+.. [AGHRD19] J. Andersson, J. Gillis, G. Horn, J. Rawlings, M. Diehl, "CasADi: a software
    framework for nonlinear optimization and optimal control", Math. Prog. Comp. 11, 2019.
 """
 

@@ -1,7 +1,7 @@
 """Gradient-based svBRDF mapping [KSES05]: the coupled problem over pixels and 4-neighbours.
 
 ``V`` = every pixel, ``E`` = horizontal and vertical neighbours, objective of
-:mod:`gamut.svbrdf.coupled` (MATH.md section 5) warm-started from clipping. It keeps spatial
+:mod:`gamut.svbrdf.coupled` (docs/math.md, section 5) warm-started from clipping. It keeps spatial
 differences, but it spreads the error of a strong out-of-gamut edge over the pixels next to it
 (halo), and its size grows with the pixel count (Pereira and Rusinkiewicz 2012 report about an
 hour for 30 x 30 in MATLAB; here 64 x 64 takes tens of seconds, see ``benchmarks/svbrdf.py``).

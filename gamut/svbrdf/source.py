@@ -4,7 +4,7 @@ A 1024 x 1024 svBRDF of 90-bin RGB curves is 2.3 GiB in float64, so the mapping 
 ask for all curves at once when they can avoid it: they read bands of rows
 (:meth:`SvbrdfSource.band`) and, for documents made of basis materials and weight maps, work
 on the basis curves and the weights (:attr:`SvbrdfSource.basis_curves`,
-:meth:`SvbrdfSource.basis_weights`), from which every pixel's curve is a convex (or at least
+:meth:`gamut.document.Document.basis_weights`), from which every pixel's curve is a convex (or at least
 linear) combination.
 """
 

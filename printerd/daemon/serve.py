@@ -5,7 +5,7 @@ signal handler running between two bytecodes of some thread:
 
 - ``SIGTERM`` / ``SIGINT``: stop accepting, finish the jobs printing now (up to
   ``--drain-timeout`` seconds), leave every other job in the journal, exit 0;
-- ``SIGHUP``: read the config file again and apply it (:meth:`Engine.reload`); a config
+- ``SIGHUP``: read the config file again and apply it (:meth:`printerd.daemon.engine.Engine.reload`); a config
   that does not load is reported and the running one kept.
 
 The service manager's notifications are in one place, :class:`ServiceManager` (filled in
