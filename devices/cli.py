@@ -300,7 +300,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{PROG}: {_one_line(str(exc))}", file=sys.stderr)
         return exc.status
     except BrokenPipeError:
-        return EXIT_FAILED  # stdout closed by the reader (`| head`): nothing to say
+        # stdout closed by the reader (`| head`): nothing to say, and nothing more to flush
+        # at exit (Python would complain about the lost pipe there).
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_FAILED
     except Exception as exc:  # noqa: BLE001  (the boundary: a bug is one line, not a traceback)
         print(f"{PROG}: internal error: {type(exc).__name__}: {_one_line(str(exc))}", file=sys.stderr)
         return EXIT_FAILED

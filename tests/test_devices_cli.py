@@ -420,3 +420,16 @@ def test_sim_ctrl_c_while_serving_stops_it_cleanly(tmp_path):
         sim.signal(signal.SIGINT)
         assert sim.proc.wait(DEADLINE) == 0
         assert sim.log() == "" and not (tmp_path / "tty").exists()
+
+
+def test_list_into_a_closed_pipe_says_nothing():
+    # `python -m devices list | head -0`: the reader is gone; no traceback, no
+    # "Exception ignored" at exit.
+    read_end, write_end = os.pipe()
+    os.close(read_end)
+    try:
+        proc = subprocess.run([sys.executable, "-m", "devices", "list", "--json"], stdout=write_end,
+                              stderr=subprocess.PIPE, text=True, timeout=DEADLINE)
+    finally:
+        os.close(write_end)
+    assert proc.returncode == 1 and proc.stderr == ""
