@@ -99,8 +99,11 @@ def test_install_units_reports_a_root_it_cannot_write(tmp_path):
     blocked.write_text("a file, not a folder")
     done = run_install_units("--prefix", str(blocked))
     assert done.returncode == 1
-    assert done.stderr.startswith("printerd install-units: cannot write ") and "Traceback" not in done.stderr
-    assert len(done.stderr.strip().splitlines()) == 1
+    assert "Traceback" not in done.stderr
+    # A checkout under /tmp or a home folder adds a warning that the service cannot see it;
+    # where the checkout lives is not what this test is about.
+    errors = [line for line in done.stderr.splitlines() if ": warning: " not in line]
+    assert len(errors) == 1 and errors[0].startswith("printerd install-units: cannot write "), done.stderr
 
 
 def test_exec_start_is_quoted_for_systemd():
