@@ -8,6 +8,8 @@ for the same document with the same settings.
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
@@ -27,7 +29,7 @@ DPI = 100
 def documents(tmp_path_factory):
     folder = tmp_path_factory.mktemp("docs")
     paths = {}
-    for ppi in (20.0, 24.0):
+    for ppi in (10.0, 20.0, 24.0):
         paths[ppi] = folder / f"card-{ppi:g}.svbrdf"
         save(card(ppi=ppi), paths[ppi])
     return paths
@@ -53,8 +55,8 @@ def test_card_through_the_api_completes_and_prints_bit_exact(tmp_path, documents
         config = write_config(tmp_path / "d", device=sim.path, method="cluster")
         with Daemon(config) as daemon:
             client = daemon.client()
-            job = client.submit(documents[20.0].read_bytes(), title="card.svbrdf")
-            assert job["state"] in ("pending", "processing") and job["owner_uid"] >= 0
+            job = client.submit(documents[10.0].read_bytes(), title="card.svbrdf")
+            assert job["state"] in ("pending", "processing") and job["owner_uid"] == os.getuid()
             stages = []
             final = client.wait(job["id"], on_event=lambda e: stages.append(e["job"]["stage"]))
             assert final["state"] == "completed", final
@@ -63,71 +65,94 @@ def test_card_through_the_api_completes_and_prints_bit_exact(tmp_path, documents
             assert client.jobs() == [] and [j["id"] for j in client.jobs(all=True)] == [job["id"]]
             printer = client.printer("p")
             assert printer["state"] == "idle" and printer["connected"] and printer["current_job"] is None
-    expected = expected_separations(documents[20.0], tmp_path / "expected", method="cluster")
+    expected = expected_separations(documents[10.0], tmp_path / "expected", method="cluster")
     assert sorted(p.name for p in record.iterdir()) == [f"job-{final['printed_job_id']}"]
     assert_same(record / f"job-{final['printed_job_id']}", expected)
 
 
-def test_a_bad_document_between_two_good_ones_aborts_only_itself(tmp_path, documents):
-    record = tmp_path / "printed"
-    with SimProcess("--record", str(record), "--dpi", str(DPI), str(DPI)) as sim:
-        with Daemon(write_config(tmp_path / "d", device=sim.path)) as daemon:
-            client = daemon.client()
-            good1 = client.submit(documents[20.0].read_bytes(), title="one")
-            bad = client.submit(b"PK\x03\x04 this is not a document", title="bad.svbrdf")
-            good2 = client.submit(documents[24.0].read_bytes(), title="two")
-            finals = [client.wait(j["id"]) for j in (good1, bad, good2)]
-            assert client.status()["queue_length"] == 0
+@pytest.fixture(scope="module")
+def running(tmp_path_factory):
+    """One simulator and one daemon, shared by the tests below (each looks at its own jobs)."""
+    folder = tmp_path_factory.mktemp("running")
+    record = folder / "printed"
+    with SimProcess("--record", str(record), "--dpi", str(DPI), str(DPI), "--row-time", "0.001") as sim:
+        with Daemon(write_config(folder / "d", device=sim.path)) as daemon:
+            yield daemon.client(), record, folder
+
+
+def test_a_bad_document_between_two_good_ones_aborts_only_itself(running, documents):
+    client, record, folder = running
+    before = set(record.iterdir()) if record.exists() else set()
+    good1 = client.submit(documents[20.0].read_bytes(), title="one")
+    bad = client.submit(b"PK\x03\x04 this is not a document", title="bad.svbrdf")
+    good2 = client.submit(documents[24.0].read_bytes(), title="two")
+    finals = [client.wait(j["id"]) for j in (good1, bad, good2)]
+    assert client.status()["queue_length"] == 0
     assert [f["state"] for f in finals] == ["completed", "aborted", "completed"]
     assert finals[1]["state_reasons"] == ["document-format-error"]
     assert "bad.svbrdf" in finals[1]["message"] and "\n" not in finals[1]["message"]
-    assert sorted(p.name for p in record.iterdir()) == sorted(f"job-{f['printed_job_id']}" for f in (finals[0], finals[2]))
-    assert_same(record / f"job-{finals[0]['printed_job_id']}", expected_separations(documents[20.0], tmp_path / "e1"))
-    assert_same(record / f"job-{finals[2]['printed_job_id']}", expected_separations(documents[24.0], tmp_path / "e2"))
+    new = sorted(p.name for p in set(record.iterdir()) - before)
+    assert new == sorted(f"job-{f['printed_job_id']}" for f in (finals[0], finals[2]))
+    assert_same(record / f"job-{finals[0]['printed_job_id']}", expected_separations(documents[20.0], folder / "e1"))
+    assert_same(record / f"job-{finals[2]['printed_job_id']}", expected_separations(documents[24.0], folder / "e2"))
 
 
-def test_hold_release_cancel_and_their_conflicts(tmp_path, documents):
-    record = tmp_path / "printed"
-    with SimProcess("--record", str(record), "--dpi", str(DPI), str(DPI)) as sim:
-        with Daemon(write_config(tmp_path / "d", device=sim.path)) as daemon:
-            client = daemon.client()
-            held = client.submit(documents[20.0].read_bytes(), hold=True)
-            assert (held["state"], held["state_reasons"]) == ("pending-held", ["job-hold-until-specified"])
-            doomed = client.submit(documents[20.0].read_bytes(), hold=True)
-            assert client.cancel(doomed["id"])["state"] == "canceled"
-            with pytest.raises(ApiError) as info:
-                client.release(doomed["id"])
-            assert info.value.status == 409
-            assert client.job(held["id"])["state"] == "pending-held"  # a held job stays held
-            assert client.release(held["id"])["state"] in ("pending", "processing")
-            final = client.wait(held["id"])
-            assert final["state"] == "completed"
-            for action in (client.cancel, client.hold, client.release):
-                with pytest.raises(ApiError) as info:
-                    action(final["id"])
-                assert info.value.status == 409 and info.value.code == "conflict"
-            with pytest.raises(ApiError) as info:
-                client.job(9999)
-            assert info.value.status == 404
-            with pytest.raises(ApiError) as info:
-                client.submit(documents[20.0].read_bytes(), printer="nope")
-            assert info.value.status == 404
-            ids = [j["id"] for j in client.jobs(all=True)]
-            assert ids == sorted(ids) and len(set(ids)) == 2
-    assert [p.name for p in record.iterdir()] == [f"job-{final['printed_job_id']}"]
+def test_hold_release_cancel_and_their_conflicts(running, documents):
+    client, record, _ = running
+    held = client.submit(documents[20.0].read_bytes(), hold=True)
+    assert (held["state"], held["state_reasons"]) == ("pending-held", ["job-hold-until-specified"])
+    assert held["owner_uid"] == os.getuid() and held["requesting_user"] == held["owner"]
+    doomed = client.submit(documents[20.0].read_bytes(), hold=True)
+    assert client.cancel(doomed["id"])["state"] == "canceled"
+    with pytest.raises(ApiError) as info:
+        client.release(doomed["id"])
+    assert info.value.status == 409
+    assert client.job(held["id"])["state"] == "pending-held"  # a held job stays held
+    assert client.release(held["id"])["state"] in ("pending", "processing")
+    final = client.wait(held["id"])
+    assert final["state"] == "completed"
+    for action in (client.cancel, client.hold, client.release):
+        with pytest.raises(ApiError) as info:
+            action(final["id"])
+        assert info.value.status == 409 and info.value.code == "conflict"
+    with pytest.raises(ApiError) as info:
+        client.job(9999)
+    assert info.value.status == 404
+    with pytest.raises(ApiError) as info:
+        client.submit(documents[20.0].read_bytes(), printer="nope")
+    assert info.value.status == 404
+    ids = [j["id"] for j in client.jobs(all=True)]
+    assert ids == sorted(ids) and len(set(ids)) == len(ids)
+    assert (record / f"job-{final['printed_job_id']}").is_dir()
 
 
-def test_pause_keeps_jobs_queued_and_resume_prints_them(tmp_path, documents):
-    with SimProcess("--dpi", str(DPI), str(DPI)) as sim:
-        with Daemon(write_config(tmp_path / "d", device=sim.path)) as daemon:
-            client = daemon.client()
-            wait_until(lambda: client.printer("p")["connected"], message="printer connected")
-            paused = client.pause("p")
-            assert paused["paused"] and paused["state"] == "stopped" and "paused" in paused["state_reasons"]
-            job = client.submit(documents[20.0].read_bytes())
-            # it is prepared ahead, but does not print while the printer is paused
-            wait_until(lambda: "job-queued-for-marker" in client.job(job["id"])["state_reasons"],
-                       message="separations ready")
-            assert client.printer("p")["current_job"] is None
-            assert client.resume("p")["paused"] is False
-            assert client.wait(job["id"])["state"] == "completed"
+def test_cancel_while_printing_aborts_on_the_device_and_the_next_job_prints(running, documents):
+    client, record, _ = running
+    victim = client.submit(documents[24.0].read_bytes())
+    after = client.submit(documents[20.0].read_bytes())
+    wait_until(lambda: client.job(victim["id"])["stage"] == "printing"
+               and client.job(victim["id"])["progress"] > 0.62, every=0.01, message="printing")
+    client.cancel(victim["id"])
+    final = client.wait(victim["id"])
+    assert final["state"] == "canceled" and final["state_reasons"] == ["job-canceled-by-user"]
+    assert client.wait(after["id"])["state"] == "completed"
+    # the device recorded the aborted sheet as failed, never as a complete print
+    assert not (record / f"job-{final['printed_job_id']}").exists()
+    assert (record / f"job-{final['printed_job_id']}-failed").is_dir()
+
+
+def test_pause_keeps_jobs_queued_and_resume_prints_them(running, documents):
+    client, _, _ = running
+    wait_until(lambda: client.printer("p")["connected"], message="printer connected")
+    paused = client.pause("p")
+    try:
+        assert paused["paused"] and paused["state"] == "stopped" and "paused" in paused["state_reasons"]
+        job = client.submit(documents[20.0].read_bytes())
+        # it is prepared ahead, but does not print while the printer is paused
+        wait_until(lambda: "job-queued-for-marker" in client.job(job["id"])["state_reasons"],
+                   message="separations ready")
+        assert client.printer("p")["current_job"] is None
+        assert client.printer("p")["queued_jobs"] == 1
+    finally:
+        assert client.resume("p")["paused"] is False
+    assert client.wait(job["id"])["state"] == "completed"

@@ -188,7 +188,11 @@ class PrinterRunner:
             self.sim.stop()
 
     def cancel_current(self) -> None:
+        """Stop the job this printer runs: abort it on the device (any thread may ask)."""
         self._cancel_current.set()
+        dev = self.device
+        if dev is not None and self.current_job is not None:
+            dev.abort()  # noticed even while the device is paused and sends nothing
         self._wake.set()
 
     def resume(self) -> None:
