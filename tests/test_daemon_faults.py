@@ -30,6 +30,16 @@ def doc(tmp_path_factory):
     return path.read_bytes(), expected
 
 
+@pytest.fixture(scope="module")
+def daemon(tmp_path_factory):
+    """One daemon for the module; its printer's device is a stable tty path that each test
+    serves with a simulator of its own (the daemon reconnects to each on its own)."""
+    folder = tmp_path_factory.mktemp("faults")
+    link = folder / "tty"
+    with Daemon(write_config(folder / "d", device=str(link), printer_extra="reconnect-timeout = 2\n")) as d:
+        yield d.client(), link
+
+
 def _sim(record, link, *faults):
     args = ["--record", str(record), "--dpi", str(DPI), str(DPI), "--link", str(link), "-v"]
     for f in faults:
@@ -53,101 +63,90 @@ def _assert_printed(record, final, expected):
     assert complete == [f"job-{final['printed_job_id']}"]
 
 
-def test_paper_out_stops_the_job_with_media_empty_and_resume_completes_it(tmp_path, doc):
+def test_paper_out_stops_the_job_with_media_empty_and_resume_completes_it(tmp_path, doc, daemon):
     data, expected = doc
-    record, link = tmp_path / "printed", tmp_path / "tty"
+    (client, link), record = daemon, tmp_path / "printed"
     with _sim(record, link, "paper-out@pass=1,row=10", "reload=never") as sim:
-        with Daemon(write_config(tmp_path / "d", device=str(link))) as daemon:
-            client = daemon.client()
-            job = client.submit(data)
-            stopped, printer = wait_until(lambda: _stopped_with(client, job["id"], "media-empty"),
-                                          message="processing-stopped, media-empty")
-            assert printer["state"] == "stopped" and printer["media"]["ready"] is False
-            assert printer["current_job"] == job["id"] and "media-empty" in stopped["message"]
-            assert [j["state"] for j in client.jobs()] == ["processing-stopped"]
-            sim.signal(signal.SIGUSR1)  # the operator loads paper ...
-            wait_until(lambda: "media-empty" not in client.job(job["id"])["state_reasons"], message="paper loaded")
-            # ... and the job waits for the operator's word (auto-resume is off)
-            assert client.job(job["id"])["state"] == "processing-stopped"
-            client.resume("p")
-            final = client.wait(job["id"])
+        job = client.submit(data)
+        stopped, printer = wait_until(lambda: _stopped_with(client, job["id"], "media-empty"),
+                                      message="processing-stopped, media-empty")
+        assert printer["state"] == "stopped" and printer["media"]["ready"] is False
+        assert printer["current_job"] == job["id"] and "media-empty" in stopped["message"]
+        assert [j["state"] for j in client.jobs()] == ["processing-stopped"]
+        sim.signal(signal.SIGUSR1)  # the operator loads paper ...
+        wait_until(lambda: "media-empty" not in client.job(job["id"])["state_reasons"], message="paper loaded")
+        # ... and the job waits for the operator's word (auto-resume is off)
+        assert client.job(job["id"])["state"] == "processing-stopped"
+        client.resume("p")
+        final = client.wait(job["id"])
     assert final["state"] == "completed", final
     _assert_printed(record, final, expected)
 
 
-def test_a_jam_stops_the_job_with_media_jam_and_resume_prints_it_again(tmp_path, doc):
+def test_a_jam_stops_the_job_with_media_jam_and_resume_prints_it_again(tmp_path, doc, daemon):
     data, expected = doc
-    record, link = tmp_path / "printed", tmp_path / "tty"
+    (client, link), record = daemon, tmp_path / "printed"
     with _sim(record, link, "jam@pass=1,row=10", "reload=0.2"):
-        with Daemon(write_config(tmp_path / "d", device=str(link))) as daemon:
-            client = daemon.client()
-            job = client.submit(data)
-            _, printer = wait_until(lambda: _stopped_with(client, job["id"], "media-jam"), message="media-jam")
-            assert printer["state"] == "stopped"
-            client.resume("p")
-            final = client.wait(job["id"])
+        job = client.submit(data)
+        _, printer = wait_until(lambda: _stopped_with(client, job["id"], "media-jam"), message="media-jam")
+        assert printer["state"] == "stopped"
+        client.resume("p")
+        final = client.wait(job["id"])
     assert final["state"] == "completed"
     # the jammed sheet is recorded as failed; the job printed once, whole, after the resume
     assert any(p.name.endswith("-failed") for p in record.iterdir())
     _assert_printed(record, final, expected)
 
 
-def test_ribbon_out_stops_with_marker_supply_empty_until_the_ribbon_is_replaced(tmp_path, doc):
+def test_ribbon_out_stops_with_marker_supply_empty_until_the_ribbon_is_replaced(tmp_path, doc, daemon):
     data, expected = doc
-    record, link = tmp_path / "printed", tmp_path / "tty"
+    (client, link), record = daemon, tmp_path / "printed"
     ink = max(expected.print_order, key=lambda i: int(expected.planes[i].sum()))
     short = int(expected.planes[ink].sum()) // 2
     sim = _sim(record, link, f"ribbon={ink}:{short}").start()
     try:
-        with Daemon(write_config(tmp_path / "d", device=str(link))) as daemon:
-            client = daemon.client()
-            job = client.submit(data)
-            _, printer = wait_until(lambda: _stopped_with(client, job["id"], "marker-supply-empty"),
-                                    message="marker-supply-empty")
-            assert printer["state"] == "stopped"
-            # the operator puts in a new ribbon (a fresh simulator on the same tty) and resumes
-            sim.stop()
-            sim = _sim(record, link).start()
-            client.resume("p")
-            final = client.wait(job["id"])
+        job = client.submit(data)
+        _, printer = wait_until(lambda: _stopped_with(client, job["id"], "marker-supply-empty"),
+                                message="marker-supply-empty")
+        assert printer["state"] == "stopped"
+        # the operator puts in a new ribbon (a fresh simulator on the same tty) and resumes
+        sim.stop()
+        sim = _sim(record, link).start()
+        client.resume("p")
+        final = client.wait(job["id"])
     finally:
         sim.stop()
     assert final["state"] == "completed"
     _assert_printed(record, final, expected)
 
 
-def test_a_disconnect_mid_job_reconnects_on_its_own(tmp_path, doc):
+def test_a_disconnect_mid_job_reconnects_on_its_own(tmp_path, doc, daemon):
     data, expected = doc
-    record, link = tmp_path / "printed", tmp_path / "tty"
+    (client, link), record = daemon, tmp_path / "printed"
     with _sim(record, link, "disconnect@pass=1,row=10") as sim:
-        with Daemon(write_config(tmp_path / "d", device=str(link))) as daemon:
-            client = daemon.client()
-            final = client.wait(client.submit(data)["id"])
-            assert client.printer("p")["connected"]
+        final = client.wait(client.submit(data)["id"])
+        assert client.printer("p")["connected"]
         log = sim.log()
     assert final["state"] == "completed"
     assert "session 2" in log  # the job went on in a second link session
     _assert_printed(record, final, expected)
 
 
-def test_the_printer_gone_is_visible_and_it_continues_when_it_is_back(tmp_path, doc):
+def test_the_printer_gone_is_visible_and_it_continues_when_it_is_back(tmp_path, doc, daemon):
     data, expected = doc
-    record, link = tmp_path / "printed", tmp_path / "tty"
+    (client, link), record = daemon, tmp_path / "printed"
     args = ("--record", str(record), "--dpi", str(DPI), str(DPI), "--link", str(link), "--row-time", "0.003")
     sim = SimProcess(*args).start()
     try:
-        with Daemon(write_config(tmp_path / "d", device=str(link),
-                                 printer_extra="reconnect-timeout = 1\n")) as daemon:
-            client = daemon.client()
-            job = client.submit(data)
-            wait_until(lambda: client.job(job["id"])["stage"] == "printing", message="printing")
-            sim.stop()  # the printer is switched off
-            stopped = wait_until(lambda: (lambda j, p: (j, p) if j["state"] == "processing-stopped"
-                                          and not p["connected"] else None)(client.job(job["id"]), client.printer("p")),
-                                 message="stopped, offline")
-            assert "printer-stopped" in stopped[0]["state_reasons"] and "offline-report" in stopped[1]["state_reasons"]
-            sim = SimProcess(*args).start()  # ... and on again: it forgot the job
-            final = client.wait(job["id"])
+        job = client.submit(data)
+        wait_until(lambda: client.job(job["id"])["stage"] == "printing", message="printing")
+        sim.stop()  # the printer is switched off
+        stopped = wait_until(lambda: (lambda j, p: (j, p) if j["state"] == "processing-stopped"
+                                      and not p["connected"] else None)(client.job(job["id"]), client.printer("p")),
+                             message="stopped, offline")
+        assert "printer-stopped" in stopped[0]["state_reasons"] and "offline-report" in stopped[1]["state_reasons"]
+        sim = SimProcess(*args).start()  # ... and on again: it forgot the job
+        final = client.wait(job["id"])
     finally:
         sim.stop()
     assert final["state"] == "completed"
