@@ -19,12 +19,13 @@ import asyncio
 import logging
 import signal
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from .config import Config, ConfigError, load_config
 
-__all__ = ["add_parser", "serve", "run", "ServiceManager"]
+__all__ = ["add_parser", "serve", "run", "ServiceManager", "status_line"]
 
 log = logging.getLogger("printerd.serve")
 
@@ -36,6 +37,10 @@ class ServiceManager:
     service manager. :meth:`listen_socket` may hand over a socket the manager opened
     (socket activation), or return None to let the API bind ``config.socket``.
     """
+
+    #: Set by :func:`serve`: a check that the engine answers; the watchdog pings only while
+    #: it returns true.
+    healthy: Callable[[], bool] | None = None
 
     def listen_socket(self, config: Config) -> Any:
         """A listening socket passed by the service manager, or None."""
@@ -87,6 +92,22 @@ def _main(args: argparse.Namespace) -> int:
     return asyncio.run(serve(config, config_path=args.config, drain_timeout=args.drain_timeout))
 
 
+def status_line(status: dict) -> str:
+    """The service manager's one-line status from :meth:`Engine.status`: queue and printers.
+
+    >>> status_line({"queue_length": 2, "printers": [
+    ...     {"name": "sim", "state": "processing", "state_reasons": ["none"]},
+    ...     {"name": "alps", "state": "stopped", "state_reasons": ["media-empty"]}]})
+    '2 jobs queued; sim: processing, alps: stopped (media-empty)'
+    """
+    n = status["queue_length"]
+    printers = []
+    for p in status["printers"]:
+        reasons = [r for r in p.get("state_reasons", []) if r != "none"]
+        printers.append(f"{p['name']}: {p['state']}" + (f" ({', '.join(reasons)})" if reasons else ""))
+    return f"{n} job{'' if n == 1 else 's'} queued" + (f"; {', '.join(printers)}" if printers else "")
+
+
 def _service_manager() -> ServiceManager:
     try:
         from printerd.systemd import SystemdManager  # type: ignore[attr-defined]
@@ -101,6 +122,8 @@ async def serve(config: Config, *, config_path: Path | None = None, drain_timeou
     from .engine import Engine
 
     manager = manager or _service_manager()
+    # Taken (and made close-on-exec) before the engine starts its child processes.
+    activated = manager.listen_socket(config)
     loop = asyncio.get_running_loop()
     engine = Engine(config)
     await asyncio.to_thread(engine.start)
@@ -112,7 +135,7 @@ async def serve(config: Config, *, config_path: Path | None = None, drain_timeou
             raise RuntimeError(f"the API module is missing: {exc}") from None
         app = make_app(engine, config)
         server = await serve_unix(app, config.socket, mode=config.socket_mode, group=config.socket_group,
-                                  sock=manager.listen_socket(config))
+                                  sock=activated)
         stop = asyncio.Event()
 
         def on_term() -> None:
@@ -138,19 +161,39 @@ async def serve(config: Config, *, config_path: Path | None = None, drain_timeou
         for sig in (signal.SIGTERM, signal.SIGINT):
             loop.add_signal_handler(sig, on_term)
         loop.add_signal_handler(signal.SIGHUP, lambda: loop.create_task(reload()))
+        # The watchdog pings only while the engine answers (a wedged engine blocks the loop,
+        # and the pings stop). The status follows every change of jobs and printers, computed
+        # on the loop at most once per batch of engine events (they come from engine threads).
+        manager.healthy = lambda: engine.status() is not None
+        status_due = False
+
+        def report_status() -> None:
+            nonlocal status_due
+            status_due = False
+            manager.status(status_line(engine.status()))
+
+        def on_change(_event: dict) -> None:
+            nonlocal status_due
+            if not status_due:
+                status_due = True
+                loop.call_soon_threadsafe(report_status)
+
+        unsubscribe = engine.subscribe(on_change)
         manager.start_watchdog(loop)
         manager.ready(config)
+        report_status()
         print(f"printerd: serving on {config.socket}", file=sys.stderr, flush=True)
         await stop.wait()
+        unsubscribe()
         for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
             loop.remove_signal_handler(sig)
     finally:
         # The engine drains first, while the API still answers status queries (submissions
         # get 503); then the API stops.
-        manager.stop_watchdog()
         await asyncio.to_thread(engine.stop, True, drain_timeout)
         if server is not None:
             await server.stop()
+        manager.stop_watchdog()  # last: the service manager may watch a draining daemon too
     return 0
 
 
