@@ -468,17 +468,21 @@ class SystemdManager:
         self.watchdog = Watchdog.from_environ(healthy=self._healthy, notifier=self.notifier)
         self._task: asyncio.Task | None = None
         self._last_status: str | None = None
+        self._activated: str | None = None  # the passed socket's path, once taken
 
     def _healthy(self) -> bool:
         return self.healthy is None or bool(self.healthy())
 
     def listen_socket(self, config) -> socket.socket | None:
         """The API socket passed by socket activation (``printerd.socket``), or ``None``."""
-        return activated_unix_socket(getattr(config, "socket", None))
+        sock = activated_unix_socket(getattr(config, "socket", None))
+        if sock is not None:
+            self._activated = sock.getsockname() or "the passed socket"
+        return sock
 
     def ready(self, config) -> None:
         """The API answers: ``READY=1``."""
-        self._last_status = f"serving on {getattr(config, 'socket', '?')}"
+        self._last_status = f"serving on {self._activated or getattr(config, 'socket', '?')}"
         self.notifier.notify("READY=1", f"STATUS={self._last_status}")
 
     def reloading(self) -> None:

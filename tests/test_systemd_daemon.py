@@ -179,8 +179,8 @@ def test_socket_activation_serves_the_passed_socket(tmp_path, manager):
                 assert proc.poll() is None and time.monotonic() < deadline + 180
                 time.sleep(0.05)
         assert status["pid"] == proc.pid
-        _, pid = manager.wait_for("READY", timeout=60)
-        assert pid == proc.pid
+        lines, pid = manager.wait_for("READY", timeout=60)
+        assert pid == proc.pid and f"STATUS=serving on {passed}" in lines
         assert not (config.parent / "p.sock").exists(), "the daemon bound its own socket besides the passed one"
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(120) == 0
