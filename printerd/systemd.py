@@ -240,8 +240,8 @@ class Watchdog:
         ``interval / 2``, the margin ``sd_watchdog_enabled(3)`` recommends.
     healthy : callable, optional
         Called before each ping; a ping is sent only when it returns true. The daemon passes a
-        check that its engine's threads are alive, so a wedged engine is restarted rather than
-        kept alive by a loop that still ticks.
+        check that its engine answers, so a deadlocked engine stops the pings (and is
+        restarted) instead of being kept alive by a loop that still ticks.
     notifier : Notifier, optional
         Where to send; default :func:`notify` (``$NOTIFY_SOCKET``).
 
@@ -458,7 +458,7 @@ class SystemdManager:
       is applied or was refused (the running one is kept, and ``STATUS=`` says why);
     - ``STOPPING=1`` on SIGTERM, while the daemon drains;
     - ``WATCHDOG=1`` every half ``WatchdogSec=``, from the event loop, while
-      :attr:`healthy` (set by the daemon: its engine's threads are alive) holds.
+      :attr:`healthy` (set by the daemon: its engine answers) holds.
     """
 
     def __init__(self, notifier: Notifier | None = None) -> None:
