@@ -24,7 +24,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-__all__ = ["Cupsd", "CupsdUnavailable", "SYSTEM_SERVERBIN", "cupsd_missing_reason", "python_for"]
+__all__ = ["Cupsd", "CupsdUnavailable", "PrinterdDaemon", "SYSTEM_SERVERBIN", "cupsd_missing_reason", "python_for"]
 
 SYSTEM_SERVERBIN = Path("/usr/lib/cups")
 _CUPSD = shutil.which("cupsd", path=os.environ.get("PATH", "") + ":/usr/sbin:/sbin")
@@ -202,6 +202,7 @@ PreserveJobFiles No
 MaxJobs 500
 MaxJobsPerPrinter 0
 JobRetryInterval 1
+JobRetryLimit 1000
 Timeout 60
 {env_lines}<Location />
   Order allow,deny
@@ -315,12 +316,121 @@ def python_for(user: str = "lp") -> str:
     The backend needs only the standard library and printerd's sources; a virtualenv under a
     private home (0700) is out of ``lp``'s reach while ``/usr/bin/python3`` is not.
     """
+    import pwd
+
+    gid = pwd.getpwnam(user).pw_gid
     for candidate in (sys.executable, "/usr/bin/python3"):
         try:
             r = subprocess.run([candidate, "-I", "-c", "import sys; assert sys.version_info >= (3, 11)"],
-                               user=user, group=user, extra_groups=[], cwd="/", capture_output=True, timeout=30)
+                               user=user, group=gid, extra_groups=[], cwd="/", capture_output=True, timeout=30)
         except OSError:
             continue
         if r.returncode == 0:
             return candidate
     raise CupsdUnavailable(f"no Python >= 3.11 that {user} can run")
+
+
+class PrinterdDaemon:
+    """``printerd serve`` with a test config, reachable by ``lp`` (as the CUPS backend).
+
+    Parameters
+    ----------
+    root : Path
+        A folder ``lp`` can traverse; the config, spool, socket, logs and each printer's
+        recordings (``printed-NAME/``) go in it.
+    printers : dict
+        Printer name -> extra ``python -m sim serve`` options (faults, ``--row-time``).
+    mapping : str
+        The mapping method (``clip`` keeps a tiny document's job well under a second).
+
+    The socket is ``0660`` with group ``lp``, the way an installation lets the CUPS backend
+    in; the daemon, like cupsd, runs as root.
+    """
+
+    def __init__(self, root: Path, printers: dict[str, Sequence[str]], mapping: str = "clip",
+                 startup_timeout: float = 120.0) -> None:
+        self.root = Path(root)
+        self.printers = {k: list(v) for k, v in printers.items()}
+        self.mapping = mapping
+        self.startup_timeout = startup_timeout
+        self.proc: subprocess.Popen | None = None
+        (self.root / "run").mkdir(mode=0o755, parents=True, exist_ok=True)
+        self.config = self.root / "printerd.toml"
+        lines = [f'spool = "{self.root / "spool"}"', f'socket = "{self.socket}"',
+                 'socket-mode = "0660"', 'socket-group = "lp"', "",
+                 "[mapping]", f'method = "{mapping}"', ""]
+        for name, options in self.printers.items():
+            opts = ", ".join(f'"{o}"' for o in ["--record", str(self.record(name)), *options])
+            lines += [f"[printers.{name}]", 'device = "sim"', f"sim-options = [{opts}]", ""]
+        self.config.write_text("\n".join(lines))
+
+    @property
+    def socket(self) -> Path:
+        return self.root / "run" / "printerd.sock"
+
+    def record(self, printer: str) -> Path:
+        """Where printer ``printer``'s simulator records what it printed."""
+        return self.root / f"printed-{printer}"
+
+    def __enter__(self) -> "PrinterdDaemon":
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def start(self) -> "PrinterdDaemon":
+        from printerd.client import Client, ClientError
+
+        env = dict(os.environ)
+        repo = str(Path(__file__).resolve().parent.parent)
+        env["PYTHONPATH"] = repo + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+        self.proc = subprocess.Popen([sys.executable, "-m", "printerd", "serve", "--config", str(self.config), "-v"],
+                                     stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                     stderr=open(self.root / "printerd.log", "ab"), env=env, cwd=repo)
+        deadline = time.monotonic() + self.startup_timeout
+        client = Client(self.socket, timeout=10)
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"printerd serve exited with {self.proc.returncode}: {self.log()[-2000:]}")
+            try:
+                printers = client.printers()
+                if all(p.get("connected") for p in printers):
+                    return self
+            except ClientError:
+                pass
+            time.sleep(0.1)
+        self.stop()
+        raise RuntimeError(f"printerd serve did not come up within {self.startup_timeout} s: {self.log()[-2000:]}")
+
+    def stop(self) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(60)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self.proc = None
+
+    def client(self):
+        from printerd.client import Client
+
+        return Client(self.socket)
+
+    def log(self) -> str:
+        path = self.root / "printerd.log"
+        return path.read_text(errors="replace") if path.exists() else ""
+
+    def sim_pid(self, printer: str) -> int:
+        """The pid of printer ``printer``'s simulator (found by its record folder)."""
+        needle = str(self.record(printer)).encode()
+        for entry in Path("/proc").iterdir():
+            if not entry.name.isdigit():
+                continue
+            try:
+                cmdline = (entry / "cmdline").read_bytes().split(b"\0")
+            except OSError:
+                continue
+            if b"sim" in cmdline and b"serve" in cmdline and needle in cmdline:
+                return int(entry.name)
+        raise LookupError(f"no simulator process for printer {printer}")

@@ -20,7 +20,8 @@ Exit status (backend(7)): :data:`CUPS_BACKEND_OK` when the daemon completed the 
 :data:`CUPS_BACKEND_RETRY` when the daemon is not running or went away (CUPS keeps the job and
 tries again; a retried job finds its daemon job by origin and is never printed twice);
 :data:`CUPS_BACKEND_STOP` when the job stayed stopped on an operator condition longer than the
-device URI's ``operator-timeout`` (seconds, default :data:`OPERATOR_TIMEOUT`); the queue stops
+device URI's ``operator-timeout`` (seconds, default :data:`OPERATOR_TIMEOUT`; checked at each event
+and each of the daemon's heartbeats, every 15 s); the queue stops
 and resumes the same daemon job when enabled again; :data:`CUPS_BACKEND_FAILED` when the daemon
 refused or aborted the job (a bad document), which the queue's ``abort-job`` error policy
 turns into an aborted CUPS job; :data:`CUPS_BACKEND_CANCEL` when the job was canceled at the
@@ -298,12 +299,14 @@ class _Backend:
         stopped_since: float | None = None
         printer: dict | None = None
         while True:
-            for event in client.events(job=job["id"], printer=self.printer):
+            # Heartbeats too: while a job waits for an operator nothing else arrives, and the
+            # operator timeout must still be noticed.
+            for event in client.events(job=job["id"], printer=self.printer, heartbeats=True):
                 if event.get("type") == "printer" and event.get("printer"):
                     printer = event["printer"]
                 elif event.get("type") == "job" and event.get("job"):
                     job = event["job"]
-                else:
+                elif event.get("type") != "heartbeat":
                     continue
                 state = job.get("state")
                 stopped = state == "processing-stopped"
