@@ -52,6 +52,7 @@ from .messages import (
     Abort,
 )
 from .transport import Transport, open_transport
+from .sizing import BAND_HEADER_SIZE, BandSizer  # re-exported: band sizing lives in devices.sizing
 
 __all__ = [
     "DeviceError", "PrinterError", "DeviceProtocolError", "JobRejectedError", "JobFailedError",
@@ -62,9 +63,6 @@ __all__ = [
 
 log = logging.getLogger("devices.driver")
 
-#: Bytes of a BAND message before its data (type, job_id, pass_index, first_row, row_count,
-#: compression).
-BAND_HEADER_SIZE = 13
 _STOPPING = Condition.PAPER_OUT | Condition.RIBBON_OUT | Condition.JAM | Condition.COVER_OPEN
 # Seconds of streaming before the measured rate caps band sizes (BandSizer.frame_seconds).
 _RATE_AFTER = 0.25
@@ -304,94 +302,6 @@ def _check_one_bit(folder: "str | os.PathLike") -> None:
         if bits != 1:
             raise SeparationFolderError(f"{path}: {bits} bits per sample; separation planes must be "
                                         "1-bit (halftoned) TIFFs")
-
-
-class BandSizer:
-    """Band size and frames in flight, adapted to the line (slow start, halve on loss).
-
-    A frame of ``n`` bytes survives a line of bit error rate ``p`` with probability
-    ``(1 - p) ** (8 n)``: at 1e-4 a 32 KiB frame essentially never arrives intact, while a
-    512-byte frame does two times in three. A frame already sent is retransmitted at its
-    size, so caution must come *before* sending: bands start at about ``start_bytes`` with
-    a few frames in flight, and both double after every ``clean_bands`` frames acknowledged
-    without a retransmission, up to what the payload and window allow (slow start, as TCP's
-    congestion window); each retransmission seen halves both. "Clean" counts frames the
-    printer acknowledged, not frames sent, so a burst sent into the window cannot grow the
-    sizes before the line has proved itself.
-
-    On a slow line a band is also kept to about ``frame_seconds`` of the measured byte rate
-    (4.6 KB at 921600 baud): a frame retransmitted after a spurious timeout then costs 50 ms
-    of line rather than the 0.36 s of a 32 KiB frame, at 0.7 % of framing overhead. On a pty
-    or USB (tens of MB/s) the cap is far above the payload limit and changes nothing.
-
-    Parameters
-    ----------
-    max_rows : int
-        Largest band (what fits the printer's payload, or the caller's limit).
-    stride : int
-        Bytes per row.
-    max_in_flight : int
-        Largest number of unacknowledged frames (the peer's window).
-    start_bytes : int
-        Band data size to start with.
-    start_in_flight : int
-        Frames in flight to start with.
-    min_in_flight : int
-        Fewest frames in flight a loss can bring it down to. Losses on a serial line are
-        noise, not congestion: frames in flight behind a lost one are what lets the printer
-        NAK the gap at once instead of the host waiting a timeout, so the window is not
-        starved (with 1 frame in flight a 1e-4 line ran 2.6x slower than with 8).
-    clean_bands : int
-        Frames acknowledged without a retransmission before the sizes double.
-    frame_seconds : float
-        Line time a band may take at the measured rate.
-    """
-
-    def __init__(self, max_rows: int, stride: int = 1, max_in_flight: int = 32,
-                 start_bytes: int = 512, start_in_flight: int = 8, min_in_flight: int = 8,
-                 clean_bands: int = 4, frame_seconds: float = 0.05) -> None:
-        self.max_rows = max_rows
-        self.stride = max(1, stride)
-        self.start_bytes = start_bytes
-        self.frame_seconds = frame_seconds
-        self.rows = max(1, min(max_rows, start_bytes // self.stride))
-        self.max_in_flight = max(1, max_in_flight)
-        self.min_in_flight = max(1, min(self.max_in_flight, min_in_flight))
-        self.in_flight = max(self.min_in_flight, min(self.max_in_flight, start_in_flight))
-        self.clean_bands = clean_bands
-        self._retransmissions: int | None = None
-        self._acked_at_change = 0
-
-    def update(self, retransmissions: int, acknowledged: int,
-               bytes_per_second: float | None = None) -> int:
-        """Feed the link's counters before a band; return that band's rows.
-
-        Parameters
-        ----------
-        retransmissions : int
-            The link's retransmission counter.
-        acknowledged : int
-            DATA frames the printer has acknowledged so far.
-        bytes_per_second : float, optional
-            Measured rate of band data through the link, once known.
-        """
-        rows = self._update(retransmissions, acknowledged)
-        if bytes_per_second:
-            cap = max(self.start_bytes, int(bytes_per_second * self.frame_seconds)) // self.stride
-            rows = max(1, min(rows, cap))
-        return rows
-
-    def _update(self, retransmissions: int, acknowledged: int) -> int:
-        previous, self._retransmissions = self._retransmissions, retransmissions
-        if previous is not None and retransmissions > previous:
-            self.rows = max(1, self.rows // 2)
-            self.in_flight = max(self.min_in_flight, self.in_flight // 2)
-            self._acked_at_change = acknowledged
-        elif acknowledged - self._acked_at_change >= self.clean_bands:
-            self.rows = min(self.max_rows, self.rows * 2)
-            self.in_flight = min(self.max_in_flight, self.in_flight * 2)
-            self._acked_at_change = acknowledged
-        return self.rows
 
 
 class _Lost(Exception):
@@ -1015,9 +925,8 @@ class Printer:
                 _check_deadline(deadline)
                 elapsed = time.monotonic() - started
                 rate = (run.wire_bytes - wire_at_start) / elapsed if elapsed > _RATE_AFTER else None
-                y1 = min(p.height, y0 + sizer.update(link.stats.retransmissions,
-                                                      link.stats.data_frames_sent - link.in_flight,
-                                                      rate))
+                y1 = min(p.height, y0 + sizer.update(link.stats.retransmissions, link.stats.data_transmissions,
+                                                      link.stats.data_wire_bytes, rate))
                 raw = plane[y0:y1].tobytes()
                 data, method = raw, Compression.NONE
                 if compress:

@@ -32,6 +32,8 @@ __all__ = [
     "OVERHEAD",
     "MAX_PAYLOAD",
     "FLAG_ACK_REQUESTED",
+    "FLAG_CONTROL",
+    "KNOWN_FLAGS",
     "FrameKind",
     "Frame",
     "FrameError",
@@ -58,7 +60,14 @@ MAX_PAYLOAD = 32768
 FLAG_ACK_REQUESTED = 0x01
 """FLAGS bit 0: the receiver must answer with an ACK frame at once (keepalive, window probe)."""
 
-_KNOWN_FLAGS = FLAG_ACK_REQUESTED
+FLAG_CONTROL = 0x02
+"""FLAGS bit 1 (link version 2): the frame belongs to the control lane, whose SEQ, ACK and
+WINDOW are a sequence space of their own (``docs/protocol.md`` 2.8)."""
+
+KNOWN_FLAGS = FLAG_ACK_REQUESTED | FLAG_CONTROL
+"""Every FLAGS bit the protocol defines (a version 1 receiver knows only ``FLAG_ACK_REQUESTED``)."""
+
+_KNOWN_FLAGS = KNOWN_FLAGS
 
 
 class FrameKind(enum.IntEnum):
@@ -113,7 +122,7 @@ class Frame:
     payload : bytes
         Frame payload (a message for DATA frames).
     flags : int
-        FLAGS byte (``FLAG_ACK_REQUESTED``).
+        FLAGS byte (``FLAG_ACK_REQUESTED``, ``FLAG_CONTROL``).
     """
 
     kind: FrameKind
@@ -194,14 +203,20 @@ class FrameParser:
     ----------
     max_payload : int
         Largest payload accepted; longer declared lengths count as header errors.
+    flags : int
+        FLAGS bits accepted; a header with any other bit set is a header error (a link
+        speaking version 1 passes ``FLAG_ACK_REQUESTED`` only, as a version 1 device does).
     """
 
     max_payload: int = MAX_PAYLOAD
     stats: ParserStats = field(default_factory=ParserStats)
+    flags: int = KNOWN_FLAGS
 
     def __post_init__(self) -> None:
         if not 0 <= self.max_payload <= MAX_PAYLOAD:
             raise ValueError(f"max_payload: {self.max_payload} not in 0..{MAX_PAYLOAD}")
+        if self.flags & ~KNOWN_FLAGS:
+            raise ValueError(f"flags: {self.flags:#x} has bits the protocol does not define")
         self._buf = bytearray()
 
     @property
@@ -217,6 +232,7 @@ class FrameParser:
         pos = 0
         end = len(buf)
         stats = self.stats
+        unknown_flags = ~self.flags & 0xFF
         view = memoryview(buf)
         try:
             while True:
@@ -236,7 +252,7 @@ class FrameParser:
                 if (
                     binascii.crc_hqx(view[pos : pos + _HEADER.size], 0xFFFF) != hcrc
                     or kind not in _KINDS
-                    or flags & ~_KNOWN_FLAGS
+                    or flags & unknown_flags
                     or length > self.max_payload
                 ):
                     stats.header_errors += 1

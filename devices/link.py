@@ -1,9 +1,15 @@
 """Reliable, ordered, flow-controlled message delivery over a byte transport (both roles).
 
-Implements section 2 of ``docs/protocol.md``: connect handshake, 16-bit sequence numbers,
-cumulative acknowledgements carried by every frame, receive credit (``WINDOW``), NAK of a
-gap, selective retransmission on NAK or timeout, adaptive RTO (Jacobson/Karels with Karn's
-rule), zero-window probes, keepalive and dead-peer detection.
+Implements section 2 of ``docs/protocol.md``: connect handshake with version negotiation,
+16-bit sequence numbers, cumulative acknowledgements carried by every frame, receive credit
+(``WINDOW``), and two lanes (version 2): the data lane and a control lane with a sequence
+space and window of its own, so that ABORT, RESUME and status requests overtake queued bands.
+Losses are repaired by selective repeat: the receiver keeps frames after a gap and reports
+them (version 2: a SACK bitmap in every ACK and NAK; version 1: one NAK per gap), and the
+sender retransmits exactly the frames a later delivery proves lost (the RACK rule of
+RFC 8985, exact on a line that never reorders), or on three duplicate acknowledgements
+(version 1 peers); the adaptive RTO (Jacobson/Karels with Karn's rule) is the last resort,
+for a lost tail, and retransmits one frame without shrinking the window.
 
 The same :class:`Link` serves the host (``role="host"``: connects, probes, fails on a dead
 peer) and the device (``role="device"``: answers connects, resets when it has no session).
@@ -17,26 +23,37 @@ V. Jacobson, "Congestion avoidance and control", SIGCOMM 1988 (SRTT/RTTVAR).
 P. Karn and C. Partridge, "Improving round-trip time estimates in reliable transport
 protocols", SIGCOMM 1987 (no RTT samples from retransmitted segments).
 RFC 6298, "Computing TCP's retransmission timer".
+RFC 2018, "TCP selective acknowledgment options" (SACK).
+RFC 5681, section 3.2, "Fast retransmit" (three duplicate acknowledgements).
+RFC 8985, "The RACK-TLP loss detection algorithm for TCP" (time-based loss detection).
 """
 
 from __future__ import annotations
 
+import enum
 import secrets
 import struct
 import threading
 import time
 from collections import deque
-from dataclasses import dataclass
+from collections.abc import Collection, Iterable
+from dataclasses import dataclass, field
 from typing import Any, Callable
 
 from .errors import LinkFailed, NotConnected  # defined there, re-exported here
-from .frame import FLAG_ACK_REQUESTED, MAX_PAYLOAD, Frame, FrameKind, FrameParser, encode_frame
-from .messages import Message, ProtocolError, decode_message
+from .frame import (
+    FLAG_ACK_REQUESTED, FLAG_CONTROL, MAX_PAYLOAD, OVERHEAD, Frame, FrameKind, FrameParser, encode_frame,
+)
+from .messages import CONTROL_TYPES, Message, ProtocolError, decode_message
 from .rto import CLOCK_GRANULARITY, RtoEstimator
 from .transport import Transport, TransportError
 
 __all__ = [
     "LINK_VERSION",
+    "LINK_VERSIONS",
+    "MAX_SACK_BYTES",
+    "sack_bitmap",
+    "Lane",
     "LinkFailed",
     "NotConnected",
     "LinkStats",
@@ -44,13 +61,27 @@ __all__ = [
     "LinkState",
 ]
 
-LINK_VERSION = 1
-_CONNECT = struct.Struct("<HIHHH")  # version, nonce, window, max_payload, reserved
+LINK_VERSION = 2
+"""Highest link protocol version this implementation speaks."""
+LINK_VERSIONS = (1, 2)
+"""Every link version it speaks (a peer of version 1 gets the version 1 behaviour)."""
+MAX_SACK_BYTES = 32
+"""Longest SACK bitmap sent: frames up to 256 beyond ``ACK`` (protocol.md 2.3)."""
+
+_CONNECT = struct.Struct("<HIHHH")  # version, nonce, window, max_payload, control_window (v1: reserved)
 _SEQ_MOD = 1 << 16
 # Marks, among a poll's deliveries, where a host opened a new session (on_connect is called
 # there, outside the lock, in order with the messages).
 _NEW_SESSION = object()
 _HALF = 1 << 15
+_DUP_ACKS = 3  # duplicate acknowledgements that trigger a fast retransmit (RFC 5681 3.2)
+
+
+class Lane(enum.IntEnum):
+    """The two lanes of a version 2 link (protocol.md 2.8)."""
+
+    DATA = 0
+    CONTROL = 1
 
 
 class LinkState:
@@ -65,16 +96,28 @@ class LinkState:
 
 @dataclass
 class LinkStats:
-    """Counters and timer state of a :class:`Link` (read them; do not write)."""
+    """Counters and timer state of a :class:`Link` (read them; do not write).
+
+    ``retransmissions`` counts every repeated DATA transmission; ``fast_retransmissions``
+    those sent on evidence of a loss (a SACK gap, a NAK, duplicate acknowledgements) rather
+    than on a timeout (``timeouts``). ``data_transmissions`` and ``data_wire_bytes`` count
+    every DATA transmission, first or repeated, and its bytes with framing: with
+    ``retransmissions`` they measure the line's loss rate (:mod:`devices.sizing`).
+    """
 
     frames_sent: int = 0
     frames_received: int = 0
     data_frames_sent: int = 0
+    control_frames_sent: int = 0
     payload_bytes_sent: int = 0
+    data_transmissions: int = 0
+    data_wire_bytes: int = 0
     messages_delivered: int = 0
     payload_bytes_delivered: int = 0
     retransmissions: int = 0
+    fast_retransmissions: int = 0
     timeouts: int = 0
+    dup_acks: int = 0
     naks_sent: int = 0
     naks_received: int = 0
     duplicates: int = 0
@@ -89,6 +132,7 @@ class LinkStats:
     rtt_samples: int = 0
     srtt: float | None = None
     rttvar: float | None = None
+    min_rtt: float | None = None
     rto: float = 0.0
 
 
@@ -105,11 +149,65 @@ class _Outgoing:
     first_sent: float
     sent_at: float
     transmissions: int
+    sacked: bool = False        # the peer holds it (SACK), beyond a gap
+
+
+class _Lane:
+    """One lane's sequence spaces: what we send on it and what we receive on it."""
+
+    def __init__(self, lane: Lane, window: int) -> None:
+        self.lane = lane
+        self.flag = FLAG_CONTROL if lane == Lane.CONTROL else 0
+        self.window = window  # our receive window on this lane
+        # Delivered messages survive a session reset: they were acknowledged, so the
+        # application must still see them.
+        self.rx_queue: deque[Any] = deque()
+        self.reset()
+
+    def reset(self) -> None:
+        self.next_seq = 0
+        self.unacked: deque[_Outgoing] = deque()
+        self.pending: deque[_Queued] = deque()
+        self.peer_window = 0   # declared in the handshake (0: the lane is closed)
+        self.peer_ack = 0
+        self.peer_credit = 0
+        self.expected = 0
+        self.out_of_order: dict[int, bytes] = {}
+        self.nak_sent_for: int | None = None
+        self.ack_due = False
+        self.nak_due = False
+        self.advertised = self.window
+        self.rack_time = 0.0   # send time of the newest transmission known delivered
+        self.progress_at = 0.0  # when an acknowledgement last released or SACKed a frame
+        self.dup_acks = 0
+
+    def open(self, peer_window: int) -> None:
+        self.peer_window = peer_window
+        self.peer_ack = 0
+        self.peer_credit = peer_window
+
+    def credit(self) -> int:
+        return max(0, self.window - len(self.rx_queue) - len(self.out_of_order))
 
 
 def _seq_diff(a: int, b: int) -> int:
     """``(a - b) mod 2**16``."""
     return (a - b) & 0xFFFF
+
+
+def sack_bitmap(expected: int, held: Iterable[int], limit: int = MAX_SACK_BYTES) -> bytes:
+    """The SACK bitmap of protocol.md 2.3: bit ``i`` (LSB first) is frame ``expected + 1 + i``.
+
+    Trailing zero bytes are not sent; frames beyond ``limit`` bytes of bitmap are left out.
+    """
+    offsets = [_seq_diff(s, expected) - 1 for s in held]
+    offsets = [o for o in offsets if 0 <= o < 8 * limit]
+    if not offsets:
+        return b""
+    bitmap = bytearray(max(offsets) // 8 + 1)
+    for o in offsets:
+        bitmap[o >> 3] |= 1 << (o & 7)
+    return bytes(bitmap)
 
 
 class Link:
@@ -126,9 +224,10 @@ class Link:
     max_payload : int
         Largest payload we accept (declared in the handshake), 16..32768.
     on_message : callable, optional
-        Called (from the polling thread) with each delivered message, in order. Without it,
-        messages queue for :meth:`receive`, and the queue's length lowers our credit (flow
-        control: a consumer that stops reading stops the sender). The callback must not block.
+        Called (from the polling thread) with each delivered message, in order of arrival
+        (in order within each lane). Without it, messages queue for :meth:`receive`, and the
+        queue's length lowers our credit (flow control: a consumer that stops reading stops
+        the sender). The callback must not block.
     on_error : callable, optional
         Called with the :class:`ProtocolError` of a DATA payload that does not decode (it
         was received and acknowledged; the application decides what to answer). Without
@@ -138,6 +237,15 @@ class Link:
         outside the link's lock, like ``on_message``; it must not block.
     decode : callable
         Payload -> message; :func:`devices.messages.decode_message` by default.
+    version : int
+        Highest link version spoken, 1..``LINK_VERSION``; the session uses the lower of the
+        two ends' (``peer_version``). Version 1 has one lane, NAKs without SACK and rejects
+        frames with ``FLAG_CONTROL`` (the simulator's ``--link-version 1``).
+    control_window : int
+        Our receive window on the control lane (version 2), 0..32767; 0 declines the lane.
+    control_types : collection of int
+        Message ``TYPE`` bytes that :meth:`send` puts on the control lane when the session
+        has one (:data:`devices.messages.CONTROL_TYPES`); ``send(..., lane=)`` overrides.
     initial_rto, min_rto, max_rto : float
         Retransmission timeout before any RTT sample and its bounds, seconds.
     max_retries : int
@@ -167,6 +275,9 @@ class Link:
         on_error: Callable[[ProtocolError], None] | None = None,
         on_connect: Callable[[], None] | None = None,
         decode: Callable[[bytes], Any] = decode_message,
+        version: int = LINK_VERSION,
+        control_window: int = 8,
+        control_types: Collection[int] = CONTROL_TYPES,
         initial_rto: float = 0.5,
         min_rto: float = 0.02,
         max_rto: float = 4.0,
@@ -182,14 +293,21 @@ class Link:
             raise ValueError(f"role: {role!r} is not 'host' or 'device'")
         if not 1 <= window < _HALF:
             raise ValueError(f"window: {window} not in 1..{_HALF - 1}")
+        if not 0 <= control_window < _HALF:
+            raise ValueError(f"control_window: {control_window} not in 0..{_HALF - 1}")
         if not 16 <= max_payload <= MAX_PAYLOAD:
             raise ValueError(f"max_payload: {max_payload} not in 16..{MAX_PAYLOAD}")
         if max_retries < 0:
             raise ValueError(f"max_retries: {max_retries} is negative")
+        if version not in LINK_VERSIONS:
+            raise ValueError(f"version: {version} not in {LINK_VERSIONS}")
         self.transport = transport
         self.role = role
         self.window = window
         self.max_payload = max_payload
+        self.version = version
+        self.control_window = control_window if version >= 2 else 0
+        self.control_types = frozenset(control_types)
         self.on_message = on_message
         self.on_error = on_error
         self.on_connect = on_connect
@@ -207,7 +325,9 @@ class Link:
 
         self._rto = RtoEstimator(initial_rto, min_rto, max_rto)  # validates the bounds
         self.stats = LinkStats(rto=initial_rto)
-        self._parser = FrameParser(max_payload=max_payload)
+        # A version 1 end knows no FLAG_CONTROL: such a frame is a header error to it.
+        self._parser = FrameParser(max_payload=max_payload,
+                                   flags=FLAG_ACK_REQUESTED | (FLAG_CONTROL if version >= 2 else 0))
         self._lock = threading.RLock()
         self._cond = threading.Condition(self._lock)
         self._poll_lock = threading.Lock()
@@ -219,32 +339,24 @@ class Link:
         self.nonce = 0
         self._connects_sent = 0
         self._last_connect = 0.0
-        self.peer_window = 0  # declared in the handshake
         self.peer_max_payload = MAX_PAYLOAD
         self.peer_version = 0
-        # Delivered messages survive a session reset: they were acknowledged, so the
-        # application must still see them.
-        self._rx_queue: deque[Any] = deque()
+        self._data = _Lane(Lane.DATA, window)
+        self._control = _Lane(Lane.CONTROL, self.control_window)
+        self._lanes = (self._control, self._data)  # control first: it goes ahead
         self._reset_session()
 
     # --- session state ---------------------------------------------------------------------
 
     def _reset_session(self) -> None:
-        self._next_seq = 0
-        self._unacked: deque[_Outgoing] = deque()
-        self._pending: deque[_Queued] = deque()
-        self._peer_ack = 0
-        self._peer_credit = 0
-        self._expected = 0
-        self._out_of_order: dict[int, bytes] = {}
-        self._nak_sent_for: int | None = None
-        self._ack_due = False
-        self._advertised = self.window
+        for lane in self._lanes:
+            lane.reset()
         now = time.monotonic()
         self._last_rx = now
         self._last_tx = now
         self._probe_sent_at: float | None = None  # first unanswered probe
         self._last_probe = 0.0
+        self._min_rtt: float | None = None
         self._rto.reset()
         self.stats.rto = self._rto.rto
 
@@ -254,12 +366,26 @@ class Link:
         return self.state == LinkState.OPEN
 
     @property
-    def in_flight(self) -> int:
-        """DATA frames sent and not yet acknowledged."""
-        return len(self._unacked)
+    def peer_window(self) -> int:
+        """The peer's receive window on the data lane, as declared in the handshake."""
+        return self._data.peer_window
 
-    def _credit(self) -> int:
-        return max(0, self.window - len(self._rx_queue) - len(self._out_of_order))
+    @property
+    def control_lane(self) -> bool:
+        """Whether the session has a control lane (version 2, both ends declared a window)."""
+        return self._control.peer_window > 0
+
+    @property
+    def in_flight(self) -> int:
+        """Data-lane DATA frames that may still be on the line: sent, neither acknowledged
+        nor reported held by the peer (SACK). A gap does not freeze this count: frames the
+        peer holds beyond a lost one are not in flight."""
+        return sum(1 for out in self._data.unacked if not out.sacked)
+
+    @property
+    def unacknowledged(self) -> int:
+        """Data-lane DATA frames not yet cumulatively acknowledged (bounded by the peer's window)."""
+        return len(self._data.unacked)
 
     # --- public API ------------------------------------------------------------------------
 
@@ -280,7 +406,8 @@ class Link:
         Raises
         ------
         LinkFailed
-            If the device does not answer ``connect_attempts`` CONNECTs.
+            If the device does not answer ``connect_attempts`` CONNECTs, or speaks no
+            version this end speaks.
         TimeoutError
             If ``timeout`` passes first.
         """
@@ -292,12 +419,19 @@ class Link:
                 self._begin_connect()
         self._wait(lambda: self.state == LinkState.OPEN, timeout, "connect")
 
-    def send(self, message: Message | bytes | bytearray | memoryview, timeout: float | None = None) -> None:
-        """Queue ``message`` for reliable delivery; block while the peer's window is full.
+    def send(self, message: Message | bytes | bytearray | memoryview, timeout: float | None = None,
+             *, lane: Lane | None = None) -> None:
+        """Queue ``message`` for reliable delivery; block while its lane's window is full.
 
         Returns once the message's frame is on the wire (not when it is acknowledged: use
         :meth:`flush`). Called from the polling thread (e.g. in ``on_message``) it never
         blocks: the message waits in the send queue until the window opens.
+
+        Parameters
+        ----------
+        lane : Lane, optional
+            Default: the control lane for the types in ``control_types``, else data. A
+            session without a control lane (version 1) carries everything on the data lane.
 
         Raises
         ------
@@ -319,8 +453,13 @@ class Link:
             if len(payload) > limit:
                 name = getattr(message, "NAME", "message")
                 raise ValueError(f"{name}: payload of {len(payload)} bytes exceeds the peer's max_payload {limit}")
+            if lane is None:
+                lane = Lane.CONTROL if len(payload) and payload[0] in self.control_types else Lane.DATA
+            if lane == Lane.CONTROL and self.state == LinkState.OPEN and not self.control_lane:
+                lane = Lane.DATA
             queued = _Queued(bytes(payload))
-            self._pending.append(queued)
+            target = self._control if lane == Lane.CONTROL else self._data
+            target.pending.append(queued)
             self._pump()
             if queued.sent or threading.get_ident() == self._polling_thread:
                 return
@@ -329,16 +468,17 @@ class Link:
         except BaseException:
             with self._lock:
                 if not queued.sent:
-                    if queued in self._pending:
-                        self._pending.remove(queued)  # withdrawn: it will never be sent
+                    for each in self._lanes:
+                        if queued in each.pending:
+                            each.pending.remove(queued)  # withdrawn: it will never be sent
                     raise
 
     def flush(self, timeout: float | None = None) -> None:
-        """Wait until every message sent has been acknowledged by the peer."""
-        self._wait(lambda: not self._pending and not self._unacked, timeout, "flush")
+        """Wait until every message sent (on either lane) has been acknowledged by the peer."""
+        self._wait(lambda: not any(lane.pending or lane.unacked for lane in self._lanes), timeout, "flush")
 
     def receive(self, timeout: float | None = None) -> Any:
-        """Queue mode: the next delivered message, in order.
+        """Queue mode: the next delivered message, control lane first, in order within a lane.
 
         Raises
         ------
@@ -349,18 +489,31 @@ class Link:
         LinkFailed
             If the link fails with nothing left to receive.
         """
-        self._wait(lambda: bool(self._rx_queue), timeout, "receive", fail_first=False)
+        return self.receive_from(timeout)[1]
+
+    def receive_from(self, timeout: float | None = None,
+                     lanes: Collection[Lane] = (Lane.CONTROL, Lane.DATA)) -> tuple[Lane, Any]:
+        """Queue mode: ``(lane, message)`` of the next message delivered on one of ``lanes``.
+
+        The control lane's queue is served first. A device that cannot take bands for now
+        (its print buffer is full) passes ``lanes=(Lane.CONTROL,)``: the data lane's credit
+        then falls to zero while control messages still come through. Raises as
+        :meth:`receive`.
+        """
+        chosen = [lane for lane in self._lanes if lane.lane in lanes]
+        self._wait(lambda: any(lane.rx_queue for lane in chosen), timeout, "receive", fail_first=False)
         with self._lock:
-            item = self._rx_queue.popleft()
-            credit = self._credit()
+            lane = next(lane for lane in chosen if lane.rx_queue)
+            item = lane.rx_queue.popleft()
+            credit = lane.credit()
             # Window update: the peer may be stalled on the credit we last advertised.
             if self.state == LinkState.OPEN and (
-                self._advertised == 0 or credit - self._advertised >= max(1, self.window // 4)
+                lane.advertised == 0 or credit - lane.advertised >= max(1, lane.window // 4)
             ):
-                self._send_control(FrameKind.ACK)
+                self._send_control(FrameKind.ACK, lane=lane)
         if isinstance(item, ProtocolError):
             raise item
-        return item
+        return lane.lane, item
 
     def close(self) -> None:
         """End the session (host: tell the device with RESET) and stop the thread."""
@@ -426,18 +579,26 @@ class Link:
                 if self.on_message is None:
                     # Queue before acknowledging, so the ACK's credit counts these messages.
                     messages = [d for d in deliveries if d is not _NEW_SESSION]
-                    self._rx_queue.extend(messages)
+                    for lane, item in messages:
+                        (self._control if lane == Lane.CONTROL else self._data).rx_queue.append(item)
                     if messages:
                         self._cond.notify_all()
                     deliveries = [d for d in deliveries if d is _NEW_SESSION]
-                if self._ack_due and self.state == LinkState.OPEN:
-                    self._send_control(FrameKind.ACK)
+                if self.state == LinkState.OPEN:
+                    # One NAK (with the SACK bitmap) or ACK per lane for all that was read.
+                    for lane in self._lanes:
+                        if lane.nak_due:
+                            self._send_nak(lane)
+                        elif lane.ack_due:
+                            self._send_control(FrameKind.ACK, lane=lane)
             self._timers(now)
             self._pump()
-        for item in deliveries:
-            if item is _NEW_SESSION:
+        for delivery in deliveries:
+            if delivery is _NEW_SESSION:
                 self.on_connect()  # type: ignore[misc]
-            elif isinstance(item, ProtocolError):
+                continue
+            _, item = delivery
+            if isinstance(item, ProtocolError):
                 if self.on_error is not None:
                     self.on_error(item)
             else:
@@ -445,8 +606,11 @@ class Link:
 
     def _next_wait(self) -> float:
         wait = self.tick
-        if self._unacked:
-            wait = min(wait, max(0.0, self._unacked[0].sent_at + self._rto.rto - time.monotonic()))
+        now = time.monotonic()
+        for lane in self._lanes:
+            if lane.unacked:
+                since = max(lane.unacked[0].sent_at, lane.progress_at)
+                wait = min(wait, max(0.0, since + self._rto.rto - now))
         return max(wait, CLOCK_GRANULARITY)
 
     def _run(self) -> None:
@@ -511,42 +675,52 @@ class Link:
                 self._send_reset()
                 self.stats.resets_sent += 1
             return
+        lane = self._control if frame.flags & FLAG_CONTROL else self._data
+        if lane is self._control and not self.control_lane:
+            self.stats.beyond_window += 1  # a lane this session does not have: nothing fits
+            return
         self._last_rx = now
         self._probe_sent_at = None
-        self._on_ack(frame.ack, frame.window, now)
         if kind == FrameKind.NAK:
             self.stats.naks_received += 1
-            if self._unacked and self._unacked[0].seq == frame.ack:
-                self._retransmit(self._unacked[0], now)
-        elif kind == FrameKind.DATA:
-            self._on_data(frame, deliveries)
+        sack = frame.payload if self.peer_version >= 2 and kind in (FrameKind.ACK, FrameKind.NAK) else b""
+        self._on_ack(lane, frame, sack, now)
+        if kind == FrameKind.DATA:
+            self._on_data(lane, frame, deliveries)
         if frame.flags & FLAG_ACK_REQUESTED:
-            self._ack_due = True
+            lane.ack_due = True
 
     def _on_connect(self, frame: Frame, now: float, deliveries: list[Any]) -> None:
         try:
-            version, nonce, window, max_payload, _ = _CONNECT.unpack(frame.payload)
+            version, nonce, window, max_payload, control_window = _CONNECT.unpack(frame.payload)
         except struct.error:
             self.stats.malformed_messages += 1
             return
-        if not 1 <= window < _HALF or not 16 <= max_payload <= MAX_PAYLOAD:
+        if version < 1 or not 1 <= window < _HALF or not 16 <= max_payload <= MAX_PAYLOAD:
+            self.stats.malformed_messages += 1
+            return
+        agreed = min(version, self.version)
+        if agreed < 2:
+            control_window = 0  # the reserved field of version 1
+        elif not control_window < _HALF:
             self.stats.malformed_messages += 1
             return
         new_session = not (self.state == LinkState.OPEN and nonce == self.nonce)
         if new_session:
             self._reset_session()
             self.nonce = nonce
-            self.peer_version = version
-            self.peer_window = window
+            self.peer_version = agreed
             self.peer_max_payload = max_payload
-            self._peer_credit = window
+            self._data.open(window)
+            self._control.open(control_window if self.control_window else 0)
             self.state = LinkState.OPEN
             self._cond.notify_all()
         self._last_rx = now
         try:
             self._write(encode_frame(
                 FrameKind.CONNECT_ACK,
-                payload=_CONNECT.pack(LINK_VERSION, nonce, self.window, self.max_payload, 0),
+                payload=_CONNECT.pack(self.peer_version, nonce, self.window, self.max_payload,
+                                      self.control_window if self.peer_version >= 2 else 0),
             ))
         except LinkFailed:
             return
@@ -558,79 +732,155 @@ class Link:
 
     def _on_connect_ack(self, frame: Frame, now: float) -> None:
         try:
-            version, nonce, window, max_payload, _ = _CONNECT.unpack(frame.payload)
+            version, nonce, window, max_payload, control_window = _CONNECT.unpack(frame.payload)
         except struct.error:
             self.stats.malformed_messages += 1
             return
         if nonce != self.nonce:
             return
-        if version != LINK_VERSION:
-            self._fail(f"device speaks link version {version}, host {LINK_VERSION}", device_terminal=True)
+        if not 1 <= version <= self.version:
+            self._fail(f"device speaks link version {version}, host {LINK_VERSIONS[0]}..{self.version}",
+                       device_terminal=True)
             return
-        if not 1 <= window < _HALF or not 16 <= max_payload <= MAX_PAYLOAD:
+        if version < 2:
+            control_window = 0
+        if not 1 <= window < _HALF or not 16 <= max_payload <= MAX_PAYLOAD or not control_window < _HALF:
             self._fail(f"device declared window {window}, max_payload {max_payload}: out of range",
                        device_terminal=True)
             return
         self.peer_version = version
-        self.peer_window = window
         self.peer_max_payload = max_payload
-        self._peer_ack = 0
-        self._peer_credit = window
+        self._data.open(window)
+        self._control.open(control_window if self.control_window else 0)
+        if not self.control_lane:
+            # Control messages queued while connecting travel on the data lane after all.
+            self._data.pending.extend(self._control.pending)
+            self._control.pending.clear()
         self._last_rx = now
         self.state = LinkState.OPEN
         self._cond.notify_all()
 
-    def _on_ack(self, ack: int, window: int, now: float) -> None:
-        base = self._unacked[0].seq if self._unacked else self._next_seq
+    @staticmethod
+    def _delivered_at(out: _Outgoing) -> float:
+        """A lower bound on the send time of the copy of ``out`` the peer has confirmed.
+
+        For a frame sent more than once, which copy arrived is unknown (a timeout may have
+        repeated a frame that was not lost): its first transmission is the safe bound. Taking
+        the latest one after a needless repeat would declare lost every frame sent between
+        the two copies and repeat them all.
+        """
+        return out.first_sent if out.transmissions > 1 else out.sent_at
+
+    def _on_ack(self, lane: _Lane, frame: Frame, sack: bytes, now: float) -> None:
+        unacked = lane.unacked
+        ack = frame.ack
+        base = unacked[0].seq if unacked else lane.next_seq
         released = _seq_diff(ack, base)
-        if released > len(self._unacked):
+        if released > len(unacked):
             return  # stale (older than what we know) or bogus: ignore, window too
         newest: _Outgoing | None = None
         ambiguous = False
+        delivered_at = 0.0
         for _ in range(released):
-            newest = self._unacked.popleft()
+            newest = unacked.popleft()
             ambiguous = ambiguous or newest.transmissions > 1
-        self._peer_ack = ack
-        self._peer_credit = window
+            delivered_at = max(delivered_at, self._delivered_at(newest))
+        lane.peer_ack = ack
+        lane.peer_credit = frame.window
+        news = released > 0
+        if sack and unacked:
+            for out in unacked:
+                bit = _seq_diff(out.seq, ack) - 1
+                if bit < 0:
+                    continue
+                if bit >= 8 * len(sack):
+                    break
+                if not out.sacked and sack[bit >> 3] >> (bit & 7) & 1:
+                    out.sacked = True
+                    news = True
+                    delivered_at = max(delivered_at, self._delivered_at(out))
         if newest is not None:
             # Karn's rule, applied to the whole cumulative ack: if any frame it releases was
             # retransmitted, the ack may have been triggered by the retransmission (filling
             # a gap), and the newest frame's age measures loss recovery, not the round trip.
             if not ambiguous:
-                self._rto.sample(now - newest.sent_at)
+                r = now - newest.sent_at
+                self._rto.sample(r)
+                self._min_rtt = r if self._min_rtt is None else min(self._min_rtt, r)
                 self.stats.rtt_samples = self._rto.samples
                 self.stats.srtt = self._rto.srtt
                 self.stats.rttvar = self._rto.rttvar
+                self.stats.min_rtt = self._min_rtt
             self.stats.rto = self._rto.reset_backoff()
             self._cond.notify_all()
+        lane.rack_time = max(lane.rack_time, delivered_at)
+        if news:
+            lane.progress_at = now
+        if not unacked:
+            lane.dup_acks = 0
+            return
+        if self.peer_version >= 2:
+            # RACK (RFC 8985) on a line that never reorders: a frame not yet delivered that
+            # was sent before one now known delivered is lost; retransmit it at once. Its
+            # new copy is judged against later deliveries only.
+            for out in list(unacked):
+                if not out.sacked and out.sent_at < lane.rack_time:
+                    if not self._retransmit(lane, out, now, fast=True):
+                        return
+            if not news and frame.kind in (FrameKind.ACK, FrameKind.NAK):
+                self.stats.dup_acks += 1
+            return
+        # Version 1 peer: a NAK names the first missing frame; three acknowledgements that
+        # release nothing while frames are out mean the peer keeps receiving without the
+        # oldest (RFC 5681 3.2), unless they answer its latest copy.
+        oldest = unacked[0]
+        if frame.kind == FrameKind.NAK:
+            if oldest.seq == ack:
+                lane.dup_acks = 0
+                self._retransmit(lane, oldest, now, fast=True)
+        elif news:
+            lane.dup_acks = 0
+        elif frame.kind == FrameKind.ACK:
+            lane.dup_acks += 1
+            self.stats.dup_acks += 1
+            srtt = self._rto.srtt or 0.0
+            if lane.dup_acks >= _DUP_ACKS and now - oldest.sent_at >= srtt:
+                lane.dup_acks = 0
+                self._retransmit(lane, oldest, now, fast=True)
 
-    def _on_data(self, frame: Frame, deliveries: list[Any]) -> None:
-        d = _seq_diff(frame.seq, self._expected)
+    def _on_data(self, lane: _Lane, frame: Frame, deliveries: list[Any]) -> None:
+        d = _seq_diff(frame.seq, lane.expected)
+        sack = self.peer_version >= 2
         if d == 0:
-            self._deliver(frame.payload, deliveries)
-            self._expected = (self._expected + 1) & 0xFFFF
-            while self._expected in self._out_of_order:
-                self._deliver(self._out_of_order.pop(self._expected), deliveries)
-                self._expected = (self._expected + 1) & 0xFFFF
-            self._ack_due = True
-            if self._out_of_order and self._nak_sent_for != self._expected:
-                self._send_nak()
+            self._deliver(lane, frame.payload, deliveries)
+            lane.expected = (lane.expected + 1) & 0xFFFF
+            while lane.expected in lane.out_of_order:
+                self._deliver(lane, lane.out_of_order.pop(lane.expected), deliveries)
+                lane.expected = (lane.expected + 1) & 0xFFFF
+            lane.ack_due = True
+            if lane.out_of_order:
+                if sack:
+                    lane.nak_due = True
+                elif lane.nak_sent_for != lane.expected:
+                    self._send_nak(lane)
         elif d < _HALF:
-            if d < self.window:
-                if frame.seq not in self._out_of_order:
-                    self._out_of_order[frame.seq] = frame.payload
+            if d < lane.window:
+                if frame.seq not in lane.out_of_order:
+                    lane.out_of_order[frame.seq] = frame.payload
                     self.stats.out_of_order += 1
                 else:
                     self.stats.duplicates += 1
             else:
                 self.stats.beyond_window += 1
-            if self._nak_sent_for != self._expected:
-                self._send_nak()
+            if sack:
+                lane.nak_due = True  # every arrival after a gap updates the sender's picture
+            elif lane.nak_sent_for != lane.expected:
+                self._send_nak(lane)
         else:
             self.stats.duplicates += 1
-            self._ack_due = True
+            lane.ack_due = True
 
-    def _deliver(self, payload: bytes, deliveries: list[Any]) -> None:
+    def _deliver(self, lane: _Lane, payload: bytes, deliveries: list[Any]) -> None:
         try:
             item = self._decode(payload)
         except ProtocolError as exc:
@@ -638,7 +888,7 @@ class Link:
             item = exc
         self.stats.messages_delivered += 1
         self.stats.payload_bytes_delivered += len(payload)
-        deliveries.append(item)
+        deliveries.append((lane.lane, item))
 
     # --- sending (lock held) ---------------------------------------------------------------
 
@@ -651,15 +901,20 @@ class Link:
         self.stats.frames_sent += 1
         self._last_tx = time.monotonic()
 
-    def _write_frame(self, kind: FrameKind, seq: int = 0, payload: bytes = b"", flags: int = 0) -> None:
-        credit = self._credit()
-        self._write(encode_frame(kind, seq, self._expected, credit, payload, flags))
-        self._advertised = credit
-        self._ack_due = False
+    def _write_frame(self, kind: FrameKind, lane: _Lane, seq: int = 0, payload: bytes = b"",
+                     flags: int = 0) -> None:
+        credit = lane.credit()
+        if kind in (FrameKind.ACK, FrameKind.NAK) and self.peer_version >= 2:
+            payload = sack_bitmap(lane.expected, lane.out_of_order, min(MAX_SACK_BYTES, self.peer_max_payload))
+        self._write(encode_frame(kind, seq, lane.expected, credit, payload, flags | lane.flag))
+        lane.advertised = credit
+        lane.ack_due = False
+        if kind != FrameKind.DATA:
+            lane.nak_due = False
 
-    def _send_control(self, kind: FrameKind, flags: int = 0) -> None:
+    def _send_control(self, kind: FrameKind, flags: int = 0, lane: _Lane | None = None) -> None:
         try:
-            self._write_frame(kind, flags=flags)
+            self._write_frame(kind, lane or self._data, flags=flags)
         except LinkFailed:
             pass
 
@@ -669,48 +924,63 @@ class Link:
         except LinkFailed:
             pass
 
-    def _send_nak(self) -> None:
-        self._nak_sent_for = self._expected
+    def _send_nak(self, lane: _Lane) -> None:
+        lane.nak_sent_for = lane.expected
         self.stats.naks_sent += 1
-        self._send_control(FrameKind.NAK)
+        self._send_control(FrameKind.NAK, lane=lane)
 
-    def _can_send_new(self) -> bool:
+    def _can_send_new(self, lane: _Lane) -> bool:
         return (
             self.state == LinkState.OPEN
-            and len(self._unacked) < self.peer_window
-            and _seq_diff(self._next_seq, self._peer_ack) < self._peer_credit
+            and len(lane.unacked) < lane.peer_window
+            and _seq_diff(lane.next_seq, lane.peer_ack) < lane.peer_credit
         )
 
     def _pump(self) -> None:
-        """Transmit queued messages while the peer's window allows."""
-        while self._pending and self._can_send_new():
-            queued = self._pending.popleft()
-            queued.sent = True
-            payload = queued.payload
-            now = time.monotonic()
-            out = _Outgoing(self._next_seq, payload, now, now, 1)
-            self._next_seq = (self._next_seq + 1) & 0xFFFF
-            self._unacked.append(out)
-            try:
-                self._write_frame(FrameKind.DATA, out.seq, payload)
-            except LinkFailed:
-                return
-            # Time the frame from when the transport took it: a write that blocked on a
-            # full OS buffer is local queueing, not round trip.
-            out.sent_at = out.first_sent = self._last_tx
-            self.stats.data_frames_sent += 1
-            self.stats.payload_bytes_sent += len(payload)
-            self._cond.notify_all()
+        """Transmit queued messages while the peer's windows allow, control lane first."""
+        for lane in self._lanes:
+            while lane.pending and self._can_send_new(lane):
+                queued = lane.pending.popleft()
+                queued.sent = True
+                payload = queued.payload
+                now = time.monotonic()
+                out = _Outgoing(lane.next_seq, payload, now, now, 1)
+                lane.next_seq = (lane.next_seq + 1) & 0xFFFF
+                lane.unacked.append(out)
+                try:
+                    self._write_frame(FrameKind.DATA, lane, out.seq, payload)
+                except LinkFailed:
+                    return
+                # Time the frame from when the transport took it: a write that blocked on a
+                # full OS buffer is local queueing, not round trip.
+                out.sent_at = out.first_sent = self._last_tx
+                self.stats.data_frames_sent += 1
+                if lane is self._control:
+                    self.stats.control_frames_sent += 1
+                self.stats.payload_bytes_sent += len(payload)
+                self.stats.data_transmissions += 1
+                self.stats.data_wire_bytes += len(payload) + OVERHEAD
+                self._cond.notify_all()
 
-    def _retransmit(self, out: _Outgoing, now: float) -> None:
+    def _retransmit(self, lane: _Lane, out: _Outgoing, now: float, fast: bool) -> bool:
+        """Send ``out`` again; False (and the link failed) when its retries are used up."""
+        if out.transmissions > self.max_retries:
+            self._fail(f"frame {out.seq} unacknowledged after {out.transmissions} transmissions",
+                       device_terminal=False)
+            return False
         out.transmissions += 1
         out.sent_at = now
         self.stats.retransmissions += 1
+        if fast:
+            self.stats.fast_retransmissions += 1
         try:
-            self._write_frame(FrameKind.DATA, out.seq, out.payload)
+            self._write_frame(FrameKind.DATA, lane, out.seq, out.payload)
         except LinkFailed:
-            return
+            return False
         out.sent_at = self._last_tx
+        self.stats.data_transmissions += 1
+        self.stats.data_wire_bytes += len(out.payload) + OVERHEAD
+        return True
 
     def _begin_connect(self) -> None:
         self._reset_session()
@@ -724,7 +994,9 @@ class Link:
         self._last_connect = now
         try:
             self._write(encode_frame(
-                FrameKind.CONNECT, payload=_CONNECT.pack(LINK_VERSION, self.nonce, self.window, self.max_payload, 0)
+                FrameKind.CONNECT,
+                payload=_CONNECT.pack(self.version, self.nonce, self.window, self.max_payload,
+                                      self.control_window),
             ))
         except LinkFailed:
             pass
@@ -739,41 +1011,47 @@ class Link:
             return
         if self.state != LinkState.OPEN:
             return
-        if self._unacked:
-            oldest = self._unacked[0]
-            if now - oldest.sent_at >= self._rto.rto:
-                if oldest.transmissions > self.max_retries:
-                    self._fail(
-                        f"frame {oldest.seq} unacknowledged after {oldest.transmissions} transmissions",
-                        device_terminal=False,
-                    )
-                    return
-                self.stats.timeouts += 1
-                self._retransmit(oldest, now)
-                self.stats.rto = self._rto.backoff()
-                # A small probe beside the big retransmission: on a noisy line the peer
-                # proves it is alive with tiny frames even while every copy of a large one
-                # is corrupted, so the failure is named as the frame's, not "peer silent".
-                if self._probe_sent_at is None:
-                    self._probe(now)
-        elif self._pending and not self._can_send_new():
-            # Zero window: probe so a lost window update cannot stall us forever.
-            if now - self._last_probe >= self._rto.rto:
-                self._probe(now)
-        elif self.keepalive is not None and now - max(self._last_tx, self._last_rx) >= self.keepalive:
-            self._probe(now)
+        busy = False
+        for lane in self._lanes:
+            if lane.unacked:
+                busy = True
+                oldest = lane.unacked[0]
+                # The timer restarts on every acknowledgement that brings news (RFC 6298
+                # 5.3): on a slow line the oldest frame may wait behind a window of others,
+                # which is queueing, not loss, as long as acknowledgements keep coming.
+                if now - max(oldest.sent_at, lane.progress_at) >= self._rto.rto:
+                    # The last resort (a lost tail, or every report of a loss lost): one frame
+                    # again, the window stays; the answer to the probe beside it reports the
+                    # rest (SACK), so later losses are repaired without waiting a timeout.
+                    self.stats.timeouts += 1
+                    if not self._retransmit(lane, oldest, now, fast=False):
+                        return
+                    self.stats.rto = self._rto.backoff()
+                    # A small probe beside the big retransmission: on a noisy line the peer
+                    # proves it is alive with tiny frames even while every copy of a large one
+                    # is corrupted, so the failure is named as the frame's, not "peer silent".
+                    if self._probe_sent_at is None:
+                        self._probe(now, lane)
+            elif lane.pending:
+                busy = True
+                if not self._can_send_new(lane) and now - self._last_probe >= self._rto.rto:
+                    # Zero window: probe so a lost window update cannot stall us forever.
+                    self._probe(now, lane)
+        if not busy and self.keepalive is not None and now - max(self._last_tx, self._last_rx) >= self.keepalive:
+            self._probe(now, self._data)
         if self.role == "host":
-            waiting = [t for t in (self._probe_sent_at, self._unacked[0].first_sent if self._unacked else None)
-                       if t is not None]
+            waiting = [lane.unacked[0].first_sent for lane in self._lanes if lane.unacked]
+            if self._probe_sent_at is not None:
+                waiting.append(self._probe_sent_at)
             if waiting and now - max(self._last_rx, min(waiting)) > self.dead_after:
                 self._fail(f"peer silent for {now - self._last_rx:.2f} s", device_terminal=False)
 
-    def _probe(self, now: float) -> None:
+    def _probe(self, now: float, lane: _Lane) -> None:
         if self._probe_sent_at is None:
             self._probe_sent_at = now
         self._last_probe = now
         self.stats.probes_sent += 1
-        self._send_control(FrameKind.ACK, flags=FLAG_ACK_REQUESTED)
+        self._send_control(FrameKind.ACK, flags=FLAG_ACK_REQUESTED, lane=lane)
 
     def _fail(self, reason: str, device_terminal: bool) -> None:
         """Host: the link is dead. Device: drop the session (terminal only if the transport died)."""

@@ -45,6 +45,7 @@ __all__ = [
     "JobFailed",
     "ErrorReply",
     "MESSAGE_TYPES",
+    "CONTROL_TYPES",
     "decode_message",
     "encode_message",
 ]
@@ -638,3 +639,10 @@ class ErrorReply(Message):
     error: ErrorCode = wire(_Enum(ErrorCode, 2))
     request_type: int = wire(U8)
     detail: str = wire(STR, "")
+
+
+CONTROL_TYPES: frozenset[int] = frozenset({Abort.TYPE, Resume.TYPE, StatusQuery.TYPE})
+"""Message types a host sends on the control lane of a version 2 link (protocol.md 2.8):
+they overtake queued bands. The device answers each on the lane it came on. ``JOB_QUERY``
+stays on the data lane: its answer must count every band sent before it."""
+

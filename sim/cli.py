@@ -54,6 +54,10 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument("--ribbon-dots", type=int, default=SimConfig.ribbon_dots, help="capacity of each ribbon")
     serve.add_argument("--window", type=int, default=SimConfig.window, help="link receive window, frames")
     serve.add_argument("--max-payload", type=int, default=SimConfig.max_payload, help="largest frame payload accepted")
+    serve.add_argument("--link-version", type=int, choices=(1, 2), default=SimConfig.link_version,
+                       help="highest link protocol version spoken (1: no control lane, no SACK)")
+    serve.add_argument("--control-window", type=int, default=SimConfig.control_window,
+                       help="control lane receive window, frames (link version 2)")
     serve.add_argument("--serial", default=SimConfig.serial, help="serial number reported by IDENTIFY")
     serve.add_argument("-v", "--verbose", action="store_true", help="log device events to stderr")
     return parser
@@ -74,6 +78,8 @@ def _serve(args: argparse.Namespace) -> int:
         raise ValueError(f"--window {args.window}: not in 1..32767")
     if not 16 <= args.max_payload <= 32768:
         raise ValueError(f"--max-payload {args.max_payload}: not in 16..32768")
+    if not 0 <= args.control_window < 32768:
+        raise ValueError(f"--control-window {args.control_window}: not in 0..32767")
     if args.baud is not None and not (math.isfinite(args.baud) and args.baud > 0):
         raise ValueError(f"--baud {args.baud}: must be a finite rate above 0")
     if not all(1 <= d <= 0xFFFF for d in args.dpi):
@@ -94,6 +100,7 @@ def _serve(args: argparse.Namespace) -> int:
     config = SimConfig(inks=inks, dpi=tuple(args.dpi), max_width=args.max_width,
                        ribbon_dots=args.ribbon_dots, sheets=args.sheets, row_time=args.row_time,
                        window=args.window, max_payload=args.max_payload, serial=args.serial,
+                       link_version=args.link_version, control_window=args.control_window,
                        record=args.record)
     printer = SimPrinter(config, faults)
     # Every option that reaches the wire must encode now, not at the first IDENTIFY of a

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from devices.link import Link, LinkFailed
+from devices.link import LINK_VERSION, Lane, Link, LinkFailed
 from devices.messages import (
     PROTOCOL_VERSION, Abort, Band, Compression, Condition, DeviceState, ErrorCode,
     ErrorReply, Identify, IdentifyReply, InkSlot, JobBegin, JobDone, JobEnd, JobFailed, JobQuery,
@@ -75,6 +75,11 @@ class SimConfig:
         Print buffer: received rows not yet printed beyond this stop the link (window 0).
     window, max_payload : int
         Link receive window (frames) and largest payload accepted.
+    link_version : int
+        Highest link protocol version spoken (1: a device from before the control lane and
+        SACK, ``python -m sim serve --link-version 1``).
+    control_window : int
+        Receive window of the control lane (link version 2), frames.
     model, serial, firmware : str
         IDENTIFY_REPLY strings.
     record : Path, optional
@@ -91,6 +96,8 @@ class SimConfig:
     buffer_bytes: int = 64 << 20
     window: int = 32
     max_payload: int = 32768
+    link_version: int = LINK_VERSION
+    control_window: int = 4
     model: str = "printerd-sim"
     serial: str = "SIM0001"
     firmware: str = "sim-1"
@@ -181,6 +188,7 @@ class SimPrinter:
         self._service_at: float | None = None
         self._service_requested = threading.Event()
         self._link: Link | None = None
+        self._lane = Lane.DATA  # the lane of the request being handled
         self._lock = threading.RLock()
         self.sessions = 0
 
@@ -210,6 +218,7 @@ class SimPrinter:
             delayed = wire = DelayedTransport(wire, self.faults.slow_ack)
         link = Link(wire, role="device", window=self.config.window,
                     max_payload=self.config.max_payload, keepalive=None,
+                    version=self.config.link_version, control_window=self.config.control_window,
                     on_connect=self._on_connect)
         self._link = link
         link.start()
@@ -217,12 +226,13 @@ class SimPrinter:
             while not stop.is_set():
                 self._timers()
                 printed = self._print_step()
-                if not self._accepting():
-                    if not printed:
-                        stop.wait(0.01)
-                    continue
+                # The control lane is read even when the print buffer is full: ABORT, RESUME
+                # and STATUS_QUERY never wait behind bands (protocol.md 2.8).
+                lanes = (Lane.CONTROL, Lane.DATA) if self._accepting() else (Lane.CONTROL,)
+                busy = printed or (self.print_queue and not self.paused_job)
                 try:
-                    message = link.receive(timeout=0.0 if printed or self.print_queue else 0.05)
+                    lane, message = link.receive_from(timeout=0.0 if busy else 0.01 if len(lanes) == 1 else 0.05,
+                                                      lanes=lanes)
                 except TimeoutError:
                     continue
                 except ProtocolError as exc:
@@ -230,10 +240,14 @@ class SimPrinter:
                     continue
                 except LinkFailed:
                     return "closed"
+                # What the device sends while handling a request travels on the request's lane.
+                self._lane = lane
                 try:
                     self._handle(message)
                 except _Disconnect:
                     return "disconnect"
+                finally:
+                    self._lane = Lane.DATA
             return "stopped"
         finally:
             self._link = None
@@ -255,7 +269,7 @@ class SimPrinter:
         if link is None:
             return
         try:
-            link.send(message, timeout=2.0)
+            link.send(message, timeout=2.0, lane=self._lane)
         except (LinkFailed, TimeoutError) as exc:
             # No session: the host learns the outcome by JOB_QUERY after reconnecting.
             log.info("could not send %s: %s", message.NAME, exc)

@@ -11,7 +11,7 @@ import tty
 
 import numpy as np
 import pytest
-from devices.driver import BandSizer, ConnectionLostError, DeviceProtocolError, JobFailedError, Printer
+from devices.driver import ConnectionLostError, DeviceProtocolError, JobFailedError, Printer
 from devices.messages import ErrorCode, IdentifyReply, JobDone, PassBegin
 from devices.transport import loopback_pair
 from halftone.folder import SeparationFolder
@@ -170,30 +170,6 @@ def test_protocol_violations_are_clear_errors(rig_factory, printer_class, match)
             printer.print_job(_job(), timeout=20)
 
 
-def test_band_sizer_halves_on_loss_and_grows_on_clean_acks():
-    sizer = BandSizer(max_rows=1000, stride=8, max_in_flight=32, start_bytes=512, start_in_flight=4,
-                      min_in_flight=1, clean_bands=4)
-    assert (sizer.rows, sizer.in_flight) == (64, 4)
-    assert sizer.update(0, 0) == 64
-    assert sizer.update(0, 3) == 64      # three frames acknowledged: not yet
-    assert sizer.update(0, 4) == 128 and sizer.in_flight == 8
-    assert sizer.update(2, 5) == 64 and sizer.in_flight == 4   # a retransmission
-    assert sizer.update(3, 5) == 32 and sizer.in_flight == 2
-    assert sizer.update(3, 5) == 32  # no new retransmission, nothing acknowledged: unchanged
-    for retransmissions in range(4, 24):
-        sizer.update(retransmissions, 5)
-    assert (sizer.rows, sizer.in_flight) == (1, 1)  # never below one row, one frame
-    acked = 5
-    for _ in range(40):
-        acked += 4
-        sizer.update(23, acked)
-    assert (sizer.rows, sizer.in_flight) == (1000, 32)  # capped by the payload and window
-    floored = BandSizer(max_rows=1000, stride=8)
-    for retransmissions in range(1, 10):
-        floored.update(retransmissions, 0)
-    assert floored.in_flight == 8  # losses never starve the window below the NAK-friendly floor
-
-
 def test_bands_are_compressed_only_when_smaller(rig_factory):
     rig = rig_factory()
     rng = np.random.default_rng(0)
@@ -237,16 +213,6 @@ def test_bands_fit_a_small_device_payload(rig_factory):
             printer.print_job(_job(height=4, width=2400))  # a 300-byte row
     rows = np.diff([0] + [e.rows_sent for e in events if e.event == "band" and e.pass_index == 0])
     assert rows.max() * 50 + 13 <= 256  # 400 dots = 50 bytes a row, 13 bytes of BAND header
-
-
-def test_band_sizer_caps_bands_to_a_slow_lines_frame_time():
-    sizer = BandSizer(max_rows=64, stride=512, start_bytes=512, clean_bands=1)
-    for acked in range(1, 20):
-        sizer.update(0, acked)
-    assert sizer.update(0, 20) == 64                            # grown to the payload limit
-    assert sizer.update(0, 21, bytes_per_second=92160) == 9     # 50 ms of 921600 baud: 4608 B
-    assert sizer.update(0, 22, bytes_per_second=50e6) == 64     # a pty: no cap
-    assert sizer.update(0, 23, bytes_per_second=100) == 1       # never below the start size
 
 
 def test_one_job_at_a_time_a_second_thread_gets_printer_busy(rig_factory):

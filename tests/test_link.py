@@ -14,7 +14,7 @@ import time
 import pytest
 
 from devices.frame import FLAG_ACK_REQUESTED, Frame, FrameKind, FrameParser, encode_frame
-from devices.link import Link, LinkFailed, LinkState, NotConnected
+from devices.link import Lane, Link, LinkFailed, LinkState, NotConnected
 from devices.messages import Band, Compression, ErrorCode, ProtocolError, StatusEvent, StatusQuery
 from devices.transport import FaultyTransport, Transport, loopback_pair
 
@@ -174,7 +174,7 @@ def test_malformed_payload_is_acknowledged_and_reported(links):
 def test_malformed_payload_raises_from_receive_in_queue_mode(links):
     host, device = connected_pair(links)
     host.send(b"\x7f", timeout=5)
-    host.send(StatusQuery(), timeout=5)
+    host.send(StatusQuery(), timeout=5, lane=Lane.DATA)  # behind it on the same lane
     with pytest.raises(ProtocolError, match="unknown message type 0x7f"):
         device.receive(timeout=5)
     assert isinstance(device.receive(timeout=5), StatusQuery)
@@ -624,9 +624,11 @@ def _scripted_device_answer(links, version: int, echo_nonce: bool):
 
 
 def test_host_rejects_another_link_version(links):
-    host, errors = _scripted_device_answer(links, version=2, echo_nonce=True)
-    assert len(errors) == 1 and isinstance(errors[0], LinkFailed)
-    assert "link version 2" in str(errors[0])
+    # The host speaks versions 1 and 2: a device answering 3 (or 0) speaks none of them.
+    for version in (3, 0):
+        host, errors = _scripted_device_answer(links, version=version, echo_nonce=True)
+        assert len(errors) == 1 and isinstance(errors[0], LinkFailed)
+        assert f"device speaks link version {version}, host 1..2" in str(errors[0])
 
 
 def test_host_ignores_a_connect_ack_for_another_session(links):
