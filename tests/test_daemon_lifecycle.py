@@ -46,6 +46,31 @@ def test_sigterm_finishes_the_printing_job_keeps_the_queue_and_exits_0(tmp_path,
     assert len(list(record.iterdir())) == 2
 
 
+def test_sigterm_does_not_wait_for_a_stopped_job_and_the_next_start_resumes_it(tmp_path, data):
+    record, link = tmp_path / "printed", tmp_path / "tty"
+    with SimProcess("--record", str(record), "--dpi", str(DPI), str(DPI), "--link", str(link),
+                    "--fault", "paper-out@pass=2,row=5", "--fault", "reload=never") as sim:
+        config = write_config(tmp_path / "d", device=str(link))
+        daemon = Daemon(config).start()
+        client = daemon.client()
+        job = client.submit(data)["id"]
+        wait_until(lambda: "media-empty" in client.job(job)["state_reasons"], message="paper out")
+        device_job = client.job(job)["printed_job_id"]
+        # the drain timeout is 60 s: exit 0 well before it (terminate() would SIGKILL after 30)
+        assert daemon.terminate(timeout=30) == 0
+        with Daemon(config) as daemon:
+            client = daemon.client()
+            # the device still holds the paused job: the daemon finds it stopped again
+            wait_until(lambda: "media-empty" in client.job(job)["state_reasons"], message="still paper out")
+            sim.signal(signal.SIGUSR1)
+            wait_until(lambda: "media-empty" not in client.job(job)["state_reasons"], message="paper loaded")
+            client.resume("p")
+            final = client.wait(job)
+    assert final["state"] == "completed"
+    assert final["printed_job_id"] == device_job  # continued on the device, not printed anew
+    assert [p.name for p in record.iterdir()] == [f"job-{device_job}"]
+
+
 def test_sighup_adds_a_printer_without_losing_a_job(tmp_path, data):
     link_a, link_b = tmp_path / "tty-a", tmp_path / "tty-b"
     with SimProcess("--dpi", str(DPI), str(DPI), "--link", str(link_a)), \

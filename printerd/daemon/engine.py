@@ -94,6 +94,7 @@ class Engine:
         self._scheduler: threading.Thread | None = None
         self._stopping = threading.Event()
         self._accepting = False
+        self._closed = False
         self._started = time.time()
         self._started_mono = time.monotonic()
 
@@ -148,13 +149,18 @@ class Engine:
         runners = list(self._runners.values())
         for r in runners:
             r.stop()
-            if not drain:
-                r.abandon()
-        deadline = time.monotonic() + (timeout if drain else 5.0)
+        # Wait for the jobs printing now, but not for one stopped on a device condition (it
+        # may wait for the operator for hours): the device keeps it, the next start resumes it.
+        deadline = time.monotonic() + (timeout if drain else 0.0)
         for r in runners:
-            if not r.join(max(0.0, deadline - time.monotonic())):
-                r.abandon()
-                r.join(5.0)
+            while not r.join(0.1) and time.monotonic() < deadline:
+                job = self._jobs.get(r.current_job) if r.current_job is not None else None
+                if job is not None and job["state"] == "processing-stopped":
+                    break
+        with self._wlock:
+            # A printer thread still running from here on changes nothing: the journal
+            # keeps the job as it was, with its device job id, for the next start.
+            self._closed = True
         for r in runners:
             r.close_child()
         self.journal.close()
@@ -231,6 +237,8 @@ class Engine:
 
     def _set(self, job_id: int, **fields: Any) -> dict[str, Any]:
         with self._wlock:
+            if self._closed:
+                return self._jobs[job_id]
             row = self.journal.update(job_id, **fields)
             self._jobs[job_id] = row
             self._job_event(job_id)
@@ -251,6 +259,8 @@ class Engine:
                 fields.update(stage="done", stage_detail="", progress=1.0)
                 if result is not None:
                     fields["printed_job_id"] = result.job_id
+            if self._closed:
+                return
             self._set(job_id, **fields)
             self.spool.forget(job_id)
             self._last_progress.pop(job_id, None)

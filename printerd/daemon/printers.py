@@ -174,15 +174,6 @@ class PrinterRunner:
         self._thread.join(timeout)
         return not self._thread.is_alive()
 
-    def abandon(self) -> None:
-        """Drop the device connection now (shutdown after the drain timeout)."""
-        dev = self.device
-        if dev is not None:
-            try:
-                dev.close()
-            except Exception:
-                pass
-
     def close_child(self) -> None:
         if self.sim is not None:
             self.sim.stop()
