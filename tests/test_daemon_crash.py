@@ -82,7 +82,7 @@ def test_kill_9_at_20_seeded_moments_every_job_completes_exactly_once(tmp_path, 
             for target in targets:
                 # A random moment within the target stage when the queue still has one,
                 # else a random moment of whatever runs.
-                deadline = time.monotonic() + 8.0
+                deadline = time.monotonic() + 5.0
                 while time.monotonic() < deadline:
                     stages = _stage_snapshot(client)
                     if not stages or any(s == target for s, _ in stages):

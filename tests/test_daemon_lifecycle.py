@@ -112,3 +112,26 @@ def test_preparation_is_bounded_by_prepare_ahead_however_many_jobs_wait(tmp_path
             assert [j["id"] for j in order] == ids  # first come, first printed
         finally:
             engine.stop()
+
+
+def test_reload_replaces_a_changed_printer_and_new_jobs_take_the_new_defaults(tmp_path, data):
+    with SimProcess("--dpi", str(DPI), str(DPI)) as sim:
+        path = write_config(tmp_path / "d", device=sim.path)
+        engine = Engine(load_config(path))
+        engine.start()
+        try:
+            before = engine.submit(data, owner_uid=1000, owner="alice", hold=True)
+            old_runner = engine._runners["p"]
+            path.write_text(path.read_text().replace("seed = 0", "seed = 5") + "auto-resume = true\n")
+            engine.reload(load_config(path))
+            wait_until(lambda: engine._runners.get("p") not in (None, old_runner), message="printer replaced")
+            assert engine._runners["p"].config.auto_resume is True
+            after = engine.submit(data, owner_uid=1000, owner="alice")
+            # accepted jobs keep the settings they were accepted with
+            assert engine.journal.get(before["id"])["settings"]["mapping"]["seed"] == 0
+            assert engine.journal.get(after["id"])["settings"]["mapping"]["seed"] == 5
+            engine.release(before["id"])
+            wait_until(lambda: all(j["state"] == "completed" for j in engine.jobs(all=True)), timeout=120,
+                       message="both printed")
+        finally:
+            engine.stop()

@@ -86,6 +86,7 @@ class Engine:
         self._jobs: dict[int, dict[str, Any]] = {}
         self._subscribers: list[Callable[[dict], None]] = []
         self._runners: dict[str, PrinterRunner] = {}
+        self._replacing: set[str] = set()   # printers whose old thread finishes its job first
         self._preparing: dict[int, Future] = {}
         self._deaths: dict[int, int] = {}
         self._last_progress: dict[int, float] = {}
@@ -182,10 +183,11 @@ class Engine:
                 if new.get(name) != runner.config:
                     runner.stop()
                     del self._runners[name]
+                    self._replacing.add(name)
                     threading.Thread(target=self._replace_runner, args=(runner,), daemon=True,
-                                     name=f"reload-{name}").start()
+                                     name=f"printerd-reload-{name}").start()
             for name, pc in new.items():
-                if name not in self._runners and not any(t.name == f"reload-{name}" for t in threading.enumerate()):
+                if name not in self._runners and name not in self._replacing:
                     self._start_runner(pc)
         self._kick()
 
@@ -193,6 +195,7 @@ class Engine:
         runner.join(None)
         runner.close_child()
         with self._wlock:
+            self._replacing.discard(runner.name)
             pc = next((p for p in self.config.printers if p.name == runner.name), None)
             if pc is not None and not self._stopping.is_set() and runner.name not in self._runners:
                 self._start_runner(pc)
