@@ -383,6 +383,21 @@ class Link:
         return sum(1 for out in self._data.unacked if not out.sacked)
 
     @property
+    def peer_credit(self) -> int:
+        """The peer's current credit on the data lane (``WINDOW`` of its latest frame)."""
+        return self._data.peer_credit
+
+    @property
+    def data_window_open(self) -> bool:
+        """Whether a new data-lane frame may be sent now (the peer's window and credit allow it).
+
+        A sender that waits for this rather than blocking in :meth:`send` stays free to send
+        on the control lane meanwhile.
+        """
+        with self._lock:
+            return self._can_send_new(self._data)
+
+    @property
     def unacknowledged(self) -> int:
         """Data-lane DATA frames not yet cumulatively acknowledged (bounded by the peer's window)."""
         return len(self._data.unacked)
@@ -1032,7 +1047,8 @@ class Link:
                     # is corrupted, so the failure is named as the frame's, not "peer silent".
                     if self._probe_sent_at is None:
                         self._probe(now, lane)
-            elif lane.pending:
+            elif lane.pending or (self.role == "host" and lane is self._data and lane.peer_credit == 0):
+                # (The driver waits for data_window_open with nothing queued.)
                 busy = True
                 if not self._can_send_new(lane) and now - self._last_probe >= self._rto.rto:
                     # Zero window: probe so a lost window update cannot stall us forever.

@@ -189,6 +189,7 @@ class SimPrinter:
         self._service_requested = threading.Event()
         self._link: Link | None = None
         self._lane = Lane.DATA  # the lane of the request being handled
+        self._head_free_at = 0.0  # when the print head has printed its current band
         self._lock = threading.RLock()
         self.sessions = 0
 
@@ -227,12 +228,17 @@ class SimPrinter:
                 self._timers()
                 printed = self._print_step()
                 # The control lane is read even when the print buffer is full: ABORT, RESUME
-                # and STATUS_QUERY never wait behind bands (protocol.md 2.8).
+                # and STATUS_QUERY never wait behind bands (protocol.md 2.8). Messages are
+                # handled while the head prints (a band's print time is not a pause).
                 lanes = (Lane.CONTROL, Lane.DATA) if self._accepting() else (Lane.CONTROL,)
-                busy = printed or (self.print_queue and not self.paused_job)
+                if printed:
+                    wait = 0.0
+                elif self.print_queue and not self.paused_job:
+                    wait = min(0.05, max(0.0, self._head_free_at - time.monotonic()))
+                else:
+                    wait = 0.01 if len(lanes) == 1 else 0.05
                 try:
-                    lane, message = link.receive_from(timeout=0.0 if busy else 0.01 if len(lanes) == 1 else 0.05,
-                                                      lanes=lanes)
+                    lane, message = link.receive_from(timeout=wait, lanes=lanes)
                 except TimeoutError:
                     continue
                 except ProtocolError as exc:
@@ -260,9 +266,14 @@ class SimPrinter:
         log.info("host connected (session %d)", self.sessions)
 
     def _accepting(self) -> bool:
-        # While paused the printer keeps accepting data beyond its buffer: a RESUME or
+        # With a control lane (link version 2) RESUME and ABORT overtake bands, so a full
+        # print buffer closes the data window even while paused. Without one (version 1)
+        # the printer keeps accepting data beyond its buffer while paused: a RESUME or
         # ABORT must never be stuck behind bands in a zero window.
-        return self.paused_job or self.buffered < self.config.buffer_bytes
+        link = self._link
+        if self.paused_job and not (link is not None and link.control_lane):
+            return True
+        return self.buffered < self.config.buffer_bytes
 
     def _reply(self, message: Message) -> None:
         link = self._link
@@ -353,6 +364,8 @@ class SimPrinter:
         if job is None or self.paused_job or not self.print_queue:
             self._maybe_finish()
             return False
+        if time.monotonic() < self._head_free_at:
+            return False  # the head is still printing the band before
         p, first, count = self.print_queue[0]
         ink = job.passes[p].ink
         if self._due("paper_out", self.faults.paper_out, p, first, first + count):
@@ -385,7 +398,9 @@ class SimPrinter:
             self._set_status(DeviceState.ERROR, self.conditions | Condition.RIBBON_OUT, ErrorCode.RIBBON_OUT)
             return False
         if self.config.row_time:
-            time.sleep(self.config.row_time * count)
+            # The head is busy for the band's print time; the serving loop goes on handling
+            # messages meanwhile (an ABORT stops the job; what is printed is kept as is).
+            self._head_free_at = time.monotonic() + self.config.row_time * count
         self.ribbon_left[ink] = left - int(dots_per_row.sum())
         job.passes[p].printed = first + count
         self.print_queue.popleft()
@@ -400,6 +415,8 @@ class SimPrinter:
         job = self.job
         if job is None or not job.end_verified or self.print_queue:
             return
+        if time.monotonic() < self._head_free_at:
+            return  # the last band is still being printed
         if any(p.printed < job.begin.height for p in job.passes):
             return
         job.state = JobState.DONE
