@@ -40,8 +40,11 @@ def test_sigterm_finishes_the_printing_job_keeps_the_queue_and_exits_0(tmp_path,
         # restart: the first job completed before the exit, the second is still there and prints
         with Daemon(config) as daemon:
             client = daemon.client()
-            assert client.job(first)["state"] == "completed"
+            done = client.job(first)
+            assert done["state"] == "completed"
             assert client.job(second)["state"] in ("pending", "processing")
+            # the second job's preparation began while the first was printing (overlap)
+            assert client.job(second)["started"] < done["completed"]
             assert client.wait(second)["state"] == "completed"
     assert len(list(record.iterdir())) == 2
 

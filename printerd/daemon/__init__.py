@@ -1,9 +1,14 @@
 """The printerd daemon: config, job journal, spool, scheduler, worker processes, the local API.
 
+See ``docs/daemon.md``.
+
 Modules (one thing each):
 
 - :mod:`.config`: the TOML config and its embedded default.
 - :mod:`.journal`: the SQLite job journal (WAL, ``synchronous=FULL``, versioned schema).
+- :mod:`.spool`: the spool folder and its durable writes.
+- :mod:`.workers`: the worker processes that validate, map and halftone.
+- :mod:`.printers`: one thread per printer, owning its device; device conditions -> IPP reasons.
 - :mod:`.engine`: :class:`~printerd.daemon.engine.Engine`, the jobs and printers, thread-safe.
 - :mod:`.api`: the HTTP/JSON API on a Unix socket (aiohttp), specified in ``docs/api.md``.
 - :mod:`.serve`: ``printerd serve``: wires config, engine, API, signals and systemd together.
