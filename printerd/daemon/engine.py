@@ -320,6 +320,14 @@ class Engine:
             if row is not None and row["state"] == "processing-stopped":
                 self._set(job_id, state="processing", state_reasons=["job-printing"], message="")
 
+    def _unprepared(self, job_id: int) -> None:
+        """The job's separations are missing: back to the queue, to be prepared again."""
+        with self._wlock:
+            if self._jobs.get(job_id, {}).get("state") not in TERMINAL_STATES:
+                self._set(job_id, state="pending", state_reasons=["job-queued"], stage="queued", prepared=0,
+                          stage_detail="", progress=0.0, message="separations missing; preparing again")
+        self._kick()
+
     def _lost(self, job_id: int, message: str) -> None:
         with self._wlock:
             if self._jobs.get(job_id, {}).get("state") not in TERMINAL_STATES:

@@ -263,7 +263,12 @@ class PrinterRunner:
                 self._wake.wait(1.0)
                 self._wake.clear()
                 continue
-            self._print(job)
+            try:
+                self._print(job)
+            except Exception as exc:  # noqa: BLE001 - a bug must cost one job, not the printer
+                log.exception("%s: job %d", self.name, job["id"])
+                self.engine._finish(job["id"], "aborted", ["aborted-by-system"],
+                                    f"internal error: {type(exc).__name__}: {exc}")
         self._drop()
 
     def _wait_resume(self) -> bool:
@@ -291,6 +296,9 @@ class PrinterRunner:
             while not self._stop.is_set():
                 if self._cancel_current.is_set():
                     eng._finish(job_id, "canceled", ["job-canceled-by-user"], "canceled while stopped")
+                    return
+                if not eng.spool.separations_complete(job_id):
+                    eng._unprepared(job_id)  # its separations are gone: prepare it again
                     return
                 if self.device is None and not self._connect():
                     self._wake.wait(1.0)
