@@ -405,6 +405,7 @@ SUBCOMMANDS: dict[str, Callable[[argparse._SubParsersAction], None]] = {
     "pause": _add_printer_action("pause", "stop a printer from starting jobs"),
     "resume": _add_printer_action("resume", "let a paused or stopped printer go on"),
     "inks": _add_inks,
+    "proof": lambda sub: __import__("printerd.proof", fromlist=["add_parser"]).add_parser(sub),
 }
 
 

@@ -1,0 +1,326 @@
+"""``printerctl proof FILE --out DIR``: what the printer would make of a document, without a daemon.
+
+Runs the daemon's own stages (:mod:`printerd.pipeline`: validate, map, halftone) in this
+process, with the same settings a default printer uses, and writes into ``DIR``:
+
+``proof.png``
+    The proof sheet (:mod:`gamut.proofsheet`): the target and the mapped document on a
+    cylinder under the 1/f environment and under a point light at the camera, side by
+    side and labelled, with the Delta E (1/f) map and its colour bar.
+``delta-e.png``
+    The Delta E map alone, larger.
+``separations/``
+    The separation folder (one 1-bit plane per physical ink), exactly what a printer is
+    sent; the same settings and seed give the same dots as the daemon's job.
+``report.md``, ``report.json``
+    The document, ink set, settings, per-stage timings, Delta E statistics and the files.
+
+Pictures are made from the document reduced to at most ``--proof-width`` pixels across by
+area averaging (rendering is linear in the curves, so this is the exact box filter), and
+the Delta E map is measured on that reduced grid. Every file is written under a temporary
+name and renamed into place, so ``DIR`` never holds a half-written file. A progress bar is
+shown when stdout is a terminal.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+__all__ = ["ProofSettings", "ProofResult", "make_proof", "add_parser", "DEFAULT_DPI", "DEFAULT_INKSET"]
+
+#: The embedded default printer's ink set and resolution (``printerd serve`` without a config).
+DEFAULT_INKSET = "alps-reference"
+DEFAULT_DPI = 150.0
+#: Largest proof tile width (document pixels after area averaging).
+DEFAULT_PROOF_WIDTH = 384
+
+
+@dataclass(frozen=True)
+class ProofSettings:
+    """What :func:`make_proof` does. ``mapping`` and ``halftone`` are
+    :class:`printerd.pipeline.MapSettings` and :class:`~printerd.pipeline.HalftoneSettings`
+    (their defaults are the daemon's)."""
+
+    inkset: str = DEFAULT_INKSET
+    dpi: float = DEFAULT_DPI
+    mapping: Any = None
+    halftone: Any = None
+    proof_width: int = DEFAULT_PROOF_WIDTH
+    separations: bool = True
+
+
+@dataclass
+class ProofResult:
+    """What :func:`make_proof` wrote: the report (as in ``report.json``) and the paths."""
+
+    out: Path
+    report: dict[str, Any]
+    files: dict[str, Path] = field(default_factory=dict)
+
+
+def _atomic_write_text(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with open(tmp, "w", encoding="utf-8") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def reduced_curves(doc, factor: int):
+    """The document's curves area-averaged over ``factor x factor`` blocks, read by bands."""
+    import numpy as np
+
+    from gamut.proofsheet import area_average
+
+    rows = factor * max(1, 16 // factor)
+    parts = [area_average(band, factor).astype(np.float64) for _, band in doc.iter_bands(rows=rows)]
+    return np.concatenate(parts, axis=0)
+
+
+def make_proof(document: str | os.PathLike, out: str | os.PathLike, settings: ProofSettings = ProofSettings(),
+               progress: Callable[[str, float, str], None] | None = None, title: str | None = None) -> ProofResult:
+    """Map, halftone and render ``document`` into the folder ``out`` (created if missing).
+
+    Parameters
+    ----------
+    document : path
+        An ``.svbrdf`` file.
+    out : path
+        Output folder; existing proof files in it are replaced.
+    settings : ProofSettings
+    progress : callable, optional
+        ``progress(stage, fraction, detail)``: the pipeline's stages, then ``"rendering"``.
+    title : str, optional
+        The sheet's title (default: the file name).
+
+    Returns
+    -------
+    ProofResult
+
+    Raises
+    ------
+    gamut.document.DocumentError
+        A bad document (one line naming the file and the problem).
+    OSError
+        ``out`` cannot be created or written.
+    """
+    import numpy as np
+
+    from gamut import proofsheet as ps
+    from gamut.document import load
+    from printerd import pipeline
+
+    report_cb = progress or (lambda stage, fraction, detail: None)
+    mapping = settings.mapping or pipeline.MapSettings()
+    halftone = settings.halftone or pipeline.HalftoneSettings()
+    src = Path(document)
+    out = Path(out)
+    inks = pipeline.load_inkset(settings.inkset)
+    timings: dict[str, float] = {}
+
+    t0 = time.perf_counter()
+    info = pipeline.check_document(src)  # a bad document fails before anything is written
+    timings["validate"] = time.perf_counter() - t0
+    out.mkdir(parents=True, exist_ok=True)
+    report_cb("validating", 1.0, f"{info.get('width')}x{info.get('height')} pixels")
+
+    t0 = time.perf_counter()
+    mapped = pipeline.map_document(src, inks, mapping, progress=report_cb)
+    timings["map"] = time.perf_counter() - t0
+
+    files: dict[str, Path] = {}
+    sep_info: dict[str, Any] | None = None
+    if settings.separations:
+        import halftone as ht
+
+        t0 = time.perf_counter()
+        folder = pipeline.halftone_to_folder(mapped, inks, out / "separations", dpi=settings.dpi,
+                                             settings=halftone, progress=report_cb, overwrite=True,
+                                             metadata={"document": src.name})
+        timings["halftone"] = time.perf_counter() - t0
+        job = ht.read_separations(folder)
+        sep_info = {"path": "separations", "width_dots": int(job.shape[1]), "height_dots": int(job.shape[0]),
+                    "dpi": float(settings.dpi), "print_order": list(job.print_order),
+                    "coverage": {ink: round(float(np.mean(job.planes[ink])), 6) for ink in job.print_order}}
+        files["separations"] = folder
+
+    t0 = time.perf_counter()
+    report_cb("rendering", 0.0, "reducing the document")
+    height, width = mapped.shape
+    factor = max(1, -(-width // int(settings.proof_width)))
+    with load(src) as doc:
+        target = reduced_curves(doc, factor)
+    weights = ps.area_average(mapped.weights, factor)
+    mapped_curves = np.tensordot(weights, inks.curves, axes=(-1, 0))
+    report_cb("rendering", 0.3, "rendering the proof sheet")
+    name = title or src.name
+    label = f"mapped: {mapping.method}"
+    tiles, rows, cols, de = ps.document_sheet(target, mapped_curves, label)
+    notes = [f"gamut: {inks.name} ({len(inks.names)} composites of {len(inks.physical)} inks); "
+             f"mapping: {mapping.method}, metric {mapping.metric}, seed {mapping.seed}",
+             f"pictures and \u0394E on {target.shape[1]} x {target.shape[0]} px "
+             f"(each the mean of {factor} x {factor} document pixels)"]
+    ps.write_sheet(out / "proof.png", tiles, rows, cols, title=f"{name}: target vs printed", notes=notes)
+    files["proof"] = out / "proof.png"
+    report_cb("rendering", 0.8, "the Delta E map")
+    big = ps.scalar_tile(de, caption=f"mean {float(de.mean()):.2f}, 95th percentile "
+                                     f"{float(np.percentile(de, 95)):.2f}, max {float(de.max()):.2f}",
+                         min_size=max(ps.MIN_TILE, 2 * min(de.shape)))
+    ps.write_sheet(out / "delta-e.png", [[big]], ["\u0394E (1/f)"], [label], title=f"{name}: \u0394E under the 1/f metric")
+    files["delta_e"] = out / "delta-e.png"
+    timings["render"] = time.perf_counter() - t0
+    report_cb("rendering", 1.0, "done")
+
+    report = {
+        "document": {"file": src.name, "width": int(width), "height": int(height), "ppi": float(mapped.ppi),
+                     "form": info.get("form"), "materials": info.get("materials")},
+        "inkset": {"name": inks.name, "composites": len(inks.names), "physical": list(inks.physical)},
+        "mapping": mapping.as_dict(),
+        "halftone": halftone.as_dict() if settings.separations else None,
+        "separations": sep_info,
+        "delta_e": {"metric": "1/f", "grid": [int(de.shape[1]), int(de.shape[0])], "block": factor,
+                    "mean": float(de.mean()), "p95": float(np.percentile(de, 95)), "max": float(de.max())},
+        "timings_s": {k: round(v, 3) for k, v in timings.items()},
+        "files": {k: os.path.relpath(v, out) for k, v in files.items()},
+    }
+    files["report_json"] = out / "report.json"
+    files["report_md"] = out / "report.md"
+    report["files"].update(report_json="report.json", report_md="report.md")
+    _atomic_write_text(out / "report.json", json.dumps(report, indent=2) + "\n")
+    _atomic_write_text(out / "report.md", report_markdown(report, title=name))
+    return ProofResult(out, report, files)
+
+
+def report_markdown(report: dict[str, Any], title: str) -> str:
+    """``report.md``: the report as a short human page."""
+    d, m, de, t = report["document"], report["mapping"], report["delta_e"], report["timings_s"]
+    lines = [f"# Proof of {title}", "",
+             f"- document: {d['file']}, {d['width']} x {d['height']} px at {d['ppi']:g} ppi, {d['form']} form",
+             f"- ink set: {report['inkset']['name']} ({report['inkset']['composites']} composites; inks "
+             f"{', '.join(report['inkset']['physical'])})",
+             f"- mapping: {m['method']}, metric {m['metric']}, seed {m['seed']}"
+             + (f", {m['n_clusters']} clusters" if m["method"] == "cluster" else ""),
+             f"- Delta E (1/f) on a {de['grid'][0]} x {de['grid'][1]} grid: mean {de['mean']:.2f}, "
+             f"95th percentile {de['p95']:.2f}, max {de['max']:.2f}"]
+    s = report.get("separations")
+    if s:
+        lines.append(f"- separations: {s['width_dots']} x {s['height_dots']} dots at {s['dpi']:g} dpi, "
+                     f"passes {', '.join(s['print_order'])}")
+        lines.append("- ink coverage: " + ", ".join(f"{k} {100 * v:.1f} %" for k, v in s["coverage"].items()))
+    lines += ["", "| stage | seconds |", "| --- | --- |"] + [f"| {k} | {v:.2f} |" for k, v in t.items()]
+    lines += ["", "Files: " + ", ".join(f"`{v}`" for v in report["files"].values()), ""]
+    return "\n".join(lines)
+
+
+class _Bar:
+    """A rich progress bar over the stages when stdout is a terminal; nothing otherwise."""
+
+    def __init__(self, enabled: bool) -> None:
+        self.enabled = enabled
+        self._progress = None
+        self._tasks: dict[str, Any] = {}
+
+    def __enter__(self) -> "_Bar":
+        if self.enabled:
+            from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+            self._progress = Progress(TextColumn("{task.fields[stage]:<11}"), BarColumn(),
+                                      TextColumn("{task.percentage:>3.0f}%"), TimeElapsedColumn(),
+                                      TextColumn("{task.fields[detail]}"), transient=False)
+            self._progress.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._progress is not None:
+            self._progress.stop()
+
+    def __call__(self, stage: str, fraction: float, detail: str) -> None:
+        if self._progress is None:
+            return
+        task = self._tasks.get(stage)
+        if task is None:
+            task = self._tasks[stage] = self._progress.add_task(stage, total=1.0, stage=stage, detail="")
+        self._progress.update(task, completed=max(0.0, min(1.0, float(fraction))), detail=str(detail)[:60])
+
+
+class _BadInput(Exception):
+    """Bad input: one line on stderr, exit status 2."""
+
+
+def _run(args: argparse.Namespace) -> int:
+    # Reported here rather than through printerd.cli's CommandError: under ``python -m
+    # printerd.cli`` that module is ``__main__`` and an import of it is another class.
+    try:
+        return _proof(args)
+    except _BadInput as exc:
+        text = "".join(c if c.isprintable() else ascii(c)[1:-1] for c in str(exc))
+        print(f"printerctl proof: error: {text}", file=sys.stderr)
+        return 2
+
+
+def _proof(args: argparse.Namespace) -> int:
+    from gamut.document import DocumentError
+    from gamut.inks import InkSetError
+    from printerd import pipeline
+
+    if not os.path.isfile(args.file):
+        raise _BadInput(f"{args.file}: no such file")
+    if args.dpi <= 0:
+        raise _BadInput(f"--dpi: expected a positive resolution, got {args.dpi:g}")
+    if args.proof_width < 16:
+        raise _BadInput(f"--proof-width: expected at least 16 pixels, got {args.proof_width}")
+    settings = ProofSettings(args.inkset, float(args.dpi),
+                             pipeline.MapSettings(method=args.method, n_clusters=args.clusters, seed=args.seed),
+                             pipeline.HalftoneSettings(), args.proof_width, not args.no_separations)
+    try:
+        with _Bar(sys.stdout.isatty() and not args.json) as bar:
+            result = make_proof(args.file, args.out, settings, progress=bar)
+    except DocumentError as exc:
+        raise _BadInput(str(exc)) from None
+    except InkSetError as exc:
+        raise _BadInput(f"--inkset {args.inkset}: {exc}") from None
+    except ValueError as exc:  # settings the mapping refuses (more clusters than pixels, ...)
+        raise _BadInput(str(exc)) from None
+    except OSError as exc:
+        raise _BadInput(f"{exc.filename or args.out}: {exc.strerror or exc}") from None
+    if args.json:
+        print(json.dumps(result.report, indent=2))
+    else:
+        de = result.report["delta_e"]
+        print(f"{args.file}: Delta E (1/f) mean {de['mean']:.2f}, max {de['max']:.2f}")
+        for key in ("proof", "delta_e", "separations", "report_md", "report_json"):
+            if key in result.files:
+                print(f"  {result.files[key]}")
+    return 0
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Register ``printerctl proof``."""
+    p = sub.add_parser("proof", help="map and halftone a document locally and write proof pictures",
+                       description=__doc__.split("\n\n")[0].split(": ", 1)[1])
+    p.add_argument("file", help="the .svbrdf document")
+    p.add_argument("--out", required=True, type=Path, help="output folder (created)")
+    p.add_argument("--inkset", default=DEFAULT_INKSET, help=f"shipped ink-set name or file (default {DEFAULT_INKSET})")
+    p.add_argument("--dpi", type=float, default=DEFAULT_DPI, help=f"printer resolution (default {DEFAULT_DPI:g})")
+    p.add_argument("--method", default="cluster", choices=("cluster", "clip", "compress", "gradient"),
+                   help="mapping method (default cluster)")
+    p.add_argument("--clusters", type=int, default=16, help="clusters of the cluster method (default 16)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the mapping (default 0)")
+    p.add_argument("--proof-width", type=int, default=DEFAULT_PROOF_WIDTH,
+                   help=f"largest picture width in pixels (default {DEFAULT_PROOF_WIDTH})")
+    p.add_argument("--no-separations", action="store_true", help="render the proof only, no halftoning")
+    p.add_argument("--json", action="store_true", help="print the report as JSON")
+    p.set_defaults(func=_run)

@@ -1,0 +1,144 @@
+"""``printerctl proof``: the daemon's mapping and halftoning run locally, pictures and report.
+
+The card example at a low resolution through the real CLI (a subprocess, piped and on a
+pty), checked against an independent computation: the report's Delta E is recomputed here
+from the document's curves block-averaged by a loop and the weights of a fresh mapping, and
+the separations are compared with a fresh ``halftone_to_folder`` of those weights.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pty
+import select
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import halftone
+from gamut.document import load, save
+from gamut.document.examples import card
+from gamut.metric import OneOverFMetric
+from printerd import pipeline
+
+ROOT = Path(__file__).resolve().parents[1]
+ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
+
+
+def _printerctl(*args: str, **kw) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "printerd.cli", *args], capture_output=True, text=True,
+                          env=ENV, timeout=300, **kw)
+
+
+def _read_png(path: Path) -> np.ndarray:
+    import OpenImageIO as oiio
+
+    inp = oiio.ImageInput.open(str(path))
+    assert inp is not None, oiio.geterror()
+    try:
+        return np.asarray(inp.read_image(format=oiio.UINT8))
+    finally:
+        inp.close()
+
+
+@pytest.fixture(scope="module")
+def card_proof(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("proof")
+    save(card(ppi=30.0), tmp / "card.svbrdf")
+    run = _printerctl("proof", str(tmp / "card.svbrdf"), "--out", str(tmp / "out"), "--json",
+                      "--clusters", "6", "--dpi", "100")
+    assert run.returncode == 0, run.stderr
+    return tmp, json.loads(run.stdout), run
+
+
+def test_proof_writes_the_pictures_separations_and_report(card_proof):
+    tmp, report, run = card_proof
+    out = tmp / "out"
+    assert sorted(p.name for p in out.iterdir()) == ["delta-e.png", "proof.png", "report.json", "report.md",
+                                                     "separations"]
+    assert json.loads((out / "report.json").read_text()) == report
+    assert run.stderr == "" and "\x1b[" not in run.stdout  # piped: no progress bar
+    doc = report["document"]
+    assert (doc["width"], doc["height"], doc["form"]) == (101, 64, "basis")
+    assert report["mapping"]["n_clusters"] == 6 and report["mapping"]["seed"] == 0
+    assert set(report["timings_s"]) == {"validate", "map", "halftone", "render"}
+    sheet = _read_png(out / "proof.png")
+    # two rows of cylinders >= 192 px plus labels; three columns (target, mapped, Delta E)
+    assert sheet.shape[0] > 2 * 192 and sheet.shape[1] > 3 * 192
+    assert sheet.std() > 20  # not a blank page
+    assert (out / "report.md").read_text().startswith("# Proof of card.svbrdf")
+
+
+def test_proof_delta_e_and_separations_match_an_independent_run(card_proof):
+    tmp, report, _ = card_proof
+    settings = pipeline.MapSettings(n_clusters=6)
+    mapped = pipeline.map_document(tmp / "card.svbrdf", "alps-reference", settings)
+    inks = pipeline.load_inkset("alps-reference")
+    with load(tmp / "card.svbrdf") as doc:
+        target = doc.curves()
+    # no reduction below 384 px: the Delta E grid is the document's
+    assert report["delta_e"]["grid"] == [101, 64] and report["delta_e"]["block"] == 1
+    printed = np.einsum("hwn,ntc->hwtc", np.asarray(mapped.weights, dtype=np.float64), inks.curves)
+    de = OneOverFMetric(inks.n_theta).distance(target, printed)
+    assert report["delta_e"]["mean"] == pytest.approx(float(de.mean()), rel=1e-6)
+    assert report["delta_e"]["max"] == pytest.approx(float(de.max()), rel=1e-6)
+    # the same dots as a fresh halftoning of the same weights (what the daemon sends)
+    fresh = pipeline.halftone_to_folder(mapped, inks, tmp / "fresh", dpi=100.0)
+    a, b = halftone.read_separations(tmp / "out" / "separations"), halftone.read_separations(fresh)
+    assert a.print_order == b.print_order == tuple(inks.physical) and a.shape == b.shape
+    for ink in inks.physical:
+        np.testing.assert_array_equal(a.planes[ink], b.planes[ink], err_msg=ink)
+        assert report["separations"]["coverage"][ink] == pytest.approx(float(a.planes[ink].mean()), abs=1e-6)
+
+
+def test_proof_reduces_wide_documents_by_area_averaging(tmp_path):
+    from printerd.proof import ProofSettings, make_proof
+
+    save(card(ppi=30.0), tmp_path / "card.svbrdf")
+    res = make_proof(tmp_path / "card.svbrdf", tmp_path / "out",
+                     ProofSettings(mapping=pipeline.MapSettings(method="clip"), proof_width=40, separations=False))
+    assert res.report["delta_e"]["block"] == 3 and res.report["delta_e"]["grid"] == [34, 22]
+    assert res.report["separations"] is None and not (tmp_path / "out" / "separations").exists()
+    assert not [p for p in (tmp_path / "out").iterdir() if p.name.startswith(".")]  # no temporaries left
+
+
+def test_proof_on_a_terminal_shows_a_progress_bar(tmp_path):
+    save(card(ppi=20.0), tmp_path / "card.svbrdf")
+    pid, fd = pty.fork()
+    if pid == 0:  # child: stdout is the pty
+        os.environ["PYTHONPATH"] = str(ROOT)
+        os.environ["COLUMNS"] = "120"
+        os.execv(sys.executable, [sys.executable, "-m", "printerd.cli", "proof", str(tmp_path / "card.svbrdf"),
+                                  "--out", str(tmp_path / "out"), "--method", "clip", "--no-separations"])
+    chunks = []
+    while True:
+        r, _, _ = select.select([fd], [], [], 120)
+        if not r:
+            break
+        try:
+            data = os.read(fd, 65536)
+        except OSError:  # EIO: the child closed the pty
+            break
+        if not data:
+            break
+        chunks.append(data)
+    _, status = os.waitpid(pid, 0)
+    text = b"".join(chunks).decode("utf-8", "replace")
+    assert os.waitstatus_to_exitcode(status) == 0, text
+    assert "mapping" in text and "rendering" in text and "100%" in text
+    assert "Delta E (1/f) mean" in text
+
+
+def test_proof_of_a_bad_document_is_one_line_and_writes_nothing(tmp_path):
+    bad = tmp_path / "bad.svbrdf"
+    bad.write_bytes(b"PK\x03\x04 not really a zip")
+    run = _printerctl("proof", str(bad), "--out", str(tmp_path / "out"))
+    assert run.returncode == 2
+    assert run.stderr.count("\n") == 1 and "Traceback" not in run.stderr and "bad.svbrdf" in run.stderr
+    assert not (tmp_path / "out").exists()
+    run = _printerctl("proof", str(tmp_path / "missing.svbrdf"), "--out", str(tmp_path / "out"))
+    assert run.returncode == 2 and "no such file" in run.stderr
