@@ -22,6 +22,7 @@ SUBCOMMANDS: dict[str, str] = {
     "serve": "printerd.daemon.serve:add_parser",
     "install-units": "printerd.install:add_parser",
     "cups": "printerd.cups.install:add_parser",
+    "demo": "printerd.demo:add_parser",
 }
 
 

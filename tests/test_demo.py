@@ -1,0 +1,76 @@
+"""``printerd demo``, end to end: the daemon as a child process, the simulated printer on a
+pty as its child, the example documents through the API, proofs, printed pages and report.
+
+The pictures are checked for what they must show: the proof sheet holds two rows of
+renders at least 192 px high beside their labels and is not blank; the printer's page
+picture has the page's size in dots and ink on it; the report says each job completed and
+that the simulator's recording equals the proof's separations (compared here again).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import halftone
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _read_png(path: Path) -> np.ndarray:
+    import OpenImageIO as oiio
+
+    inp = oiio.ImageInput.open(str(path))
+    assert inp is not None, oiio.geterror()
+    try:
+        return np.asarray(inp.read_image(format=oiio.UINT8))
+    finally:
+        inp.close()
+
+
+@pytest.mark.slow
+def test_demo_prints_the_examples_and_leaves_proofs_pictures_and_report(tmp_path):
+    out = tmp_path / "demo out"
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    env.pop("PRINTERD_SOCKET", None)
+    run = subprocess.run([sys.executable, "-m", "printerd", "demo", "--out", str(out)], capture_output=True,
+                         text=True, env=env, timeout=900, cwd=tmp_path)
+    assert run.returncode == 0, run.stdout[-2000:] + run.stderr[-2000:]
+    last = run.stdout.strip().splitlines()[-1]
+    assert last.startswith("printerd demo: done") and last.endswith(str(out))
+    assert "Traceback" not in run.stderr
+    report = json.loads((out / "report.json").read_text())
+    assert report["ok"] is True
+    assert [d["name"] for d in report["documents"]] == ["card", "pbr-gold-plastic"]
+    assert (out / "report.md").read_text().startswith("# printerd demo")
+    for d in report["documents"]:
+        name = d["name"]
+        assert d["state"] == "completed" and d["printed_equals_proof"] is True
+        assert {"mapping", "printing", "submit_to_done"} <= set(d["daemon_timings_s"])
+        assert d["delta_e"]["mean"] > 0 and d["delta_e"]["max"] >= d["delta_e"]["mean"]
+        # the proof sheet: labelled renders, not blank
+        sheet = _read_png(out / name / "proof.png")
+        assert sheet.shape[0] > 2 * 192 and sheet.shape[1] > 3 * 192 and sheet.std() > 20
+        de = _read_png(out / name / "delta-e.png")
+        assert min(de.shape[:2]) >= 192
+        # the printer's picture: the page in dots, with ink on it (not all paper, not all one colour)
+        sep = d["separations"]
+        page = _read_png(out / name / "printed.png")
+        assert page.shape[:2] == (sep["height_dots"], sep["width_dots"])
+        assert page.std() > 10 and (page < 200).any(axis=-1).mean() > 0.02
+        # and once more, independently of the demo's own comparison
+        printed = halftone.read_separations(out / name / "printed")
+        proof = halftone.read_separations(out / name / "separations")
+        assert printed.print_order == proof.print_order
+        for ink in proof.print_order:
+            np.testing.assert_array_equal(printed.planes[ink], proof.planes[ink], err_msg=f"{name} {ink}")
+    # the card's printed page shows its gold title: gold dots in the top third, left half
+    card = halftone.read_separations(out / "card" / "printed")
+    h, w = card.shape
+    assert card.planes["gold"][: h // 3, : w // 2].mean() > 5 * card.planes["gold"][h // 2:, : w // 2].mean()
