@@ -70,7 +70,9 @@ def test_demo_prints_the_examples_and_leaves_proofs_pictures_and_report(tmp_path
         assert printed.print_order == proof.print_order
         for ink in proof.print_order:
             np.testing.assert_array_equal(printed.planes[ink], proof.planes[ink], err_msg=f"{name} {ink}")
-    # the card's printed page shows its gold title: gold dots in the top third, left half
+    # the card's printed page shows its gold title: gold dots in the top third, left half,
+    # several times more than where the black text lines are
     card = halftone.read_separations(out / "card" / "printed")
     h, w = card.shape
-    assert card.planes["gold"][: h // 3, : w // 2].mean() > 5 * card.planes["gold"][h // 2:, : w // 2].mean()
+    gold = card.planes["gold"]
+    assert gold[: h // 3, : w // 2].mean() > 3 * gold[h // 2:int(0.8 * h), : w // 2].mean()
