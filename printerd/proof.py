@@ -1,7 +1,8 @@
 """``printerctl proof FILE --out DIR``: what the printer would make of a document, without a daemon.
 
 Runs the daemon's own stages (:mod:`printerd.pipeline`: validate, map, halftone) in this
-process, with the same settings a default printer uses, and writes into ``DIR``:
+process, with the settings of a configured printer (``--config FILE [--printer NAME]``) or
+of the embedded default printer, and writes into ``DIR``:
 
 ``proof.png``
     The proof sheet (:mod:`gamut.proofsheet`): the target and the mapped document on a
@@ -278,13 +279,7 @@ def _proof(args: argparse.Namespace) -> int:
 
     if not os.path.isfile(args.file):
         raise _BadInput(f"{args.file}: no such file")
-    if args.dpi <= 0:
-        raise _BadInput(f"--dpi: expected a positive resolution, got {args.dpi:g}")
-    if args.proof_width < 16:
-        raise _BadInput(f"--proof-width: expected at least 16 pixels, got {args.proof_width}")
-    settings = ProofSettings(args.inkset, float(args.dpi),
-                             pipeline.MapSettings(method=args.method, n_clusters=args.clusters, seed=args.seed),
-                             pipeline.HalftoneSettings(), args.proof_width, not args.no_separations)
+    settings = _settings(args, pipeline)
     try:
         with _Bar(sys.stdout.isatty() and not args.json) as bar:
             result = make_proof(args.file, args.out, settings, progress=bar)
@@ -307,18 +302,57 @@ def _proof(args: argparse.Namespace) -> int:
     return 0
 
 
+def _settings(args: argparse.Namespace, pipeline) -> ProofSettings:
+    """The proof's settings: a configured printer's (``--config``, ``--printer``), else the
+    embedded default printer's, with each option given on the command line on top."""
+    inkset, dpi = DEFAULT_INKSET, DEFAULT_DPI
+    mapping, halftone = pipeline.MapSettings(), pipeline.HalftoneSettings()
+    if args.config is not None or args.printer is not None:
+        from printerd.daemon.config import ConfigError, load_config
+
+        try:
+            config = load_config(args.config)
+        except ConfigError as exc:
+            raise _BadInput(str(exc)) from None
+        try:
+            printer = config.printer(args.printer) if args.printer else config.printers[0]
+        except KeyError:
+            raise _BadInput(f"--printer {args.printer}: no such printer in {config.source}; "
+                            f"configured: {', '.join(p.name for p in config.printers)}") from None
+        inkset, dpi = printer.inkset, float(printer.dpi)
+        mapping, halftone = config.mapping_for(printer), config.halftone_for(printer)
+    if args.inkset is not None:
+        inkset = args.inkset
+    if args.dpi is not None:
+        if args.dpi <= 0:
+            raise _BadInput(f"--dpi: expected a positive resolution, got {args.dpi:g}")
+        dpi = float(args.dpi)
+    changes = {k: v for k, v in (("method", args.method), ("n_clusters", args.clusters), ("seed", args.seed))
+               if v is not None}
+    if changes:
+        from dataclasses import replace
+
+        mapping = replace(mapping, **changes)
+    if args.proof_width < 16:
+        raise _BadInput(f"--proof-width: expected at least 16 pixels, got {args.proof_width}")
+    return ProofSettings(inkset, dpi, mapping, halftone, args.proof_width, not args.no_separations)
+
+
 def add_parser(sub: argparse._SubParsersAction) -> None:
     """Register ``printerctl proof``."""
     p = sub.add_parser("proof", help="map and halftone a document locally and write proof pictures",
                        description=__doc__.split("\n\n")[0].split(": ", 1)[1])
     p.add_argument("file", help="the .svbrdf document")
     p.add_argument("--out", required=True, type=Path, help="output folder (created)")
-    p.add_argument("--inkset", default=DEFAULT_INKSET, help=f"shipped ink-set name or file (default {DEFAULT_INKSET})")
-    p.add_argument("--dpi", type=float, default=DEFAULT_DPI, help=f"printer resolution (default {DEFAULT_DPI:g})")
-    p.add_argument("--method", default="cluster", choices=("cluster", "clip", "compress", "gradient"),
-                   help="mapping method (default cluster)")
-    p.add_argument("--clusters", type=int, default=16, help="clusters of the cluster method (default 16)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the mapping (default 0)")
+    p.add_argument("--config", type=Path, help="take the printer's settings from this daemon config "
+                                                 "(default: the embedded default printer's)")
+    p.add_argument("--printer", help="the configured printer whose settings to use (default: the first)")
+    p.add_argument("--inkset", help=f"shipped ink-set name or file (default: the printer's, {DEFAULT_INKSET})")
+    p.add_argument("--dpi", type=float, help=f"printer resolution (default: the printer's, {DEFAULT_DPI:g})")
+    p.add_argument("--method", choices=("cluster", "clip", "compress", "gradient"),
+                   help="mapping method (default: the config's, cluster)")
+    p.add_argument("--clusters", type=int, help="clusters of the cluster method (default: the config's, 16)")
+    p.add_argument("--seed", type=int, help="seed of the mapping (default: the config's, 0)")
     p.add_argument("--proof-width", type=int, default=DEFAULT_PROOF_WIDTH,
                    help=f"largest picture width in pixels (default {DEFAULT_PROOF_WIDTH})")
     p.add_argument("--no-separations", action="store_true", help="render the proof only, no halftoning")

@@ -49,8 +49,10 @@ def _read_png(path: Path) -> np.ndarray:
 def card_proof(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("proof")
     save(card(ppi=30.0), tmp / "card.svbrdf")
+    # clip: the per-pixel mapping, seconds on a small card (cluster's final clip of a
+    # low-resolution card, all blended edge pixels, takes minutes: issue 15)
     run = _printerctl("proof", str(tmp / "card.svbrdf"), "--out", str(tmp / "out"), "--json",
-                      "--clusters", "6", "--dpi", "100")
+                      "--method", "clip", "--seed", "4", "--dpi", "100")
     assert run.returncode == 0, run.stderr
     return tmp, json.loads(run.stdout), run
 
@@ -64,7 +66,7 @@ def test_proof_writes_the_pictures_separations_and_report(card_proof):
     assert run.stderr == "" and "\x1b[" not in run.stdout  # piped: no progress bar
     doc = report["document"]
     assert (doc["width"], doc["height"], doc["form"]) == (101, 64, "basis")
-    assert report["mapping"]["n_clusters"] == 6 and report["mapping"]["seed"] == 0
+    assert report["mapping"]["method"] == "clip" and report["mapping"]["seed"] == 4
     assert set(report["timings_s"]) == {"validate", "map", "halftone", "render"}
     sheet = _read_png(out / "proof.png")
     # two rows of cylinders >= 192 px plus labels; three columns (target, mapped, Delta E)
@@ -75,7 +77,7 @@ def test_proof_writes_the_pictures_separations_and_report(card_proof):
 
 def test_proof_delta_e_and_separations_match_an_independent_run(card_proof):
     tmp, report, _ = card_proof
-    settings = pipeline.MapSettings(n_clusters=6)
+    settings = pipeline.MapSettings(method="clip", seed=4)
     mapped = pipeline.map_document(tmp / "card.svbrdf", "alps-reference", settings)
     inks = pipeline.load_inkset("alps-reference")
     with load(tmp / "card.svbrdf") as doc:
@@ -142,3 +144,21 @@ def test_proof_of_a_bad_document_is_one_line_and_writes_nothing(tmp_path):
     assert not (tmp_path / "out").exists()
     run = _printerctl("proof", str(tmp_path / "missing.svbrdf"), "--out", str(tmp_path / "out"))
     assert run.returncode == 2 and "no such file" in run.stderr
+
+
+def test_proof_takes_a_configured_printers_settings(tmp_path):
+    save(card(ppi=20.0), tmp_path / "card.svbrdf")
+    (tmp_path / "printerd.toml").write_text(
+        f'spool = "{tmp_path}/spool"\n[mapping]\nmethod = "clip"\nseed = 3\n'
+        '[printers.first]\ndevice = "sim"\n[printers.wide]\ndevice = "sim"\ndpi = 120\n')
+    run = _printerctl("proof", str(tmp_path / "card.svbrdf"), "--out", str(tmp_path / "out"), "--json",
+                      "--config", str(tmp_path / "printerd.toml"), "--printer", "wide")
+    assert run.returncode == 0, run.stderr
+    report = json.loads(run.stdout)
+    assert report["mapping"]["method"] == "clip" and report["mapping"]["seed"] == 3
+    assert report["separations"]["dpi"] == 120.0
+    assert report["separations"]["width_dots"] == halftone.printer_shape((43, 67), 20.0, 120.0)[1]
+    run = _printerctl("proof", str(tmp_path / "card.svbrdf"), "--out", str(tmp_path / "out2"),
+                      "--config", str(tmp_path / "printerd.toml"), "--printer", "nope")
+    assert run.returncode == 2 and "--printer nope" in run.stderr and "first, wide" in run.stderr
+    assert not (tmp_path / "out2").exists()
