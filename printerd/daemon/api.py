@@ -157,6 +157,8 @@ _HTTP_CODES = {400: "bad-request", 403: "forbidden", 404: "not-found", 405: "met
 async def _errors_as_json(request: web.Request, handler: Callable) -> web.StreamResponse:
     """Every refusal as ``{"error": {"code", "message"}}``; never a traceback."""
     try:
+        if request.version.major != 1:  # the parser takes any HTTP/x.y; this API is HTTP/1.x
+            raise BadRequest(f"HTTP/{request.version.major}.{request.version.minor} is not spoken here: use HTTP/1.1")
         return await handler(request)
     except EngineError as exc:
         return _error(exc.status, exc.code, exc.message)
@@ -191,7 +193,10 @@ class _JsonErrorHandler(RequestHandler):
     def handle_error(self, request, status=500, exc=None, message=None):  # noqa: D102 - aiohttp's hook
         if request.writer.output_size > 0:
             raise ConnectionError("response already started; cannot send the error")
-        if status >= 500:
+        if isinstance(exc, ConnectionError):  # the client went away mid-request: nobody to answer
+            log.debug("client went away: %s", exc)
+            resp = _error(400, "bad-request", "connection lost")
+        elif status >= 500:
             log.error("internal error handling a request", exc_info=exc)
             resp = _error(status, "internal-error", "internal error (details are in the daemon's log)")
         else:

@@ -1,0 +1,121 @@
+"""Helpers to run ``printerd serve`` in another process (tests, benchmarks, demos).
+
+:class:`DaemonProcess` writes a TOML config (spool and socket in a folder of its own, a ``sim``
+printer the daemon starts on a pty), starts ``python -m printerd serve --config FILE``,
+and waits until the socket answers ``GET /v1/status``. The daemon's log is kept in the
+folder and shown when it fails to start. Leaving the ``with`` block stops it (SIGTERM,
+then SIGKILL after a grace period). :func:`small_document` makes a small valid document.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from printerd.client import Client, ClientError
+
+#: The source tree this module was imported from: the daemon's child runs the same code.
+SOURCE_ROOT = Path(__file__).resolve().parent.parent
+
+__all__ = ["DaemonProcess", "small_document", "SOURCE_ROOT"]
+
+
+def small_document(seed: int = 0, size: tuple[int, int] = (8, 6)) -> bytes:
+    """The bytes of a small valid ``.svbrdf`` (paper and a dark ink in a seeded pattern)."""
+    from gamut.document import Page, basis_document, save
+
+    width, height = size
+    rng = np.random.default_rng(seed)
+    ink = (rng.random((height, width)) < 0.5).astype(np.float32)
+    weights = np.stack([1 - ink, ink], axis=-1)
+    doc = basis_document(Page.from_pixels(width, height, 50),
+                         {"paper": ("lambert", {"albedo": 0.85}), "ink": ("lambert", {"albedo": 0.1})}, weights)
+    with tempfile.TemporaryDirectory() as d:
+        save(doc, Path(d) / "doc.svbrdf")
+        return (Path(d) / "doc.svbrdf").read_bytes()
+
+
+class DaemonProcess:
+    """``printerd serve`` on a config of its own under ``root``.
+
+    Parameters
+    ----------
+    root
+        A folder for the config, spool, socket and log (short: a socket path is at most
+        107 bytes).
+    extra
+        More top-level TOML lines (``socket-mode = "0600"``, ``operator-group = ...``).
+    printers
+        The ``[printers.*]`` tables; default one simulated printer ``sim`` recording what
+        it prints under ``root/printed``.
+    """
+
+    def __init__(self, root: Path, *, extra: str = "", printers: str | None = None) -> None:
+        self.root = Path(root)
+        self.socket = self.root / "printerd.sock"
+        self.spool = self.root / "spool"
+        self.printed = self.root / "printed"
+        self.log = self.root / "daemon.log"
+        self.config = self.root / "printerd.toml"
+        if printers is None:
+            printers = ('[printers.sim]\ndevice = "sim"\ninkset = "alps-reference"\ndpi = 150\n'
+                        f'sim-options = ["--record", "{self.printed}"]\n')
+        self.config.write_text(f'spool = "{self.spool}"\nsocket = "{self.socket}"\n{extra}\n{printers}')
+        self.process: subprocess.Popen | None = None
+
+    def client(self, **kwargs) -> Client:
+        return Client(self.socket, **kwargs)
+
+    def start(self, timeout: float = 120.0) -> DaemonProcess:
+        env = dict(os.environ, PYTHONPATH=str(SOURCE_ROOT), PYTHONUNBUFFERED="1")
+        env.pop("PRINTERD_SOCKET", None)
+        with open(self.log, "ab") as log:
+            self.process = subprocess.Popen([sys.executable, "-m", "printerd", "serve", "--config", str(self.config)],
+                                            stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
+                                            env=env, cwd=self.root)
+        deadline = time.monotonic() + timeout
+        client = self.client(timeout=10)
+        while True:
+            if self.process.poll() is not None:
+                raise RuntimeError(f"printerd serve exited with {self.process.returncode}:\n{self.log_text()[-3000:]}")
+            try:
+                client.status()
+                return self
+            except ClientError:
+                if time.monotonic() > deadline:
+                    self.stop()
+                    raise RuntimeError(f"printerd serve did not answer within {timeout} s:\n"
+                                       f"{self.log_text()[-3000:]}") from None
+                time.sleep(0.1)
+
+    def log_text(self) -> str:
+        return self.log.read_text(errors="replace") if self.log.exists() else ""
+
+    def alive(self) -> bool:
+        return self.process is not None and self.process.poll() is None
+
+    def stop(self, timeout: float = 30.0) -> int | None:
+        """SIGTERM, then SIGKILL after ``timeout``; the exit status."""
+        if self.process is None:
+            return None
+        if self.process.poll() is None:
+            self.process.send_signal(signal.SIGTERM)
+            try:
+                self.process.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait()
+        return self.process.returncode
+
+    def __enter__(self) -> DaemonProcess:
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()

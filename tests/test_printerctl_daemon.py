@@ -1,0 +1,197 @@
+"""printerctl against a real ``printerd serve`` with a simulated printer, as subprocesses.
+
+Tables for people, ``--json`` for programs, the documented exit statuses (0 ok, 1 failure,
+2 bad input, 69 daemon not reachable), ``--socket`` and ``PRINTERD_SOCKET``, and the
+progress bar of ``submit --wait`` only on a terminal.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pty
+import select
+import subprocess
+import sys
+import time
+
+import pytest
+
+from printerd.testing import SOURCE_ROOT, DaemonProcess, small_document
+
+
+@pytest.fixture(scope="module")
+def daemon(tmp_path_factory):
+    with DaemonProcess(tmp_path_factory.mktemp("ctl")) as d:
+        yield d
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    d = tmp_path_factory.mktemp("ctl-docs")
+    (d / "card.svbrdf").write_bytes(small_document(0))
+    (d / "other.svbrdf").write_bytes(small_document(1))
+    (d / "notes.svbrdf").write_text("not a document\n")
+    return d
+
+
+def printerctl(*args: str, socket=None, input: bytes | None = None) -> subprocess.CompletedProcess:
+    env = dict(os.environ, PYTHONPATH=str(SOURCE_ROOT))
+    env.pop("PRINTERD_SOCKET", None)
+    if socket is not None:
+        env["PRINTERD_SOCKET"] = str(socket)
+    return subprocess.run([sys.executable, "-m", "printerd.cli", *args], capture_output=True, env=env,
+                          timeout=600, input=input)
+
+
+def out(r: subprocess.CompletedProcess) -> str:
+    return r.stdout.decode()
+
+
+def test_status_table_and_json(daemon):
+    r = printerctl("status", socket=daemon.socket)
+    assert r.returncode == 0, r.stderr
+    lines = out(r).splitlines()
+    assert lines[0].startswith("printerd ") and "jobs queued" in lines[0]
+    assert lines[1].split()[:3] == ["PRINTER", "STATE", "REASONS"]
+    assert lines[2].split()[0] == "sim"
+    r = printerctl("status", "--json", socket=daemon.socket)
+    status = json.loads(r.stdout)
+    assert status["printers"][0]["name"] == "sim" and status["pid"] == daemon.process.pid
+
+
+def test_status_of_one_printer_and_inks(daemon):
+    printer = daemon.client().printer("sim")
+    r = printerctl("status", "sim", socket=daemon.socket)
+    assert r.returncode == 0, r.stderr
+    assert "printer:   sim" in out(r) and f"inkset:    {printer['inkset']}" in out(r)
+    ink_rows = [line.split() for line in out(r).splitlines() if line.startswith("sim ")]
+    assert [row[1] for row in ink_rows] == [ink["name"] for ink in printer["inks"]]
+    r = printerctl("inks", "--json", socket=daemon.socket)
+    assert json.loads(r.stdout) == {"sim": printer["inks"]}
+    r = printerctl("inks", "sim", socket=daemon.socket)
+    assert [line.split()[1] for line in out(r).splitlines()[1:]] == [ink["name"] for ink in printer["inks"]]
+
+
+def test_submit_wait_completes_and_jobs_lists_it(daemon, files):
+    r = printerctl("submit", str(files / "card.svbrdf"), "--wait", "--json", socket=daemon.socket)
+    assert r.returncode == 0, r.stderr
+    job = json.loads(r.stdout)
+    assert job["state"] == "completed" and job["title"] == "card.svbrdf" and job["origin"] == "cli"
+    assert job["owner_uid"] == os.getuid()
+    r = printerctl("jobs", "--all", socket=daemon.socket)
+    row = next(line.split() for line in out(r).splitlines() if line.split()[0] == str(job["id"]))
+    assert row[1:5] == ["sim", job["owner"], "card.svbrdf", "completed"]
+    r = printerctl("jobs", "--all", "--json", socket=daemon.socket)
+    assert job["id"] in [j["id"] for j in json.loads(r.stdout)]
+    # finished jobs are not in the queue
+    r = printerctl("jobs", "--json", socket=daemon.socket)
+    assert job["id"] not in [j["id"] for j in json.loads(r.stdout)]
+
+
+def test_hold_release_cancel_and_their_refusals(daemon, files):
+    r = printerctl("submit", str(files / "other.svbrdf"), "--hold", "--title", "held one", socket=daemon.socket)
+    assert r.returncode == 0, r.stderr
+    job_id = int(out(r).split()[1])
+    assert out(r).strip() == f"job {job_id} on sim: pending-held (job-hold-until-specified)"
+    r = printerctl("jobs", "--json", socket=daemon.socket)
+    assert {j["id"]: j["state"] for j in json.loads(r.stdout)}[job_id] == "pending-held"
+    r = printerctl("hold", str(job_id), socket=daemon.socket)
+    assert r.returncode == 1 and "error:" in r.stderr.decode()  # already held: 409 is a failure
+    r = printerctl("cancel", str(job_id), "--json", socket=daemon.socket)
+    assert r.returncode == 0 and json.loads(r.stdout)["state"] == "canceled"
+    r = printerctl("release", str(job_id), socket=daemon.socket)
+    assert r.returncode == 1
+    r = printerctl("cancel", "999999", socket=daemon.socket)
+    assert r.returncode == 2 and "999999" in r.stderr.decode()  # no such job: bad input
+    r = printerctl("cancel", "twelve", socket=daemon.socket)
+    assert r.returncode == 2  # usage
+
+
+def test_pause_and_resume(daemon, files):
+    r = printerctl("pause", "sim", socket=daemon.socket)
+    assert r.returncode == 0, r.stderr
+    assert out(r).strip().endswith("(paused)")
+    try:
+        r = printerctl("submit", str(files / "card.svbrdf"), "--json", socket=daemon.socket)
+        job = json.loads(r.stdout)
+        time.sleep(1.0)
+        assert daemon.client().job(job["id"])["state"] == "pending"  # paused: nothing starts
+    finally:
+        r = printerctl("resume", "sim", "--json", socket=daemon.socket)
+    assert r.returncode == 0 and json.loads(r.stdout)["paused"] is False
+    assert daemon.client().wait(job["id"])["state"] == "completed"
+    r = printerctl("pause", "nope", socket=daemon.socket)
+    assert r.returncode == 2
+
+
+def test_bad_input_is_exit_2_and_a_bad_document_fails_its_job(daemon, files):
+    r = printerctl("submit", str(files / "missing.svbrdf"), socket=daemon.socket)
+    assert r.returncode == 2 and "missing.svbrdf" in r.stderr.decode() and b"Traceback" not in r.stderr
+    r = printerctl("submit", str(files / "card.svbrdf"), "--printer", "nope", socket=daemon.socket)
+    assert r.returncode == 2 and "nope" in r.stderr.decode()
+    r = printerctl("submit", str(files / "notes.svbrdf"), "--wait", socket=daemon.socket)
+    assert r.returncode == 1, (r.stdout, r.stderr)
+    assert ": aborted" in out(r) and "document-format-error" in out(r)
+
+
+def test_submit_from_standard_input(daemon, files):
+    r = printerctl("submit", "-", "--json", socket=daemon.socket, input=(files / "card.svbrdf").read_bytes())
+    assert r.returncode == 0, r.stderr
+    job = json.loads(r.stdout)
+    assert job["title"] == "stdin" and job["size"] == (files / "card.svbrdf").stat().st_size
+
+
+def test_the_socket_option_before_or_after_the_command(daemon):
+    assert printerctl("--socket", str(daemon.socket), "status", "--json").returncode == 0
+    assert printerctl("status", "--json", "--socket", str(daemon.socket)).returncode == 0
+
+
+def test_daemon_not_reachable_is_exit_69_saying_how_to_start_it(tmp_path):
+    for args, sock in ((["status"], tmp_path / "absent.sock"), (["jobs", "--socket", str(tmp_path / "x.sock")], None)):
+        r = printerctl(*args, socket=sock)
+        assert r.returncode == 69, r.stderr
+        err = r.stderr.decode()
+        assert "printerd serve" in err and "not reachable" in err and len(err.splitlines()) == 1
+    # a socket file with nothing listening: refused
+    import socket as _socket
+
+    s = _socket.socket(_socket.AF_UNIX)
+    s.bind(str(tmp_path / "dead.sock"))
+    s.close()
+    r = printerctl("status", socket=tmp_path / "dead.sock")
+    assert r.returncode == 69 and "refused" in r.stderr.decode()
+
+
+def _run_on_a_terminal(args: list[str], socket) -> tuple[int, bytes]:
+    """Run printerctl with its stdout on a pty; its exit status and everything it wrote."""
+    env = dict(os.environ, PYTHONPATH=str(SOURCE_ROOT), PRINTERD_SOCKET=str(socket), COLUMNS="100", TERM="xterm")
+    pid, fd = pty.fork()
+    if pid == 0:
+        os.execve(sys.executable, [sys.executable, "-m", "printerd.cli", *args], env)
+    output = b""
+    deadline = time.monotonic() + 600
+    while time.monotonic() < deadline:
+        r, _, _ = select.select([fd], [], [], 1.0)
+        if r:
+            try:
+                chunk = os.read(fd, 65536)
+            except OSError:  # EIO: the child closed the terminal
+                break
+            if not chunk:
+                break
+            output += chunk
+    _, status = os.waitpid(pid, 0)
+    os.close(fd)
+    return os.waitstatus_to_exitcode(status), output
+
+
+def test_wait_shows_a_progress_bar_on_a_terminal_and_none_when_piped(daemon, files):
+    code, shown = _run_on_a_terminal(["submit", str(files / "card.svbrdf"), "--wait"], daemon.socket)
+    assert code == 0, shown
+    assert b"\x1b[" in shown and "━".encode() in shown  # rich's bar, drawn with escapes
+    assert b": completed" in shown
+    r = printerctl("submit", str(files / "card.svbrdf"), "--wait", socket=daemon.socket)
+    assert r.returncode == 0
+    assert b"\x1b" not in r.stdout and "━".encode() not in r.stdout
+    assert out(r).strip().endswith(": completed")
