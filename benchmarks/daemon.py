@@ -12,7 +12,9 @@ Cases (each row: ``n`` samples, median and 99th percentile in milliseconds, the 
 ``small jobs``
     ``jobs/s``: small documents (8 x 6 px) submitted together and followed to
     ``completed``: validation, mapping, halftoning and printing on the simulator over its
-    pty, the whole daemon.
+    pty, the whole daemon. Mapped with the ``clip`` method, so that the row measures the
+    daemon (the paper's ``cluster`` costs seconds per document whatever its size: see the
+    ``svbrdf`` benchmark).
 
 With few samples the 99th percentile is close to the maximum (numpy's linear
 interpolation). The machine is shared: compare within one run.
@@ -59,7 +61,7 @@ def _row(case: str, samples: list[float], target: str, rate: float | str = "") -
 def run(quick: bool = False) -> list[dict]:
     """Measure the three cases; ``quick`` shrinks the queue and the sample counts."""
     from printerd.client import Client
-    from printerd.testing import DaemonProcess, small_document
+    from printerd.testing import QUICK_MAPPING, DaemonProcess, small_document
 
     queued, uploads, small_jobs = (20, 3, 3) if quick else (QUEUED, 30, 20)
     big = _big_document(2_000_000 if quick else BIG_BYTES)
@@ -67,7 +69,7 @@ def run(quick: bool = False) -> list[dict]:
     root = Path(tempfile.mkdtemp(prefix="pdbench-"))
     printers = '[printers.sim]\ndevice = "sim"\ninkset = "alps-reference"\ndpi = 150\n'  # no recording
     try:
-        with DaemonProcess(root, extra='max-document-size = "64M"', printers=printers) as daemon:
+        with DaemonProcess(root, extra='max-document-size = "64M"\n' + QUICK_MAPPING, printers=printers) as daemon:
             client = daemon.client()
 
             def queue_one(i: int) -> dict:

@@ -24,7 +24,11 @@ from printerd.client import Client, ClientError
 #: The source tree this module was imported from: the daemon's child runs the same code.
 SOURCE_ROOT = Path(__file__).resolve().parent.parent
 
-__all__ = ["DaemonProcess", "small_document", "SOURCE_ROOT"]
+__all__ = ["DaemonProcess", "small_document", "SOURCE_ROOT", "QUICK_MAPPING"]
+
+#: Config lines for tests of the daemon rather than of the mapping: the ``clip`` method maps a
+#: small document in milliseconds (the paper's ``cluster`` takes seconds whatever the size).
+QUICK_MAPPING = '[mapping]\nmethod = "clip"\n'
 
 
 def small_document(seed: int = 0, size: tuple[int, int] = (8, 6)) -> bytes:
@@ -73,7 +77,8 @@ class DaemonProcess:
     def client(self, **kwargs) -> Client:
         return Client(self.socket, **kwargs)
 
-    def start(self, timeout: float = 120.0) -> DaemonProcess:
+    def start(self, timeout: float = 120.0, *, connected: bool = True) -> DaemonProcess:
+        """Start the daemon; return once its API answers and (``connected``) every printer is connected."""
         env = dict(os.environ, PYTHONPATH=str(SOURCE_ROOT), PYTHONUNBUFFERED="1")
         env.pop("PRINTERD_SOCKET", None)
         with open(self.log, "ab") as log:
@@ -86,14 +91,16 @@ class DaemonProcess:
             if self.process.poll() is not None:
                 raise RuntimeError(f"printerd serve exited with {self.process.returncode}:\n{self.log_text()[-3000:]}")
             try:
-                client.status()
-                return self
+                status = client.status()
             except ClientError:
-                if time.monotonic() > deadline:
-                    self.stop()
-                    raise RuntimeError(f"printerd serve did not answer within {timeout} s:\n"
-                                       f"{self.log_text()[-3000:]}") from None
-                time.sleep(0.1)
+                status = None
+            if status is not None and (not connected or all(p.get("connected") for p in status["printers"])):
+                return self
+            if time.monotonic() > deadline:
+                self.stop()
+                what = "answer" if status is None else "connect its printers"
+                raise RuntimeError(f"printerd serve did not {what} within {timeout} s:\n{self.log_text()[-3000:]}")
+            time.sleep(0.1)
 
     def log_text(self) -> str:
         return self.log.read_text(errors="replace") if self.log.exists() else ""

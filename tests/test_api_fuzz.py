@@ -17,7 +17,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from printerd.testing import DaemonProcess
+from printerd.testing import QUICK_MAPPING, DaemonProcess
 
 FUZZ = settings(max_examples=150, deadline=None, derandomize=True,
                 suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
@@ -25,7 +25,7 @@ FUZZ = settings(max_examples=150, deadline=None, derandomize=True,
 
 @pytest.fixture(scope="module")
 def daemon(tmp_path_factory):
-    with DaemonProcess(tmp_path_factory.mktemp("fuzz")) as d:
+    with DaemonProcess(tmp_path_factory.mktemp("fuzz"), extra=QUICK_MAPPING) as d:
         d.client().pause("sim")  # fuzzed submissions stay queued (they are canceled at the end)
         yield d
         for job in d.client().jobs():

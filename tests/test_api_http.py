@@ -11,14 +11,14 @@ import threading
 import pytest
 
 from printerd.client import ApiError, Client
-from printerd.testing import DaemonProcess, small_document
+from printerd.testing import QUICK_MAPPING, DaemonProcess, small_document
 
 LIMIT = 1 << 20
 
 
 @pytest.fixture(scope="module")
 def daemon(tmp_path_factory):
-    with DaemonProcess(tmp_path_factory.mktemp("http"), extra='max-document-size = "1M"') as d:
+    with DaemonProcess(tmp_path_factory.mktemp("http"), extra='max-document-size = "1M"\n' + QUICK_MAPPING) as d:
         yield d
 
 
@@ -121,10 +121,15 @@ def test_a_path_sent_as_the_document_is_only_bytes(daemon, tmp_path):
 def test_conflicts_are_409(daemon):
     c = daemon.client()
     job = c.submit(small_document(), hold=True)
-    assert_error(call(daemon, "POST", f"/v1/jobs/{job['id']}/hold"), 409, "conflict")
+    status, _, again = call(daemon, "POST", f"/v1/jobs/{job['id']}/hold")  # held stays held
+    assert status == 200 and again["state"] == "pending-held"
+    c.release(job["id"])
+    if c.job(job["id"])["state"] == "pending":
+        assert_error(call(daemon, "POST", f"/v1/jobs/{job['id']}/release"), 409, "conflict")
     c.cancel(job["id"])
-    assert_error(call(daemon, "POST", f"/v1/jobs/{job['id']}/release"), 409, "conflict")
-    assert_error(call(daemon, "POST", f"/v1/jobs/{job['id']}/cancel"), 409, "conflict")
+    c.wait(job["id"])
+    for action in ("release", "hold", "cancel"):
+        assert_error(call(daemon, "POST", f"/v1/jobs/{job['id']}/{action}"), 409, "conflict")
 
 
 def test_job_events_end_with_the_terminal_state(daemon):

@@ -17,7 +17,7 @@ from concurrent.futures import ThreadPoolExecutor
 import pytest
 
 from printerd.client import Client, ClientError
-from printerd.testing import DaemonProcess, small_document
+from printerd.testing import QUICK_MAPPING, DaemonProcess, small_document
 
 CLIENTS, PER_CLIENT = 20, 10
 
@@ -26,7 +26,7 @@ pytestmark = pytest.mark.slow
 
 @pytest.fixture(scope="module")
 def daemon(tmp_path_factory):
-    with DaemonProcess(tmp_path_factory.mktemp("load")) as d:
+    with DaemonProcess(tmp_path_factory.mktemp("load"), extra=QUICK_MAPPING) as d:
         yield d
 
 

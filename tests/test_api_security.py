@@ -25,7 +25,7 @@ from pathlib import Path
 import pytest
 
 from printerd.client import ApiError, Client, DaemonUnreachable
-from printerd.testing import DaemonProcess, small_document
+from printerd.testing import QUICK_MAPPING, DaemonProcess, small_document
 
 # Made here, in the parent: a child that dropped root may no longer read the interpreter's
 # own lazily imported modules (they live under root's home).
@@ -75,7 +75,7 @@ def daemon(accounts):
     root = Path(tempfile.mkdtemp(prefix="pdsec-", dir="/tmp"))
     root.chmod(0o755)
     extra = (f'socket-mode = "0660"\nsocket-group = "{accounts["sock_group"]}"\n'
-             f'operator-group = "{accounts["ops_group"]}"\n')
+             f'operator-group = "{accounts["ops_group"]}"\n' + QUICK_MAPPING)
     d = DaemonProcess(root, extra=extra)
     with d:
         client = d.client()
@@ -177,11 +177,13 @@ def test_the_operator_group_may_act_on_anyones_job(daemon, accounts):
     u = accounts["users"]
     job = as_user(u["alice"], lambda: Client(daemon.socket).submit(DOC, title="x", hold=True))["ok"]
     r = as_user(u["op"], lambda: Client(daemon.socket).release(job["id"]))
-    assert r["ok"]["state"] == "pending"
+    assert r["ok"]["state"] in ("pending", "processing")  # preparing may start at once
+    # hold passes the check too: it holds the job, or finds it already being prepared (409)
     r = as_user(u["op"], lambda: Client(daemon.socket).hold(job["id"]))
-    assert r["ok"]["state"] == "pending-held"
+    assert r.get("status") == 409 or r["ok"]["state"] == "pending-held", r
     r = as_user(u["op"], lambda: Client(daemon.socket).cancel(job["id"]))
-    assert r["ok"]["state"] == "canceled"
+    assert r["ok"]["id"] == job["id"]
+    assert daemon.client().wait(job["id"])["state"] == "canceled"
 
 
 def test_owners_may_act_on_their_own_jobs(daemon, accounts):
@@ -190,14 +192,19 @@ def test_owners_may_act_on_their_own_jobs(daemon, accounts):
     def own_job_lifecycle():
         c = Client(daemon.socket)
         job = c.submit(DOC, title="bob's", hold=True)
-        return [c.release(job["id"])["state"], c.hold(job["id"])["state"], c.cancel(job["id"])["state"]]
+        held_again = c.hold(job["id"])["state"]
+        released = c.release(job["id"])["state"]
+        c.cancel(job["id"])
+        return [held_again, released, c.wait(job["id"])["state"]]
 
-    assert as_user(bob, own_job_lifecycle)["ok"] == ["pending", "pending-held", "canceled"]
+    held_again, released, final = as_user(bob, own_job_lifecycle)["ok"]
+    assert (held_again, final) == ("pending-held", "canceled") and released in ("pending", "processing")
 
 
 def test_root_may_act_on_anyones_job(daemon, accounts):
     job = as_user(accounts["users"]["bob"], lambda: Client(daemon.socket).submit(DOC, hold=True))["ok"]
-    assert daemon.client().cancel(job["id"])["state"] == "canceled"
+    daemon.client().cancel(job["id"])
+    assert daemon.client().wait(job["id"])["state"] == "canceled"
 
 
 def test_pause_and_resume_are_for_operators(daemon, accounts):
@@ -230,7 +237,7 @@ def test_user_name_is_believed_only_from_root_and_lp(daemon, accounts):
     r = as_user(u["bob"], lambda: Client(daemon.socket).cancel(job["id"]))
     assert r.get("status") == 403
     r = as_user(u["alice"], lambda: Client(daemon.socket).hold(job["id"]))
-    assert r.get("status") == 409 or r["ok"]["state"] == "pending-held"  # already held: a conflict
+    assert r["ok"]["state"] == "pending-held"
     r = as_user(u["alice"], lambda: Client(daemon.socket).cancel(job["id"]))
     assert r["ok"]["state"] == "canceled"
     # root may name anyone

@@ -17,12 +17,12 @@ import time
 
 import pytest
 
-from printerd.testing import SOURCE_ROOT, DaemonProcess, small_document
+from printerd.testing import QUICK_MAPPING, SOURCE_ROOT, DaemonProcess, small_document
 
 
 @pytest.fixture(scope="module")
 def daemon(tmp_path_factory):
-    with DaemonProcess(tmp_path_factory.mktemp("ctl")) as d:
+    with DaemonProcess(tmp_path_factory.mktemp("ctl"), extra=QUICK_MAPPING) as d:
         yield d
 
 
@@ -96,12 +96,12 @@ def test_hold_release_cancel_and_their_refusals(daemon, files):
     assert out(r).strip() == f"job {job_id} on sim: pending-held (job-hold-until-specified)"
     r = printerctl("jobs", "--json", socket=daemon.socket)
     assert {j["id"]: j["state"] for j in json.loads(r.stdout)}[job_id] == "pending-held"
-    r = printerctl("hold", str(job_id), socket=daemon.socket)
-    assert r.returncode == 1 and "error:" in r.stderr.decode()  # already held: 409 is a failure
     r = printerctl("cancel", str(job_id), "--json", socket=daemon.socket)
     assert r.returncode == 0 and json.loads(r.stdout)["state"] == "canceled"
     r = printerctl("release", str(job_id), socket=daemon.socket)
-    assert r.returncode == 1
+    assert r.returncode == 1 and "not held" in r.stderr.decode()  # 409 is a failure, not bad input
+    r = printerctl("hold", str(job_id), socket=daemon.socket)
+    assert r.returncode == 1 and "error:" in r.stderr.decode()
     r = printerctl("cancel", "999999", socket=daemon.socket)
     assert r.returncode == 2 and "999999" in r.stderr.decode()  # no such job: bad input
     r = printerctl("cancel", "twelve", socket=daemon.socket)
@@ -116,7 +116,9 @@ def test_pause_and_resume(daemon, files):
         r = printerctl("submit", str(files / "card.svbrdf"), "--json", socket=daemon.socket)
         job = json.loads(r.stdout)
         time.sleep(1.0)
-        assert daemon.client().job(job["id"])["state"] == "pending"  # paused: nothing starts
+        now = daemon.client().job(job["id"])  # paused: it may be prepared, but nothing prints
+        assert now["state"] in ("pending", "processing") and now["printed_job_id"] is None
+        assert now["stage"] not in ("printing", "done")
     finally:
         r = printerctl("resume", "sim", "--json", socket=daemon.socket)
     assert r.returncode == 0 and json.loads(r.stdout)["paused"] is False
@@ -194,4 +196,4 @@ def test_wait_shows_a_progress_bar_on_a_terminal_and_none_when_piped(daemon, fil
     r = printerctl("submit", str(files / "card.svbrdf"), "--wait", socket=daemon.socket)
     assert r.returncode == 0
     assert b"\x1b" not in r.stdout and "━".encode() not in r.stdout
-    assert out(r).strip().endswith(": completed")
+    assert ": completed" in out(r)

@@ -291,6 +291,18 @@ def _json(data: Any, status: int = 200) -> web.Response:
     return web.Response(status=status, text=json.dumps(data) + "\n", content_type="application/json")
 
 
+async def _answer(request: web.Request, fn: Callable, *args: Any, key: str | None = None, **kwargs: Any) -> web.Response:
+    """``fn(*args, **kwargs)`` as a JSON answer (under ``key`` if given), encoded in the pool too.
+
+    A long job list is encoded off the event loop, so it never delays other requests.
+    """
+    def work() -> str:
+        result = fn(*args, **kwargs)
+        return json.dumps({key: result} if key else result) + "\n"
+
+    return web.Response(text=await _call(request, work), content_type="application/json")
+
+
 def make_app(engine: Any, config: Any) -> web.Application:
     """The API as an :class:`aiohttp.web.Application` serving ``engine``.
 
@@ -343,15 +355,15 @@ def make_app(engine: Any, config: Any) -> web.Application:
 
 # --------------------------------------------------------------------------- handlers
 async def _status(request: web.Request) -> web.Response:
-    return _json(await _call(request, request.app[_ENGINE].status))
+    return await _answer(request, request.app[_ENGINE].status)
 
 
 async def _printers(request: web.Request) -> web.Response:
-    return _json({"printers": await _call(request, request.app[_ENGINE].printers)})
+    return await _answer(request, request.app[_ENGINE].printers, key="printers")
 
 
 async def _printer(request: web.Request) -> web.Response:
-    return _json(await _call(request, request.app[_ENGINE].printer, request.match_info["name"]))
+    return await _answer(request, request.app[_ENGINE].printer, request.match_info["name"])
 
 
 def _require_operator(request: web.Request, peer: Peer, what: str) -> None:
@@ -381,8 +393,11 @@ async def _resume(request: web.Request) -> web.Response:
     return _json(result if isinstance(result, dict) else await _call(request, engine.printer, name))
 
 
-async def _read_document(request: web.Request, limit: int) -> bytes:
-    """The request body, refused with 413 as soon as it is known to exceed ``limit`` bytes."""
+async def _read_document(request: web.Request, limit: int) -> list[bytes]:
+    """The request body's chunks, refused with 413 as soon as it is known to exceed ``limit`` bytes.
+
+    The chunks are joined in the submission pool, not on the event loop (10 MB take a few ms).
+    """
     if request.content_length is not None and request.content_length > limit:
         raise TooLarge(f"document of {request.content_length} bytes is over the limit of {limit} bytes")
     chunks, size = [], 0
@@ -393,7 +408,7 @@ async def _read_document(request: web.Request, limit: int) -> bytes:
         chunks.append(chunk)
     if size == 0:
         raise BadRequest("empty document: send the document's bytes as the request body")
-    return b"".join(chunks)
+    return chunks
 
 
 async def _submit(request: web.Request) -> web.Response:
@@ -410,23 +425,29 @@ async def _submit(request: web.Request) -> web.Response:
     if state.closing:
         raise Unavailable("printerd is shutting down; not accepting jobs")
     async with state.uploads:
-        document = await _read_document(request, int(request.app[_CONFIG].max_document_bytes))
-        job = await _call(request, request.app[_ENGINE].submit, document, pool="submit",
-                          printer=printer or None, title=title, hold=hold, owner_uid=peer.uid,
-                          owner=peer.name, requesting_user=user or None, origin=origin)
-    log.info("job %s accepted: %d bytes from %s%s", job.get("id"), len(document), peer,
-             f" for {user}" if user else "")
-    return _json(job, status=201)
+        chunks = await _read_document(request, int(request.app[_CONFIG].max_document_bytes))
+        engine = request.app[_ENGINE]
+
+        def accept() -> str:
+            document = b"".join(chunks)
+            chunks.clear()
+            job = engine.submit(document, printer=printer or None, title=title, hold=hold, owner_uid=peer.uid,
+                                owner=peer.name, requesting_user=user or None, origin=origin)
+            log.info("job %s accepted: %d bytes from %s%s", job.get("id"), len(document), peer,
+                     f" for {user}" if user else "")
+            return json.dumps(job) + "\n"
+
+        text = await _call(request, accept, pool="submit")
+    return web.Response(status=201, text=text, content_type="application/json")
 
 
 async def _jobs(request: web.Request) -> web.Response:
-    jobs = await _call(request, request.app[_ENGINE].jobs, all=_flag(request, "all"),
-                       printer=_text(request, "printer") or None)
-    return _json({"jobs": jobs})
+    return await _answer(request, request.app[_ENGINE].jobs, key="jobs", all=_flag(request, "all"),
+                         printer=_text(request, "printer") or None)
 
 
 async def _job(request: web.Request) -> web.Response:
-    return _json(await _call(request, request.app[_ENGINE].job, _job_id_param(request)))
+    return await _answer(request, request.app[_ENGINE].job, _job_id_param(request))
 
 
 async def _act_on_job(request: web.Request, action: str) -> web.Response:
