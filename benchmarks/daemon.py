@@ -8,7 +8,8 @@ Cases (each row: ``n`` samples, median and 99th percentile in milliseconds, the 
     (held, so they stay queued) and ``status`` is polled; target p99 <= 100 ms.
 ``status under load``
     ``GET /v1/status`` latency, polled from another client during those uploads;
-    target p99 <= 20 ms.
+    target p99 <= 20 ms. ``status, 200 queued, no uploads`` is the same without the
+    uploads, for comparison.
 ``small jobs``
     ``jobs/s``: small documents (8 x 6 px) submitted together and followed to
     ``completed``: validation, mapping, halftoning and printing on the simulator over its
@@ -67,7 +68,8 @@ def run(quick: bool = False) -> list[dict]:
     big = _big_document(2_000_000 if quick else BIG_BYTES)
     small = [small_document(seed) for seed in range(4)]
     root = Path(tempfile.mkdtemp(prefix="pdbench-"))
-    printers = '[printers.sim]\ndevice = "sim"\ninkset = "alps-reference"\ndpi = 150\n'  # no recording
+    printers = ('[printers.sim]\ndevice = "sim"\ninkset = "alps-reference"\ndpi = 150\n'
+                'sim-options = ["--sheets", "100000"]\n')  # no recording; paper for every job
     try:
         with DaemonProcess(root, extra='max-document-size = "64M"\n' + QUICK_MAPPING, printers=printers) as daemon:
             client = daemon.client()
@@ -77,6 +79,13 @@ def run(quick: bool = False) -> list[dict]:
 
             with ThreadPoolExecutor(20) as pool:
                 held = list(pool.map(queue_one, range(queued)))
+
+            idle_times = []  # the same queue, no uploads: what the uploads cost status
+            for _ in range(20 if quick else 100):
+                t0 = time.perf_counter()
+                client.status()
+                idle_times.append(time.perf_counter() - t0)
+                time.sleep(0.01)
 
             status_times: list[float] = []
             stop = threading.Event()
@@ -121,6 +130,7 @@ def run(quick: bool = False) -> list[dict]:
     return [
         _row(f"accept {size}, {queued} queued", accept_times, "p99 <= 100 ms"),
         _row("status under load", status_times, "p99 <= 20 ms"),
+        _row(f"status, {queued} queued, no uploads", idle_times, ""),
         {"case": f"small jobs x{small_jobs}", "n": small_jobs, "median ms": seconds / small_jobs * 1000,
          "p99 ms": "", "target": "", "jobs/s": small_jobs / seconds},
     ]

@@ -9,6 +9,7 @@ then SIGKILL after a grace period). :func:`small_document` makes a small valid d
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -59,9 +60,12 @@ class DaemonProcess:
     printers
         The ``[printers.*]`` tables; default one simulated printer ``sim`` recording what
         it prints under ``root/printed``.
+    sim_options
+        More ``python -m sim serve`` arguments of that default printer (``--sheets 1000``).
     """
 
-    def __init__(self, root: Path, *, extra: str = "", printers: str | None = None) -> None:
+    def __init__(self, root: Path, *, extra: str = "", printers: str | None = None,
+                 sim_options: tuple[str, ...] = ()) -> None:
         self.root = Path(root)
         self.socket = self.root / "printerd.sock"
         self.spool = self.root / "spool"
@@ -70,7 +74,7 @@ class DaemonProcess:
         self.config = self.root / "printerd.toml"
         if printers is None:
             printers = ('[printers.sim]\ndevice = "sim"\ninkset = "alps-reference"\ndpi = 150\n'
-                        f'sim-options = ["--record", "{self.printed}"]\n')
+                        f'sim-options = {json.dumps(["--record", str(self.printed), *sim_options])}\n')
         self.config.write_text(f'spool = "{self.spool}"\nsocket = "{self.socket}"\n{extra}\n{printers}')
         self.process: subprocess.Popen | None = None
 

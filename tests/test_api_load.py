@@ -26,7 +26,9 @@ pytestmark = pytest.mark.slow
 
 @pytest.fixture(scope="module")
 def daemon(tmp_path_factory):
-    with DaemonProcess(tmp_path_factory.mktemp("load"), extra=QUICK_MAPPING) as d:
+    # The simulator's paper supply defaults to 100 sheets; give it enough for every job here.
+    with DaemonProcess(tmp_path_factory.mktemp("load"), extra=QUICK_MAPPING,
+                       sim_options=("--sheets", str(4 * CLIENTS * PER_CLIENT))) as d:
         yield d
 
 
