@@ -100,12 +100,13 @@ def image_sym(metric, rho: Sym) -> Sym:
     return ca.horzcat(*[ca.mtimes(ca.DM(op[c]), rho[:, c]) for c in range(3)])
 
 
-def power_distance_sym(metric, per1: Sym, per2: Sym) -> Sym:
-    """``D = sum_s w_s |per1_s - per2_s|^p`` (the metric's distance to the power p)."""
+def power_distance_sym(metric, per1: Sym, per2: Sym, p: float | None = None) -> Sym:
+    """``D = sum_s w_s |per1_s - per2_s|^p`` (the metric's distance to the power p; ``p``
+    overrides the metric's own)."""
     diff = per1 - per2
     d2 = ca.sum2(diff * diff)  # (S, 1)
     w = ca.DM(np.asarray(metric.sample_weights, dtype=np.float64))
-    p = float(metric.p)
+    p = float(metric.p if p is None else p)
     if p == 2.0:
         terms = d2
     elif p == 4.0:

@@ -5,10 +5,13 @@ Every case is a set of basis materials (M, n_theta, 3) and weight maps (H, W, M)
 
 Figure 9 (the paper's own synthetic cases). A gamut of two inks, a *diffuse* one (Lambert,
 albedo 0.55) and a *specular* one (Ward, rho_d 0.04, rho_s 0.25, alpha 0.06), and metals outside
-it (Ward lobes without a diffuse term): *metallic* (rho_s 0.4, alpha 0.03), which the 1/f
-metric maps onto the specular ink alone, as the paper's metallic ink; *bright-metallic*
-(rho_s 0.6, alpha 0.03) and *satin-metallic* (rho_s 0.3, alpha 0.05), which both clip to the
-specular ink alone too. The metals are grey because the gamut is: a chromatic difference
+it (Ward lobes of the specular ink's width without a diffuse term): *metallic* (rho_s 0.4),
+which the 1/f metric maps onto the specular ink alone, as the paper's metallic ink;
+*bright-metallic* (rho_s 0.6) and *satin-metallic* (rho_s 0.3), which both clip to the
+specular ink alone too. (With sharper metal lobes, alpha 0.03, the one direction this gamut
+offers, towards the diffuse ink, is at a cosine of only 0.46 to the specular -> metallic
+difference in the metric's CIELAB rings, which caps what any difference-preserving method can
+keep near 40 %; docs/svbrdf-mapping.md.) The metals are grey because the gamut is: a chromatic difference
 between two materials of an achromatic gamut cannot be kept by any method. Horizontal
 variation only (rows are identical unless noise is added), as in the paper's cylinders:
 
@@ -21,7 +24,7 @@ variation only (rows are identical unless noise is added), as in the paper's cyl
     weights", half out of gamut.
 ``"edge"``
     bright-metallic on the left half, satin-metallic on the right: a hard edge between two
-    out-of-gamut materials that clip to the same ink (target distance 23, clipped 0).
+    out-of-gamut materials that clip to the same ink (target distance 20, clipped 0).
 
 Figures 10-13 (the paper used measured svBRDFs of Lawrence et al. 2006 and a 57-ink printer;
 here procedural patterns over the modelled ``alps-reference`` ink set keep the *conditions*):
@@ -105,9 +108,9 @@ def figure9_materials(n_theta: int = N_THETA) -> dict[str, NDArray[np.float64]]:
     return {
         "diffuse": lambert([0.55, 0.55, 0.55], n_theta=n_theta),
         "specular": ward([0.04, 0.04, 0.04], [0.25, 0.25, 0.25], 0.06, n_theta=n_theta),
-        "metallic": ward([0.0, 0.0, 0.0], [0.4, 0.4, 0.4], 0.03, n_theta=n_theta),
-        "bright-metallic": ward([0.0, 0.0, 0.0], [0.6, 0.6, 0.6], 0.03, n_theta=n_theta),
-        "satin-metallic": ward([0.0, 0.0, 0.0], [0.3, 0.3, 0.3], 0.05, n_theta=n_theta),
+        "metallic": ward([0.0, 0.0, 0.0], [0.4, 0.4, 0.4], 0.06, n_theta=n_theta),
+        "bright-metallic": ward([0.0, 0.0, 0.0], [0.6, 0.6, 0.6], 0.06, n_theta=n_theta),
+        "satin-metallic": ward([0.0, 0.0, 0.0], [0.3, 0.3, 0.3], 0.06, n_theta=n_theta),
     }
 
 

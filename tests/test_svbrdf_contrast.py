@@ -9,8 +9,10 @@ from gamut.svbrdf import map_svbrdf
 from gamut.svbrdf import contrast as C
 from gamut.testcases import figure9_cases, figure9_inkset, figure9_materials
 
-W, H = 24, 6
+W, H = 24, 4
 METHODS = ("clip", "compress", "gradient", "cluster")
+#: The figure-9 parameters (gamut.figures.FIGURE9_PARAMS).
+PARAMS = {"gradient": {"alpha": 3000.0}, "cluster": {"alpha": 16384.0}}
 
 
 @pytest.fixture(scope="module")
@@ -20,40 +22,72 @@ def metric():
 
 @pytest.fixture(scope="module")
 def mapped():
-    """Mapped curves of the gradient and edge cases by every method (computed once)."""
+    """Mapped curves of the gradient and edge cases by every method (computed once), on the
+    paper's two-ink gamut (diffuse + specular)."""
     inks = figure9_inkset()
+    assert inks.names == ("diffuse", "specular")
     cases = figure9_cases(W, H)
     out = {}
     for name in ("gradient", "edge"):
         target = cases[name].curves()
         out[name] = {"target": target, "edge_column": cases[name].edge_column}
         for method in METHODS:
-            out[name][method] = map_svbrdf(target, inks, method=method).mapped_curves()
+            out[name][method] = map_svbrdf(target, inks, method=method, **PARAMS.get(method, {})).mapped_curves()
     return out
 
 
-def test_gradient_case_contrast(mapped, metric):
+def _left_right(curves, metric):
+    """Distance between the mean of the leftmost and of the rightmost eighth of the columns."""
+    cols = C.column_means(curves)
+    k = max(len(cols) // 8, 1)
+    return float(metric.distance(cols[:k].mean(axis=0), cols[-k:].mean(axis=0)))
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_gradient_case_left_to_right_contrast(mapped, metric, method):
+    """Figure 9, first cylinder: clipping and compression lose the specular -> metallic
+    variation (< 10 %), the gradient and cluster methods keep >= 40 % of it (some diffuse ink
+    on the left)."""
     case = mapped["gradient"]
-    ratio = {m: C.contrast_ratio(case["target"], case[m], metric, step=W // 8) for m in METHODS}
-    assert ratio["clip"] < 0.02 and ratio["compress"] < 0.02  # all variation lost
-    assert ratio["cluster"] > 0.15
-    # the gradient method's pixel edges each carry 1/W of the variation, and D_diff ~ diff^4
-    # makes them negligible against the pixels' own errors: it keeps (almost) none
-    assert ratio["gradient"] < ratio["cluster"] / 2
+    target = _left_right(case["target"], metric)
+    assert target > 10
+    kept = _left_right(case[method], metric) / target
+    steps = C.contrast_ratio(case["target"], case[method], metric, step=W // 8)
+    if method in ("clip", "compress"):
+        assert kept < 0.10 and steps < 0.10
+    else:
+        assert kept >= 0.40 and steps >= 0.40
+        left = C.column_means(case[method])[0]
+        right = C.column_means(case[method])[-1]
+        # the variation goes the paper's way: the left end is the more diffuse one
+        assert float(metric.distance(left, figure9_materials()["diffuse"])) < \
+            float(metric.distance(right, figure9_materials()["diffuse"]))
 
 
-def test_edge_case_contrast_and_halo(mapped, metric):
+@pytest.mark.parametrize("method", METHODS)
+def test_edge_case_contrast_and_halo(mapped, metric, method):
+    """Figure 9, third cylinder: clipping and compression lose the edge; the cluster method
+    keeps >= 40 % of it with both sides flat (<= 10 % of the edge); the gradient method keeps
+    it with a halo (the columns next to the edge bent away from their side)."""
     case = mapped["edge"]
     e = case["edge_column"]
-    target_edge = C.edge_contrast(case["target"], metric, e, gap=2)
-    assert target_edge > 20
-    kept = {m: C.edge_contrast(case[m], metric, e, gap=2) / target_edge for m in METHODS}
-    halo = {m: C.halo(case[m], metric, e, band=3) for m in METHODS}
-    assert kept["clip"] < 0.02 and kept["compress"] < 0.02  # the edge is lost
-    assert kept["cluster"] > 0.2  # the edge is kept ...
-    assert halo["cluster"] < 0.5  # ... without a halo
-    assert halo["gradient"] > 2.0  # the gradient method's halo
-    assert C.halo(case["target"], metric, e, band=3) < 1e-6
+    target_edge = C.edge_contrast(case["target"], metric, e)
+    assert target_edge > 15
+    assert C.side_spread(case["target"], metric, e) < 1e-6
+    kept = C.edge_contrast(case[method], metric, e) / target_edge
+    spread = C.side_spread(case[method], metric, e)
+    if method in ("clip", "compress"):
+        assert kept < 0.02
+    elif method == "cluster":
+        assert kept >= 0.40
+        assert spread <= 0.10 * target_edge
+    else:
+        assert kept >= 0.40
+        # a measurable halo (half a Delta E and more; about 1 here, 5 % of the edge), which the
+        # cluster method has not
+        assert spread >= 0.5
+        assert spread > 10 * C.side_spread(case["cluster"], metric, e)
+        assert C.halo(case[method], metric, e, band=2) >= 0.5  # next to the edge
 
 
 def test_noise_case_keeps_detail_where_clipping_flattens_it(metric):

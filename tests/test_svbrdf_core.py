@@ -201,8 +201,10 @@ def test_source_rejects_bad_weight_maps():
         as_source(_BasisDoc(basis, np.ones((2, 2, 3))))
 
 
-def test_numpy_gradient_matches_casadi_symbolic(metric, inks):
-    """The callback engine's analytic gradient against CasADi's differentiation of the SX twin."""
+@pytest.mark.parametrize("edge_power", [None, 2.0])
+def test_numpy_gradient_matches_casadi_symbolic(metric, inks, edge_power):
+    """The callback engine's analytic gradient against CasADi's differentiation of the SX twin
+    (the edge term at the metric's power and at the gradient method's quadratic one)."""
     import casadi as ca
 
     from gamut.svbrdf.coupled import objective_and_gradient
@@ -212,14 +214,16 @@ def test_numpy_gradient_matches_casadi_symbolic(metric, inks):
     targets = np.stack([mats["metallic"], mats["diffuse"], mats["satin-metallic"]])
     edges = [[0, 1], [1, 2], [0, 2]]
     prob = _problem(metric, inks, targets, edges, 3.0)
+    prob.edge_power = edge_power
     x = np.array([[0.3, 0.7], [0.9, 0.1], [0.5, 0.5]])
     vert, edge, grad = objective_and_gradient(prob, x)
+    assert (vert, edge) == pytest.approx(coupled_objective(prob, x), rel=1e-9)
     xs = ca.SX.sym("x", 3, 2)
     lin = [ca.mtimes(ca.DM(prob.ink_linear.reshape(2, -1)).T, xs[v, :].T) for v in range(3)]
     lab = [perceptual_from_precoloured_sym("lab", ca.reshape(li, 3, -1).T) for li in lin]
     f = sum(power_distance_sym(metric, lab[v], ca.DM(prob.target_lab[v])) for v in range(3))
-    f += 3.0 * sum(power_distance_sym(metric, lab[u] - lab[v], ca.DM(prob.target_lab[u] - prob.target_lab[v]))
-                   for u, v in edges)
+    f += 3.0 * sum(power_distance_sym(metric, lab[u] - lab[v], ca.DM(prob.target_lab[u] - prob.target_lab[v]),
+                                      p=edge_power) for u, v in edges)
     fn = ca.Function("f", [xs], [f, ca.gradient(f, xs)])
     value, g = fn(x)
     assert vert + 3.0 * edge == pytest.approx(float(value), rel=1e-9)

@@ -14,6 +14,10 @@ the target svBRDF and a mapping's ``mapped_curves()``.
     ``gap`` of columns either side left out so a halo does not count as contrast.
 ``detail``
     mean ``d(pixel, region mean)`` within a region: texture/noise kept.
+``side_spread``
+    the largest ``d(col, side mean)`` over all the columns of either side of an edge: 0 when
+    both sides are flat, however the edge moved (the figure-9 "no halo" test: at most a tenth
+    of the edge).
 ``halo``
     the largest ``d(col, far mean)`` over the ``band`` columns next to an edge on either side,
     with ``far mean`` the mean of that side's columns beyond the band: 0 when each side is
@@ -31,7 +35,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["column_means", "column_contrast", "edge_contrast", "detail", "halo", "contrast_ratio"]
+__all__ = ["column_means", "column_contrast", "edge_contrast", "detail", "halo", "side_spread",
+           "contrast_ratio"]
 
 
 def _curves(curves: NDArray, name: str) -> NDArray[np.float64]:
@@ -98,4 +103,14 @@ def halo(curves: NDArray, metric, edge_column: int, band: int = 4) -> float:
         worst = max(worst, float(np.max(metric.distance(near_left, left_far))))
     if len(near_right):
         worst = max(worst, float(np.max(metric.distance(near_right, right_far))))
+    return worst
+
+
+def side_spread(curves: NDArray, metric, edge_column: int) -> float:
+    """Largest ``d(col, mean of its side)`` over every column, sides split at ``edge_column``."""
+    cols = column_means(curves)
+    _check_edge(len(cols), edge_column, 0)
+    worst = 0.0
+    for side in (cols[:edge_column], cols[edge_column:]):
+        worst = max(worst, float(np.max(metric.distance(side, side.mean(axis=0)))))
     return worst

@@ -93,6 +93,9 @@ class CoupledProblem:
         Vertex index pairs.
     alpha : float
         Weight of the edge term (see the module docstring for its scale).
+    edge_power : float, optional
+        Power ``q`` of the edge term, ``sum_s w_s |dd_s|^q``; default the metric's ``p``. The
+        gradient method uses 2, Kimmel et al.'s quadratic gradient term (docs/svbrdf-mapping.md).
     """
 
     metric: object
@@ -100,6 +103,12 @@ class CoupledProblem:
     target_lab: NDArray[np.float64]
     edges: NDArray[np.int64]
     alpha: float = 1.0
+    edge_power: float | None = None
+
+    @property
+    def q(self) -> float:
+        """The edge term's power (``edge_power``, else the metric's ``p``)."""
+        return float(self.metric.p if self.edge_power is None else self.edge_power)
 
 
 @dataclass
@@ -126,7 +135,7 @@ def coupled_objective(problem: CoupledProblem, weights: NDArray) -> tuple[float,
     if len(problem.edges):
         u, v = problem.edges[:, 0], problem.edges[:, 1]
         dd = (lab[u] - lab[v]) - (problem.target_lab[u] - problem.target_lab[v])
-        edge = np.sum(w * np.sum(dd ** 2, axis=-1) ** (p / 2), axis=-1).sum()
+        edge = np.sum(w * np.sum(dd ** 2, axis=-1) ** (problem.q / 2), axis=-1).sum()
     else:
         edge = 0.0
     return float(vert), float(edge)
@@ -179,7 +188,7 @@ def objective_and_gradient(problem: CoupledProblem, weights: NDArray,
     w = np.asarray(m.sample_weights)
     p = float(m.p)
 
-    def powers(sq: NDArray) -> tuple[NDArray, NDArray]:
+    def powers(sq: NDArray, p: float = p) -> tuple[NDArray, NDArray]:
         # |d|^p and |d|^(p-2) from |d|^2, without a general pow for the usual p = 4 and 2
         if p == 4.0:
             return sq * sq, sq
@@ -199,9 +208,10 @@ def objective_and_gradient(problem: CoupledProblem, weights: NDArray,
         inc, tdiff = edge_data if edge_data is not None else _edge_data(problem)
         ne = len(edges)
         de = (inc.T @ lab.reshape(nv, -1) - tdiff).reshape(ne, s, 3)
-        ep, ep2 = powers(np.einsum("esc,esc->es", de, de))
+        q = problem.q
+        ep, ep2 = powers(np.einsum("esc,esc->es", de, de), q)
         edge = float(np.sum(ep @ w))
-        ge = (problem.alpha * p * w * ep2)[..., None] * de
+        ge = (problem.alpha * q * w * ep2)[..., None] * de
         g_lab = g_lab + (inc @ ge.reshape(ne, -1)).reshape(g_lab.shape)
     if fp is not None:
         gl, ga, gb = g_lab[..., 0], g_lab[..., 1], g_lab[..., 2]
@@ -377,7 +387,7 @@ def solve_coupled(problem: CoupledProblem, x0: NDArray, *, max_iter: int = 100, 
         xv = ca.SX.sym("xv", n)
         td = ca.SX.sym("td", s, 3)
         lab_v = ca.substitute(lab_x, xs, xv)
-        edge_fn = ca.Function("edge", [xs, xv, td], [power_distance_sym(metric, lab_x - lab_v, td)])
+        edge_fn = ca.Function("edge", [xs, xv, td], [power_distance_sym(metric, lab_x - lab_v, td, p=problem.q)])
         f_vert = ca.sum2(vertex_fn.map(nv, parallel)(X, ca.DM(target)))
         f = f_vert / scale
         f_edge = ca.MX(0)

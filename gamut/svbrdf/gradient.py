@@ -1,9 +1,19 @@
 """Gradient-based svBRDF mapping [KSES05]: the coupled problem over pixels and 4-neighbours.
 
 ``V`` = every pixel, ``E`` = horizontal and vertical neighbours, objective of
-:mod:`gamut.svbrdf.coupled` (docs/math.md, section 5) warm-started from clipping. It keeps spatial
-differences, but it spreads the error of a strong out-of-gamut edge over the pixels next to it
-(halo), and its size grows with the pixel count (Pereira and Rusinkiewicz 2012 report about an
+:mod:`gamut.svbrdf.coupled` (docs/math.md, section 5) warm-started from clipping.
+
+The difference term is Kimmel et al.'s: the *squared* (q = 2) ring-weighted CIELAB norm of
+the change of the neighbours' perceptual difference, with the per-edge weight scaled to the
+grid so that the sum approximates ``alpha * integral |grad(phi(m) - phi(t))|^2`` over an image
+of unit size (pixel pitch ``h = 1 / max(H, W)``; the vertex term is ``h^2 sum d^4``, the
+edge term ``h^2 sum (delta / h)^2 = sum delta^2``, so after dividing by ``h^2`` the edge
+weight is ``alpha / h^2``). With the metric's own power (q = 4) and plain sums a smooth
+gradient over W pixels weighs ``W (1/W)^4`` of one hard edge and no alpha of moderate size
+moves it (the method was clipping on figure 9's first cylinder); with this form the same
+alpha keeps the same share of a gradient at any size. At ``alpha`` = 3000 (default) it keeps
+about half of figure 9's specular -> metallic gradient and edge, and bends the columns next
+to a strong edge (the halo, about 1 Delta E there). Its size grows with the pixel count (Pereira and Rusinkiewicz 2012 report about an
 hour for 30 x 30 in MATLAB; here 64 x 64 takes tens of seconds, see ``benchmarks/svbrdf.py``).
 
 References
@@ -22,7 +32,12 @@ from .base import MappingContext, SvbrdfMapping
 from .clip import map_clip
 from .coupled import CoupledProblem, solve_coupled
 
-__all__ = ["map_gradient", "grid_edges", "MAX_PIXELS"]
+__all__ = ["map_gradient", "grid_edges", "MAX_PIXELS", "EDGE_POWER", "DEFAULT_ALPHA"]
+
+#: Power of the difference term: Kimmel et al.'s quadratic gradient norm.
+EDGE_POWER = 2.0
+#: Default alpha (continuous units, see :func:`map_gradient`).
+DEFAULT_ALPHA = 3000.0
 
 #: Largest image the gradient method accepts (the NLP has H * W * N variables).
 MAX_PIXELS = 128 * 128
@@ -36,17 +51,22 @@ def grid_edges(height: int, width: int) -> NDArray[np.int64]:
     return np.concatenate([horizontal, vertical]).astype(np.int64)
 
 
-def map_gradient(ctx: MappingContext, alpha: float = 64.0, max_iter: int = 200,
-                 tol: float = 1e-6) -> SvbrdfMapping:
+def map_gradient(ctx: MappingContext, alpha: float = DEFAULT_ALPHA, max_iter: int = 200,
+                 tol: float = 1e-6, edge_power: float = EDGE_POWER) -> SvbrdfMapping:
     """Gradient-preserving mapping (see the module docstring).
 
     Parameters
     ----------
     ctx : MappingContext
     alpha : float
-        Weight of the difference term (mean over edges vs mean over pixels), >= 0.
+        Weight of the difference term in the units of the continuous problem (see the module
+        docstring): the NLP's per-edge weight is ``alpha * L**(2 - edge_power) ... `` scaled to
+        the grid, ``alpha * L**edge_power / L**2 * L**2 = alpha * L**edge_power`` with
+        ``L = max(H, W)``, so the same alpha keeps the same share of a gradient at any size.
     max_iter, tol
         IPOPT limits.
+    edge_power : float
+        Power q of the difference term (2: Kimmel et al.'s quadratic gradient term).
 
     Raises
     ------
@@ -61,12 +81,14 @@ def map_gradient(ctx: MappingContext, alpha: float = 64.0, max_iter: int = 200,
     x0 = np.asarray(clip.weights, dtype=np.float64).reshape(src.n_pixels, -1)
     with ctx.stage("targets", 0.1, 0.15):
         target = ctx.perceptual_band(0, src.height)
-    problem = CoupledProblem(ctx.metric, ctx.ink_linear, target, grid_edges(src.height, src.width), alpha)
+    scale = float(max(src.height, src.width)) ** float(edge_power)
+    problem = CoupledProblem(ctx.metric, ctx.ink_linear, target, grid_edges(src.height, src.width),
+                             float(alpha) * scale, edge_power=float(edge_power))
     with ctx.stage("optimise", 0.15, 1.0):
         sol = solve_coupled(problem, x0, max_iter=max_iter, tol=tol)
     return SvbrdfMapping(
         weights=sol.weights.reshape(src.height, src.width, -1), method="gradient", inkset=ctx.inkset,
-        objective={"alpha": float(alpha), "vertex": sol.vertex_term, "edge": sol.edge_term,
+        objective={"alpha": float(alpha), "edge_weight": problem.alpha, "edge_power": float(edge_power), "vertex": sol.vertex_term, "edge": sol.edge_term,
                    "total": sol.objective, "start_vertex": sol.diagnostics["start_vertex_term"],
                    "start_edge": sol.diagnostics["start_edge_term"]},
         timings=dict(ctx.timings), iterations={"ipopt": sol.iterations},
