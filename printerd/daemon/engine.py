@@ -82,7 +82,11 @@ class Engine:
         self.config = config
         self.spool = Spool(config.spool)
         self.journal = Journal(config.journal)
-        self._wlock = threading.RLock()      # every state change, journal write included
+        # Two locks, so that reads never wait for a journal commit (fsync): _wlock orders
+        # every state change (journal write, then cache, then event); _rlock guards the
+        # in-memory cache (_jobs) and is held only for dict operations.
+        self._wlock = threading.RLock()
+        self._rlock = threading.RLock()
         self._jobs: dict[int, dict[str, Any]] = {}
         self._subscribers: list[Callable[[dict], None]] = []
         self._runners: dict[str, PrinterRunner] = {}
@@ -104,8 +108,9 @@ class Engine:
     def start(self) -> None:
         """Recover the journal, start the workers, the printers and the scheduler."""
         with self._wlock:
-            for row in self.journal.all():
-                self._jobs[row["id"]] = row
+            rows = self.journal.all()
+            with self._rlock:
+                self._jobs.update((row["id"], row) for row in rows)
             for job_id, row in list(self._jobs.items()):
                 if row["state"] in TERMINAL_STATES or row["state"] in ("pending", "pending-held"):
                     continue
@@ -228,13 +233,16 @@ class Engine:
                 log.exception("event subscriber failed")
 
     def _job_event(self, job_id: int) -> None:
-        self._emit({"type": "job", "job": self._public(self._jobs[job_id])})
+        with self._rlock:
+            event = {"type": "job", "job": self._public(self._jobs[job_id])}
+        self._emit(event)
 
     def _printer_changed(self, name: str) -> None:
         runner = self._runners.get(name)
         if runner is not None:
-            with self._wlock:
-                self._emit({"type": "printer", "printer": self._describe(runner)})
+            with self._rlock:
+                event = {"type": "printer", "printer": self._describe(runner)}
+            self._emit(event)
 
     # --- state changes (under _wlock; each is one journal transaction) -----------------------
 
@@ -243,7 +251,8 @@ class Engine:
             if self._closed:
                 return self._jobs[job_id]
             row = self.journal.update(job_id, **fields)
-            self._jobs[job_id] = row
+            with self._rlock:
+                self._jobs[job_id] = row
             self._job_event(job_id)
             return row
 
@@ -275,7 +284,7 @@ class Engine:
 
     def _claim(self, printer: str) -> dict[str, Any] | None:
         """The next job ready to print on ``printer`` (called by its thread), or None."""
-        with self._wlock:
+        with self._rlock:
             ready = [r for i, r in sorted(self._jobs.items())
                      if r["printer"] == printer and r["prepared"] and r["state"] in ("processing", "processing-stopped")]
             # A job the device may hold already (it has a device job id: the daemon restarted
@@ -285,7 +294,7 @@ class Engine:
 
     def _device_job_known(self, device_id: int) -> bool:
         """Whether an active job has ``device_id`` as its device job id."""
-        with self._wlock:
+        with self._rlock:
             return any(r["printed_job_id"] == device_id and r["state"] not in TERMINAL_STATES
                        for r in self._jobs.values())
 
@@ -340,14 +349,17 @@ class Engine:
     def _progress(self, job_id: int, stage: str, overall: float, detail: str) -> None:
         """In-memory progress (not journalled), with a throttled event."""
         with self._wlock:
-            row = self._jobs.get(job_id)
-            if row is None or row["state"] in TERMINAL_STATES:
-                return
-            row["stage_detail"] = _one_line(detail, 200)
-            row["progress"] = max(row["progress"], overall) if row["stage"] == stage else overall
-            now = time.monotonic()
-            if now - self._last_progress.get(job_id, 0.0) >= _PROGRESS_EVERY or overall >= STAGE_SPANS[stage][1]:
-                self._last_progress[job_id] = now
+            with self._rlock:
+                row = self._jobs.get(job_id)
+                if row is None or row["state"] in TERMINAL_STATES:
+                    return
+                row["stage_detail"] = _one_line(detail, 200)
+                row["progress"] = max(row["progress"], overall) if row["stage"] == stage else overall
+                now = time.monotonic()
+                due = now - self._last_progress.get(job_id, 0.0) >= _PROGRESS_EVERY or overall >= STAGE_SPANS[stage][1]
+                if due:
+                    self._last_progress[job_id] = now
+            if due:
                 self._job_event(job_id)
 
     def _worker_progress(self, job_id: int, stage: str, fraction: float, detail: str) -> None:
@@ -382,7 +394,7 @@ class Engine:
 
     def _sweep(self) -> None:
         ids = self.journal.delete_finished_before(time.time() - self.config.retention)
-        with self._wlock:
+        with self._wlock, self._rlock:
             for i in ids:
                 self._jobs.pop(i, None)
 
@@ -538,7 +550,8 @@ class Engine:
                         state_reasons=["job-hold-until-specified"] if hold else ["job-queued"],
                         stage="queued", size=size, created=time.time(), settings=settings), db)
                     self.spool.accept(upload, row["id"])
-                self._jobs[row["id"]] = row
+                with self._rlock:
+                    self._jobs[row["id"]] = row
                 self._job_event(row["id"])
                 public = self._public(row)
         finally:
@@ -550,12 +563,12 @@ class Engine:
 
     def jobs(self, all: bool = False, printer: str | None = None) -> list[dict]:  # noqa: A002 - the API's name
         """Jobs in id order: active ones, or (``all``) the finished ones kept too."""
-        with self._wlock:
+        with self._rlock:
             return [self._public(r) for i, r in sorted(self._jobs.items())
                     if (all or r["state"] not in TERMINAL_STATES) and (printer is None or r["printer"] == printer)]
 
     def job(self, job_id: int) -> dict:
-        with self._wlock:
+        with self._rlock:
             return self._public(self._row(job_id))
 
     def cancel(self, job_id: int) -> dict:
@@ -605,11 +618,11 @@ class Engine:
         return runner.describe(queued)
 
     def printers(self) -> list[dict]:
-        with self._wlock:
+        with self._rlock:
             return [self._describe(r) for r in self._runners.values()]
 
     def printer(self, name: str) -> dict:
-        with self._wlock:
+        with self._rlock:
             return self._describe(self._runner(name))
 
     def pause(self, name: str) -> dict:
@@ -630,7 +643,7 @@ class Engine:
         return self.printer(name)
 
     def status(self) -> dict:
-        with self._wlock:
+        with self._rlock:
             return {"version": _version(), "pid": os.getpid(),
                     "uptime": round(time.monotonic() - self._started_mono, 3),
                     "queue_length": sum(1 for r in self._jobs.values() if r["state"] not in TERMINAL_STATES),
