@@ -318,16 +318,21 @@ def _submit(args: argparse.Namespace) -> int:
         else:
             print(_job_line(job))
         return EXIT_OK
-    bar = _WaitProgress(job, show=sys.stdout.isatty() and not args.json)
-    try:
+    bar = None
+    try:  # from the moment the job exists, an interrupt says how to cancel it
+        bar = _WaitProgress(job, show=sys.stdout.isatty() and not args.json)
+        if bar.progress is None and not args.json:
+            print(_job_line(job), flush=True)  # accepted: the id, before the wait
         job = _call(client.wait, job["id"], on_event=bar)
     except KeyboardInterrupt:
-        bar.close()
+        if bar is not None:
+            bar.close()
         print(f"printerctl submit: interrupted; job {job['id']} goes on (printerctl cancel {job['id']} "
               f"cancels it)", file=sys.stderr)
         return EXIT_INTERRUPTED
     finally:
-        bar.close()
+        if bar is not None:
+            bar.close()
     if args.json:
         _print_json(job)
     else:

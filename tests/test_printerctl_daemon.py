@@ -11,6 +11,7 @@ import json
 import os
 import pty
 import select
+import signal
 import subprocess
 import sys
 import time
@@ -196,4 +197,26 @@ def test_wait_shows_a_progress_bar_on_a_terminal_and_none_when_piped(daemon, fil
     r = printerctl("submit", str(files / "card.svbrdf"), "--wait", socket=daemon.socket)
     assert r.returncode == 0
     assert b"\x1b" not in r.stdout and "━".encode() not in r.stdout
-    assert ": completed" in out(r)
+    accepted, final = out(r).splitlines()  # piped: a line when accepted, one when it ended
+    assert ": pending" in accepted or ": processing" in accepted
+    assert ": completed" in final
+
+
+def test_interrupting_wait_exits_130_and_the_job_goes_on(daemon, files):
+    env = dict(os.environ, PYTHONPATH=str(SOURCE_ROOT), PRINTERD_SOCKET=str(daemon.socket))
+    proc = subprocess.Popen([sys.executable, "-m", "printerd.cli", "submit", str(files / "card.svbrdf"), "--hold",
+                             "--wait", "--title", "interrupted"], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE)
+    try:
+        # A held job never ends by itself; the first line says it was accepted and the wait began.
+        first = proc.stdout.readline().decode()
+        job = daemon.client().job(int(first.split()[1]))
+        assert first.strip() == f"job {job['id']} on sim: pending-held (job-hold-until-specified)"
+        proc.send_signal(signal.SIGINT)
+        rest, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130 and rest == b"", (rest, err)
+    assert f"printerctl cancel {job['id']}" in err.decode() and b"Traceback" not in err
+    assert daemon.client().job(job["id"])["state"] == "pending-held"  # untouched
+    daemon.client().cancel(job["id"])
