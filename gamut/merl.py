@@ -14,8 +14,24 @@ Two file formats are read:
 Both are reduced to curves on the project's grid (:mod:`gamut.reflectance`) by one rule,
 :func:`merl_curves`: the mean over phi_d and over the theta_d bins ``0`` and ``1``
 (``theta_d < 2`` degrees) of the valid (non-negative) samples of each MERL theta_h bin, then the
-mean over each of our uniform bins of that piecewise-constant function of theta_h. See
-``docs/reflectance.md``.
+mean over each of our uniform bins of that piecewise-constant function of theta_h, after the
+*peak rule* below. See ``docs/reflectance.md``.
+
+The peak rule (:func:`repair_peak_chroma`). At the first theta_h bins of sharp materials the
+three channels of the measurement disagree far beyond the data's noise: chrome's MERL bins
+0-9 (theta_h < 1.1 degrees, where the curve falls by a factor of 100) swing between
+R/G 0.98 and 1.73 and B/G 0.63 and 2.42 from one bin to the next, while past them the
+chromaticity drifts by about 0.017 (log ratio) per bin; passed through, chrome renders pink.
+The rule: with ``c_j = (log R/G, log B/G)`` of MERL bin ``j`` and the data's noise
+``sigma`` = the median over bins 30-89 of the largest bin-to-bin change of ``c``, the leading
+run of bins whose change to the next bin exceeds ``PEAK_NOISE_FACTOR`` (5) sigma, and the bin
+after it, at most ``PEAK_MAX_BINS`` (10, theta_h < 1.1 degrees), are unreliable in colour (not in height); each keeps its luminance (``Y`` of its
+linear sRGB) and takes the chromaticity of its reliable neighbours' *lobe*: the median ``c``
+of ``v - body`` over the next ``PEAK_NEIGHBOURS`` (20) bins where the lobe is at least a tenth
+of the value (``body`` = the median of MERL bins 40-69 per channel, the diffuse level), so a
+glossy plastic's highlight takes the colour of its gloss, not of its body; with fewer than 3
+such bins the bins are left as measured. Materials whose first bins are smooth (plastics,
+paints: no run) are unchanged.
 
 MERL's bins are those of ``BRDFRead.cpp``'s lookup: theta_d bin ``i`` holds
 ``i <= theta_d / 1 degree < i + 1``; theta_h bin ``j`` holds
@@ -48,6 +64,11 @@ __all__ = [
     "THETA_D_BINS_AVERAGED",
     "merl_theta_h_edges",
     "merl_curves",
+    "PEAK_NOISE_FACTOR",
+    "PEAK_NEIGHBOURS",
+    "PEAK_MAX_BINS",
+    "unreliable_peak_bins",
+    "repair_peak_chroma",
     "read_merl_slice_table",
     "read_merl_slice",
     "read_merl_binary_table",
@@ -62,6 +83,20 @@ MERL_COLOUR_SCALES = (1.0 / 1500.0, 1.15 / 1500.0, 1.66 / 1500.0)
 
 THETA_D_BINS_AVERAGED = 2
 """The curves average MERL's theta_d bins ``0 .. THETA_D_BINS_AVERAGED - 1`` (theta_d < 2 deg)."""
+
+PEAK_NOISE_FACTOR = 5.0
+"""A first bin is unreliable in colour when its chromaticity changes to the next bin's by more
+than this many times the data's noise (see the module docstring)."""
+
+PEAK_NEIGHBOURS = 20
+"""Number of reliable bins whose median chromaticity the unreliable ones take."""
+
+PEAK_MAX_BINS = 10
+"""The rule acts on MERL bins 0-9 at most (theta_h < 1.1 degrees, inside our first 1-degree
+bin and the measurement's angular resolution): past them a colour change is the material's."""
+
+_BODY_BINS = slice(40, 70)  # MERL theta_h bins 40-69 (17.8-54.4 degrees): the body's level
+_LUMA = np.array([0.2126, 0.7152, 0.0722])  # Y of linear sRGB (Rec. 709 primaries, D65)
 
 _SLICE_SHAPE = (MERL_THETA_D_BINS, MERL_THETA_H_BINS, 3)
 _SLICE_BYTES = 4 * int(np.prod(_SLICE_SHAPE))
@@ -85,7 +120,54 @@ def _overlaps(n_theta: int) -> NDArray[np.float64]:
     return np.clip(hi - lo, 0.0, None)
 
 
-def merl_curves(table: ArrayLike, n_theta: int = N_THETA, name: str = "MERL table") -> NDArray[np.float64]:
+def _chroma(means: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(log R/G, log B/G) of per-bin means (90, 3); tiny values floored (no log of 0)."""
+    v = np.maximum(means, 1e-12)
+    return np.log(v[:, [0, 2]] / v[:, [1]])
+
+
+def unreliable_peak_bins(means: ArrayLike) -> int:
+    """Number of leading MERL theta_h bins whose colour the peak rule replaces (0: none).
+
+    Parameters
+    ----------
+    means : array_like, shape (90, 3)
+        Per-MERL-bin mean BRDF values (as :func:`merl_curves` computes them).
+    """
+    c = _chroma(np.asarray(means, dtype=np.float64))
+    change = np.abs(np.diff(c, axis=0)).max(axis=1)
+    sigma = float(np.median(change[30:]))
+    if not sigma > 0:
+        return 0
+    n = 0
+    while n < PEAK_MAX_BINS - 1 and change[n] > PEAK_NOISE_FACTOR * sigma:
+        n += 1
+    return n + 1 if n else 0
+
+
+def repair_peak_chroma(means: ArrayLike) -> NDArray[np.float64]:
+    """The peak rule (module docstring): per-MERL-bin means (90, 3) with the unreliable leading
+    bins' chromaticity replaced by that of their reliable neighbours' lobe, luminance kept."""
+    out = np.array(means, dtype=np.float64)
+    n = unreliable_peak_bins(out)
+    if n == 0:
+        return out
+    body = np.median(out[_BODY_BINS], axis=0)  # the diffuse level under the lobe
+    near = out[n:n + PEAK_NEIGHBOURS]
+    lobe = near - body
+    strong = np.all(lobe > 0.1 * near, axis=1)  # bins where the lobe, not the body, is seen
+    if strong.sum() < 3:
+        return out  # no lobe to take a colour from: leave the measurement as it is
+    ref = np.median(_chroma(lobe[strong]), axis=0)
+    rgb = np.array([np.exp(ref[0]), 1.0, np.exp(ref[1])])
+    rgb /= rgb @ _LUMA
+    lum = out[:n] @ _LUMA
+    out[:n] = lum[:, None] * rgb[None, :]
+    return out
+
+
+def merl_curves(table: ArrayLike, n_theta: int = N_THETA, name: str = "MERL table",
+                peak_rule: bool = True) -> NDArray[np.float64]:
     """Reduce a MERL table to theta_h curves on the uniform grid.
 
     Parameters
@@ -98,6 +180,9 @@ def merl_curves(table: ArrayLike, n_theta: int = N_THETA, name: str = "MERL tabl
         Number of bins of the output grid.
     name : str
         What the table is (e.g. its file name), for the error messages.
+    peak_rule : bool
+        Apply :func:`repair_peak_chroma` to the per-bin means (default; False passes the
+        measurement's first bins through as they are).
 
     Returns
     -------
@@ -139,6 +224,8 @@ def merl_curves(table: ArrayLike, n_theta: int = N_THETA, name: str = "MERL tabl
     counts = valid.sum(axis=(0, 2))
     has_data = counts > 0
     means = np.where(has_data, sums / np.maximum(counts, 1), 0.0)
+    if peak_rule and has_data.all():
+        means = repair_peak_chroma(means)
     overlap = _overlaps(n_theta)
     covered = overlap @ has_data.astype(np.float64)  # (n_theta, 3): length of bin with data
     empty = covered <= 0
@@ -198,10 +285,10 @@ def read_merl_slice_table(path: str | os.PathLike) -> NDArray[np.float64]:
     return table
 
 
-def read_merl_slice(path: str | os.PathLike, n_theta: int = N_THETA) -> NDArray[np.float64]:
+def read_merl_slice(path: str | os.PathLike, n_theta: int = N_THETA, peak_rule: bool = True) -> NDArray[np.float64]:
     """Read a ``.slice`` file and reduce it to curves (:func:`merl_curves`), shape (n_theta, 3)."""
     table = read_merl_slice_table(path)
-    return merl_curves(table[:, :, None, :], n_theta=n_theta, name=Path(path).name)
+    return merl_curves(table[:, :, None, :], n_theta=n_theta, name=Path(path).name, peak_rule=peak_rule)
 
 
 def read_merl_binary_table(path: str | os.PathLike) -> NDArray[np.float64]:
@@ -246,7 +333,7 @@ def read_merl_binary_table(path: str | os.PathLike) -> NDArray[np.float64]:
     return np.moveaxis(raw * scales, 0, -1)
 
 
-def read_merl_binary(path: str | os.PathLike, n_theta: int = N_THETA) -> NDArray[np.float64]:
+def read_merl_binary(path: str | os.PathLike, n_theta: int = N_THETA, peak_rule: bool = True) -> NDArray[np.float64]:
     """Read a MERL ``.binary`` file and reduce it to curves (:func:`merl_curves`), shape (n_theta, 3)."""
     table = read_merl_binary_table(path)
-    return merl_curves(np.swapaxes(table, 0, 1), n_theta=n_theta, name=Path(path).name)
+    return merl_curves(np.swapaxes(table, 0, 1), n_theta=n_theta, name=Path(path).name, peak_rule=peak_rule)

@@ -51,8 +51,10 @@ def test_slice_table_is_the_file(merl_dir):
 def test_slice_curve_matches_hand_computed_bins(merl_dir, material):
     raw = _raw_slice(merl_dir, material)
     v = raw[:2].mean(axis=0)  # theta_d bins 0 and 1, per MERL theta_h bin: (90, 3)
-    rho = read_merl_slice(merl_dir / f"{material}.slice")
+    rho = read_merl_slice(merl_dir / f"{material}.slice", peak_rule=False)
     assert rho.shape == (N_THETA, 3)
+    if material != "chrome":  # smooth first bins: the peak rule changes nothing
+        np.testing.assert_array_equal(read_merl_slice(merl_dir / f"{material}.slice"), rho)
     # bin 0 = [0, 1] deg: MERL bins j = 0..8 whole (widths (2j+1)/90 deg), then j = 9 from 0.9 deg
     bin0 = (sum((2 * j + 1) * v[j] for j in range(9)) + 9 * v[9]) / 90
     np.testing.assert_allclose(rho[0], bin0, rtol=1e-12)
@@ -70,8 +72,37 @@ def test_slice_curve_preserves_the_integral_over_theta_h(merl_dir):
     v = raw[:2].mean(axis=0)
     widths = (2 * np.arange(90) + 1) / 90  # MERL bin widths in degrees
     for n in (90, 45, 30):
-        rho = read_merl_slice(merl_dir / "gray-plastic.slice", n_theta=n)
+        rho = read_merl_slice(merl_dir / "gray-plastic.slice", n_theta=n, peak_rule=False)
         np.testing.assert_allclose(rho.sum(axis=0) * 90 / n, (widths[:, None] * v).sum(axis=0), rtol=1e-12)
+
+
+def test_peak_rule_on_chrome_by_hand(merl_dir):
+    """The peak rule recomputed with plain numpy: chrome's MERL bins 0-9 swing in colour from
+    bin to bin far beyond the noise of its tail; they keep their luminance and take the median
+    chromaticity of the lobe (value minus the body level of bins 40-69) over bins 10-29."""
+    v = _raw_slice(merl_dir, "chrome")[:2].mean(axis=0)
+    chroma = np.log(v[:, [0, 2]] / v[:, [1]])
+    change = np.abs(np.diff(chroma, axis=0)).max(axis=1)
+    sigma = np.median(change[30:])
+    assert np.all(change[:9] > 5 * sigma) and change[9] <= 5 * sigma  # the run: bins 0-9
+    body = np.median(v[40:70], axis=0)
+    lobe = v[10:30] - body
+    lobe = lobe[np.all(lobe > 0.1 * v[10:30], axis=1)]
+    assert len(lobe) >= 3
+    ref = np.exp(np.median(np.log(lobe[:, [0, 2]] / lobe[:, [1]]), axis=0))
+    y = np.array([0.2126, 0.7152, 0.0722])
+    white = np.array([ref[0], 1.0, ref[1]]) / (np.array([ref[0], 1.0, ref[1]]) @ y)
+    fixed = v.copy()
+    fixed[:10] = (v[:10] @ y)[:, None] * white
+    expect = merl_curves(fixed[:, None, None, :].transpose(1, 0, 2, 3).repeat(2, axis=0), peak_rule=False)
+    rho = read_merl_slice(merl_dir / "chrome.slice")
+    np.testing.assert_allclose(rho, expect, rtol=1e-9)
+    raw = read_merl_slice(merl_dir / "chrome.slice", peak_rule=False)
+    np.testing.assert_allclose(rho[:2] @ y, raw[:2] @ y, rtol=1e-9)  # luminance kept
+    np.testing.assert_array_equal(rho[2:], raw[2:])  # MERL bin 10 on is bin 1's [1, 2] deg: 10-13
+    # the raw first bin is far from grey (R/G and B/G ~1.7); repaired, within 15 %
+    assert raw[0, 0] / raw[0, 1] > 1.4 and raw[0, 2] / raw[0, 1] > 1.4
+    assert abs(rho[0, 0] / rho[0, 1] - 1) < 0.15 and abs(rho[0, 2] / rho[0, 1] - 1) < 0.15
 
 
 def test_chrome_peaks_in_the_first_bin_far_above_its_tail(merl_dir):
@@ -290,3 +321,34 @@ def test_merl_curves_rejects_bad_tables():
     pattern = r"t: 1 non-finite value\(s\), first at \[theta_d, theta_h, phi_d, channel\] \(1, 4, 0, 0\)"
     with pytest.raises(ValueError, match=pattern):
         merl_curves(bad, name="t")
+
+
+def _highlight_ab(rho, light):
+    """a*, b* of a sphere's brightest pixel, its colour taken at L* 92 (luminance 0.8), so a
+    highlight's tint is judged alike however bright the highlight is."""
+    from gamut.colour import linear_srgb_to_lab
+    from gamut.proofsheet import render_sphere
+
+    img = render_sphere(rho, light, size=48).image
+    y = np.array([0.2126, 0.7152, 0.0722])
+    lum = img @ y
+    px = img[np.unravel_index(np.argmax(lum), lum.shape)]
+    return linear_srgb_to_lab(px / (px @ y) * 0.8)[1:]
+
+
+def test_real_chrome_renders_neutral(merl_dir):
+    """The real MERL chrome, target and its projection onto the reference ink set: neutral at
+    the highlight under the 1/f environment and the point light (|a*|, |b*| <= 3.5); without
+    the peak rule the target is pink/blue far beyond that."""
+    from gamut.inks import load_inkset
+    from gamut.project import project
+
+    inks = load_inkset("alps-reference")
+    rho = read_merl_slice(merl_dir / "chrome.slice")
+    mapped = project(rho, inks).mixed_curves(inks)
+    for light in ("1/f", "point"):
+        for what, curves in (("target", rho), ("mapped", mapped)):
+            ab = _highlight_ab(curves, light)
+            assert np.all(np.abs(ab) <= 3.5), (what, light, ab)
+        raw = _highlight_ab(read_merl_slice(merl_dir / "chrome.slice", peak_rule=False), light)
+        assert np.abs(raw).max() > 10
