@@ -182,3 +182,34 @@ def test_the_event_stream_is_ndjson_with_the_current_state_first(daemon):
     finally:
         conn.close()
     assert daemon.client().status()["printers"][0]["name"] == "sim"  # a closed stream harms nothing
+
+
+def test_open_event_streams_end_when_the_daemon_stops(tmp_path):
+    from printerd.client import DaemonUnreachable
+
+    d = DaemonProcess(tmp_path, extra=QUICK_MAPPING).start()
+    first, ended = threading.Event(), threading.Event()
+    outcome: list[object] = []
+
+    def follow() -> None:
+        try:
+            for event in d.client().events():
+                outcome.append(event)
+                first.set()
+        except DaemonUnreachable as exc:
+            outcome.append(exc)
+        ended.set()
+
+    try:
+        follower = threading.Thread(target=follow, daemon=True)
+        follower.start()
+        conn = socket.socket(socket.AF_UNIX)
+        conn.connect(str(d.socket))  # and an idle keep-alive connection
+        assert first.wait(60)  # the stream has sent its first lines
+        assert d.stop(timeout=60) == 0  # SIGTERM: a clean exit, not the SIGKILL fallback
+        assert ended.wait(30), "an event stream outlived the daemon"
+        assert outcome and outcome[0]["type"] == "printer"
+        assert not d.socket.exists()  # the daemon removed its socket
+        conn.close()
+    finally:
+        d.stop()
