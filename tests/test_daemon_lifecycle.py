@@ -138,3 +138,30 @@ def test_reload_replaces_a_changed_printer_and_new_jobs_take_the_new_defaults(tm
                        message="both printed")
         finally:
             engine.stop()
+
+
+def test_a_worker_process_killed_mid_job_is_replaced_and_the_job_prepared_again(tmp_path, data):
+    with SimProcess("--dpi", str(DPI), str(DPI)) as sim:
+        engine = Engine(load_config(write_config(tmp_path / "d", device=sim.path)))
+        engine.start()
+        try:
+            engine.pause("p")
+            states: list[str] = []
+            engine.subscribe(lambda e: states.append(e["job"]["state"]) if e["type"] == "job" else None)
+            job = engine.submit(data, owner_uid=1000, owner="alice")
+            wait_until(lambda: engine.job(job["id"])["stage"] in ("validating", "mapping"), every=0.005,
+                       message="preparing")
+            workers = list(engine._pool._pool._processes.values())
+            for w in workers:
+                w.kill()  # as the OOM killer would
+            engine.resume("p")
+            final = wait_until(lambda: (lambda j: j if j["state"] in ("completed", "aborted") else None)(
+                engine.job(job["id"])), timeout=120, message="job finished")
+            assert final["state"] == "completed", final
+            # it went back to the queue when its worker died, and was prepared again
+            first = states.index("processing")
+            assert "pending" in states[first:], states
+            assert all(not w.is_alive() for w in workers)
+            assert engine._pool._pool is not None and not set(engine._pool._pool._processes.values()) & set(workers)
+        finally:
+            engine.stop()
