@@ -405,7 +405,8 @@ def _main(args: argparse.Namespace) -> int:
 def add_parser(sub: argparse._SubParsersAction) -> None:
     """Register ``printerd demo``."""
     p = sub.add_parser("demo", help="run the daemon on a simulated printer and print the example documents",
-                       description=__doc__.split("\n\n")[0].split(": ", 1)[1])
+                       description="Run the whole system on the embedded default: the daemon prints the example "
+                                   "documents on a simulated printer; proofs, printed pages and a report go to --out.")
     p.add_argument("--out", type=Path, default=Path("printerd-demo"),
                    help="folder for the proofs, printed pages and report (default ./printerd-demo)")
     p.set_defaults(func=_main)

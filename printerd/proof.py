@@ -341,7 +341,8 @@ def _settings(args: argparse.Namespace, pipeline) -> ProofSettings:
 def add_parser(sub: argparse._SubParsersAction) -> None:
     """Register ``printerctl proof``."""
     p = sub.add_parser("proof", help="map and halftone a document locally and write proof pictures",
-                       description=__doc__.split("\n\n")[0].split(": ", 1)[1])
+                       description="Map and halftone a document as the daemon would, without a daemon, and write "
+                                   "proof pictures, a Delta E map, the separations and a report into --out.")
     p.add_argument("file", help="the .svbrdf document")
     p.add_argument("--out", required=True, type=Path, help="output folder (created)")
     p.add_argument("--config", type=Path, help="take the printer's settings from this daemon config "
