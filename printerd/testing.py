@@ -67,6 +67,7 @@ class DaemonProcess:
     def __init__(self, root: Path, *, extra: str = "", printers: str | None = None,
                  sim_options: tuple[str, ...] = ()) -> None:
         self.root = Path(root)
+        self.root.mkdir(parents=True, exist_ok=True)
         self.socket = self.root / "printerd.sock"
         self.spool = self.root / "spool"
         self.printed = self.root / "printed"

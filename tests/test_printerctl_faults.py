@@ -1,0 +1,72 @@
+"""A device condition as the operator sees it through printerctl: paper out mid-job.
+
+The simulator runs in its own process on a pty (the daemon's printer is the tty's stable
+link), with ``--fault paper-out@...`` and no automatic reload. ``printerctl jobs --json``
+and ``printerctl status`` show ``media-empty``; the operator loads paper (SIGUSR1 to the
+simulator) and ``printerctl resume`` lets the job complete, printed once.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+from printerd.testing import QUICK_MAPPING, SOURCE_ROOT, DaemonProcess, small_document
+from sim.testing import SimProcess
+
+
+def printerctl(socket, *args: str) -> subprocess.CompletedProcess:
+    env = dict(os.environ, PYTHONPATH=str(SOURCE_ROOT), PRINTERD_SOCKET=str(socket))
+    return subprocess.run([sys.executable, "-m", "printerd.cli", *args], capture_output=True, text=True, env=env,
+                          timeout=300)
+
+
+def until(predicate, timeout: float = 300.0, what: str = "condition"):
+    deadline = time.monotonic() + timeout
+    while True:
+        value = predicate()
+        if value:
+            return value
+        assert time.monotonic() < deadline, f"timed out waiting for {what}"
+        time.sleep(0.2)
+
+
+def test_paper_out_shows_media_empty_in_printerctl_and_resume_completes(tmp_path):
+    link, record = tmp_path / "tty", tmp_path / "printed"
+    (tmp_path / "card.svbrdf").write_bytes(small_document(5, size=(16, 12)))
+    printers = f'[printers.sim]\ndevice = "{link}"\ninkset = "alps-reference"\ndpi = 150\n'
+    with SimProcess("--link", link, "--dpi", "150", "150", "--record", record,
+                    "--fault", "paper-out@pass=1,row=4", "--fault", "reload=never") as sim, \
+            DaemonProcess(tmp_path / "d", extra=QUICK_MAPPING, printers=printers) as daemon:
+        r = printerctl(daemon.socket, "submit", str(tmp_path / "card.svbrdf"), "--json")
+        assert r.returncode == 0, r.stderr
+        job_id = json.loads(r.stdout)["id"]
+
+        def stopped():
+            jobs = json.loads(printerctl(daemon.socket, "jobs", "--json").stdout)
+            job = next(j for j in jobs if j["id"] == job_id)
+            return job if job["state"] == "processing-stopped" and "media-empty" in job["state_reasons"] else None
+
+        job = until(stopped, what="processing-stopped with media-empty in jobs --json")
+        assert job["stage"] == "printing"
+        table = printerctl(daemon.socket, "status")
+        row = next(line.split() for line in table.stdout.splitlines() if line.startswith("sim "))
+        assert row[1] == "stopped" and "media-empty" in row[2] and row[3] == str(job_id), table.stdout
+        detail = printerctl(daemon.socket, "status", "sim").stdout
+        assert "media:     not ready" in detail and "media-empty" in detail
+        jobs_table = printerctl(daemon.socket, "jobs").stdout
+        assert "processing-stopped" in jobs_table and "media-empty" in jobs_table
+
+        sim.signal(signal.SIGUSR1)  # the operator loads paper; the job waits for the word
+        until(lambda: "media-empty" not in daemon.client().job(job_id)["state_reasons"], what="paper loaded")
+        assert daemon.client().job(job_id)["state"] == "processing-stopped"
+        r = printerctl(daemon.socket, "resume", "sim")
+        assert r.returncode == 0, r.stderr
+        final = daemon.client().wait(job_id)
+    assert final["state"] == "completed", final
+    printed = sorted(p.name for p in record.iterdir() if not p.name.endswith("-failed"))
+    assert printed == [f"job-{final['printed_job_id']}"]  # once, whole
