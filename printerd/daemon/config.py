@@ -114,6 +114,9 @@ class Config:
         Default settings of new jobs.
     source : str
         The file read, or ``"<default>"``.
+    ipp_listen : tuple of (host, port)
+        ``[ipp] listen``: the TCP addresses of the IPP Everywhere front (``docs/ipp.md``);
+        empty (the default) means no IPP front.
     """
 
     printers: tuple[PrinterConfig, ...]
@@ -129,6 +132,7 @@ class Config:
     mapping: MapSettings = field(default_factory=MapSettings)
     halftone: HalftoneSettings = field(default_factory=HalftoneSettings)
     source: str = "<default>"
+    ipp_listen: tuple[tuple[str, int], ...] = ()
 
     @property
     def journal(self) -> Path:
@@ -271,6 +275,21 @@ def _halftone(t: _Table, base: HalftoneSettings) -> HalftoneSettings:
     return HalftoneSettings(method, band_rows, resample, tuple(sorted((k, float(v)) for k, v in limits.items())))
 
 
+def _listen(t: _Table, name: str) -> tuple[tuple[str, int], ...]:
+    """``"HOST:PORT"`` or an array of them (``[::1]:8632`` for IPv6) as (host, port) pairs."""
+    value = t.get(name, (str, list), [])
+    out = []
+    for item in [value] if isinstance(value, str) else value:
+        m = re.fullmatch(r"\[([0-9A-Fa-f:.]+)\]:(\d{1,5})|([^:\s\[\]]+):(\d{1,5})", item) \
+            if isinstance(item, str) else None
+        port = int(m.group(2) or m.group(4)) if m else 0
+        if not m or not 0 < port < 65536:
+            raise t.error(name, f"{item!r} is not HOST:PORT (e.g. \"127.0.0.1:8632\" or \"[::1]:8632\")")
+        out.append((m.group(1) or m.group(3), port))
+    t.finish()
+    return tuple(out)
+
+
 def parse_config(data: dict[str, Any], source: str = "<config>", base_dir: Path | None = None) -> Config:
     """Build a :class:`Config` from parsed TOML ``data``; relative paths are taken from ``base_dir``."""
     default = default_config()
@@ -334,6 +353,7 @@ def parse_config(data: dict[str, Any], source: str = "<config>", base_dir: Path 
         prepare_ahead=top.get("prepare-ahead", int, 1),
         retention=_duration(top, "retention", 86400.0),
         mapping=mapping, halftone=halftone, source=source,
+        ipp_listen=_listen(_Table(top.get("ipp", dict, {}), "ipp", source), "listen"),
     )
     top.finish()
     if cfg.workers < 1:

@@ -7,6 +7,7 @@ API's business; the engine keeps ``owner_uid`` on every job.
 
 A job's life (IPP job states, RFC 8011; ``state_reasons`` in brackets)::
 
+    (IPP Create-Job) pending-held [job-incoming] --add_document--> pending [job-queued]
     pending [job-queued] --hold--> pending-held [job-hold-until-specified] --release--> pending
     pending --worker--> processing [job-transforming]   stage validating, mapping, halftoning
             --> processing [job-queued-for-marker]      separations ready, waiting for the printer
@@ -561,6 +562,66 @@ class Engine:
         self._kick()
         return public
 
+    def create(self, *, printer: str | None = None, title: str = "", owner_uid: int, owner: str,
+               requesting_user: str | None = None, origin: str = "ipp") -> dict:
+        """A job whose document comes later (IPP Create-Job): ``pending-held [job-incoming]``
+        until :meth:`add_document` gives it one; it is a journal row like any other job.
+
+        Raises what :meth:`submit` raises, but for the document's checks.
+        """
+        if not self._accepting:
+            raise Unavailable("printerd is not accepting jobs (starting or shutting down)")
+        if not isinstance(title, str) or len(title) > 1024:
+            raise BadRequest("title: at most 1024 characters")
+        title = "".join(c if c.isprintable() else " " for c in title)
+        cfg = self.config
+        name = printer if printer is not None else cfg.printers[0].name
+        try:
+            pc = cfg.printer(name)
+        except KeyError:
+            raise NotFound(f"no printer {name!r}") from None
+        runner = self._runners.get(name)
+        if runner is not None and not runner.accepting:
+            raise Unavailable(f"printer {name!r} is not accepting jobs")
+        settings = {"inkset": pc.inkset, "dpi": pc.dpi, "mapping": cfg.mapping_for(pc).as_dict(),
+                    "halftone": cfg.halftone_for(pc).as_dict()}
+        with self._wlock:
+            row = self.journal.insert(dict(
+                printer=name, title=title, owner_uid=int(owner_uid), owner=str(owner),
+                requesting_user=str(requesting_user or owner), origin=str(origin),
+                state="pending-held", state_reasons=["job-incoming"], stage="queued", size=0,
+                created=time.time(), settings=settings))
+            self._jobs[row["id"]] = row
+            self._job_event(row["id"])
+            return self._public(row)
+
+    def add_document(self, job_id: int, document: bytes) -> dict:
+        """The document of a job made by :meth:`create`: durable in the spool, then the job
+        is ``pending [job-queued]`` (Conflict if the job is not waiting for its document)."""
+        size = len(document)
+        if size > self.config.max_document_bytes:
+            raise TooLarge(f"the document is {size} bytes; max-document-size is {self.config.max_document_bytes}")
+        if size == 0:
+            raise BadRequest("the document is empty")
+        with self._wlock:
+            row = self._row(job_id)
+            if row["state"] != "pending-held" or "job-incoming" not in row["state_reasons"]:
+                raise Conflict(f"job {row['id']} is {row['state']}; it is not waiting for a document")
+        upload = self.spool.write_upload(document)
+        try:
+            with self._wlock:
+                row = self._row(job_id)
+                if row["state"] != "pending-held" or "job-incoming" not in row["state_reasons"]:
+                    raise Conflict(f"job {row['id']} is {row['state']}; it is not waiting for a document")
+                self.spool.accept(upload, row["id"])
+                self._set(row["id"], size=size, state="pending", state_reasons=["job-queued"])
+                public = self._public(self._jobs[row["id"]])
+        finally:
+            upload.unlink(missing_ok=True)
+        self._printer_changed(public["printer"])
+        self._kick()
+        return public
+
     def jobs(self, all: bool = False, printer: str | None = None) -> list[dict]:  # noqa: A002 - the API's name
         """Jobs in id order: active ones, or (``all``) the finished ones kept too."""
         with self._rlock:
@@ -606,6 +667,8 @@ class Engine:
             row = self._row(job_id)
             if row["state"] != "pending-held":
                 raise Conflict(f"job {row['id']} is {row['state']}, not held")
+            if "job-incoming" in row["state_reasons"]:
+                raise Conflict(f"job {row['id']} has no document yet")
             self._set(row["id"], state="pending", state_reasons=["job-queued"], message="")
             public = self._public(self._jobs[row["id"]])
         self._kick()

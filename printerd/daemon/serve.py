@@ -127,7 +127,7 @@ async def serve(config: Config, *, config_path: Path | None = None, drain_timeou
     loop = asyncio.get_running_loop()
     engine = Engine(config)
     await asyncio.to_thread(engine.start)
-    server = None
+    server = ipp = None
     try:
         try:
             from .api import make_app, serve_unix
@@ -136,6 +136,12 @@ async def serve(config: Config, *, config_path: Path | None = None, drain_timeou
         app = make_app(engine, config)
         server = await serve_unix(app, config.socket, mode=config.socket_mode, group=config.socket_group,
                                   sock=activated)
+        if config.ipp_listen:  # the IPP Everywhere front (docs/ipp.md), on this loop
+            from printerd.ipp.server import IppServer
+
+            ipp = IppServer(engine)
+            await ipp.start(config.ipp_listen)
+            print("printerd: IPP on " + ", ".join(f"{h}:{p}" for h, p in ipp.addresses), file=sys.stderr, flush=True)
         stop = asyncio.Event()
 
         def on_term() -> None:
@@ -191,6 +197,8 @@ async def serve(config: Config, *, config_path: Path | None = None, drain_timeou
         # The engine drains first, while the API still answers status queries (submissions
         # get 503); then the API stops.
         await asyncio.to_thread(engine.stop, True, drain_timeout)
+        if ipp is not None:
+            await ipp.stop()
         if server is not None:
             await server.stop()
         manager.stop_watchdog()  # last: the service manager may watch a draining daemon too
