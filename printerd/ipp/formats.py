@@ -252,8 +252,16 @@ def _box_down(pixels: NDArray[np.uint8], k: int) -> NDArray[np.uint8]:
     h, w = (pixels.shape[0] // k) * k, (pixels.shape[1] // k) * k
     if h == 0 or w == 0:
         return pixels
-    block = pixels[:h, :w].reshape(h // k, k, w // k, k, 3).astype(np.float32).mean(axis=(1, 3))
-    return np.round(block).astype(np.uint8)
+    # k strided additions of whole rows, then of whole columns: many times faster than a
+    # reduction over the reshaped axes (1, 3)
+    p = pixels[:h, :w]
+    rows = p[0::k].astype(np.uint32)
+    for i in range(1, k):
+        rows += p[i::k]
+    block = rows[:, 0::k].copy()
+    for j in range(1, k):
+        block += rows[:, j::k]
+    return ((block + (k * k) // 2) // (k * k)).astype(np.uint8)
 
 
 def image_document(pixels: NDArray[np.uint8], ppi: float | None, *, media_mm: tuple[float, float],

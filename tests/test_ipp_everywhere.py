@@ -1,0 +1,118 @@
+"""Debian's own ipptool test files against a real ``printerd serve`` with a simulated printer:
+``ipp-everywhere.test`` (which includes ipp-2.0.test and ipp-1.1.test) passes every test it
+runs, with the PWG raster samples made by Ghostscript for each advertised resolution and
+raster type; and the front refuses malformed requests, other users' jobs and keeps serving."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+
+import pytest
+
+from printerd.ipp.encoding import Tag, decode, encode
+from printerd.ipp.operations import Status
+
+from daemon_util import Daemon, wait_until, write_config
+from ipp_util import HAVE_GS, HAVE_IPPTOOL, attrs, call, free_port, ipptool_folder, post, request, write_jpeg
+
+pytestmark = pytest.mark.skipif(not HAVE_IPPTOOL, reason="ipptool (cups-ipp-utils) is not installed")
+
+
+@pytest.fixture(scope="module")
+def daemon(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("ipp-daemon")
+    port = free_port()
+    config = write_config(folder, extra=f'[ipp]\nlisten = "127.0.0.1:{port}"\n')
+    with Daemon(config) as d:
+        d.port = port
+        d.uri = f"ipp://127.0.0.1:{port}/ipp/print/p"
+        yield d
+
+
+def _summary(out: str) -> tuple[int, int, int, int]:
+    m = re.search(r"Summary: (\d+) tests, (\d+) passed, (\d+) failed, (\d+) skipped", out)
+    assert m, out[-3000:]
+    return tuple(int(g) for g in m.groups())
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not HAVE_GS, reason="Ghostscript makes the PWG raster samples")
+def test_ipp_everywhere_test_passes_every_test(daemon, tmp_path):
+    folder = ipptool_folder(tmp_path / "ipptool")
+    run = subprocess.run(["ipptool", "-t", "-f", "color.jpg", daemon.uri, "ipp-everywhere.test"], cwd=folder,
+                         capture_output=True, text=True, timeout=900)
+    total, passed, failed, skipped = _summary(run.stdout)
+    print(f"ipp-everywhere.test: {total} tests, {passed} passed, {failed} failed, {skipped} skipped")
+    assert failed == 0 and run.returncode == 0, "\n".join(
+        line for line in run.stdout.splitlines() if "FAIL" in line or "EXPECTED" in line or "GOT" in line)
+    # the PWG raster print tests ran (not skipped): one per sample, plain, deflate and gzip
+    prints = [line for line in run.stdout.splitlines() if line.strip().startswith("Print ") and "dpi" in line]
+    assert len([p for p in prints if "[PASS]" in p]) >= 2 * 11 * 3, "\n".join(prints)
+    assert passed >= 60
+
+
+@pytest.mark.slow
+def test_ipp_2_0_test_with_a_photo_passes(daemon, tmp_path):
+    photo = write_jpeg(tmp_path / "photo.jpg")
+    run = subprocess.run(["ipptool", "-t", "-f", str(photo), daemon.uri, "ipp-2.0.test"], cwd=tmp_path,
+                         capture_output=True, text=True, timeout=900)
+    total, passed, failed, skipped = _summary(run.stdout)
+    print(f"ipp-2.0.test -f photo.jpg: {total} tests, {passed} passed, {failed} failed, {skipped} skipped")
+    assert failed == 0 and run.returncode == 0, run.stdout[-4000:]
+    # the first print job of the file waited for the photo to complete: it did, on the simulator
+    jobs = daemon.client().jobs(all=True)
+    assert any(j["origin"] == "ipp" and j["state"] == "completed" for j in jobs)
+
+
+def test_a_print_job_is_the_daemons_own_job_and_completes(daemon, tmp_path):
+    photo = write_jpeg(tmp_path / "p.jpg", 24, 16).read_bytes()
+    resp = call(daemon.port, request(0x0002, daemon.uri, data=photo, user="bob",
+                                     operation=[("document-format", Tag.MIME_TYPE, "image/jpeg"),
+                                                ("job-name", Tag.NAME, "tiny photo")],
+                                     job=[("printerd-finish", Tag.KEYWORD, "gloss")]))
+    assert resp.code == Status.OK
+    job_id = attrs(resp)["job-id"][0]
+    client = daemon.client()
+    job = client.job(job_id)
+    assert job["origin"] == "ipp" and job["requesting_user"] == "bob" and job["title"] == "tiny photo"
+    final = client.wait(job_id)
+    assert final["state"] == "completed", final
+    got = attrs(call(daemon.port, request(0x0009, daemon.uri, user="bob",
+                                          operation=[("job-id", Tag.INTEGER, job_id)])))
+    assert got["job-state"] == [9] and got["job-originating-user-name"] == ["bob"]
+
+
+def test_another_users_job_operations_are_not_authorized(daemon, tmp_path):
+    resp = call(daemon.port, request(0x0005, daemon.uri, user="carol"))  # Create-Job
+    job_id = attrs(resp)["job-id"][0]
+    assert daemon.client().job(job_id)["state"] == "pending-held"
+    for op in (0x0008, 0x0006):  # Cancel-Job, Send-Document
+        r = call(daemon.port, request(op, daemon.uri, user="mallory", data=b"x",
+                                      operation=[("job-id", Tag.INTEGER, job_id), ("last-document", Tag.BOOLEAN, True)]))
+        assert r.code == Status.NOT_AUTHORIZED
+    assert daemon.client().job(job_id)["state"] == "pending-held"
+    r = call(daemon.port, request(0x0008, daemon.uri, user="carol", operation=[("job-id", Tag.INTEGER, job_id)]))
+    assert r.code == Status.OK
+    assert daemon.client().job(job_id)["state"] == "canceled"
+
+
+def test_malformed_ipp_is_bad_request_and_the_connection_closes(daemon):
+    good = encode(request(0x000B, daemon.uri))
+    status, body, closed = post(daemon.port, good[:20])
+    assert status == 200 and closed
+    assert decode(body).code == Status.BAD_REQUEST
+    status, body, closed = post(daemon.port, good)
+    assert status == 200 and decode(body).code == Status.OK
+
+
+def test_an_unsupported_format_and_bad_image_data_are_refused_clearly(daemon):
+    r = call(daemon.port, request(0x0002, daemon.uri, data=b"%PDF-1.4",
+                                  operation=[("document-format", Tag.MIME_TYPE, "application/pdf")]))
+    assert r.code == Status.DOCUMENT_FORMAT_NOT_SUPPORTED
+    r = call(daemon.port, request(0x0002, daemon.uri, data=b"\xff\xd8\xffnot really a jpeg",
+                                  operation=[("document-format", Tag.MIME_TYPE, "image/jpeg")]))
+    assert r.code == Status.DOCUMENT_FORMAT_ERROR
+    message = r.groups[0].get("status-message").value
+    assert "jpeg" in message.lower() and "\n" not in message
+    wait_until(lambda: daemon.client().status(), message="the daemon answers")
