@@ -30,16 +30,24 @@ def daemon(tmp_path_factory):
         yield d
 
 
+@pytest.fixture(scope="module")
+def folder(tmp_path_factory):
+    if not HAVE_GS:
+        pytest.skip("Ghostscript makes the sample documents the test files print")
+    return ipptool_folder(tmp_path_factory.mktemp("ipptool"))
+
+
 def _summary(out: str) -> tuple[int, int, int, int]:
-    m = re.search(r"Summary: (\d+) tests, (\d+) passed, (\d+) failed, (\d+) skipped", out)
-    assert m, out[-3000:]
-    return tuple(int(g) for g in m.groups())
+    """(tests, passed, failed, skipped) from ipptool -t's [PASS]/[FAIL]/[SKIP] lines (its
+    "Summary:" line is printed only for some files)."""
+    marks = re.findall(r"\[(PASS|FAIL|SKIP)\]\s*$", out, flags=re.M)
+    passed, failed, skipped = (marks.count(k) for k in ("PASS", "FAIL", "SKIP"))
+    assert marks, out[-3000:]
+    return len(marks), passed, failed, skipped
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not HAVE_GS, reason="Ghostscript makes the PWG raster samples")
-def test_ipp_everywhere_test_passes_every_test(daemon, tmp_path):
-    folder = ipptool_folder(tmp_path / "ipptool")
+def test_ipp_everywhere_test_passes_every_test(daemon, folder):
     run = subprocess.run(["ipptool", "-t", "-f", "color.jpg", daemon.uri, "ipp-everywhere.test"], cwd=folder,
                          capture_output=True, text=True, timeout=900)
     total, passed, failed, skipped = _summary(run.stdout)
@@ -49,13 +57,13 @@ def test_ipp_everywhere_test_passes_every_test(daemon, tmp_path):
     # the PWG raster print tests ran (not skipped): one per sample, plain, deflate and gzip
     prints = [line for line in run.stdout.splitlines() if line.strip().startswith("Print ") and "dpi" in line]
     assert len([p for p in prints if "[PASS]" in p]) >= 2 * 11 * 3, "\n".join(prints)
-    assert passed >= 60
+    assert passed >= 100
 
 
 @pytest.mark.slow
-def test_ipp_2_0_test_with_a_photo_passes(daemon, tmp_path):
-    photo = write_jpeg(tmp_path / "photo.jpg")
-    run = subprocess.run(["ipptool", "-t", "-f", str(photo), daemon.uri, "ipp-2.0.test"], cwd=tmp_path,
+def test_ipp_2_0_test_with_a_photo_passes(daemon, folder):
+    photo = write_jpeg(folder / "photo.jpg", seed=5)
+    run = subprocess.run(["ipptool", "-t", "-f", str(photo), daemon.uri, "ipp-2.0.test"], cwd=folder,
                          capture_output=True, text=True, timeout=900)
     total, passed, failed, skipped = _summary(run.stdout)
     print(f"ipp-2.0.test -f photo.jpg: {total} tests, {passed} passed, {failed} failed, {skipped} skipped")
