@@ -74,6 +74,29 @@ def test_sigterm_does_not_wait_for_a_stopped_job_and_the_next_start_resumes_it(t
     assert [p.name for p in record.iterdir()] == [f"job-{device_job}"]
 
 
+def test_a_job_stopped_on_a_jam_still_waits_for_resume_after_a_restart(tmp_path, data):
+    record, link = tmp_path / "printed", tmp_path / "tty"
+    with SimProcess("--record", str(record), "--dpi", str(DPI), str(DPI), "--link", str(link),
+                    "--fault", "jam@pass=1,row=5", "--fault", "reload=0.1"):
+        config = write_config(tmp_path / "d", device=str(link))
+        daemon = Daemon(config).start()
+        client = daemon.client()
+        job = client.submit(data)["id"]
+        wait_until(lambda: "media-jam" in client.job(job)["state_reasons"], message="jam")
+        daemon.kill9()
+        with Daemon(config) as daemon:
+            client = daemon.client()
+            stopped = client.job(job)
+            assert stopped["state"] == "processing-stopped" and stopped["state_reasons"] == ["media-jam"]
+            wait_until(lambda: "media-jam" in client.printer("p")["state_reasons"], message="printer stopped")
+            assert client.printer("p")["state"] == "stopped"
+            assert all(p.name.endswith("-failed") for p in record.iterdir())  # nothing printed meanwhile
+            client.resume("p")
+            final = client.wait(job)
+    assert final["state"] == "completed"
+    assert [p.name for p in record.iterdir() if not p.name.endswith("-failed")] == [f"job-{final['printed_job_id']}"]
+
+
 def test_sighup_adds_a_printer_without_losing_a_job(tmp_path, data):
     link_a, link_b = tmp_path / "tty-a", tmp_path / "tty-b"
     with SimProcess("--dpi", str(DPI), str(DPI), "--link", str(link_a)), \

@@ -41,7 +41,7 @@ from typing import Any
 from .config import Config, PrinterConfig
 from .errors import BadRequest, Conflict, NotFound, TooLarge, Unavailable
 from .journal import JOB_FIELDS, TERMINAL_STATES, Journal
-from .printers import PrinterRunner
+from .printers import OPERATOR_REASONS, PrinterRunner
 from .spool import Spool
 from .workers import BadDocument, WorkerPool, prepare_job
 
@@ -116,9 +116,15 @@ class Engine:
                 if row["state"] in TERMINAL_STATES or row["state"] in ("pending", "pending-held"):
                     continue
                 if row["prepared"] and self.spool.separations_complete(job_id):
-                    self._set(job_id, state="processing", state_reasons=["job-queued-for-marker"],
-                              stage="halftoning", stage_detail="separations ready; waiting for the printer",
-                              progress=STAGE_SPANS["halftoning"][1], message="")
+                    if row["state"] == "processing-stopped" and set(row["state_reasons"]) & OPERATOR_REASONS:
+                        continue  # still waits for the operator's resume
+                    if row["stage"] == "printing":  # its printer continues it where the device says
+                        self._set(job_id, state="processing", state_reasons=["job-printing"],
+                                  message="continuing after a restart")
+                    else:
+                        self._set(job_id, state="processing", state_reasons=["job-queued-for-marker"],
+                                  stage="halftoning", stage_detail="separations ready; waiting for the printer",
+                                  progress=STAGE_SPANS["halftoning"][1], message="")
                 else:  # its preparation was cut short: do it again (same settings, same dots)
                     self._set(job_id, state="pending", state_reasons=["job-queued"], stage="queued",
                               stage_detail="", progress=0.0, prepared=0, message="")

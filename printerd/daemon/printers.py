@@ -40,7 +40,7 @@ from .config import PrinterConfig
 if TYPE_CHECKING:
     from .engine import Engine
 
-__all__ = ["PrinterRunner", "CONDITION_REASONS", "ERROR_REASONS", "SimChild"]
+__all__ = ["PrinterRunner", "CONDITION_REASONS", "ERROR_REASONS", "OPERATOR_REASONS", "SimChild"]
 
 log = logging.getLogger("printerd.printers")
 
@@ -59,6 +59,8 @@ ERROR_REASONS = {
     "JAM": "media-jam",
     "COVER_OPEN": "door-open",
 }
+#: Reasons of a job whose sheet the device failed: it prints again only after ``resume``.
+OPERATOR_REASONS = frozenset({"marker-supply-empty", "media-jam"})
 _STOPPING = {"media-empty", "marker-supply-empty", "media-jam", "door-open"}
 _INK_COLOURS = {"silver": "#c0c0c0", "gold": "#d4af37", "white": "#ffffff", "cyan": "#00ffff",
                 "magenta": "#ff00ff", "yellow": "#ffff00", "black": "#000000", "finish": "#f0f0f0"}
@@ -293,6 +295,13 @@ class PrinterRunner:
         folder = eng.spool.separation(job_id)
         lost = 0
         try:
+            if job["state"] == "processing-stopped" and set(job["state_reasons"]) & OPERATOR_REASONS:
+                # Stopped on a failed sheet before a restart: the operator's resume first.
+                self.stopped_reason = sorted(set(job["state_reasons"]) & OPERATOR_REASONS)
+                self._changed()
+                if not self._wait_resume():
+                    return
+                self.stopped_reason = []
             while not self._stop.is_set():
                 if self._cancel_current.is_set():
                     eng._finish(job_id, "canceled", ["job-canceled-by-user"], "canceled while stopped")
