@@ -16,11 +16,28 @@ time runs from JOB_BEGIN to the verified JOB_DONE. Cases:
     goodput with bit errors at 1e-4 in both directions (the job must still complete, bit
     exact: the driver checks the printer's CRCs); ``retrans`` counts the repairs.
 
-The raw link alone (no driver, no simulator) is ``python -m benchmarks link_raw``. Times are
-medians of repeats (``benchmarks.median_time``); the machine is shared.
+``paced 921600 ber P``
+    a 640 x 480 job of 8 incompressible planes (307 KB of band data) on the paced line with
+    bit errors at ``P`` (0, 1e-6, 1e-5, 1e-4) in both directions. ``share %`` is its goodput
+    over the error-free row's of the same run (targets: >= 85 % at 1e-5, >= 65 % at 1e-4);
+    ``limit %`` is the goodput formula's best share for that error rate (``devices.sizing``:
+    ``L/(L+H) (1-q)^(L+H)`` at the optimum ``L``, ``H`` = 31 bytes, ``q`` = 1-(1-P)^8 since
+    the simulator flips data bits) over its error-free value (bands of 4608 bytes).
+``... 1e-4 x20 seeds``
+    twenty runs of a 4-plane job (154 KB) at 1e-4, each with its own fault seed: the median
+    time and ``worst/formula``, the slowest run's time over the formula's time for the job
+    (band bytes over the line rate times the best share); target < 2 (no stall).
+
+``load`` is the 1-minute load average when the row was measured: the machine is shared, so
+compare the rows of one run with each other. The raw link alone (no driver, no simulator) is
+``python -m benchmarks link_raw``. Times are medians of repeats (``benchmarks.median_time``).
 """
 
 from __future__ import annotations
+
+import os
+import statistics
+import time
 
 import numpy as np
 
@@ -61,7 +78,64 @@ def _driver(case: str, job, sim_args: list[str], repeats: int, line_rate: float 
     return {"case": case, "MB": round(packed.byte_count / 1e6, 3), "seconds": seconds,
             "MB/s": packed.byte_count / seconds / 1e6, "wire MB/s": wire / seconds / 1e6,
             "line %": 100 * wire / seconds / line_rate if line_rate else "",
-            "frames": stats.data_frames_sent, "retrans": stats.retransmissions}
+            "share %": "", "limit %": "", "worst/formula": "",
+            "frames": stats.data_frames_sent, "retrans": stats.retransmissions,
+            "load": round(os.getloadavg()[0], 1)}
+
+
+def _noisy_once(packed, ber: float, seed: int) -> tuple[float, int, object]:
+    """One job on the paced line at ``ber``: (seconds, band bytes sent, link stats)."""
+    from devices.driver import Printer, pack_job
+    from sim.testing import SimProcess
+
+    with SimProcess("--baud", "921600", "--ber", repr(ber), "--fault", f"seed={seed}") as sim:
+        with Printer.connect(sim.path) as printer:
+            # As in _driver: a small job first, so that compiling PackBits is not timed.
+            printer.print_job(pack_job(_job(64, 256, 0.02, INKS[:2])), timeout=600)
+            t0 = time.perf_counter()
+            result = printer.print_job(packed, timeout=600)
+            seconds = time.perf_counter() - t0
+            return seconds, result.wire_bytes, printer.link.stats
+
+
+def _limit(ber: float) -> float:
+    """The formula's best goodput share at ``ber`` (bands of at most 4608 bytes, 50 ms of line)."""
+    from devices.sizing import BAND_OVERHEAD, byte_error_rate, goodput_share, optimal_payload
+
+    q = byte_error_rate(ber)
+    return goodput_share(min(optimal_payload(BAND_OVERHEAD, q), 4608), BAND_OVERHEAD, q)
+
+
+def _noisy_rows(quick: bool) -> list[dict]:
+    from devices.driver import pack_job
+
+    height, width, seeds = (96, 640, 2) if quick else (480, 640, 20)
+    packed = pack_job(_job(height, width, 0.5, INKS, seed=1))
+    rows, clean = [], None
+    for ber in (0.0, 1e-6, 1e-5, 1e-4):
+        seconds, wire, stats = _noisy_once(packed, ber, seed=1)
+        rate = wire / seconds
+        clean = clean or rate
+        rows.append({"case": f"paced 921600 ber {ber:g}", "MB": round(packed.byte_count / 1e6, 3),
+                     "seconds": seconds, "MB/s": packed.byte_count / seconds / 1e6, "wire MB/s": rate / 1e6,
+                     "line %": 100 * rate / LINE_BYTES_PER_S, "share %": 100 * rate / clean,
+                     "limit %": 100 * _limit(ber) / _limit(0.0), "worst/formula": "",
+                     "frames": stats.data_frames_sent, "retrans": stats.retransmissions,
+                     "load": round(os.getloadavg()[0], 1)})
+    half = pack_job(_job(height, width, 0.5, INKS[:4], seed=2))
+    runs = [_noisy_once(half, 1e-4, seed) for seed in range(100, 100 + seeds)]
+    formula = half.byte_count / (LINE_BYTES_PER_S * _limit(1e-4))
+    times = [r[0] for r in runs]
+    median = statistics.median(times)
+    rate = half.byte_count / median
+    rows.append({"case": f"paced 921600 ber 1e-4 x{seeds} seeds", "MB": round(half.byte_count / 1e6, 3),
+                 "seconds": median, "MB/s": rate / 1e6, "wire MB/s": rate / 1e6,
+                 "line %": 100 * rate / LINE_BYTES_PER_S, "share %": 100 * rate / clean,
+                 "limit %": 100 * _limit(1e-4) / _limit(0.0), "worst/formula": max(times) / formula,
+                 "frames": statistics.median(r[2].data_frames_sent for r in runs),
+                 "retrans": statistics.median(r[2].retransmissions for r in runs),
+                 "load": round(os.getloadavg()[0], 1)})
+    return rows
 
 
 def run(quick: bool = False) -> list[dict]:
@@ -81,4 +155,5 @@ def run(quick: bool = False) -> list[dict]:
         _driver("pty sparse", sparse, [], repeats),
         _driver("pty 921600", paced, ["--baud", "921600"], 1, line_rate=LINE_BYTES_PER_S),
         _driver("pty ber 1e-4", noisy, ["--ber", "1e-4"], 1),
+        *_noisy_rows(quick),
     ]

@@ -199,3 +199,30 @@ def test_recordings_are_bit_identical_at_every_error_rate(tmp_path, faults):
         with Printer.connect(sim.path) as printer:
             result = printer.print_job(SeparationFolder(planes, (600.0, 600.0), INKS), timeout=120)
     _assert_recorded(record, result.job_id, planes)
+
+
+@pytest.mark.slow
+def test_no_run_stalls_at_1e_4(paced):
+    # Twenty seeds, each its own line noise: every job ends within a generous bound of the
+    # goodput formula's time (three times it, plus a second for connecting and the ramp
+    # of the loss estimate), without a reconnect. Before link version 2 some runs at 1e-4
+    # stalled for over a minute. The 2x target itself is measured by `benchmarks link`.
+    from devices.sizing import BAND_OVERHEAD, byte_error_rate, goodput_share, optimal_payload
+
+    q = byte_error_rate(1e-4)
+    best = goodput_share(optimal_payload(BAND_OVERHEAD, q), BAND_OVERHEAD, q)
+    packed = pack_job(_job(height=160, seed=6))
+    formula = packed.byte_count / (BAUD / 10 * best)
+    slowest = 0.0
+    for seed in range(20):
+        rig = paced(SimPrinter(SimConfig(inks=INKS), Faults(bit_error_rate=1e-4, seed=seed)))
+        started = time.monotonic()
+        with Printer.connect(rig.url) as printer:
+            result = printer.print_job(packed, timeout=60)
+            retransmissions = printer.link.stats.retransmissions
+        seconds = time.monotonic() - started
+        rig.close()
+        assert result.reconnects == 0 and retransmissions > 0, seed
+        assert seconds < 3 * formula + 1.0, f"seed {seed}: {seconds:.2f} s, formula {formula:.2f} s"
+        slowest = max(slowest, seconds)
+    assert slowest > formula  # the bound is not vacuous: no run beats the formula
