@@ -935,7 +935,7 @@ class Printer:
                         data, method = encoded, Compression.PACKBITS
                 # Waiting here, not blocked in send: abort and resume go out meanwhile (on
                 # the control lane, protocol.md 2.8).
-                while link.in_flight >= sizer.in_flight or not link.data_window_open:
+                while link.connected and (link.in_flight >= sizer.in_flight or not link.data_window_open):
                     self._service(_WINDOW_SLICE)  # let acknowledgements come in first
                     if link.failure is not None:
                         raise _Lost(str(link.failure))
