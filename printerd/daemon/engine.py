@@ -597,7 +597,8 @@ class Engine:
                 requesting_user=str(requesting_user or owner), origin=str(origin),
                 state="pending-held", state_reasons=["job-incoming"], stage="queued", size=0,
                 created=time.time(), settings=settings))
-            self._jobs[row["id"]] = row
+            with self._rlock:  # readers iterate the cache under this lock
+                self._jobs[row["id"]] = row
             self._job_event(row["id"])
             return self._public(row)
 
