@@ -8,6 +8,12 @@ materials, noisy weights: every pixel distinct) as a *basis document*, so per-pi
 never formed whole (a 1024 x 1024 page of curves would be 2.3 GiB in float64).
 
 Targets: cluster 1024 x 1024 <= 20 s and <= 2 GiB; gradient 64 x 64 <= 60 s.
+
+Letter pages (215.9 x 279.4 mm) with the cluster method and the 57-composite reference ink
+set, one run each (issue 15): the PBR example ``gold_and_plastic`` made at letter size (a
+document read by bands) and the business card's basis form stretched to the letter page (its
+weight maps resampled nearest-neighbour), at 150 and 300 ppi. Targets on 2 cores: 150 ppi
+<= 10 s, 300 ppi <= 40 s, peak RSS <= 2 GiB.
 """
 
 from __future__ import annotations
@@ -64,6 +70,62 @@ print(json.dumps({
 """
 
 
+#: (document, ppi) of the letter-page rows; ``quick`` uses 20 ppi.
+LETTER_CASES = [("pbr", 150), ("card", 150), ("pbr", 300), ("card", 300)]
+LETTER_MM = (215.9, 279.4)
+
+_LETTER_CHILD = r"""
+import json, sys, time
+import numpy as np
+from gamut.document.examples import card, gold_and_plastic
+from gamut.inks import load_inkset
+from gamut.svbrdf import map_svbrdf
+
+kind, ppi, mm = json.loads(sys.argv[1])
+inks = load_inkset("alps-reference")
+
+class Stretched:
+    # The card's basis form on another page size: weight maps resampled nearest-neighbour.
+    def __init__(self, doc, height, width):
+        w = doc.basis_weights()
+        rows = np.minimum((np.arange(height) + 0.5) * w.shape[0] / height, w.shape[0] - 1).astype(int)
+        cols = np.minimum((np.arange(width) + 0.5) * w.shape[1] / width, w.shape[1] - 1).astype(int)
+        self.basis_curves = doc.basis_curves
+        self._w = w[rows][:, cols]
+    def basis_weights(self):
+        return self._w
+
+def make(ppi, mm):
+    if kind == "pbr":
+        return gold_and_plastic(ppi=ppi, size_mm=tuple(mm))
+    h, w = (round(v / 25.4 * ppi) for v in (mm[1], mm[0]))
+    return Stretched(card(ppi=150), h, w)
+
+map_svbrdf(make(10, (20.0, 20.0)), inks, method="cluster", seed=0)  # warm-up: numba, CasADi
+doc = make(ppi, mm)
+t0 = time.perf_counter()
+r = map_svbrdf(doc, inks, method="cluster", seed=0)
+seconds = time.perf_counter() - t0
+convex = True
+for i in range(0, r.weights.shape[0], 256):
+    b = np.asarray(r.weights[i:i + 256], dtype=np.float64).reshape(-1, r.weights.shape[-1])
+    convex = convex and bool(np.all(b >= 0) and np.allclose(b.sum(1), 1, atol=1e-5))
+print(json.dumps({
+    "seconds": seconds, "shape": list(r.weights.shape[:2]), "convex": convex,
+    "peak_mib": next(int(l.split()[1]) for l in open("/proc/self/status") if l.startswith("VmHWM:")) / 1024,
+    "stages": {k: round(v, 3) for k, v in r.timings.items()},
+}))
+"""
+
+
+def _run_letter(kind: str, ppi: float) -> dict:
+    proc = subprocess.run([sys.executable, "-c", _LETTER_CHILD, json.dumps([kind, ppi, LETTER_MM])],
+                          capture_output=True, text=True, check=False)
+    if proc.returncode != 0:
+        raise RuntimeError(f"svbrdf letter benchmark child ({kind}, {ppi} ppi) failed:\n{proc.stderr[-2000:]}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
 def _run_child(method: str, size: int, params: dict, repeats: int) -> dict:
     proc = subprocess.run([sys.executable, "-c", _CHILD, json.dumps([method, size, params, repeats])],
                           capture_output=True, text=True, check=False)
@@ -88,5 +150,21 @@ def run(quick: bool = False) -> list[dict]:
             "convex": res["convex"],
             "stages": " ".join(f"{k}={v:.2f}" for k, v in res["stages"].items()),
             "target": targets.get((method, size), ""),
+        })
+    for kind, ppi in LETTER_CASES:
+        if quick:
+            if ppi != 150:
+                continue
+            ppi = 20
+        res = _run_letter(kind, ppi)
+        h, w = res["shape"]
+        rows.append({
+            "method": f"cluster, letter {kind} {ppi} ppi",
+            "pixels": f"{w}x{h}",
+            "median_s": res["seconds"],
+            "peak_mib": res["peak_mib"],
+            "convex": res["convex"],
+            "stages": " ".join(f"{k}={v:.2f}" for k, v in res["stages"].items()),
+            "target": "<= 10 s, <= 2048 MiB" if ppi == 150 else ("<= 40 s, <= 2048 MiB" if ppi == 300 else ""),
         })
     return rows
