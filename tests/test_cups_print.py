@@ -45,12 +45,20 @@ def folder():
 
 @pytest.fixture(scope="module")
 def documents(folder) -> dict[str, Path]:
-    from gamut.document import save
+    from gamut.document import Page, save
+    from gamut.document.build import basis_document
     from gamut.document.examples import card
 
     docs = folder / "docs"
     docs.mkdir(mode=0o755)
     save(card(ppi=8.0), docs / "card.svbrdf")
+    # A small page: two materials, 12 x 12 pixels (75 x 75 dots at 150 dpi), for many jobs.
+    weights = np.zeros((12, 12, 2), dtype=np.uint8)
+    weights[:, :6, 0] = weights[:, 6:, 1] = 255
+    save(basis_document(Page.from_pixels(12, 12, 24.0), {
+        "paper": ("lambert", {"albedo": [0.86, 0.85, 0.82]}),
+        "gold_foil": ("gltf", {"base_color": [1.0, 0.766, 0.336], "metallic": 1.0, "roughness": 0.18}),
+    }, weights), docs / "tiny.svbrdf")
     with zipfile.ZipFile(docs / "bad.svbrdf", "w") as z:  # typed as ours: manifest first
         z.writestr("manifest.json", '{"format": "printerd-svbrdf", "version": 7}')
     for p in docs.iterdir():
@@ -307,18 +315,36 @@ def test_a_bad_document_aborts_its_cups_job_with_the_reason_and_the_queue_goes_o
 def test_fifty_through_lp_and_fifty_direct_at_once_all_complete_once(cupsd, daemon, documents):
     before = recordings(daemon, "sim")
     client = daemon.client()
-    data = documents["card.svbrdf"].read_bytes()
+    tiny = documents["tiny.svbrdf"]
+    data = tiny.read_bytes()
     known = {j["id"] for j in client.jobs(all=True)}
     with ThreadPoolExecutor(16) as pool:
-        cups_ids = pool.map(lambda i: lp(cupsd, "sim", documents["card.svbrdf"], "-t", f"lp-{i}"), range(50))
+        cups_ids = pool.map(lambda i: lp(cupsd, "sim", tiny, "-t", f"lp-{i}"), range(50))
         direct = pool.map(lambda i: client.submit(data, printer="sim", title=f"direct-{i}", origin="test-direct"),
                           range(50))
         cups_ids, direct = list(cups_ids), list(direct)
     assert len(set(cups_ids)) == 50 and len({j["id"] for j in direct}) == 50
+
+    # Wait on progress, not on a clock: fail only when nothing finishes for two minutes.
+    def finished() -> int:
+        jobs = [j for j in client.jobs(all=True) if j["id"] not in known]
+        cups_done = cupsd.run("lpstat", "-W", "completed", "-o", "sim").stdout
+        return (sum(j["state"] in ("completed", "aborted", "canceled") for j in jobs)
+                + sum(f"sim-{i} " in cups_done for i in cups_ids))
+    done, last_change = finished(), time.monotonic()
+    while done < 150:
+        time.sleep(1)
+        now = finished()
+        if now != done:
+            done, last_change = now, time.monotonic()
+        if time.monotonic() - last_change > 120:
+            open_cups = {i: cupsd.job_state(i) for i in cups_ids if f"sim-{i} " not in
+                         cupsd.run("lpstat", "-W", "completed", "-o", "sim").stdout}
+            open_daemon = [j for j in client.jobs(all=True) if j["id"] not in known
+                           and j["state"] not in ("completed", "aborted", "canceled")]
+            raise AssertionError(f"stuck at {done} of 150 finished: CUPS {open_cups}; daemon {open_daemon}")
     for job_id in cups_ids:
-        assert cupsd.wait_job(job_id, ["completed", "aborted", "canceled"], timeout=600)["job-state"] == "completed"
-    new = [j for j in client.jobs(all=True) if j["id"] not in known]
-    wait_for("the direct jobs", lambda: all(client.job(j["id"])["state"] == "completed" for j in direct), timeout=600)
+        assert cupsd.job_state(job_id)["job-state"] == "completed", job_id
     new = [j for j in client.jobs(all=True) if j["id"] not in known]
     origins = sorted(j["origin"] for j in new)
     assert origins == sorted([f"cups:{i}" for i in cups_ids] + ["test-direct"] * 50)  # none lost, none twice
@@ -326,5 +352,3 @@ def test_fifty_through_lp_and_fifty_direct_at_once_all_complete_once(cupsd, daem
     assert {j["title"] for j in new if j["origin"].startswith("cups:")} == {f"lp-{i}" for i in range(50)}
     printed = recordings(daemon, "sim") - before
     assert printed == {f"job-{j['printed_job_id']}" for j in new} and len(printed) == 100
-    completed = cupsd.run("lpstat", "-W", "completed", "-o", "sim").stdout
-    assert all(f"sim-{i} " in completed for i in cups_ids)

@@ -60,16 +60,18 @@ def default_serverroot() -> Path:
     return Path(os.environ.get("CUPS_SERVERROOT") or "/etc/cups")
 
 
-def _cups_user(serverroot: Path) -> str:
-    """The ``User`` cupsd runs backends as (cups-files.conf), ``lp`` by default."""
+def _cups_user(serverroot: Path) -> tuple[str, str | None]:
+    """The ``User`` and ``Group`` cupsd runs backends as (cups-files.conf; ``lp`` and the
+    user's own group by default)."""
+    found = {"User": "lp", "Group": None}
     try:
         for line in (serverroot / "cups-files.conf").read_text().splitlines():
             words = line.split()
-            if len(words) == 2 and words[0] == "User":
-                return words[1]
+            if len(words) == 2 and words[0] in found:
+                found[words[0]] = words[1]
     except OSError:
         pass
-    return "lp"
+    return found["User"], found["Group"]
 
 
 # -- the backend file ------------------------------------------------------------------------
@@ -130,12 +132,16 @@ def _remove(path: Path) -> bool:
         raise InstallError(f"cannot remove {path}: {exc.strerror} (run as root)") from None
 
 
-def _check_as(user: str, backend: Path) -> str:
-    """Run ``backend --check`` as ``user`` (as cupsd will): its report, or InstallError."""
+def _check_as(user: str, group: str | None, backend: Path) -> str:
+    """Run ``backend --check`` as ``user`` and ``group`` (as cupsd will, with no other
+    groups): its report, or InstallError."""
     if os.geteuid() != 0:
         return f"not checked as {user} (not root)"
     try:
-        r = subprocess.run([str(backend), "--check"], user=user, group=user, extra_groups=[],
+        import pwd
+
+        gid = group if group is not None else pwd.getpwnam(user).pw_gid
+        r = subprocess.run([str(backend), "--check"], user=user, group=gid, extra_groups=[],
                            capture_output=True, text=True, timeout=60, cwd="/",
                            env={"PATH": "/usr/bin:/bin", "LC_ALL": "C"})
     except (OSError, KeyError) as exc:
@@ -240,8 +246,8 @@ def install(queue: str | None = None, printer: str | None = None, *, serverbin: 
     backend = serverbin / "backend" / SCHEME
     if _write_file(backend, backend_script(python, socket).encode(), 0o755):
         done.append(f"installed the backend {backend}")
-    user = _cups_user(serverroot)
-    done.append(f"backend as {user}: {_check_as(user, backend)}")
+    user, group = _cups_user(serverroot)
+    done.append(f"backend as {user}: {_check_as(user, group, backend)}")
 
     mime_changed = False
     for name in MIME_FILES:
