@@ -68,7 +68,9 @@ def documents(folder) -> dict[str, Path]:
 
 @pytest.fixture(scope="module")
 def daemon(folder, documents):
-    with PrinterdDaemon(folder / "daemon", {"sim": [], "slow": ["--row-time", "0.003"],
+    # sim's tray holds more than the 100 sheets a simulator has by default: the module prints
+    # more pages than that on it.
+    with PrinterdDaemon(folder / "daemon", {"sim": ["--sheets", "100000"], "slow": ["--row-time", "0.003"],
                                             "tray": PAPER_OUT, "tray2": PAPER_OUT}) as d:
         warm_up(d, documents)
         yield d
