@@ -14,6 +14,7 @@ that holds only what a test installs (so ``lpinfo -v`` does not wait on network 
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import socket
@@ -23,6 +24,8 @@ import tempfile
 import time
 from collections.abc import Sequence
 from pathlib import Path
+
+from printerd.testing import DaemonProcess
 
 __all__ = ["Cupsd", "CupsdUnavailable", "PrinterdDaemon", "SYSTEM_SERVERBIN", "cupsd_missing_reason", "python_for"]
 
@@ -330,13 +333,13 @@ def python_for(user: str = "lp") -> str:
     raise CupsdUnavailable(f"no Python >= 3.11 that {user} can run")
 
 
-class PrinterdDaemon:
-    """``printerd serve`` with a test config, reachable by ``lp`` (as the CUPS backend).
+class PrinterdDaemon(DaemonProcess):
+    """:class:`printerd.testing.DaemonProcess` with simulated printers reachable by ``lp``.
 
     Parameters
     ----------
     root : Path
-        A folder ``lp`` can traverse; the config, spool, socket, logs and each printer's
+        A folder ``lp`` can traverse; the config, spool, socket, log and each printer's
         recordings (``printed-NAME/``) go in it.
     printers : dict
         Printer name -> extra ``python -m sim serve`` options (faults, ``--row-time``).
@@ -347,79 +350,19 @@ class PrinterdDaemon:
     in; the daemon, like cupsd, runs as root.
     """
 
-    def __init__(self, root: Path, printers: dict[str, Sequence[str]], mapping: str = "clip",
-                 startup_timeout: float = 120.0) -> None:
-        self.root = Path(root)
-        self.printers = {k: list(v) for k, v in printers.items()}
-        self.mapping = mapping
-        self.startup_timeout = startup_timeout
-        self.proc: subprocess.Popen | None = None
-        (self.root / "run").mkdir(mode=0o755, parents=True, exist_ok=True)
-        self.config = self.root / "printerd.toml"
-        lines = [f'spool = "{self.root / "spool"}"', f'socket = "{self.socket}"',
-                 'socket-mode = "0660"', 'socket-group = "lp"', "",
-                 "[mapping]", f'method = "{mapping}"', ""]
-        for name, options in self.printers.items():
-            opts = ", ".join(f'"{o}"' for o in ["--record", str(self.record(name)), *options])
-            lines += [f"[printers.{name}]", 'device = "sim"', f"sim-options = [{opts}]", ""]
-        self.config.write_text("\n".join(lines))
-
-    @property
-    def socket(self) -> Path:
-        return self.root / "run" / "printerd.sock"
+    def __init__(self, root: Path, printers: dict[str, Sequence[str]], mapping: str = "clip") -> None:
+        root = Path(root)
+        root.mkdir(mode=0o755, parents=True, exist_ok=True)
+        tables = "".join(
+            f'[printers.{name}]\ndevice = "sim"\n'
+            f'sim-options = {json.dumps(["--record", str(root / f"printed-{name}"), *options])}\n\n'
+            for name, options in printers.items())
+        super().__init__(root, extra=f'socket-mode = "0660"\nsocket-group = "lp"\n\n[mapping]\nmethod = "{mapping}"\n',
+                         printers=tables)
 
     def record(self, printer: str) -> Path:
         """Where printer ``printer``'s simulator records what it printed."""
         return self.root / f"printed-{printer}"
-
-    def __enter__(self) -> "PrinterdDaemon":
-        return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
-
-    def start(self) -> "PrinterdDaemon":
-        from printerd.client import Client, ClientError
-
-        env = dict(os.environ)
-        repo = str(Path(__file__).resolve().parent.parent)
-        env["PYTHONPATH"] = repo + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
-        self.proc = subprocess.Popen([sys.executable, "-m", "printerd", "serve", "--config", str(self.config), "-v"],
-                                     stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                                     stderr=open(self.root / "printerd.log", "ab"), env=env, cwd=repo)
-        deadline = time.monotonic() + self.startup_timeout
-        client = Client(self.socket, timeout=10)
-        while time.monotonic() < deadline:
-            if self.proc.poll() is not None:
-                raise RuntimeError(f"printerd serve exited with {self.proc.returncode}: {self.log()[-2000:]}")
-            try:
-                printers = client.printers()
-                if all(p.get("connected") for p in printers):
-                    return self
-            except ClientError:
-                pass
-            time.sleep(0.1)
-        self.stop()
-        raise RuntimeError(f"printerd serve did not come up within {self.startup_timeout} s: {self.log()[-2000:]}")
-
-    def stop(self) -> None:
-        if self.proc is not None and self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(60)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
-        self.proc = None
-
-    def client(self):
-        from printerd.client import Client
-
-        return Client(self.socket)
-
-    def log(self) -> str:
-        path = self.root / "printerd.log"
-        return path.read_text(errors="replace") if path.exists() else ""
 
     def sim_pid(self, printer: str) -> int:
         """The pid of printer ``printer``'s simulator (found by its record folder)."""

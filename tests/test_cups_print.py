@@ -136,17 +136,16 @@ def wait_for(what, predicate, timeout: float = 60.0, interval: float = 0.05):
         time.sleep(interval)
 
 
-def expected_planes(document: Path, tmp: Path) -> dict[str, np.ndarray]:
-    """What the daemon must print for ``document``, computed here with the pipeline's stages
-    and the test config's settings (mapping ``clip``, default halftoning, 150 dpi)."""
+def proof_planes(daemon: PrinterdDaemon, printer: str, document: Path, tmp: Path) -> dict[str, np.ndarray]:
+    """What ``printerctl proof`` computes for ``document`` with ``printer``'s settings from the
+    daemon's config: its separation folder, the dots a printer is sent."""
     import halftone
-    from gamut.inks import load_inkset
-    from printerd import pipeline
 
-    inkset = load_inkset("alps-reference")
-    mapped = pipeline.map_document(document, inkset, pipeline.MapSettings(method="clip"))
-    out = pipeline.halftone_to_folder(mapped, inkset, tmp / "expected", dpi=150, settings=pipeline.HalftoneSettings())
-    job = halftone.read_separations(out)
+    r = subprocess.run([sys.executable, "-m", "printerd.cli", "proof", str(document), "--out", str(tmp / "proof"),
+                        "--config", str(daemon.config), "--printer", printer],
+                       capture_output=True, text=True, timeout=600, env=dict(os.environ, PYTHONPATH=str(REPO)))
+    assert r.returncode == 0, r.stderr
+    job = halftone.read_separations(tmp / "proof" / "separations")
     return {ink: job.planes[ink] for ink in job.print_order}
 
 
@@ -184,7 +183,7 @@ def test_lp_prints_bit_exact_and_lpstat_lists_the_completed_job(cupsd, daemon, d
     # CUPS user it passed.
     assert (job["owner_uid"], job["owner"], job["requesting_user"]) == (LP_UID, "lp", "alice")
     assert recordings(daemon, "sim") - before == {f"job-{job['printed_job_id']}"}
-    expected = expected_planes(documents["card.svbrdf"], tmp_path)
+    expected = proof_planes(daemon, "sim", documents["card.svbrdf"], tmp_path)
     printed = printed_planes(daemon, "sim", job)
     assert list(printed) == list(expected)
     for ink in expected:
