@@ -11,11 +11,13 @@ followed on the event stream. Rows:
     seconds in each of the daemon's stages (``validating`` = load and check the document,
     ``mapping``, ``halftoning``, ``printing`` = send), from the first event showing each;
 ``to first band``, ``to last band``
-    from the submission to the first printing event with a band sent, and to the job's
-    completion (the device's verified JOB_DONE comes right after the last band);
-``peak RSS``
-    VmHWM of every process of the run (the daemon, its workers, the simulator, this
-    client), sampled from ``/proc`` every 0.2 s while they live.
+    from the submission to the first printing event reporting rows sent (events are the
+    daemon's progress reports, so this is an upper bound), and to the job's completion
+    (the device's verified JOB_DONE comes right after the last band);
+``peak RSS``, ``CPU``
+    VmHWM and user + system CPU seconds of every process of the run (the daemon, its
+    workers, the simulator, this client), sampled from ``/proc`` every 0.2 s while they
+    live. On a loaded machine the CPU seconds say what the wall times would be alone.
 
 Targets: first band <= 15 s, last band <= 30 s, peak RSS <= 2 GiB in every process. One run
 (a page takes tens of seconds); the machine is shared, so read the times as loaded-machine
@@ -55,6 +57,16 @@ def _vm_hwm(pid: int) -> int | None:
     return None
 
 
+def _cpu_seconds(pid: int) -> float | None:
+    """User + system CPU seconds of ``pid`` so far (``/proc/PID/stat`` fields 14 and 15)."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            fields = fh.read().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def _children(pid: int) -> list[int]:
     out = []
     try:
@@ -89,6 +101,7 @@ class _RssSampler(threading.Thread):
         super().__init__(name="rss-sampler", daemon=True)
         self.root = root
         self.peaks: dict[int, tuple[str, int]] = {}
+        self.cpu: dict[int, float] = {}
         self.stop = threading.Event()
 
     def sample(self) -> None:
@@ -103,6 +116,9 @@ class _RssSampler(threading.Thread):
             if hwm is None:
                 continue
             label = "client (this benchmark)" if p == os.getpid() else _label(p)
+            cpu = _cpu_seconds(p)
+            if cpu is not None:
+                self.cpu[p] = max(self.cpu.get(p, 0.0), cpu)
             old = self.peaks.get(p, (label, 0))
             self.peaks[p] = (old[0] if old[0] != f"pid {p}" else label, max(old[1], hwm))
 
@@ -200,4 +216,8 @@ def run(quick: bool = False) -> list[dict]:
     for pid, (label, hwm) in sorted(sampler.peaks.items(), key=lambda kv: -kv[1][1]):
         rows.append({"measure": f"peak RSS {label} [{pid}] (MiB)", "value": round(hwm / 2**20, 1),
                      "target": TARGETS["peak_rss_bytes"] // 2**20, "met": hwm <= TARGETS["peak_rss_bytes"]})
+    for pid, (label, _) in sorted(sampler.peaks.items(), key=lambda kv: -sampler.cpu.get(kv[0], 0.0)):
+        if sampler.cpu.get(pid, 0.0) >= 0.05:
+            rows.append({"measure": f"CPU {label} [{pid}] (s)", "value": round(sampler.cpu[pid], 1),
+                         "target": "", "met": ""})
     return rows
