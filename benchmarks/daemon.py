@@ -17,6 +17,10 @@ Cases (each row: ``n`` samples, median and 99th percentile in milliseconds, the 
     daemon (the paper's ``cluster`` costs seconds per document whatever its size: see the
     ``svbrdf`` benchmark).
 
+Where an acceptance's time goes is in the daemon's log (``printerd serve -v``): ``read``
+(the body off the socket), ``queued`` (waiting for the submission pool) and ``spooled`` (the
+engine's fsynced write and journal commit, which dominates on an ordinary disk).
+
 With few samples the 99th percentile is close to the maximum (numpy's linear
 interpolation). The machine is shared: compare within one run.
 """

@@ -425,16 +425,21 @@ async def _submit(request: web.Request) -> web.Response:
     if state.closing:
         raise Unavailable("printerd is shutting down; not accepting jobs")
     async with state.uploads:
+        t0 = time.perf_counter()
         chunks = await _read_document(request, int(request.app[_CONFIG].max_document_bytes))
         engine = request.app[_ENGINE]
+        t_read = time.perf_counter()
 
         def accept() -> str:
+            t_start = time.perf_counter()
             document = b"".join(chunks)
             chunks.clear()
             job = engine.submit(document, printer=printer or None, title=title, hold=hold, owner_uid=peer.uid,
                                 owner=peer.name, requesting_user=user or None, origin=origin)
-            log.info("job %s accepted: %d bytes from %s%s", job.get("id"), len(document), peer,
-                     f" for {user}" if user else "")
+            t_end = time.perf_counter()
+            log.info("job %s accepted: %d bytes from %s%s (read %.0f ms, queued %.0f ms, spooled %.0f ms)",
+                     job.get("id"), len(document), peer, f" for {user}" if user else "",
+                     1000 * (t_read - t0), 1000 * (t_start - t_read), 1000 * (t_end - t_start))
             return json.dumps(job) + "\n"
 
         text = await _call(request, accept, pool="submit")
