@@ -93,7 +93,7 @@ def _main(args: argparse.Namespace) -> int:
 
 
 def status_line(status: dict) -> str:
-    """The service manager's one-line status from :meth:`Engine.status`: queue and printers.
+    """The service manager's one-line status from :meth:`printerd.daemon.engine.Engine.status`: queue and printers.
 
     >>> status_line({"queue_length": 2, "printers": [
     ...     {"name": "sim", "state": "processing", "state_reasons": ["none"]},
