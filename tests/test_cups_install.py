@@ -224,6 +224,10 @@ def test_cupsd_types_documents_by_extension_and_by_content(cupsd, documents):
         assert out.startswith(f"request id is sim-{i} ")
     for i, (name, mime) in enumerate(expected.items(), start=1):
         assert cupsd.job_state(i)["document-format-detected"] == mime, name
+    # From stdin there is no file name: typed by content alone.
+    out = cupsd.run("lp", "-d", "sim", "-H", "indefinite", input=documents["card.svbrdf"].read_bytes()).stdout
+    assert out.startswith("request id is sim-5 ")
+    assert cupsd.job_state(5)["document-format-detected"] == MIME_TYPE
     # cupsfilter, with the same MIME database, agrees and finds the (empty) filter chain.
     r = cupsd.run("cupsfilter", "-c", str(cupsd.cups_files_conf), "-m", "application/vnd.cups-raw",
                   "--list-filters", str(documents["card-no-extension"]), check=False)

@@ -353,3 +353,15 @@ def test_fifty_through_lp_and_fifty_direct_at_once_all_complete_once(cupsd, daem
     assert {j["title"] for j in new if j["origin"].startswith("cups:")} == {f"lp-{i}" for i in range(50)}
     printed = recordings(daemon, "sim") - before
     assert printed == {f"job-{j['printed_job_id']}" for j in new} and len(printed) == 100
+
+
+def test_copies_print_as_one_daemon_job_each(cupsd, daemon, documents):
+    before = recordings(daemon, "sim")
+    job_id = lp(cupsd, "sim", documents["tiny.svbrdf"], "-n", "2")
+    assert cupsd.wait_job(job_id, ["completed", "aborted", "canceled"], timeout=120)["job-state"] == "completed"
+    jobs = [j for j in daemon.client().jobs(all=True) if j["origin"] in (f"cups:{job_id}", f"cups:{job_id}:2")]
+    assert sorted(j["origin"] for j in jobs) == [f"cups:{job_id}", f"cups:{job_id}:2"]
+    assert all(j["state"] == "completed" for j in jobs)
+    assert recordings(daemon, "sim") - before == {f"job-{j['printed_job_id']}" for j in jobs}
+    pages = [line for line in cupsd.error_log().splitlines() if f"[Job {job_id}] PAGE: 1 1" in line]
+    assert len(pages) == 2
