@@ -180,7 +180,11 @@ def _printer_details(p: dict) -> str:
 def _inks_table(printers: list[dict]) -> str:
     rows = [[p.get("name"), ink.get("name"), f"{ink.get('level')} %" if ink.get("level") is not None else "?",
              ink.get("type", ""), ink.get("color", "")] for p in printers for ink in p.get("inks") or []]
-    return _table(rows, ["PRINTER", "INK", "LEVEL", "TYPE", "COLOR"])
+    lines = [_table(rows, ["PRINTER", "INK", "LEVEL", "TYPE", "COLOR"])] if rows else []
+    unknown = [str(p.get("name")) for p in printers if not p.get("inks")]
+    if unknown:  # a printer still connecting has not reported its ribbons yet
+        lines.append(_one_line(f"no ink levels known yet for {', '.join(unknown)} (not connected?)"))
+    return "\n".join(lines)
 
 
 def _job_line(job: dict) -> str:

@@ -220,3 +220,19 @@ def test_interrupting_wait_exits_130_and_the_job_goes_on(daemon, files):
     assert f"printerctl cancel {job['id']}" in err.decode() and b"Traceback" not in err
     assert daemon.client().job(job["id"])["state"] == "pending-held"  # untouched
     daemon.client().cancel(job["id"])
+
+
+def test_without_socket_or_environment_the_default_configs_socket_is_used(tmp_path, daemon):
+    env = dict(os.environ, PYTHONPATH=str(SOURCE_ROOT), XDG_RUNTIME_DIR=str(tmp_path))
+    env.pop("PRINTERD_SOCKET", None)
+    r = subprocess.run([sys.executable, "-m", "printerd.cli", "status"], capture_output=True, env=env, timeout=120)
+    assert r.returncode == 69
+    assert f"not reachable at {tmp_path}/printerd/printerd.sock " in r.stderr.decode()
+    # PRINTERD_SOCKET wins over the default, --socket over both
+    env["PRINTERD_SOCKET"] = str(daemon.socket)
+    r = subprocess.run([sys.executable, "-m", "printerd.cli", "status", "--json"], capture_output=True, env=env,
+                       timeout=120)
+    assert r.returncode == 0
+    r = subprocess.run([sys.executable, "-m", "printerd.cli", "status", "--socket", str(tmp_path / "no.sock")],
+                       capture_output=True, env=env, timeout=120)
+    assert r.returncode == 69 and str(tmp_path / "no.sock") in r.stderr.decode()
