@@ -124,3 +124,31 @@ def test_an_unsupported_format_and_bad_image_data_are_refused_clearly(daemon):
     message = r.groups[0].get("status-message").value
     assert "jpeg" in message.lower() and "\n" not in message
     wait_until(lambda: daemon.client().status(), message="the daemon answers")
+
+
+def test_create_job_then_a_gzip_send_document_prints_the_same_job(daemon, tmp_path):
+    import gzip
+
+    photo = write_jpeg(tmp_path / "s.jpg", 16, 12, seed=3).read_bytes()
+    created = call(daemon.port, request(0x0005, daemon.uri, user="dave",
+                                        operation=[("job-name", Tag.NAME, "two steps")]))
+    job_id = attrs(created)["job-id"][0]
+    assert daemon.client().job(job_id)["state_reasons"] == ["job-incoming"]
+    sent = call(daemon.port, request(0x0006, daemon.uri, user="dave", data=gzip.compress(photo),
+                                     operation=[("job-id", Tag.INTEGER, job_id), ("last-document", Tag.BOOLEAN, True),
+                                                ("document-format", Tag.MIME_TYPE, "image/jpeg"),
+                                                ("compression", Tag.KEYWORD, "gzip")]))
+    assert sent.code == Status.OK and attrs(sent)["job-id"] == [job_id]
+    final = daemon.client().wait(job_id)
+    assert final["state"] == "completed" and final["title"] == "two steps", final
+    again = call(daemon.port, request(0x0006, daemon.uri, user="dave", data=photo,
+                                      operation=[("job-id", Tag.INTEGER, job_id), ("last-document", Tag.BOOLEAN, True)]))
+    assert again.code in (Status.NOT_POSSIBLE, Status.MULTIPLE_DOCUMENTS)
+
+
+def test_only_the_configured_address_is_listened_on(daemon):
+    import socket
+
+    with pytest.raises(OSError):
+        socket.create_connection(("127.0.0.2", daemon.port), timeout=5).close()
+    socket.create_connection(("127.0.0.1", daemon.port), timeout=5).close()

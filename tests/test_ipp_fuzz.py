@@ -106,3 +106,15 @@ def test_mutated_requests_are_answered_or_closed_and_the_daemon_keeps_serving(da
     assert set(before) <= set(jobs) and set(accepted) <= set(jobs), "a job was lost"
     for job_id in accepted:
         assert jobs[job_id]["state"] not in ("aborted",) or jobs[job_id]["message"], jobs[job_id]
+
+
+def test_a_request_over_the_size_limit_is_refused_and_closed(daemon):
+    from ipp_util import post
+
+    body = encode(request(0x0002, daemon.uri, data=b"\xff\xd8\xff" + b"\0" * (3 << 20)))
+    try:
+        status, _body, closed = post(daemon.port, body)
+    except ConnectionError:  # the daemon closed before the client read its 413: refused too
+        status, closed = 413, True
+    assert status == 413 and closed
+    assert call(daemon.port, request(0x000B, daemon.uri)).code == Status.OK
