@@ -10,7 +10,7 @@ import threading
 
 import pytest
 
-from printerd.client import ApiError, Client
+from printerd.client import ApiError
 from printerd.testing import QUICK_MAPPING, DaemonProcess, small_document
 
 LIMIT = 1 << 20

@@ -518,9 +518,6 @@ class _EventBuffer:
         self._pending[key] = event
         self._ready.set()
 
-    def put(self, event: dict) -> None:
-        self._put(event)
-
     def wake(self) -> None:
         self._ready.set()
 
