@@ -9,6 +9,7 @@ then SIGKILL after a grace period). :func:`small_document` makes a small valid d
 
 from __future__ import annotations
 
+import grp
 import json
 import os
 import signal
@@ -55,8 +56,12 @@ class DaemonProcess:
     root
         A folder for the config, spool, socket and log (short: a socket path is at most
         107 bytes).
+    socket_group, operator_group
+        The config's ``socket-group`` and ``operator-group``. By default the socket gets
+        the daemon's own group and that group is the operator group: the user running the
+        tests may pause and resume printers, root or not, whatever groups the machine has.
     extra
-        More top-level TOML lines (``socket-mode = "0600"``, ``operator-group = ...``).
+        More top-level TOML lines (``socket-mode = "0600"``, ``max-document-size = "1M"``).
     printers
         The ``[printers.*]`` tables; default one simulated printer ``sim`` recording what
         it prints under ``root/printed``.
@@ -65,7 +70,10 @@ class DaemonProcess:
     """
 
     def __init__(self, root: Path, *, extra: str = "", printers: str | None = None,
-                 sim_options: tuple[str, ...] = ()) -> None:
+                 sim_options: tuple[str, ...] = (), socket_group: str = "",
+                 operator_group: str | None = None) -> None:
+        if operator_group is None:
+            operator_group = grp.getgrgid(os.getgid()).gr_name
         self.root = Path(root)
         self.root.mkdir(parents=True, exist_ok=True)
         self.socket = self.root / "printerd.sock"
@@ -76,7 +84,9 @@ class DaemonProcess:
         if printers is None:
             printers = ('[printers.sim]\ndevice = "sim"\ninkset = "alps-reference"\ndpi = 150\n'
                         f'sim-options = {json.dumps(["--record", str(self.printed), *sim_options])}\n')
-        self.config.write_text(f'spool = "{self.spool}"\nsocket = "{self.socket}"\n{extra}\n{printers}')
+        self.config.write_text(f'spool = "{self.spool}"\nsocket = "{self.socket}"\n'
+                               f'socket-group = {json.dumps(socket_group)}\n'
+                               f'operator-group = {json.dumps(operator_group)}\n{extra}\n{printers}')
         self.process: subprocess.Popen | None = None
 
     def client(self, **kwargs) -> Client:

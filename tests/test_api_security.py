@@ -74,9 +74,8 @@ def daemon(accounts):
     # Not under pytest's tmp_path: that is 0700 root, and the other users must reach the socket.
     root = Path(tempfile.mkdtemp(prefix="pdsec-", dir="/tmp"))
     root.chmod(0o755)
-    extra = (f'socket-mode = "0660"\nsocket-group = "{accounts["sock_group"]}"\n'
-             f'operator-group = "{accounts["ops_group"]}"\n' + QUICK_MAPPING)
-    d = DaemonProcess(root, extra=extra)
+    d = DaemonProcess(root, extra='socket-mode = "0660"\n' + QUICK_MAPPING, socket_group=accounts["sock_group"],
+                      operator_group=accounts["ops_group"])
     with d:
         client = d.client()
         client.pause("sim")  # jobs stay queued: what matters here is who may touch them
@@ -136,7 +135,7 @@ def test_another_mode_and_no_group_are_as_configured_too(accounts):
     root = Path(tempfile.mkdtemp(prefix="pdsec-", dir="/tmp"))
     root.chmod(0o755)
     try:
-        with DaemonProcess(root, extra=f'socket-mode = "0600"\nsocket-group = ""\n') as d:
+        with DaemonProcess(root, extra='socket-mode = "0600"\n', socket_group="") as d:
             st = d.socket.lstat()
             assert stat.S_IMODE(st.st_mode) == 0o600
             assert st.st_gid == os.getgid()  # the daemon's own group
