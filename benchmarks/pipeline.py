@@ -29,6 +29,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -199,7 +200,8 @@ def run(quick: bool = False) -> list[dict]:
                 proc.wait()
         log.close()
     if final.get("state") != "completed":
-        raise RuntimeError(f"the job ended {final.get('state')}: {final.get('message')}")
+        raise RuntimeError(f"the job ended {final.get('state')}: {final.get('message')}; see {tmp / 'printerd.log'}")
+    shutil.rmtree(tmp, ignore_errors=True)  # the spool holds the page's separations (tens of MB)
     order = ["validating", "mapping", "halftoning", "printing"]
     seen = [(s, first_seen[s]) for s in order if s in first_seen] + [("done", t_done)]
     rows: list[dict] = [{"measure": "page", "value": f"{size_mm[0]:g} x {size_mm[1]:g} mm at {ppi:g} ppi, "
