@@ -37,6 +37,17 @@ def folder(tmp_path_factory):
     return ipptool_folder(tmp_path_factory.mktemp("ipptool"))
 
 
+def _cancel_active(daemon) -> None:
+    """Cancel what the ipptool files queued (dozens of full pages), so that the other tests'
+    jobs do not wait behind them."""
+    client = daemon.client()
+    for job in client.jobs():
+        try:
+            client.cancel(job["id"])
+        except Exception:  # noqa: BLE001 - it finished meanwhile
+            pass
+
+
 def _summary(out: str) -> tuple[int, int, int, int]:
     """(tests, passed, failed, skipped) from ipptool -t's [PASS]/[FAIL]/[SKIP] lines (its
     "Summary:" line is printed only for some files)."""
@@ -48,8 +59,11 @@ def _summary(out: str) -> tuple[int, int, int, int]:
 
 @pytest.mark.slow
 def test_ipp_everywhere_test_passes_every_test(daemon, folder):
-    run = subprocess.run(["ipptool", "-t", "-f", "color.jpg", daemon.uri, "ipp-everywhere.test"], cwd=folder,
-                         capture_output=True, text=True, timeout=900)
+    try:
+        run = subprocess.run(["ipptool", "-t", "-f", "color.jpg", daemon.uri, "ipp-everywhere.test"], cwd=folder,
+                             capture_output=True, text=True, timeout=900)
+    finally:
+        _cancel_active(daemon)
     total, passed, failed, skipped = _summary(run.stdout)
     print(f"ipp-everywhere.test: {total} tests, {passed} passed, {failed} failed, {skipped} skipped")
     assert failed == 0 and run.returncode == 0, "\n".join(
@@ -63,8 +77,11 @@ def test_ipp_everywhere_test_passes_every_test(daemon, folder):
 @pytest.mark.slow
 def test_ipp_2_0_test_with_a_photo_passes(daemon, folder):
     photo = write_jpeg(folder / "photo.jpg", seed=5)
-    run = subprocess.run(["ipptool", "-t", "-f", str(photo), daemon.uri, "ipp-2.0.test"], cwd=folder,
-                         capture_output=True, text=True, timeout=900)
+    try:
+        run = subprocess.run(["ipptool", "-t", "-f", str(photo), daemon.uri, "ipp-2.0.test"], cwd=folder,
+                             capture_output=True, text=True, timeout=900)
+    finally:
+        _cancel_active(daemon)
     total, passed, failed, skipped = _summary(run.stdout)
     print(f"ipp-2.0.test -f photo.jpg: {total} tests, {passed} passed, {failed} failed, {skipped} skipped")
     assert failed == 0 and run.returncode == 0, run.stdout[-4000:]

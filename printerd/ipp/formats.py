@@ -91,7 +91,6 @@ def decompress(data: bytes, compression: str, limit: int) -> bytes:
 
 
 # --------------------------------------------------------------------------- PWG raster
-_HDR = struct.Struct(">" + "I" * 2)
 
 
 @dataclass(frozen=True)
