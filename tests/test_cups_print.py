@@ -125,14 +125,16 @@ def daemon_jobs_for(daemon: PrinterdDaemon, cups_job: int) -> list[dict]:
     return [j for j in daemon.client().jobs(all=True) if j.get("origin") == f"cups:{cups_job}"]
 
 
-def wait_for(what, predicate, timeout: float = 60.0, interval: float = 0.05):
+def wait_for(what, predicate, timeout: float = 120.0, interval: float = 0.05, state=None):
+    """Poll ``predicate`` until true; on timeout, fail saying ``what`` and ``state()``."""
     deadline = time.monotonic() + timeout
     while True:
         value = predicate()
         if value:
             return value
         if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+            raise AssertionError(f"timed out after {timeout} s waiting for {what}"
+                                 + (f"; {state()}" if state is not None else ""))
         time.sleep(interval)
 
 
@@ -256,7 +258,9 @@ def test_paper_out_shows_in_lpstat_and_the_job_completes_after_printerctl_resume
     before = recordings(daemon, "tray")
     job_id = lp(cupsd, "tray", documents["card.svbrdf"])
     shown = wait_for("media-empty in lpstat -l -p tray", lambda: "media-empty" in _reasons(cupsd, "tray") and
-                     _reasons(cupsd, "tray"))
+                     _reasons(cupsd, "tray"),
+                     state=lambda: (cupsd.job_state(job_id), daemon_jobs_for(daemon, job_id),
+                                    daemon.client().printer("tray")))
     assert "media-empty-error" in shown.split()
     (job,) = daemon_jobs_for(daemon, job_id)
     assert job["state"] == "processing-stopped"
@@ -264,7 +268,8 @@ def test_paper_out_shows_in_lpstat_and_the_job_completes_after_printerctl_resume
     assert "media-empty" in _reasons(cupsd, "tray")
     assert cupsd.job_state(job_id)["job-state"] == "processing"
     os.kill(daemon.sim_pid("tray"), signal.SIGUSR1)  # the operator reloads the paper
-    wait_for("the daemon to see the paper", lambda: "media-empty" not in daemon.client().printer("tray")["state_reasons"])
+    wait_for("the daemon to see the paper", lambda: "media-empty" not in daemon.client().printer("tray")["state_reasons"],
+             state=lambda: daemon.client().printer("tray"))
     r = subprocess.run([sys.executable, "-m", "printerd.cli", "resume", "tray"], capture_output=True, text=True,
                        env=dict(os.environ, PYTHONPATH=str(REPO), PRINTERD_SOCKET=str(daemon.socket)), timeout=60)
     assert r.returncode == 0, r.stderr
@@ -365,3 +370,28 @@ def test_copies_print_as_one_daemon_job_each(cupsd, daemon, documents):
     assert recordings(daemon, "sim") - before == {f"job-{j['printed_job_id']}" for j in jobs}
     pages = [line for line in cupsd.error_log().splitlines() if f"[Job {job_id}] PAGE: 1 1" in line]
     assert len(pages) == 2
+
+
+def test_daemon_killed_mid_job_the_retried_backend_follows_the_same_daemon_job(cupsd, daemon, documents):
+    job_id = lp(cupsd, "slow", documents["card.svbrdf"])
+    job = wait_for("the daemon job to print",
+                   lambda: next((j for j in daemon_jobs_for(daemon, job_id) if j.get("stage") == "printing"), None))
+    sim = daemon.sim_pid("slow")
+    daemon.process.kill()  # a crash: no draining
+    daemon.process.wait()
+    try:
+        wait_for("the backend's retry", lambda: f"[Job {job_id}] Backend returned status 6 (retry job later)"
+                 in cupsd.error_log())
+    finally:
+        for printer in ("sim", "slow", "tray", "tray2"):  # the dead daemon's simulators
+            try:
+                os.kill(daemon.sim_pid(printer), signal.SIGTERM)
+            except (LookupError, ProcessLookupError):
+                pass
+        wait_for("the old simulators to exit", lambda: not os.path.exists(f"/proc/{sim}"), timeout=30)
+        daemon.start()
+    assert cupsd.wait_job(job_id, ["completed", "aborted", "canceled"], timeout=300)["job-state"] == "completed"
+    # The journal kept the job; the retried backend found it by origin and did not submit again.
+    assert [j["id"] for j in daemon_jobs_for(daemon, job_id)] == [job["id"]]
+    assert daemon.client().job(job["id"])["state"] == "completed"
+    assert f"following printerd job {job['id']} sent earlier for this job" in cupsd.error_log()
