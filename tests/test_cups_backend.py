@@ -143,3 +143,13 @@ def test_relay_info_carries_stage_detail_progress_and_copy(capsys):
         "INFO: printerd job 4: halftoning, band 2 of 5 (25%)",
         "INFO: printerd job 4: halftoning, band 2 of 5 (25%), copy 2 of 3: paper out",
     ]
+
+
+def test_an_unknown_ink_level_is_minus_one_for_cups(capsys):
+    relay = b._Relay()
+    relay.printer({"state_reasons": ["none"], "inks": [{"name": "silver", "level": None, "color": "#c0c0c0",
+                                                        "type": "ribbon"},
+                                                       {"name": "gold", "level": 101, "color": "#d4af37",
+                                                        "type": "ribbon"}]}, stopped=False)
+    assert capsys.readouterr().err == ("ATTR: marker-levels=-1,100 marker-names=silver,gold "
+                                       "marker-colors=#c0c0c0,#d4af37 marker-types=ribbon,ribbon\n")

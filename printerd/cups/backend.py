@@ -165,6 +165,13 @@ def _error_message(exc: BaseException) -> str:
 
 # -- relaying ----------------------------------------------------------------------------
 
+def _marker_level(level: object) -> int:
+    """An ink's level for CUPS's marker-levels: percent, or -1 for unknown (the daemon's null)."""
+    if isinstance(level, bool) or not isinstance(level, (int, float)) or level != level:
+        return -1
+    return max(0, min(100, int(level)))
+
+
 class _Relay:
     """Turns the daemon's job and printer objects into cupsd's stderr messages, once each."""
 
@@ -188,7 +195,7 @@ class _Relay:
         inks = printer.get("inks") or []
         if inks:
             markers = " ".join([
-                "marker-levels=" + _attr_value(int(i.get("level", -1)) for i in inks),
+                "marker-levels=" + _attr_value(_marker_level(i.get("level")) for i in inks),
                 "marker-names=" + _attr_value(i.get("name", "") for i in inks),
                 "marker-colors=" + _attr_value(i.get("color", "none") for i in inks),
                 "marker-types=" + _attr_value(i.get("type", "ink") for i in inks),
@@ -269,7 +276,9 @@ class _Backend:
                 # SIGTERM waits until the job's id is known, so that it can be canceled.
                 signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGTERM})
                 try:
-                    job = client.submit(document, printer=self.printer, title=self.title,
+                    # IPP names stay under the API's limits (255 octets); a title from a
+                    # filter chain may not, and a long title must not fail the job.
+                    job = client.submit(document, printer=self.printer, title=self.title[:255],
                                         user=self.user, origin=origin)
                     self.daemon_job = int(job["id"])
                 except Exception as exc:  # noqa: BLE001 - classified below
