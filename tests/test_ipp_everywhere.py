@@ -169,3 +169,23 @@ def test_only_the_configured_address_is_listened_on(daemon):
     with pytest.raises(OSError):
         socket.create_connection(("127.0.0.2", daemon.port), timeout=5).close()
     socket.create_connection(("127.0.0.1", daemon.port), timeout=5).close()
+
+
+def test_the_printer_icon_and_page_the_attributes_name_are_served(daemon):
+    import urllib.request
+
+    import numpy as np
+    import OpenImageIO as oiio
+
+    g = call(daemon.port, request(0x000B, daemon.uri, operation=[
+        ("requested-attributes", Tag.KEYWORD, ["printer-icons", "printer-more-info"])])).group(Tag.PRINTER)
+    icon_uri, page_uri = g.get("printer-icons").value, g.get("printer-more-info").value
+    with urllib.request.urlopen(icon_uri.replace("localhost", "127.0.0.1"), timeout=30) as r:
+        assert r.headers["Content-Type"] == "image/png"
+        png = r.read()
+    path = daemon.config.parent / "icon.png"
+    path.write_bytes(png)
+    pixels = oiio.ImageBuf(str(path)).get_pixels(oiio.UINT8)
+    assert pixels.shape == (128, 128, 3) and np.all(pixels == pixels[0, 0])
+    with urllib.request.urlopen(page_uri, timeout=30) as r:
+        assert b"printerd printer p" in r.read()

@@ -135,13 +135,34 @@ async def _get(request: web.Request) -> web.Response:
                              f"IPP: POST application/ipp to this URL\n")
 
 
+def _png(width: int, height: int, rgb: tuple[int, int, int]) -> bytes:
+    """A solid-colour RGB PNG (the printer's icon), built by hand: it is four chunks."""
+    import struct
+    import zlib
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+    rows = b"".join(b"\0" + bytes(rgb) * width for _ in range(height))
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0))
+            + chunk(b"IDAT", zlib.compress(rows, 9)) + chunk(b"IEND", b""))
+
+
+_ICON = _png(128, 128, (0xD4, 0xAF, 0x37))  # gold foil
+
+
+async def _icon(request: web.Request) -> web.Response:
+    """``printer-icons``: the printer's icon (clients show it beside the queue)."""
+    return web.Response(body=_ICON, content_type="image/png")
+
+
 def make_app(service: IppService) -> web.Application:
     """The aiohttp application of the IPP front (routes only; see :class:`IppServer`)."""
     app = web.Application(client_max_size=0)  # the handler bounds the body itself
     app[_SERVICE] = service
     app.router.add_post(IPP_PATH, _ipp)
     app.router.add_get(IPP_PATH, _get)
-    app.router.add_get(IPP_PATH + "/icon.png", lambda r: web.HTTPNotFound())
+    app.router.add_get(IPP_PATH + "/icon.png", _icon)
     return app
 
 
