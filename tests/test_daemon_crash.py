@@ -87,7 +87,7 @@ def test_kill_9_at_20_seeded_moments_every_job_completes_exactly_once(tmp_path, 
                     stages = _stage_snapshot(client)
                     if not stages or any(s == target for s, _ in stages):
                         break
-                    time.sleep(0.01)
+                    time.sleep(0.02)
                 time.sleep(rng.uniform(0.0, 0.3))
                 stages = _stage_snapshot(client)
                 hits.update({s for s, _ in stages})
@@ -98,7 +98,7 @@ def test_kill_9_at_20_seeded_moments_every_job_completes_exactly_once(tmp_path, 
         finally:
             daemon.terminate()
         assert sim.proc.poll() is None  # the printer outlived every crash
-    assert [f["state"] for f in finals] == ["completed"] * len(accepted), finals
+    assert [f["state"] for f in finals] == ["completed"] * len(accepted), (finals, daemon.log.read_text()[-3000:])
     assert [f["id"] for f in finals] == accepted
     # the kills landed in every stage of the pipeline
     assert hits["printing"] > 0 and hits["mapping"] + hits["validating"] > 0 and hits["halftoning"] + hits["mapping"] > 0, hits
@@ -113,6 +113,7 @@ def test_the_printer_restarting_mid_job_prints_every_job_once(tmp_path, queue_do
     link = tmp_path / "printer-tty"
     args = ("--record", str(record), "--dpi", str(DPI), str(DPI), "--link", str(link), "--row-time", "0.0005")
     sim = SimProcess(*args).start()
+    daemon = None
     try:
         with Daemon(write_config(tmp_path / "d", device=str(link), dpi=DPI)) as daemon:
             client = daemon.client()
@@ -128,5 +129,6 @@ def test_the_printer_restarting_mid_job_prints_every_job_once(tmp_path, queue_do
             finals = [client.wait(i) for i in accepted]
     finally:
         sim.stop()
-    assert [f["state"] for f in finals] == ["completed"] * 3
+    assert [f["state"] for f in finals] == ["completed"] * 3, (
+        [(f["state"], f["message"]) for f in finals], daemon.log.read_text()[-3000:])
     _check_printed_once(record, finals, [e for _, e in docs])

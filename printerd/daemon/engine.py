@@ -280,6 +280,8 @@ class Engine:
                     fields["printed_job_id"] = result.job_id
             if self._closed:
                 return
+            if state == "aborted":
+                log.warning("job %d aborted (%s): %s", job_id, ", ".join(reasons), _one_line(message))
             self._set(job_id, **fields)
             self.spool.forget(job_id)
             self._last_progress.pop(job_id, None)

@@ -59,6 +59,11 @@ ERROR_REASONS = {
     "JAM": "media-jam",
     "COVER_OPEN": "door-open",
 }
+#: Times a job may be lost by the device (it restarted) before the job is aborted: a
+#: printer that restarts on every attempt at one job is not going to print it.
+_MAX_LOST = 10
+#: Times a job the device failed for a reason of the transfer is printed again.
+_MAX_FAILED = 2
 #: Reasons of a job whose sheet the device failed: it prints again only after ``resume``.
 OPERATOR_REASONS = frozenset({"marker-supply-empty", "media-jam"})
 _STOPPING = {"media-empty", "marker-supply-empty", "media-jam", "door-open"}
@@ -293,7 +298,7 @@ class PrinterRunner:
         self._resume_wanted.clear()
         eng = self.engine
         folder = eng.spool.separation(job_id)
-        lost = 0
+        lost = failures = 0
         try:
             if job["state"] == "processing-stopped" and set(job["state_reasons"]) & OPERATOR_REASONS:
                 # Stopped on a failed sheet before a restart: the operator's resume first.
@@ -350,13 +355,20 @@ class PrinterRunner:
                         self.stopped_reason = []
                         self.conditions = [c for c in self.conditions if c not in _STOPPING]
                         continue
+                    if code != "ABORTED" and failures < _MAX_FAILED:
+                        # The device failed the sheet for a reason of the transfer (CRC,
+                        # incomplete pass, ...): print it again as a new device job.
+                        failures += 1
+                        job["printed_job_id"] = None
+                        eng._lost(job_id, str(exc))
+                        continue
                     eng._finish(job_id, "aborted", ["aborted-by-system"], str(exc))
                     return
                 except JobLostError as exc:
                     lost += 1
                     job["printed_job_id"] = None
                     eng._lost(job_id, str(exc))
-                    if lost >= 3:
+                    if lost >= _MAX_LOST:
                         eng._finish(job_id, "aborted", ["aborted-by-system"], str(exc))
                         return
                     continue
