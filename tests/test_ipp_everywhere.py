@@ -23,7 +23,9 @@ pytestmark = pytest.mark.skipif(not HAVE_IPPTOOL, reason="ipptool (cups-ipp-util
 def daemon(tmp_path_factory):
     folder = tmp_path_factory.mktemp("ipp-daemon")
     port = free_port()
-    config = write_config(folder, extra=f'[ipp]\nlisten = "127.0.0.1:{port}"\n')
+    # 50 dpi: the samples (150 and 300 dpi pages) are box-filtered by 3 and 6, which keeps the
+    # dozens of full pages the test files print cheap to convert and to map
+    config = write_config(folder, dpi=50, extra=f'[ipp]\nlisten = "127.0.0.1:{port}"\n')
     with Daemon(config) as d:
         d.port = port
         d.uri = f"ipp://127.0.0.1:{port}/ipp/print/p"
