@@ -357,8 +357,8 @@ class PrinterdDaemon(DaemonProcess):
             f'[printers.{name}]\ndevice = "sim"\n'
             f'sim-options = {json.dumps(["--record", str(root / f"printed-{name}"), *options])}\n\n'
             for name, options in printers.items())
-        super().__init__(root, extra=f'socket-mode = "0660"\nsocket-group = "lp"\n\n[mapping]\nmethod = "{mapping}"\n',
-                         printers=tables)
+        super().__init__(root, extra=f'socket-mode = "0660"\n\n[mapping]\nmethod = "{mapping}"\n',
+                         printers=tables, socket_group="lp")
 
     def record(self, printer: str) -> Path:
         """Where printer ``printer``'s simulator records what it printed."""
