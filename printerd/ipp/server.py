@@ -4,7 +4,9 @@ The front runs on the daemon's event loop, on TCP sites at the ``[ipp] listen`` 
 only (none unless configured). Bounds, so that no request can take the daemon down:
 
 - a request body is at most ``max-document-size`` plus :data:`MAX_ATTRIBUTE_BYTES`
-  (refused with HTTP 413 and the connection closed);
+  (refused with HTTP 413 and the connection closed), and at most
+  :data:`CONCURRENT_REQUESTS` requests longer than :data:`MAX_ATTRIBUTE_BYTES` (or of
+  unknown length) are read and handled at once (the others wait their turn; queries never do);
 - the attributes are at most :data:`MAX_ATTRIBUTE_BYTES` and 10 000 attributes;
 - a request that is not IPP, or is malformed, gets ``client-error-bad-request`` (with the
   byte offset in ``status-message``) and the connection is closed.
@@ -30,7 +32,7 @@ from aiohttp import web
 from .encoding import IppError, Message, Tag, decode, encode
 from .operations import IppService, Status
 
-__all__ = ["IppServer", "make_app", "MAX_ATTRIBUTE_BYTES", "IPP_PATH"]
+__all__ = ["IppServer", "make_app", "MAX_ATTRIBUTE_BYTES", "CONCURRENT_REQUESTS", "IPP_PATH"]
 
 log = logging.getLogger("printerd.ipp")
 
@@ -41,6 +43,11 @@ _HOST = re.compile(r"^(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.-]{1,253})(:\d{1,5})?$")
 _SWEEP_EVERY = 10.0
 
 _SERVICE = web.AppKey("ipp_service", IppService)
+_UPLOADS = web.AppKey("ipp_uploads", asyncio.Semaphore)
+
+#: Requests whose bodies are read at once; the others wait before reading theirs, which
+#: bounds the memory requests take (at most this many times the largest request).
+CONCURRENT_REQUESTS = 4
 
 
 def _bad_request(body: bytes, message: str) -> web.Response:
@@ -77,6 +84,14 @@ async def _ipp(request: web.Request) -> web.StreamResponse:
         r = web.Response(status=400, text="printerd: send application/ipp (RFC 8010)\n")
         r.force_close()
         return r
+    length = request.content_length
+    if length is not None and length <= MAX_ATTRIBUTE_BYTES:  # a query: never waits for uploads
+        return await _answer(request, service, name)
+    async with request.app[_UPLOADS]:
+        return await _answer(request, service, name)
+
+
+async def _answer(request: web.Request, service: IppService, name: str) -> web.StreamResponse:
     limit = service.engine.config.max_document_bytes + MAX_ATTRIBUTE_BYTES
     try:
         body = await request.content.read(limit + 1) if request.can_read_body else b""
@@ -160,6 +175,7 @@ def make_app(service: IppService) -> web.Application:
     """The aiohttp application of the IPP front (routes only; see :class:`IppServer`)."""
     app = web.Application(client_max_size=0)  # the handler bounds the body itself
     app[_SERVICE] = service
+    app[_UPLOADS] = asyncio.Semaphore(CONCURRENT_REQUESTS)
     app.router.add_post(IPP_PATH, _ipp)
     app.router.add_get(IPP_PATH, _get)
     app.router.add_get(IPP_PATH + "/icon.png", _icon)
