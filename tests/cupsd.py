@@ -377,3 +377,20 @@ class PrinterdDaemon(DaemonProcess):
             if b"sim" in cmdline and b"serve" in cmdline and needle in cmdline:
                 return int(entry.name)
         raise LookupError(f"no simulator process for printer {printer}")
+
+    def descendants(self) -> list[int]:
+        """The pids of every process under the daemon (simulators, the worker pool)."""
+        children: dict[int, list[int]] = {}
+        for entry in Path("/proc").iterdir():
+            if entry.name.isdigit():
+                try:
+                    ppid = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
+                except (OSError, IndexError, ValueError):
+                    continue
+                children.setdefault(ppid, []).append(int(entry.name))
+        found, todo = [], [self.process.pid] if self.process is not None else []
+        while todo:
+            for child in children.get(todo.pop(), []):
+                found.append(child)
+                todo.append(child)
+        return found

@@ -371,23 +371,31 @@ def test_copies_print_as_one_daemon_job_each(cupsd, daemon, documents):
     assert len(pages) == 2
 
 
+def _running(pid: int) -> bool:
+    """Whether ``pid`` is a live process (not gone, not a zombie: those have no cmdline)."""
+    try:
+        return bool(Path(f"/proc/{pid}/cmdline").read_bytes())
+    except OSError:
+        return False
+
+
 def test_daemon_killed_mid_job_the_retried_backend_follows_the_same_daemon_job(cupsd, daemon, documents):
     job_id = lp(cupsd, "slow", documents["card.svbrdf"])
     job = wait_for("the daemon job to print",
                    lambda: next((j for j in daemon_jobs_for(daemon, job_id) if j.get("stage") == "printing"), None))
-    sim = daemon.sim_pid("slow")
+    orphans = daemon.descendants()  # its simulators and worker pool, which a crash leaves behind
     daemon.process.kill()  # a crash: no draining
     daemon.process.wait()
     try:
         wait_for("the backend's retry", lambda: f"[Job {job_id}] Backend returned status 6 (retry job later)"
                  in cupsd.error_log())
     finally:
-        for printer in ("sim", "slow", "tray", "tray2"):  # the dead daemon's simulators
+        for pid in orphans:
             try:
-                os.kill(daemon.sim_pid(printer), signal.SIGTERM)
-            except (LookupError, ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
                 pass
-        wait_for("the old simulators to exit", lambda: not os.path.exists(f"/proc/{sim}"), timeout=30)
+        wait_for("the crashed daemon's processes to go", lambda: not any(map(_running, orphans)), timeout=30)
         daemon.start()
     assert cupsd.wait_job(job_id, ["completed", "aborted", "canceled"], timeout=300)["job-state"] == "completed"
     # The journal kept the job; the retried backend found it by origin and did not submit again.
