@@ -21,7 +21,6 @@ References
 
 from __future__ import annotations
 
-import argparse
 import csv
 import os
 import sys
@@ -30,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .cli import ArgumentParser, atomic_output, run_command
 from .inks import InkSet, InkSetError, load_inkset
 from .metric import EnvironmentMetric, get_metric
 from .project import ProjectionError, project
@@ -121,7 +121,8 @@ def _figure(path: Path, title: str, tiles, rows, cols) -> None:
                 ax.set_ylabel(rows[i], fontsize=8)
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    with atomic_output(path) as tmp:  # a failure or Ctrl-C leaves no truncated PNG at path
+        fig.savefig(tmp, dpi=100, format="png")
     plt.close(fig)
 
 
@@ -149,7 +150,7 @@ def run_jobs(jobs: list[ComparisonJob], data: Path, out: Path, inkset: str = "al
         for used, row in dist.items():
             for measured, value in row.items():
                 summary.append([job.material, job.subset, used, measured, f"{value:.6g}"])
-    with (out / "summary.csv").open("w", newline="") as fh:
+    with atomic_output(out / "summary.csv") as tmp, tmp.open("w", newline="") as fh:
         w = csv.writer(fh, lineterminator="\n")
         w.writerow(["material", "subset", "projected_with", "measured_with", "distance"])
         w.writerows(summary)
@@ -157,7 +158,7 @@ def run_jobs(jobs: list[ComparisonJob], data: Path, out: Path, inkset: str = "al
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m gamut.compare", description=__doc__.split("\n\n")[0])
+    parser = ArgumentParser(prog="python -m gamut.compare", description=__doc__.split("\n\n")[0])
     parser.add_argument("--materials", default="chrome,gold-metallic-paint", help="comma-separated MERL names")
     parser.add_argument("--metrics", default="1/f,point,theta-h-l2", help="comma-separated metric names")
     parser.add_argument("--subsets", default="all", help="comma-separated: all, no-foil, diffuse-only, no-finish")
@@ -178,18 +179,12 @@ def main(argv: list[str] | None = None) -> int:
     env = args.env
     if env is None and (data / "envmaps" / "uffizi.hdr").is_file():
         env = data / "envmaps" / "uffizi.hdr"
-    try:
-        written = run_jobs(jobs, data, args.out, args.inkset, env, args.size)
-    except (FileNotFoundError, InkSetError, ProjectionError, KeyError, ValueError) as exc:
-        print(f"error: {exc.args[0] if exc.args else exc}", file=sys.stderr)
-        return 1
-    except OSError as exc:  # the output folder: a file of that name, no permission
-        print(f"error: {exc.filename or args.out}: {exc.strerror or exc}", file=sys.stderr)
-        return 1
-    for p in written:
-        print(p)
-    return 0
 
+    def body() -> None:
+        for p in run_jobs(jobs, data, args.out, args.inkset, env, args.size):
+            print(p)
+
+    return run_command("python -m gamut.compare", body, bad_input=(InkSetError, ProjectionError))
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -20,7 +20,8 @@ import sys
 import types
 
 from .folder import (PHYSICAL_INKS, SeparationFolder, SeparationFolderError, SeparationWriter,
-                     iter_bands, read_job, read_separations, write_separations)
+                     iter_bands, read_job, read_separations, replacing_folder,
+                     write_separations)
 from .inkstacks import InkStacks, check_inkset, empty_composite, stack_membership
 
 # Name -> submodule, for the names whose modules import numba (PEP 562 lazy attributes).
@@ -73,6 +74,7 @@ __all__ = [
     "iter_bands",
     "read_job",
     "read_separations",
+    "replacing_folder",
     "write_separations",
 ]
 

@@ -27,9 +27,12 @@ dot of that ink. Planes are read and written through OpenImageIO.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
+import shutil
+import tempfile
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -49,6 +52,7 @@ __all__ = [
     "read_separations",
     "read_job",
     "iter_bands",
+    "replacing_folder",
 ]
 
 #: The physical inks of the reference printer, in print order (foils first, the clear finish
@@ -465,3 +469,66 @@ def iter_bands(source: SeparationFolder | Mapping[str, np.ndarray] | str | os.Pa
     height = next(iter(planes.values())).shape[0] if planes else 0
     for y0 in range(0, height, rows):
         yield y0, {name: plane[y0:y0 + rows] for name, plane in planes.items()}
+
+
+@contextlib.contextmanager
+def replacing_folder(folder: str | os.PathLike, *, overwrite: bool = True) -> Iterator[Path]:
+    """Yield a temporary folder beside ``folder``; move it to ``folder`` when the block succeeds.
+
+    Write a separation folder into the yielded path (it does not exist yet: a
+    :class:`SeparationWriter` creates it). When the block completes, every file and the
+    folder are fsynced, an existing ``folder`` is replaced and the parent directory is
+    fsynced, so a failure, an interrupt or a crash leaves either the previous folder,
+    untouched, or the whole new one, never a mix. On any exception the temporary folder is
+    removed.
+
+    Parameters
+    ----------
+    folder
+        The separation folder to create or replace.
+    overwrite
+        Replace an existing ``folder`` (else ``FileExistsError``, checked before any work).
+    """
+    out = Path(folder)
+    if out.exists() and not overwrite:
+        raise FileExistsError(17, "already exists", str(out))
+    if out.exists() and not out.is_dir():
+        raise NotADirectoryError(20, "exists and is not a folder", str(out))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".part", dir=out.parent))
+    try:
+        new = tmp / "job"
+        yield new
+        _fsync_tree(new)
+        old = tmp / "old"
+        if out.exists():  # two renames: the old folder is moved aside, never half-deleted in place
+            os.rename(out, old)
+        try:
+            os.rename(new, out)
+        except BaseException:
+            if old.exists() and not out.exists():
+                os.rename(old, out)
+            raise
+        _fsync_dir(out.parent)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _fsync_dir(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY | os.O_DIRECTORY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _fsync_tree(folder: Path) -> None:
+    """fsync every file of ``folder`` and the folder itself (durable before the rename)."""
+    for entry in folder.iterdir():
+        if entry.is_file():
+            fd = os.open(entry, os.O_RDONLY)
+            try:
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+    _fsync_dir(folder)

@@ -37,8 +37,6 @@ Example
 from __future__ import annotations
 
 import os
-import shutil
-import tempfile
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -321,18 +319,15 @@ def halftone_to_folder(mapped: Mapped, inkset: "InkSet | str", out_dir: str | os
     out = Path(out_dir)
     if out.exists() and not overwrite:
         raise FileExistsError(f"{out}: already exists")
-    out.parent.mkdir(parents=True, exist_ok=True)
     shape = halftone.printer_shape(mapped.shape, mapped.ppi, float(dpi))
     n_bands = -(-shape[0] // settings.band_rows)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".part", dir=out.parent))
     meta = {"inkset": getattr(inks, "name", ""), "mapping": mapped.settings.as_dict(),
             "halftone": settings.as_dict(), **dict(metadata or {})}
-    try:
+    with halftone.replacing_folder(out, overwrite=overwrite) as folder:
         check()
         report("halftoning", 0.0, f"{shape[1]}x{shape[0]} dots, {n_bands} bands")
         bands = halftone.resample_bands(mapped.weights, shape, band_rows=settings.band_rows,
                                         method=settings.resample)
-        folder = tmp / "job"
         with halftone.SeparationWriter(folder, inks.physical, shape[1], shape[0], dpi=float(dpi),
                                        metadata=meta) as writer:
             for k, band in enumerate(halftone.stream_halftone(
@@ -340,13 +335,6 @@ def halftone_to_folder(mapped: Mapped, inkset: "InkSet | str", out_dir: str | os
                 writer.write_band(band.planes)
                 check()
                 report("halftoning", k / n_bands, f"band {k} of {n_bands}")
-        _fsync_tree(folder)
-        if out.exists():  # overwrite
-            shutil.rmtree(out)
-        os.rename(folder, out)
-        _fsync_dir(out.parent)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
     return out
 
 
@@ -413,22 +401,3 @@ def print_folder(folder: str | os.PathLike, printer: "Printer", *, progress: Pro
     report("printing", 1.0, "done")
     return result
 
-
-def _fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY | os.O_DIRECTORY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def _fsync_tree(folder: Path) -> None:
-    """fsync every file of ``folder`` and the folder itself (durable before the rename)."""
-    for entry in folder.iterdir():
-        if entry.is_file():
-            fd = os.open(entry, os.O_RDONLY)
-            try:
-                os.fsync(fd)
-            finally:
-                os.close(fd)
-    _fsync_dir(folder)

@@ -32,7 +32,7 @@ def test_compare_one_material_with_no_foil_subset(data_dir, merl_dir, envmap_dir
 
 def test_compare_reports_a_missing_material(data_dir, tmp_path, capsys):
     rc = main(["--materials", "unobtainium", "--metrics", "1/f", "--data", str(data_dir), "--out", str(tmp_path)])
-    assert rc == 1
+    assert rc == 2  # bad input
     assert "unobtainium: no MERL slice unobtainium.slice" in capsys.readouterr().err
 
 
@@ -55,5 +55,6 @@ def test_compare_out_that_is_a_file_is_an_error_not_a_traceback(data_dir, merl_d
     taken.write_text("")
     rc = main(["--materials", "aluminium", "--metrics", "1/f", "--data", str(data_dir), "--size", "8",
                "--out", str(taken)])
-    assert rc == 1
-    assert capsys.readouterr().err.startswith("error: ")
+    assert rc == 1  # the environment: the output folder cannot be made
+    err = capsys.readouterr().err
+    assert err.startswith("python -m gamut.compare: ") and "taken" in err and err.count("\n") == 1

@@ -159,7 +159,7 @@ def test_cli_show_check_and_errors(capsys, tmp_path):
     assert "silver+cyan+finish" in capsys.readouterr().out
     bad = tmp_path / "bad.json"
     bad.write_text('{"format": "printerd-inkset", "version": 1}')
-    assert inks_main(["check", str(bad)]) == 1
+    assert inks_main(["check", str(bad)]) == 2  # bad input
     assert "bad.json: name: missing field" in capsys.readouterr().err
 
 
@@ -168,4 +168,4 @@ def test_cli_import_into_a_missing_folder_is_an_error_not_a_traceback(ref, tmp_p
     out = tmp_path / "no" / "such" / "out.json"
     assert inks_main(["import", str(csv_path), str(out)]) == 1
     err = capsys.readouterr().err
-    assert err.startswith("error: ") and "out.json" in err and "cannot write" in err
+    assert err.startswith("python -m gamut.inks: ") and "out.json" in err and "cannot write" in err

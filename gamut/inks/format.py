@@ -52,6 +52,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ..cli import atomic_output
 from ..reflectance import N_THETA, _check_n_theta, theta_h_midpoints
 
 __all__ = [
@@ -446,7 +447,7 @@ def _curve_array(value: Any, source: str, field_name: str, rows: int) -> NDArray
 def read_inkset_text(path: Path) -> tuple[str, str]:
     """``(file name, UTF-8 text)`` of an ink-set file; ``InkSetError`` naming it if unreadable."""
     try:
-        return path.name, path.read_text(encoding="utf-8")
+        return path.name, path.read_text(encoding="utf-8-sig")  # a BOM (spreadsheets write one) is not data
     except (OSError, UnicodeDecodeError) as exc:
         reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else exc
         raise InkSetError(f"{path.name}: cannot read: {reason}") from None
@@ -616,7 +617,8 @@ def write_inkset(inkset: InkSet, path: str | Path, curves: str = "inline") -> Pa
         lines.append(f"  {json.dumps(k)}: {json.dumps(v)},")
     if curves == "npz":
         npz = path.with_suffix(".npz")
-        np.savez_compressed(npz, curves=inkset.curves)
+        with atomic_output(npz) as tmp:  # the name keeps .npz: savez adds none
+            np.savez_compressed(tmp, curves=inkset.curves)
         lines.append(f'  "curves": {json.dumps({"file": npz.name, "array": "curves"})},')
     lines.append('  "physical_inks": [')
     phys = [json.dumps({"name": p.name, "kind": p.kind}) for p in inkset.physical_inks]
@@ -633,5 +635,6 @@ def write_inkset(inkset: InkSet, path: str | Path, curves: str = "inline") -> Pa
     lines.append(",\n".join(entries))
     lines.append("  ]")
     lines.append("}")
-    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    with atomic_output(path) as tmp:  # a failure leaves a previous manifest as it was
+        tmp.write_text("\n".join(lines) + "\n", encoding="utf-8")
     return path

@@ -1,0 +1,167 @@
+"""What every command line of the project shares: atomic outputs and one error boundary.
+
+Outputs are written under a temporary name beside their destination and renamed into place
+only when complete (:func:`atomic_output`), so a failed or interrupted run leaves the previous
+file as it was, never a truncated one. :func:`run_command` is the boundary every
+``python -m ...`` entry point of gamut, halftone and benchmarks runs its body in:
+
+- 0: done;
+- 1: the environment failed (an unwritable output, a full disk): one line naming the path;
+- 2: bad input (a file, a field, an option): one line naming it;
+- 130: interrupted (Ctrl-C, at any moment): one line.
+
+This module sits in gamut, the lowest package, so halftone and benchmarks can use it;
+devices and sim keep their own (they must not import gamut).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import os
+import signal
+import sys
+import tempfile
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+__all__ = ["ArgumentParser", "EXIT_OK", "EXIT_FAILED", "EXIT_BAD_INPUT", "EXIT_INTERRUPTED", "BadInput",
+           "OutputError", "atomic_output", "check_distinct_output", "run_command", "one_line"]
+
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
+
+
+class BadInput(ValueError):
+    """A file, a field or an option the command refuses (exit 2)."""
+
+
+class OutputError(OSError):
+    """An output that cannot be written: a missing or unwritable folder, a full disk (exit 1)."""
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """``argparse.ArgumentParser`` whose usage errors are one line (and exit 2, as argparse's)."""
+
+    def error(self, message: str):  # type: ignore[override]
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {one_line(message)} (see --help)\n")
+
+
+def one_line(text: object) -> str:
+    """``text`` on one line (an exception's message may hold newlines)."""
+    return " ".join(str(text).split()) or "(no message)"
+
+
+@contextlib.contextmanager
+def atomic_output(path: str | os.PathLike) -> Iterator[Path]:
+    """Yield a temporary path beside ``path``; rename it to ``path`` when the block succeeds.
+
+    The temporary name keeps ``path``'s suffix (writers such as OpenImageIO and matplotlib
+    choose the format from it). On any exception, ``KeyboardInterrupt`` included, the
+    temporary file is removed and ``path`` is untouched.
+
+    Examples
+    --------
+    >>> with atomic_output("figure.png") as tmp:  # doctest: +SKIP
+    ...     fig.savefig(tmp)
+    """
+    path = Path(path)
+    if not path.name:
+        raise BadInput("output: an empty file name")
+    try:
+        fd, name = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".part{path.suffix}", dir=path.parent)
+    except OSError as exc:
+        raise OutputError(exc.errno, f"cannot write: {exc.strerror}", str(path)) from None
+    os.close(fd)
+    tmp = Path(name)
+    try:
+        yield tmp
+        try:
+            with open(tmp, "rb+") as fh:  # durable before the rename
+                os.fsync(fh.fileno())
+            os.replace(tmp, path)
+        except OSError as exc:
+            raise OutputError(exc.errno, f"cannot write: {exc.strerror}", str(path)) from None
+    finally:
+        with contextlib.suppress(FileNotFoundError):
+            tmp.unlink()
+
+
+def check_distinct_output(inputs: list[str | os.PathLike], out: str | os.PathLike) -> None:
+    """Refuse an output that is one of the inputs (it would overwrite what it reads)."""
+    out = Path(out)
+    for src in inputs:
+        src = Path(src)
+        try:
+            same = out.exists() and os.path.samefile(src, out)
+        except OSError:
+            same = False
+        if same or out.resolve() == src.resolve():
+            raise BadInput(f"{out}: the output is the input {src}; choose another output file")
+
+
+def _restore_sigint() -> None:
+    # Native solvers (IPOPT under CasADi) install their own SIGINT handler and leave it in
+    # place; the Python one must be back so the next Ctrl-C is KeyboardInterrupt.
+    if signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+        with contextlib.suppress(ValueError, TypeError):
+            signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
+def run_command(prog: str, body: Callable[[], int | None], *,
+                bad_input: tuple[type[BaseException], ...] = ()) -> int:
+    """Run ``body`` inside the error boundary; returns the exit status (see the module).
+
+    Parameters
+    ----------
+    prog : str
+        The command's name, e.g. ``"python -m halftone"``, first word of every message.
+    body : callable
+        The command; returns its exit status (``None`` is 0).
+    bad_input : tuple of exception types
+        Exceptions that mean bad input besides ``ValueError``, ``KeyError``, ``TypeError``,
+        ``OverflowError``, ``RecursionError``, ``FileNotFoundError``, ``IsADirectoryError``,
+        ``NotADirectoryError`` (for inputs) and ``MemoryError`` (a size refused).
+    """
+    try:
+        try:
+            status = body()
+        finally:
+            _restore_sigint()
+        return EXIT_OK if status is None else int(status)
+    except KeyboardInterrupt:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not interrupt the message
+        print(f"{prog}: interrupted; no output was replaced", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except OutputError as exc:
+        print(f"{prog}: {exc.filename}: {one_line(exc.strerror or exc)}", file=sys.stderr)
+        return EXIT_FAILED
+    except BrokenPipeError:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_FAILED
+    except (PermissionError, IsADirectoryError, NotADirectoryError, FileNotFoundError) as exc:
+        # A missing file or folder is bad input (2); one that cannot be written is the
+        # environment (1). Both name the path.
+        where = exc.filename if exc.filename is not None else ""
+        print(f"{prog}: {where}: {one_line(exc.strerror or exc)}", file=sys.stderr)
+        return EXIT_BAD_INPUT if isinstance(exc, FileNotFoundError) else EXIT_FAILED
+    except OSError as exc:
+        if exc.errno is None:  # raised by a reader with a message, e.g. an unreadable file
+            print(f"{prog}: {one_line(exc)}", file=sys.stderr)
+            return EXIT_BAD_INPUT
+        where = exc.filename if exc.filename is not None else "output"
+        print(f"{prog}: {where}: {one_line(exc.strerror or exc)}", file=sys.stderr)
+        return EXIT_FAILED
+    except RecursionError:
+        print(f"{prog}: input nested too deeply", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except MemoryError as exc:
+        print(f"{prog}: {one_line(exc) if exc.args else 'out of memory'}", file=sys.stderr)
+        return EXIT_BAD_INPUT if exc.args else EXIT_FAILED
+    except (ValueError, KeyError, TypeError, OverflowError, *bad_input) as exc:
+        message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
+        print(f"{prog}: {one_line(message)}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except Exception as exc:  # noqa: BLE001  (the boundary: a bug is one line, not a traceback)
+        print(f"{prog}: internal error: {type(exc).__name__}: {one_line(exc)}", file=sys.stderr)
+        return EXIT_FAILED
+
