@@ -38,15 +38,44 @@ class PrepareResult(dict):
     """What a worker returns: ``shape`` (height, width) in dots and ``passes``."""
 
 
-def _init_worker(progress_queue: Any) -> None:
+def _init_worker(progress_queue: Any, daemon_pid: int) -> None:
     global _progress_queue
     _progress_queue = progress_queue
     # A worker must not outlive the daemon (kill -9 of the daemon: no one reads its results).
+    # Its parent is the forkserver, not the daemon, and the forkserver lives as long as any
+    # worker does (each holds its "alive" pipe), so a worker watches the daemon itself.
     _die_with_parent()
+    _exit_when_gone(daemon_pid)
     # Import the heavy parts once, at start, not inside the first job.
     import halftone.pipeline  # noqa: F401  (halftone's package import is light; this loads the kernels)
     import halftone.resample  # noqa: F401
     import gamut.svbrdf  # noqa: F401
+
+
+def _exit_when_gone(pid: int) -> None:
+    """End this process as soon as process ``pid`` exits (a thread waiting on a pidfd)."""
+    import select
+    import time
+
+    def watch() -> None:
+        try:
+            fd = os.pidfd_open(pid)
+        except (AttributeError, OSError):
+            fd = None
+        if fd is not None:
+            select.select([fd], [], [])
+        else:  # no pidfd: poll
+            while True:
+                try:
+                    os.kill(pid, 0)
+                except ProcessLookupError:
+                    break
+                except PermissionError:
+                    pass
+                time.sleep(1.0)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="printerd-daemon-watch", daemon=True).start()
 
 
 def _die_with_parent() -> None:
@@ -147,7 +176,7 @@ class WorkerPool:
                 raise RuntimeError("worker pool closed")
             if self._pool is None:
                 self._pool = ProcessPoolExecutor(self.workers, mp_context=self._ctx, initializer=_init_worker,
-                                                 initargs=(self._writer,))
+                                                 initargs=(self._writer, os.getpid()))
             return self._pool
 
     def submit(self, fn: Callable[..., Any], *args: Any) -> Future:
