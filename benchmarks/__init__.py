@@ -12,6 +12,11 @@ medians of repeats: the machine is shared and noisy, so compare ratios within on
 
 from __future__ import annotations
 
+import sys
+
+if sys.argv[:1] == ["-m"]:  # `python -m halftone|benchmarks` is loading: gamut's start-up guard
+    import gamut  # noqa: F401  (installs it; see gamut.cli.install_startup_guard)
+
 import importlib
 import pkgutil
 import statistics

@@ -6,16 +6,22 @@ import argparse
 import json
 import sys
 
+from gamut.cli import ArgumentParser, run_command
+
 from . import available, format_table, load
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__)
+    parser = ArgumentParser(prog="python -m benchmarks", description=__doc__)
     parser.add_argument("names", nargs="*", help="benchmarks to run (see --list)")
     parser.add_argument("--json", action="store_true", help="print JSON instead of a table")
     parser.add_argument("--quick", action="store_true", help="small problem sizes (smoke test)")
     parser.add_argument("--list", action="store_true", help="list the benchmarks and exit")
     args = parser.parse_args(argv)
+    return run_command("python -m benchmarks", lambda: _run(args))
+
+
+def _run(args: argparse.Namespace) -> int:
     if args.list or not args.names:
         for name in available():
             doc = (load(name).__doc__ or "").strip().splitlines()

@@ -26,7 +26,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 __all__ = ["ArgumentParser", "EXIT_OK", "EXIT_FAILED", "EXIT_BAD_INPUT", "EXIT_INTERRUPTED", "BadInput",
-           "OutputError", "atomic_output", "check_distinct_output", "run_command", "one_line"]
+           "OutputError", "atomic_output", "check_memory", "finite_positive", "memory_available", "positive_int", "install_startup_guard", "check_distinct_output", "run_command", "one_line"]
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 
@@ -86,6 +86,55 @@ def atomic_output(path: str | os.PathLike) -> Iterator[Path]:
             tmp.unlink()
 
 
+def memory_available() -> int:
+    """Bytes of memory the kernel says a new allocation can get (``MemAvailable``)."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return int(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_AVPHYS_PAGES"))
+
+
+def _gib(n: float) -> str:
+    return f"{n / 2**30:.1f} GiB" if n >= 2**30 else f"{n / 2**20:.0f} MiB"
+
+
+def check_memory(need: float, what: str) -> None:
+    """Refuse, before allocating, work that needs more memory than is available.
+
+    Raises ``MemoryError(message)`` (bad input, exit 2 at :func:`run_command`) naming
+    ``what`` (the option that asked for it) and both numbers.
+    """
+    have = memory_available()
+    if need > have:
+        raise MemoryError(f"{what}: needs about {_gib(need)} of memory, {_gib(have)} available")
+
+
+def finite_positive(text: str) -> float:
+    """``argparse`` type: a finite number > 0 (``nan``, ``inf``, 0 and negatives refused)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (value > 0 and value != float("inf")):
+        raise argparse.ArgumentTypeError(f"{text!r} must be finite and > 0")
+    return value
+
+
+def positive_int(text: str) -> int:
+    """``argparse`` type: an integer > 0."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"{value} must be > 0")
+    return value
+
+
 def check_distinct_output(inputs: list[str | os.PathLike], out: str | os.PathLike) -> None:
     """Refuse an output that is one of the inputs (it would overwrite what it reads)."""
     out = Path(out)
@@ -105,6 +154,34 @@ def _restore_sigint() -> None:
     if signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
         with contextlib.suppress(ValueError, TypeError):
             signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
+def install_startup_guard() -> None:
+    """Make a Ctrl-C while a ``python -m`` command is still importing exit 130 with one line.
+
+    Installed by ``gamut/__init__`` while ``runpy`` loads a ``-m`` module (``sys.argv[0]`` is
+    still ``"-m"``), before the module's imports (numpy, numba, CasADi) run; once ``main``
+    runs, :func:`run_command` handles the interrupt. Other exceptions go to the previous hook.
+    """
+    previous = sys.excepthook
+
+    def hook(kind, value, tb):
+        if issubclass(kind, KeyboardInterrupt):
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+            name = os.path.basename(sys.argv[0]) if sys.argv and sys.argv[0] != "-m" else "command"
+            print(f"python -m {_module_name() or name}: interrupted while starting; nothing was written",
+                  file=sys.stderr, flush=True)
+            os._exit(EXIT_INTERRUPTED)
+        previous(kind, value, tb)
+
+    sys.excepthook = hook
+
+
+def _module_name() -> str:
+    main = sys.modules.get("__main__")
+    spec = getattr(main, "__spec__", None)
+    name = getattr(spec, "name", "") or ""
+    return name[:-len(".__main__")] if name.endswith(".__main__") else name
 
 
 def run_command(prog: str, body: Callable[[], int | None], *,

@@ -15,6 +15,11 @@ that needs the compiled kernels (numba) is imported on first use of its name, so
 ``import halftone.folder`` stays light for the device side.
 """
 
+import sys
+
+if sys.argv[:1] == ["-m"]:  # `python -m halftone|benchmarks` is loading: gamut's start-up guard
+    import gamut  # noqa: F401  (installs it; see gamut.cli.install_startup_guard)
+
 import importlib
 import sys
 import types

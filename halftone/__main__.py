@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gamut.cli import ArgumentParser, BadInput, run_command
+from gamut.cli import ArgumentParser, BadInput, positive_int, run_command
 
 from . import DIFFUSION_METHODS, SeparationFolderError, SeparationWriter, replacing_folder, stream_halftone
 from .resample import RESAMPLE_METHODS, printer_shape, resample_bands
@@ -32,16 +32,6 @@ def _limit(text: str) -> tuple[str, float]:
         return ink, float(cap)
     except ValueError:
         raise argparse.ArgumentTypeError(f"--limit {text!r}: expected INK=CAP, e.g. white=0.8") from None
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"{value} must be > 0")
-    return value
 
 
 def _load_weights(path: str) -> np.ndarray:
@@ -84,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--dpi", type=float, default=600.0)
     parser.add_argument("--limit", type=_limit, action="append", default=[],
                         help="coverage cap of a physical ink, INK=CAP (repeatable)")
-    parser.add_argument("--band-rows", type=_positive_int, default=64)
+    parser.add_argument("--band-rows", type=positive_int, default=64)
     args = parser.parse_args(argv)
     return run_command(PROG, lambda: _run(args), bad_input=(SeparationFolderError,))
 

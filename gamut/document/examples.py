@@ -18,7 +18,6 @@ References
 
 from __future__ import annotations
 
-import argparse
 import importlib
 import sys
 from pathlib import Path
@@ -27,13 +26,16 @@ import numpy as np
 from numpy.typing import NDArray
 from skimage.draw import disk, polygon
 
+from ..cli import ArgumentParser, OutputError, check_memory, finite_positive, run_command
 from .build import basis_document, pbr_document
 from .errors import DocumentError
 from .files import save
 from .schema import Page
 from .model import Document
 
-__all__ = ["FONT_5X7", "text_mask", "card", "gold_and_plastic", "figure9", "main"]
+__all__ = ["FONT_5X7", "text_mask", "card", "gold_and_plastic", "figure9", "memory_need", "main"]
+
+PROG = "python -m gamut.document.examples"
 
 #: A 5 x 7 bitmap font: each glyph is seven rows of five cells, ``#`` = ink.
 FONT_5X7: dict[str, tuple[str, ...]] = {
@@ -209,12 +211,31 @@ def figure9(ppi: float = 100.0, width: int = 256, height: int = 128) -> dict[str
     return out
 
 
+#: Peak bytes per page pixel of the builders (tracemalloc: card 611, gold_and_plastic 20),
+#: rounded up for saving, which holds the encoded images too.
+_BYTES_PER_PIXEL = {"card": (640, (85.6, 54.0)), "pbr-gold-plastic": (64, (100.0, 70.0))}
+
+
+def memory_need(ppi: float) -> float:
+    """Bytes the largest example needs at ``ppi`` (checked before any is built)."""
+    return max(b * (w / 25.4 * ppi) * (h / 25.4 * ppi) for b, (w, h) in _BYTES_PER_PIXEL.values())
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m gamut.document.examples", description=__doc__.splitlines()[0])
+    parser = ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
     parser.add_argument("outdir", type=Path)
-    parser.add_argument("--ppi", type=float, default=None, help="resolution of every example (default: each its own)")
+    parser.add_argument("--ppi", type=finite_positive, default=None,
+                        help="resolution of every example (default: each its own)")
     args = parser.parse_args(argv)
-    args.outdir.mkdir(parents=True, exist_ok=True)
+    return run_command(PROG, lambda: _run(args), bad_input=(DocumentError,))
+
+
+def _run(args) -> int:
+    check_memory(memory_need(args.ppi or 300.0), f"--ppi {args.ppi:g}" if args.ppi else "the examples")
+    try:
+        args.outdir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(exc.errno, f"cannot create the folder: {exc.strerror}", str(args.outdir)) from None
     kw = {} if args.ppi is None else {"ppi": args.ppi}
     docs = {"card": card(**kw), "pbr-gold-plastic": gold_and_plastic(**kw)}
     try:
@@ -225,12 +246,10 @@ def main(argv: list[str] | None = None) -> int:
         path = args.outdir / f"{name}.svbrdf"
         try:
             save(doc, path)
-        except (DocumentError, ValueError, OSError) as exc:
-            print(f"{path}: {exc}", file=sys.stderr)
-            return 2
+        except PermissionError as exc:
+            raise OutputError(exc.errno, f"cannot write: {exc.strerror}", str(path)) from None
         print(f"{path}: {doc.width} x {doc.height} px, {doc.form}")
     return 0
-
 
 if __name__ == "__main__":
     sys.exit(main())

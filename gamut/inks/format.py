@@ -486,6 +486,8 @@ def read_inkset(path: str | Path, n_theta: int | None = None) -> InkSet:
         doc = json.loads(text)
     except json.JSONDecodeError as exc:
         raise InkSetError(f"{src}: not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})") from None
+    except RecursionError:
+        raise InkSetError(f"{src}: JSON nested too deeply to be an ink set") from None
     if not isinstance(doc, dict):
         raise _fail(src, "(top level)", "expected a JSON object")
     fmt = _require(doc, "format", src, "", str)
