@@ -33,7 +33,8 @@ from .cli import ArgumentParser, atomic_output, run_command
 from .inks import InkSet, InkSetError, load_inkset
 from .metric import EnvironmentMetric, get_metric
 from .project import ProjectionError, project
-from .render import encode_srgb8, sphere_image
+from .envmap import EnvMap, read_envmap
+from .proofsheet import LIGHT_LABELS, MIN_TILE, EnvironmentView, Tile, render_sphere, write_sheet
 
 __all__ = ["ComparisonJob", "PRESETS", "data_folder", "compare_material", "main"]
 
@@ -61,6 +62,12 @@ PRESETS: dict[str, tuple[ComparisonJob, ...]] = {
 }
 
 
+#: Working width of the HDR maps of the comparison sheets: 128 x 64 texels (a quarter of the
+#: proof sheet's default work); the reflection of a mirror-like material is filtered over
+#: about 1.4 degrees of half vector instead of 0.7, i.e. slightly softer.
+_ENV_WIDTH = 128
+
+
 def data_folder(given: str | Path | None = None) -> Path:
     """The reference data folder: ``given``, else ``$PRINTERD_DATA``, else ``shared/data`` beside the checkout."""
     if given:
@@ -79,10 +86,13 @@ def _gamut(inks: InkSet, subset: str) -> InkSet:
     return inks.subset(predicate=subset)
 
 
-def compare_material(rho: np.ndarray, inks: InkSet, metrics: tuple[str, ...], env: EnvironmentMetric | None,
-                     size: int = 128) -> tuple[list[list[np.ndarray]], list[str], list[str], dict[str, dict[str, float]]]:
+def compare_material(rho: np.ndarray, inks: InkSet, metrics: tuple[str, ...], env: EnvironmentView | EnvMap | EnvironmentMetric | None,
+                     size: int = MIN_TILE) -> tuple[list[list[Tile]], list[str], list[str], dict[str, dict[str, float]]]:
     """Render target and projections; returns (tiles[row][col], row labels, column labels, distances).
 
+    Tiles are :class:`gamut.proofsheet.Tile` s (antialiased spheres; the environment row
+    through a prefiltered :class:`gamut.proofsheet.EnvironmentView`), the first row's captioned
+    with the projection's distance from the target under the 1/f metric.
     ``distances[metric_used][metric_measured]`` is the distance of the projection made with
     ``metric_used`` from the target, measured with ``metric_measured``.
     """
@@ -95,39 +105,25 @@ def compare_material(rho: np.ndarray, inks: InkSet, metrics: tuple[str, ...], en
         mixed = res.mixed_curves(inks)
         curves.append((name, mixed))
         distances[name] = {k: float(mm.distance(mixed, rho)) for k, mm in metric_objs.items()}
-    views: list[tuple[str, object]] = [("1/f environment", "1/f"), ("point light", "point")]
+    views: list[tuple[str, object]] = [(LIGHT_LABELS["1/f"], "1/f"), (LIGHT_LABELS["point"], "point")]
     if env is not None:
-        views.append((f"{Path(getattr(env.envmap, 'name', 'environment')).name}", env))
-    tiles = [[sphere_image(c, view, size) for _, c in curves] for _, view in views]
+        if not isinstance(env, EnvironmentView):  # an EnvironmentMetric or the map itself
+            env = EnvironmentView(getattr(env, "envmap", env), size=size, n_theta=inks.n_theta, env_width=_ENV_WIDTH)
+        views.append((Path(str(env.name)).stem, env))
+    one_over_f = get_metric("1/f", n_theta=inks.n_theta)
+    tiles = [[render_sphere(c, view, size) for _, c in curves] for _, view in views]
+    for j, (name, c) in enumerate(curves):
+        if name != "target":
+            tiles[0][j].caption = f"\u0394E 1/f {float(one_over_f.distance(c, rho)):.2f}"
     return tiles, [v for v, _ in views], [f"{n}" if n == "target" else f"mapped: {n}" for n, _ in curves], distances
 
 
-def _figure(path: Path, title: str, tiles, rows, cols) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(len(rows), len(cols), figsize=(2.0 * len(cols), 2.0 * len(rows) + 0.4), squeeze=False)
-    for i, row in enumerate(tiles):
-        for j, tile in enumerate(row):
-            ax = axes[i][j]
-            ax.imshow(encode_srgb8(tile))
-            ax.set_xticks([])
-            ax.set_yticks([])
-            if i == 0:
-                ax.set_title(cols[j], fontsize=8)
-            if j == 0:
-                ax.set_ylabel(rows[i], fontsize=8)
-    fig.suptitle(title, fontsize=9)
-    fig.tight_layout()
-    with atomic_output(path) as tmp:  # a failure or Ctrl-C leaves no truncated PNG at path
-        fig.savefig(tmp, dpi=100, format="png")
-    plt.close(fig)
+def _figure(path: Path, title: str, tiles, rows, cols, notes=()) -> None:
+    write_sheet(path, tiles, rows, cols, title, list(notes))
 
 
 def run_jobs(jobs: list[ComparisonJob], data: Path, out: Path, inkset: str = "alps-reference",
-             env_path: Path | None = None, size: int = 128) -> list[Path]:
+             env_path: Path | None = None, size: int = MIN_TILE) -> list[Path]:
     """Render every job into ``out``; returns the PNGs written (and writes ``summary.csv``)."""
     from .merl import read_merl_slice
 
@@ -137,7 +133,9 @@ def run_jobs(jobs: list[ComparisonJob], data: Path, out: Path, inkset: str = "al
             raise FileNotFoundError(f"{job.material}: no MERL slice {slice_path.name} in {data / 'merl'}")
     out.mkdir(parents=True, exist_ok=True)
     inks = load_inkset(inkset)
-    env = EnvironmentMetric(env_path, n_theta=inks.n_theta, size=size) if env_path is not None else None
+    # built once (size^2 x n_theta operator), reused by every job
+    env = (EnvironmentView(read_envmap(env_path), size=size, n_theta=inks.n_theta, env_width=_ENV_WIDTH)
+           if env_path is not None else None)
     written, summary = [], []
     for job in jobs:
         rho = read_merl_slice(data / "merl" / f"{job.material}.slice", inks.n_theta)
@@ -145,7 +143,9 @@ def run_jobs(jobs: list[ComparisonJob], data: Path, out: Path, inkset: str = "al
         tiles, rows, cols, dist = compare_material(rho, gamut, job.metrics, env, size)
         suffix = "" if job.subset == "all" else f"-{job.subset}"
         path = out / f"{job.material}{suffix}.png"
-        _figure(path, f"{job.material} on {gamut.name} ({len(gamut)} inks)", tiles, rows, cols)
+        _figure(path, f"{job.material} on {gamut.name} ({len(gamut)} composites)", tiles, rows, cols,
+                [f"Columns: the MERL target and its projections onto the gamut under each metric; "
+                 f"\u0394E = distance under the 1/f metric."])
         written.append(path)
         for used, row in dist.items():
             for measured, value in row.items():
@@ -166,9 +166,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--env", type=Path, help="HDR lat-long map for the third row (default: envmaps/uffizi.hdr)")
     parser.add_argument("--data", help="reference data folder (merl/, envmaps/)")
     parser.add_argument("--inkset", default="alps-reference", help="shipped ink-set name or file")
-    parser.add_argument("--size", type=int, default=128, help="sphere size in pixels")
+    parser.add_argument("--size", type=int, default=MIN_TILE, help=f"sphere size in pixels (at least {MIN_TILE})")
     parser.add_argument("--out", type=Path, required=True, help="output folder")
     args = parser.parse_args(argv)
+    if args.size < MIN_TILE:
+        print(f"python -m gamut.compare: --size {args.size}: proof-sheet tiles are at least {MIN_TILE} pixels",
+              file=sys.stderr)
+        return 2
     data = data_folder(args.data)
     if args.preset:
         jobs = list(PRESETS[args.preset])

@@ -1,83 +1,319 @@
-"""Render every svBRDF test case with every mapping method to PNG.
+"""The paper's svBRDF figures (Pereira and Rusinkiewicz 2012, figures 9-13) as proof sheets.
 
-``python -m gamut.figures --out DIR [--size N] [--methods clip,compress,gradient,cluster]
-[--cases gradient,noise,edge,...]`` writes, per case, ``<case>.png``: the target above the
-mappings in the order of figure 9 of Pereira and Rusinkiewicz (2012) (compression, clipping,
-gradient, cluster), each a cylinder under the 1/f environment above the same under a point
-light (:func:`gamut.svbrdf.render.render_comparison`), and ``<case>-<method>.png`` for each
-alone. The gradient method is skipped above 64 x 64 pixels (it is too slow there).
+``python -m gamut.figures --out DIR [--figures 9,10,11,12,13] [--size N]`` maps each test case
+of :mod:`gamut.testcases` with the methods the paper shows and writes one labelled sheet per
+figure (:mod:`gamut.proofsheet`: rows = method and lighting, columns = case or gamut, each
+tile the svBRDF on a cylinder, captions with the mean Delta E under the 1/f metric and the
+share of the target's contrast kept; the gamut is stated under the grid):
+
+``figure9.png``
+    the three figure-9 cylinders on the paper's two-ink gamut (diffuse + specular), mapped by
+    compression, clipping, the gradient method and the cluster method (:data:`FIGURE9_PARAMS`).
+``figure10.png`` ... ``figure13.png``
+    target, clipping and the cluster method on a restricted gamut chosen so that clipping
+    visibly loses the contrast (:data:`RESTRICTED`, stated in the sheet).
+``figure4-<material>.png`` ... ``figure7.png``
+    the MERL comparisons of :mod:`gamut.compare` (figures 4-7: metrics, natural lighting, the
+    diffuse-only gamut, aluminium without foils), when the reference data folder is there
+    (``--data``, else as :func:`gamut.compare.data_folder`); skipped with a message if not.
+``figure12.png``
+    the dove clipped onto the progressively restricted gamuts of
+    :func:`gamut.testcases.restricted_gamuts` (the paper's progression), and the cluster method on
+    the most restricted one.
+
+References
+----------
+.. [PR12] T. Pereira, S. Rusinkiewicz, "Gamut Mapping Spatially Varying Reflectance with an
+   Improved BRDF Similarity Metric", EGSR 2012, section 6, figures 9-13.
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import sys
+import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from gamut.render import write_png
-from gamut.svbrdf import MAPPING_METHODS, map_svbrdf
-from gamut.svbrdf.render import render_comparison
-from gamut.testcases import all_cases
+from gamut.inks import InkSet, load_inkset
+from gamut.metric import get_metric
+from gamut.proofsheet import LIGHT_LABELS, MIN_TILE, Tile, render_cylinder_tile, write_sheet
+from gamut.svbrdf import map_svbrdf
+from gamut.svbrdf import contrast as C
+from gamut.testcases import (SvbrdfCase, figure9_cases, figure10_case, figure11_case, figure12_case,
+                             figure13_case, restricted_gamuts)
 
-__all__ = ["FIGURE_ORDER", "render_case", "main"]
+__all__ = ["FIGURE_ORDER", "FIGURE9_PARAMS", "CLUSTER_PARAMS", "RESTRICTED", "FigureSheet", "region_contrast",
+           "restricted_case", "MERL_FIGURES", "merl_sheets", "figure9_sheet", "restricted_sheet", "figure12_sheet", "build_figure", "main"]
 
 #: Methods top to bottom, as in the paper's figure 9.
 FIGURE_ORDER = ("compress", "clip", "gradient", "cluster")
-_GRADIENT_LIMIT = 64 * 64
+#: Parameters of the coupled methods on figure 9 (docs/svbrdf-mapping.md: what alpha means).
+FIGURE9_PARAMS = {"gradient": {"alpha": 3000.0}, "cluster": {"alpha": 16384.0}}
+#: Parameters of the cluster method on figures 10-13.
+CLUSTER_PARAMS = {"alpha": 1024.0}
+_LIGHTS = ("1/f", "point")
 
 
-def render_case(case, methods=FIGURE_ORDER, seed: int = 0) -> dict[str, np.ndarray]:
-    """Linear renderings of the target and of each method's mapping of ``case``."""
-    curves = case.curves()
-    images = {"target": render_comparison(curves)}
-    for method in methods:
-        if method == "gradient" and curves.shape[0] * curves.shape[1] > _GRADIENT_LIMIT:
-            continue
-        result = map_svbrdf(curves, case.inkset, method=method, seed=seed)
-        images[method] = render_comparison(result.mapped_curves())
-    return images
+#: Figures 10-13: the restricted gamut of each (a function of the reference ink set) and what
+#: it is, in words for the sheet.
+RESTRICTED: dict[int, tuple] = {
+    10: (lambda inks: inks.without("silver", "magenta", "yellow"),
+         "alps-reference without silver, magenta and yellow (gold foil, cyan, black, white, finish)"),
+    11: (lambda inks: inks.without("cyan", "magenta"),
+         "alps-reference without cyan and magenta, every ink at 90 %"),
+    12: (lambda inks: inks.subset(predicate="diffuse-only"), "alps-reference, diffuse inks only"),
+    13: (lambda inks: inks.subset(predicate="no-foil"), "alps-reference without foils (silver, gold)"),
+}
+
+
+def restricted_case(number: int, size: int = 32) -> tuple[SvbrdfCase, tuple[int, ...], str]:
+    """Figure ``number`` (10-13)'s case on its restricted gamut, the bases whose regions'
+    contrast is measured, and the gamut's description."""
+    make, text = RESTRICTED[number]
+    inks = make(load_inkset("alps-reference"))
+    if number == 10:
+        return figure10_case(size, size, inkset=inks), (0, 1), text
+    if number == 11:
+        return figure11_case(size, size, inkset=inks), (0, 1, 2), text
+    if number == 12:
+        case = figure12_case(size, size)
+        return SvbrdfCase(case.name, case.basis_curves, case.weights, inks, case.basis_names,
+                          case.description), (0, 1), text
+    if number == 13:
+        return figure13_case(size, size, inkset=inks), (0, 1), text
+    raise KeyError(f"figure {number}: not one of {sorted(RESTRICTED)}")
+
+
+def region_contrast(case: SvbrdfCase, curves: np.ndarray, bases=None, metric=None) -> float:
+    """Mean distance between the mean curves of the regions where each of ``bases`` dominates
+    the weights (regions under 5 % of the pixels left out): the contrast between materials."""
+    metric = metric if metric is not None else get_metric("1/f")
+    labels = np.argmax(case.weights, axis=-1)
+    bases = range(case.weights.shape[-1]) if bases is None else bases
+    means = [curves[labels == b].mean(axis=0) for b in bases if (labels == b).mean() > 0.05]
+    if len(means) < 2:
+        raise ValueError(f"{case.name}: fewer than two regions of the bases {tuple(bases)}")
+    return float(np.mean([metric.distance(a, b) for a, b in itertools.combinations(means, 2)]))
+
+
+@dataclass
+class FigureSheet:
+    """One figure: the grid for :func:`gamut.proofsheet.write_sheet` and what was measured."""
+
+    name: str
+    tiles: list
+    rows: list
+    cols: list
+    title: str
+    notes: list = field(default_factory=list)
+    measures: dict = field(default_factory=dict)
+
+    def write(self, folder: Path) -> Path:
+        path = Path(folder) / f"{self.name}.png"
+        write_sheet(path, self.tiles, self.rows, self.cols, self.title, self.notes)
+        return path
+
+
+def _tiles(curves: np.ndarray, caption: str = "") -> list[Tile]:
+    """The (1/f, point) cylinder tiles of ``curves``, columns repeated to the minimum width."""
+    k = max(1, -(-MIN_TILE // curves.shape[1]))
+    wide = np.repeat(curves, k, axis=1)
+    tiles = [render_cylinder_tile(wide, light, MIN_TILE) for light in _LIGHTS]
+    tiles[0].caption = caption
+    return tiles
+
+
+def _mean_de(target, mapped, metric) -> float:
+    return float(np.mean(metric.distance(target, mapped)))
+
+
+def figure9_sheet(width: int = 32, height: int = 8, seed: int = 0) -> FigureSheet:
+    """Figure 9: the three cylinders, every method, on the two-ink gamut."""
+    metric = get_metric("1/f")
+    cases = figure9_cases(width, height, seed=seed)
+    rows_by: dict[str, list] = {}
+    measures: dict = {}
+    for cname, case in cases.items():
+        target = case.curves()
+        rows_by.setdefault("target", []).append(_tiles(target, "target"))
+        for method in FIGURE_ORDER:
+            mapped = map_svbrdf(target, case.inkset, method=method, seed=seed,
+                                **FIGURE9_PARAMS.get(method, {})).mapped_curves()
+            if cname == "edge":
+                e = case.edge_column
+                kept = C.edge_contrast(mapped, metric, e) / C.edge_contrast(target, metric, e)
+                extra = f", edge {100 * kept:.0f} %, halo {C.side_spread(mapped, metric, e):.1f}"
+            else:
+                kept = C.contrast_ratio(target, mapped, metric, step=max(width // 8, 1))
+                extra = f", contrast {100 * kept:.0f} %"
+            de = _mean_de(target, mapped, metric)
+            measures[(cname, method)] = {"delta_e": de, "kept": kept}
+            rows_by.setdefault(method, []).append(_tiles(mapped, f"\u0394E {de:.1f}{extra}"))
+    tiles, rows = [], []
+    for key in ("target",) + FIGURE_ORDER:
+        for li, light in enumerate(_LIGHTS):
+            tiles.append([pair[li] for pair in rows_by[key]])
+            rows.append(f"{key} \u00b7 {LIGHT_LABELS[light]}")
+    notes = ["Gamut: convex combinations of a diffuse ink (Lambert 0.55) and a specular ink (Ward 0.04/0.25/0.06); "
+             "the metals are out of it.",
+             f"gradient alpha {FIGURE9_PARAMS['gradient']['alpha']:g} (quadratic difference term, grid-scaled), "
+             f"cluster alpha {FIGURE9_PARAMS['cluster']['alpha']:g}, 16 clusters; "
+             "\u0394E = mean per pixel under the 1/f metric."]
+    cols = ["specular \u2192 metallic", "noisy diffuse \u2192 specular \u2192 metallic", "bright | satin metal"]
+    return FigureSheet("figure9", tiles, rows, cols, "Figure 9: four svBRDF mappings on the two-ink gamut",
+                       notes, measures)
+
+
+def _restricted_columns(case: SvbrdfCase, bases, metric, seed: int) -> tuple[list, dict]:
+    target = case.curves()
+    ct = region_contrast(case, target, bases, metric)
+    clip = map_svbrdf(target, case.inkset, method="clip", seed=seed).mapped_curves()
+    cluster = map_svbrdf(target, case.inkset, method="cluster", seed=seed, **CLUSTER_PARAMS).mapped_curves()
+    cols, measures = [], {"target_contrast": ct}
+    cols.append(_tiles(target, f"contrast {ct:.1f}"))
+    for name, mapped in (("clip", clip), ("cluster", cluster)):
+        c = region_contrast(case, mapped, bases, metric)
+        de = _mean_de(target, mapped, metric)
+        measures[name] = {"contrast": c, "delta_e": de}
+        cols.append(_tiles(mapped, f"\u0394E {de:.1f}, contrast {100 * c / ct:.0f} %"))
+    return cols, measures
+
+
+_TITLES = {10: "Figure 10: copper and brass", 11: "Figure 11: darker inks, 25 % white mixed in",
+           12: "Figure 12: a glossy dove on restricted gamuts", 13: "Figure 13: brass, mapped brass and black"}
+
+
+def restricted_sheet(number: int, size: int = 32, seed: int = 0) -> FigureSheet:
+    """Figures 10, 11, 13: target, clipping and the cluster method on the restricted gamut."""
+    metric = get_metric("1/f")
+    case, bases, text = restricted_case(number, size)
+    cols, measures = _restricted_columns(case, bases, metric, seed)
+    tiles = [[c[li] for c in cols] for li in range(len(_LIGHTS))]
+    rows = [LIGHT_LABELS[light] for light in _LIGHTS]
+    notes = [f"Gamut: {text} ({len(case.inkset)} composites).",
+             f"Contrast = mean 1/f distance between the regions of {', '.join(case.basis_names[b] for b in bases)}; "
+             f"cluster alpha {CLUSTER_PARAMS['alpha']:g}, 16 clusters."]
+    return FigureSheet(f"figure{number}", tiles, rows, ["target", "clip", "cluster"], _TITLES[number], notes,
+                       measures)
+
+
+def figure12_sheet(size: int = 32, seed: int = 0) -> FigureSheet:
+    """Figure 12: the dove clipped onto each restricted gamut, and cluster on the last one."""
+    metric = get_metric("1/f")
+    full = load_inkset("alps-reference")
+    base = figure12_case(size, size)
+    target = base.curves()
+    ct = region_contrast(base, target, (0, 1), metric)
+    cols = [_tiles(target, f"contrast {ct:.1f}")]
+    names = ["target"]
+    measures: dict = {"target_contrast": ct}
+    gamuts = restricted_gamuts(full)
+    for gname, inks in gamuts.items():
+        mapped = map_svbrdf(target, inks, method="clip", seed=seed).mapped_curves()
+        c, de = region_contrast(base, mapped, (0, 1), metric), _mean_de(target, mapped, metric)
+        measures[("clip", gname)] = {"contrast": c, "delta_e": de}
+        cols.append(_tiles(mapped, f"\u0394E {de:.1f}, contrast {100 * c / ct:.0f} %"))
+        names.append(f"clip: {gname} ({len(inks)})")
+    mapped = map_svbrdf(target, gamuts["diffuse-only"], method="cluster", seed=seed, **CLUSTER_PARAMS).mapped_curves()
+    c, de = region_contrast(base, mapped, (0, 1), metric), _mean_de(target, mapped, metric)
+    measures[("cluster", "diffuse-only")] = {"contrast": c, "delta_e": de}
+    cols.append(_tiles(mapped, f"\u0394E {de:.1f}, contrast {100 * c / ct:.0f} %"))
+    names.append("cluster: diffuse-only")
+    tiles = [[col[li] for col in cols] for li in range(len(_LIGHTS))]
+    notes = ["Gamuts (composites): full alps-reference; no-foil = without silver and gold; "
+             "no-foil-no-finish = also without the gloss finish; diffuse-only = neither.",
+             "Contrast = 1/f distance between the dove's and the ground's mean; "
+             f"cluster alpha {CLUSTER_PARAMS['alpha']:g}."]
+    return FigureSheet("figure12", tiles, [LIGHT_LABELS[light] for light in _LIGHTS], names, _TITLES[12], notes,
+                       measures)
+
+
+#: Figures 4-7: (MERL material, gamut subset, metrics, environment map or None) per sheet.
+MERL_FIGURES: dict[int, tuple] = {
+    4: (("gold-metallic-paint", "all", ("1/f", "theta-h-l2", "point"), None),
+        ("chrome", "all", ("1/f", "theta-h-l2", "point"), None),
+        ("red-plastic", "all", ("1/f", "cosine", "point"), None)),
+    5: (("blue-metallic-paint", "all", ("1/f", "point"), "uffizi.hdr"),
+        ("gold-metallic-paint", "all", ("1/f", "point"), "grace.hdr")),
+    6: (("green-metallic-paint2", "diffuse-only", ("1/f", "point"), None),),
+    7: (("aluminium", "no-foil", ("1/f", "theta-h-l2", "point"), None),),
+}
+
+
+def merl_sheets(number: int, data: Path, inkset: str = "alps-reference") -> list[FigureSheet]:
+    """The sheets of figure ``number`` (4-7): MERL targets and their projections (one per
+    material), through :func:`gamut.compare.compare_material`."""
+    from gamut.compare import _gamut, compare_material
+    from gamut.envmap import read_envmap
+    from gamut.merl import read_merl_slice
+
+    inks = load_inkset(inkset)
+    jobs = MERL_FIGURES[number]
+    sheets = []
+    for material, subset, metrics, env_name in jobs:
+        rho = read_merl_slice(Path(data) / "merl" / f"{material}.slice", inks.n_theta)
+        gamut = _gamut(inks, subset)
+        env = read_envmap(Path(data) / "envmaps" / env_name) if env_name else None
+        tiles, rows, cols, _ = compare_material(rho, gamut, metrics, env)
+        name = f"figure{number}" if len(jobs) == 1 else f"figure{number}-{material}"
+        notes = [f"Gamut: {gamut.name} ({len(gamut)} composites); columns: the MERL target and its projection "
+                 f"under each metric; \u0394E = distance under the 1/f metric."]
+        sheets.append(FigureSheet(name, tiles, rows, cols, f"Figure {number}: {material}", notes))
+    return sheets
+
+
+def build_figure(number: int, size: int = 32, seed: int = 0) -> FigureSheet:
+    """The sheet of figure ``number`` (9-13)."""
+    if number == 9:
+        return figure9_sheet(size, max(size // 4, 2), seed)
+    if number == 12:
+        return figure12_sheet(size, seed)
+    if number in RESTRICTED:
+        return restricted_sheet(number, size, seed)
+    raise KeyError(f"figure {number}: not one of 9, 10, 11, 12, 13")
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m gamut.figures", description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, required=True, help="output folder (created)")
     parser.add_argument("--size", type=int, default=32, help="case width in pixels (default 32)")
-    parser.add_argument("--methods", default=",".join(FIGURE_ORDER))
-    parser.add_argument("--cases", default=None, help="comma-separated case names (default all)")
-    parser.add_argument("--exposure", type=float, default=0.7)
+    parser.add_argument("--figures", default="4,5,6,7,9,10,11,12,13", help="comma-separated figure numbers")
+    parser.add_argument("--data", help="reference data folder (merl/, envmaps/) for figures 4-7")
     args = parser.parse_args(argv)
-    methods = [m for m in args.methods.split(",") if m]
-    unknown = [m for m in methods if m not in MAPPING_METHODS]
+    try:
+        numbers = [int(x) for x in args.figures.split(",") if x]
+    except ValueError:
+        print(f"--figures {args.figures!r}: expected comma-separated numbers among 4-7 and 9-13", file=sys.stderr)
+        return 2
+    unknown = [n for n in numbers if n not in MERL_FIGURES and n not in (9, 10, 11, 12, 13)]
     if unknown:
-        print(f"unknown method(s) {', '.join(unknown)}; known: {', '.join(MAPPING_METHODS)}", file=sys.stderr)
+        print(f"unknown figure(s) {', '.join(map(str, unknown))}; known: 4-7, 9-13", file=sys.stderr)
         return 2
-    if args.size < 4:
-        print("--size must be at least 4", file=sys.stderr)
+    if args.size < 8:
+        print("--size must be at least 8", file=sys.stderr)
         return 2
-    cases = all_cases(args.size)
-    if args.cases:
-        wanted = args.cases.split(",")
-        missing = [c for c in wanted if c not in cases]
-        if missing:
-            print(f"unknown case(s) {', '.join(missing)}; known: {', '.join(cases)}", file=sys.stderr)
-            return 2
-        cases = {k: cases[k] for k in wanted}
     try:
         args.out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:  # a file of that name, no permission
         print(f"--out {args.out}: cannot create the folder: {exc.strerror or exc}", file=sys.stderr)
         return 2
-    for name, case in cases.items():
-        images = render_case(case, methods)
-        for label, img in images.items():
-            write_png(args.out / f"{name}-{label}.png", img, exposure=args.exposure)
-        sep = np.zeros((3,) + next(iter(images.values())).shape[1:])
-        sep[..., 1] = 1.0  # the paper's green line below the target
-        stacked = [images["target"], sep] + [x for k, v in images.items() if k != "target" for x in (v, sep * 0)]
-        write_png(args.out / f"{name}.png", np.concatenate(stacked[:-1]), exposure=args.exposure)
-        print(f"{args.out / (name + '.png')}: {', '.join(images)}")
+    from gamut.compare import data_folder
+
+    data = data_folder(args.data)
+    for n in numbers:
+        t0 = time.perf_counter()
+        if n in MERL_FIGURES:
+            if not (data / "merl").is_dir():
+                print(f"figure {n}: skipped, no MERL data in {data / 'merl'} (give --data)", file=sys.stderr)
+                continue
+            paths = [sheet.write(args.out) for sheet in merl_sheets(n, data)]
+        else:
+            paths = [build_figure(n, args.size).write(args.out)]
+        print(f"{', '.join(map(str, paths))} ({time.perf_counter() - t0:.1f} s)")
     return 0
 
 

@@ -12,13 +12,13 @@ from gamut.compare import compare_material, main
 def test_compare_one_material_with_no_foil_subset(data_dir, merl_dir, envmap_dir, tmp_path):
     out = tmp_path / "pictures"
     rc = main(["--materials", "aluminium", "--metrics", "1/f,point", "--subsets", "all,no-foil",
-               "--env", str(envmap_dir / "grace.hdr"), "--data", str(data_dir), "--size", "24", "--out", str(out)])
+               "--env", str(envmap_dir / "grace.hdr"), "--data", str(data_dir), "--size", "192", "--out", str(out)])
     assert rc == 0
     for name in ("aluminium.png", "aluminium-no-foil.png"):
         buf = oiio.ImageBuf(str(out / name))
         assert not buf.has_error, buf.geterror()
         spec = buf.spec()
-        assert spec.width > 100 and spec.height > 100 and spec.nchannels >= 3
+        assert spec.width > 3 * 192 and spec.height > 3 * 192 and spec.nchannels >= 3  # 3 x 3 tiles
     rows = list(csv.DictReader((out / "summary.csv").open()))
     assert len(rows) == 2 * 2 * 2  # subsets x projected-with x measured-with
     dist = {(r["subset"], r["projected_with"], r["measured_with"]): float(r["distance"]) for r in rows}
@@ -44,7 +44,8 @@ def test_compare_material_on_an_ink_set_of_45_bins():
     inks = load_inkset("alps-reference", n_theta=45)
     rho = ward(0.05, 0.4, 0.08, n_theta=45)
     tiles, rows, cols, dist = compare_material(rho, inks, ("1/f", "point"), None, size=16)
-    assert len(tiles) == 2 and len(tiles[0]) == 3 and tiles[0][0].shape == (16, 16, 3)
+    assert len(tiles) == 2 and len(tiles[0]) == 3 and tiles[0][0].shape == (16, 16)
+    assert tiles[0][0].image.shape == (16, 16, 3) and tiles[0][1].caption.startswith("\u0394E 1/f")
     # each metric's own projection is the nearest under that metric
     assert dist["1/f"]["1/f"] <= dist["point"]["1/f"] + 1e-6
     assert dist["point"]["point"] <= dist["1/f"]["point"] + 1e-6
@@ -53,8 +54,15 @@ def test_compare_material_on_an_ink_set_of_45_bins():
 def test_compare_out_that_is_a_file_is_an_error_not_a_traceback(data_dir, merl_dir, tmp_path, capsys):
     taken = tmp_path / "taken"
     taken.write_text("")
-    rc = main(["--materials", "aluminium", "--metrics", "1/f", "--data", str(data_dir), "--size", "8",
+    rc = main(["--materials", "aluminium", "--metrics", "1/f", "--data", str(data_dir), "--size", "192",
                "--out", str(taken)])
     assert rc == 1  # the environment: the output folder cannot be made
     err = capsys.readouterr().err
     assert err.startswith("python -m gamut.compare: ") and "taken" in err and err.count("\n") == 1
+
+
+def test_compare_refuses_tiles_below_the_proof_sheet_minimum(data_dir, tmp_path, capsys):
+    rc = main(["--materials", "aluminium", "--data", str(data_dir), "--size", "24", "--out", str(tmp_path / "o")])
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert err.startswith("python -m gamut.compare: --size 24") and err.count("\n") == 1

@@ -55,18 +55,19 @@ def test_render_rejects_bad_arguments():
 
 
 def test_figures_command_writes_pngs(tmp_path):
-    assert figures_main(["--out", str(tmp_path), "--size", "8", "--cases", "edge", "--methods", "clip,cluster"]) == 0
+    assert figures_main(["--out", str(tmp_path), "--size", "8", "--figures", "9"]) == 0
     names = sorted(p.name for p in tmp_path.iterdir())
-    assert names == ["edge-clip.png", "edge-cluster.png", "edge-target.png", "edge.png"]
-    buf = oiio.ImageBuf(str(tmp_path / "edge.png"))
-    assert buf.spec().width == 8 and buf.spec().height > 3 * 16
-    assert figures_main(["--out", str(tmp_path), "--methods", "nope"]) == 2
-    assert figures_main(["--out", str(tmp_path), "--cases", "nope"]) == 2
+    assert names == ["figure9.png"]
+    buf = oiio.ImageBuf(str(tmp_path / "figure9.png"))
+    # three cylinders side by side, ten rows (target and four methods, two lights each)
+    assert buf.spec().width > 3 * 192 and buf.spec().height > 10 * 192
+    assert figures_main(["--out", str(tmp_path), "--figures", "nope"]) == 2
+    assert figures_main(["--out", str(tmp_path), "--size", "4"]) == 2
 
 
 
 def test_figures_command_out_that_is_a_file_is_an_error_not_a_traceback(tmp_path, capsys):
     target = tmp_path / "taken"
     target.write_text("")
-    assert figures_main(["--out", str(target), "--size", "4", "--cases", "edge", "--methods", "clip"]) == 2
+    assert figures_main(["--out", str(target), "--size", "8", "--figures", "9"]) == 2
     assert "cannot create the folder" in capsys.readouterr().err
