@@ -26,7 +26,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 __all__ = ["ArgumentParser", "EXIT_OK", "EXIT_FAILED", "EXIT_BAD_INPUT", "EXIT_INTERRUPTED", "BadInput",
-           "OutputError", "atomic_output", "check_memory", "finite_positive", "memory_available", "positive_int", "install_startup_guard", "check_distinct_output", "run_command", "one_line"]
+           "OutputError", "atomic_output", "check_memory", "finite_positive", "memory_available", "positive_int", "install_startup_guard", "interrupt_after", "check_distinct_output", "run_command", "one_line"]
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 
@@ -148,10 +148,38 @@ def check_distinct_output(inputs: list[str | os.PathLike], out: str | os.PathLik
             raise BadInput(f"{out}: the output is the input {src}; choose another output file")
 
 
+@contextlib.contextmanager
+def interrupt_after() -> Iterator[None]:
+    """Defer a Ctrl-C inside a native solver call to ``KeyboardInterrupt`` once it returns.
+
+    CasADi catches a ``KeyboardInterrupt`` raised in its callbacks, prints a warning and
+    returns the IPOPT status ``NonIpopt_Exception_Thrown``, and the caller carries on: a
+    Ctrl-C was lost. Inside this block SIGINT only sets a flag (the solve, a bounded number
+    of iterations, finishes undisturbed and prints nothing); leaving the block raises
+    ``KeyboardInterrupt`` if one came. Outside the main thread, or when SIGINT is not
+    Python's default handler (a daemon's own), it does nothing.
+    """
+    import threading
+
+    previous = signal.getsignal(signal.SIGINT)
+    if (threading.current_thread() is not threading.main_thread()
+            or previous not in (signal.default_int_handler, _guard_sigint)):
+        yield
+        return
+    came: list[int] = []
+    signal.signal(signal.SIGINT, lambda signum, frame: came.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if came:
+        raise KeyboardInterrupt
+
+
 def _restore_sigint() -> None:
-    # Native solvers (IPOPT under CasADi) install their own SIGINT handler and leave it in
-    # place; the Python one must be back so the next Ctrl-C is KeyboardInterrupt.
-    if signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+    # A native library may leave its own SIGINT handler in place; the Python one must be
+    # back so the next Ctrl-C is KeyboardInterrupt.
+    if signal.getsignal(signal.SIGINT) not in (signal.default_int_handler, _guard_sigint):
         with contextlib.suppress(ValueError, TypeError):
             signal.signal(signal.SIGINT, signal.default_int_handler)
 
@@ -166,15 +194,27 @@ def install_startup_guard() -> None:
     previous = sys.excepthook
 
     def hook(kind, value, tb):
-        if issubclass(kind, KeyboardInterrupt):
+        if issubclass(kind, KeyboardInterrupt) or _SIGINT_SEEN:
             signal.signal(signal.SIGINT, signal.SIG_IGN)
-            name = os.path.basename(sys.argv[0]) if sys.argv and sys.argv[0] != "-m" else "command"
-            print(f"python -m {_module_name() or name}: interrupted while starting; nothing was written",
+            print(f"python -m {_module_name() or 'command'}: interrupted while starting; nothing was written",
                   file=sys.stderr, flush=True)
             os._exit(EXIT_INTERRUPTED)
         previous(kind, value, tb)
 
     sys.excepthook = hook
+    if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+        signal.signal(signal.SIGINT, _guard_sigint)
+
+
+#: Set by the start-up guard's SIGINT handler.
+_SIGINT_SEEN: list[int] = []
+
+
+def _guard_sigint(signum, frame):
+    # Python's own behaviour, remembered: a Ctrl-C inside a C extension's import comes out
+    # as that extension's ImportError (numpy's "PyCapsule_Import could not import").
+    _SIGINT_SEEN.append(signum)
+    raise KeyboardInterrupt
 
 
 def _module_name() -> str:
@@ -202,6 +242,10 @@ def run_command(prog: str, body: Callable[[], int | None], *,
     try:
         try:
             status = body()
+        except ImportError:
+            if _SIGINT_SEEN:  # a Ctrl-C inside a C extension's import (see the start-up guard)
+                raise KeyboardInterrupt from None
+            raise
         finally:
             _restore_sigint()
         return EXIT_OK if status is None else int(status)

@@ -38,6 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gamut.cli import run_command
 from gamut.inks import InkSet, load_inkset
 from gamut.metric import get_metric
 from gamut.proofsheet import LIGHT_LABELS, MIN_TILE, Tile, render_cylinder_tile, write_sheet
@@ -301,6 +302,10 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as exc:  # a file of that name, no permission
         print(f"--out {args.out}: cannot create the folder: {exc.strerror or exc}", file=sys.stderr)
         return 2
+    return run_command("python -m gamut.figures", lambda: _build(args, numbers))
+
+
+def _build(args: argparse.Namespace, numbers: list[int]) -> int:
     from gamut.compare import data_folder
 
     data = data_folder(args.data)

@@ -102,14 +102,17 @@ def write_png(path: str | Path, linear_or_uint8: ArrayLike, exposure: float = 1.
         img = encode_srgb8(img, exposure)
     img = np.ascontiguousarray(img)
     h, w, c = img.shape
-    out = oiio.ImageOutput.create(str(path))
-    if out is None:
-        raise ValueError(f"{path}: cannot create an image writer: {oiio.geterror()}")
-    try:
-        if not out.open(str(path), oiio.ImageSpec(w, h, c, oiio.UINT8)):
-            raise ValueError(f"{path}: cannot open for writing: {out.geterror()}")
-        if not out.write_image(img):
-            raise ValueError(f"{path}: write failed: {out.geterror()}")
-    finally:
-        out.close()
+    from .cli import atomic_output
+
+    with atomic_output(path) as tmp:  # a failure or Ctrl-C leaves no truncated PNG at path
+        out = oiio.ImageOutput.create(str(tmp))
+        if out is None:
+            raise ValueError(f"{path}: cannot create an image writer: {oiio.geterror()}")
+        try:
+            if not out.open(str(tmp), oiio.ImageSpec(w, h, c, oiio.UINT8)):
+                raise ValueError(f"{path}: cannot open for writing: {out.geterror()}")
+            if not out.write_image(img):
+                raise ValueError(f"{path}: write failed: {out.geterror()}")
+        finally:
+            out.close()
     return path

@@ -424,12 +424,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--refine", type=int, default=8, help="sub-pixel split near bright highlights (1: off)")
     parser.add_argument("--env-width", type=int, default=256, help="environment map working width")
     args = parser.parse_args(argv)
-    try:
-        run_validation(args.data, args.out, args.materials, args.maps, args.size, args.env_width, refine=args.refine)
-    except (FileNotFoundError, ValueError) as exc:
-        print(f"gamut.validate: error: {exc}", file=sys.stderr)
-        return 2
-    return 0
+    from .cli import run_command
+
+    def body() -> None:
+        run_validation(args.data, args.out, args.materials, args.maps, args.size, args.env_width,
+                       refine=args.refine)
+
+    return run_command("python -m gamut.validate", body)
 
 
 if __name__ == "__main__":

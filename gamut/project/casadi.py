@@ -28,6 +28,7 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
+from ..cli import interrupt_after
 from .objective import InkImages
 
 __all__ = ["CasadiProjector"]
@@ -201,7 +202,8 @@ class CasadiProjector:
         scale = max(self.images.evaluate(x0, target, 0, self._work), 1e-300)
         p = np.concatenate([target.T.ravel(), [scale]])
         try:
-            sol = self.solver(x0=x0, p=p, lbx=0.0, ubx=1.0, lbg=1.0, ubg=1.0)
+            with interrupt_after():  # CasADi would swallow a Ctrl-C inside IPOPT
+                sol = self.solver(x0=x0, p=p, lbx=0.0, ubx=1.0, lbg=1.0, ubg=1.0)
         except RuntimeError:
             return x0, self.images.evaluate(x0, target, 0, self._work), 0, 3
         stats = self.solver.stats()

@@ -64,6 +64,7 @@ import numpy as np
 from scipy import sparse
 from numpy.typing import NDArray
 
+from gamut.cli import interrupt_after
 from gamut.colour import LAB_A_SCALE, LAB_B_SCALE, LAB_EPSILON, LAB_L_SCALE, LAB_SLOPE, lab_f, lab_from_f
 from gamut.symbolic import perceptual_from_precoloured, perceptual_from_precoloured_sym, power_distance_sym
 
@@ -419,7 +420,8 @@ def solve_coupled(problem: CoupledProblem, x0: NDArray, *, max_iter: int = 100, 
     best = (x0 / x0.sum(axis=1, keepdims=True), vert0, edge0)
     iterations, status, kept_start = 0, "", True
     for start in (x0, interior):
-        sol = solver(x0=start.T.reshape(-1), lbx=0.0, ubx=ubx, lbg=1.0, ubg=1.0)
+        with interrupt_after():  # CasADi would swallow a Ctrl-C inside IPOPT
+            sol = solver(x0=start.T.reshape(-1), lbx=0.0, ubx=ubx, lbg=1.0, ubg=1.0)
         stats = solver.stats()
         iterations += int(stats.get("iter_count", 0))
         status = str(stats.get("return_status", ""))
