@@ -69,7 +69,7 @@ CASES = [
      _partial_job, "job"),
     ("examples-start-up", lambda t: ["gamut.document.examples", str(t / "ex"), "--ppi", "50"],
      lambda t: lambda p: _mapped(p.pid, "_multiarray_umath"), "ex"),
-    ("figures-solving", lambda t: ["gamut.figures", "--out", str(t / "fig"), "--methods", "gradient",
+    ("figures-solving", lambda t: ["gamut.figures", "--out", str(t / "fig"), "--figures", "9",
                                    "--size", "16"],
      lambda t: lambda p: _mapped(p.pid, "libipopt"), None),
 ]
