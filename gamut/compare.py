@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .cli import ArgumentParser, atomic_output, run_command
+from .cli import ArgumentParser, atomic_output, check_memory, run_command
 from .inks import InkSet, InkSetError, load_inkset
 from .metric import EnvironmentMetric, get_metric
 from .project import ProjectionError, project
@@ -157,6 +157,10 @@ def run_jobs(jobs: list[ComparisonJob], data: Path, out: Path, inkset: str = "al
     return written
 
 
+#: Bytes per sphere pixel a comparison needs at most (see :func:`main`'s size check).
+MEMORY_PER_PIXEL = 2400
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = ArgumentParser(prog="python -m gamut.compare", description=__doc__.split("\n\n")[0])
     parser.add_argument("--materials", default="chrome,gold-metallic-paint", help="comma-separated MERL names")
@@ -185,6 +189,9 @@ def main(argv: list[str] | None = None) -> int:
         env = data / "envmaps" / "uffizi.hdr"
 
     def body() -> None:
+        # Sphere images, per-pixel metric weights: measured peak ~1.1 kB per pixel of a
+        # size x size sphere (tracemalloc, 128 px), doubled for the environment row.
+        check_memory(MEMORY_PER_PIXEL * args.size ** 2, f"--size {args.size}")
         for p in run_jobs(jobs, data, args.out, args.inkset, env, args.size):
             print(p)
 

@@ -15,6 +15,7 @@ from gamut.document.examples import card, memory_need
 CASES = [
     ("gamut.document.examples", ["{t}/ex", "--ppi", "5000"], "--ppi 5000"),
     ("gamut.document.examples", ["{t}/ex", "--ppi", "1e9"], "--ppi 1e+09"),
+    ("gamut.compare", ["--out", "{t}/ex", "--size", "200000"], "--size 200000"),  # the 74 GiB
 ]
 
 
@@ -30,7 +31,7 @@ def test_too_large_is_refused_with_the_number(tmp_path, command, args, named):
     assert "Traceback" not in proc.stderr, proc.stderr
     assert proc.returncode == 2, proc.stderr
     assert proc.stderr.count("\n") == 1 and named in proc.stderr and "GiB of memory" in proc.stderr
-    assert not (tmp_path / "ex").exists()  # refused before even the output folder
+    assert not (tmp_path / "ex").exists()  # refused before even the output folder is made
 
 
 def test_memory_need_grows_with_the_page_and_bounds_the_real_peak():
