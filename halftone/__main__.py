@@ -95,9 +95,14 @@ def _run(args: argparse.Namespace) -> int:
         # Bands go to disk as they are made: memory stays at one band, whatever the page.
         with SeparationWriter(folder, inkset.physical, shape[1], shape[0],
                               dpi=(args.dpi, args.dpi), metadata=metadata) as writer:
-            for band in stream_halftone(bands, inkset, method=args.method,
-                                        limits=dict(args.limit)):
-                writer.write_band(band.planes)
+            try:
+                for band in stream_halftone(bands, inkset, method=args.method,
+                                            limits=dict(args.limit)):
+                    writer.write_band(band.planes)
+            except SeparationFolderError:
+                raise
+            except ValueError as exc:  # the weights' values (NaN, the ink count): name the file
+                raise BadInput(f"{args.weights}: {exc}") from None
     print(f"{args.out}: {shape[1]} x {shape[0]} dots, {len(inkset.physical)} separations")
     return 0
 
