@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gamut.cli import run_command
+from gamut.cli import ArgumentParser, run_command
 from gamut.inks import InkSet, load_inkset
 from gamut.metric import get_metric
 from gamut.proofsheet import LIGHT_LABELS, MIN_TILE, Tile, render_cylinder_tile, write_sheet
@@ -279,7 +279,7 @@ def build_figure(number: int, size: int = 32, seed: int = 0) -> FigureSheet:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m gamut.figures", description=__doc__.splitlines()[0])
+    parser = ArgumentParser(prog="python -m gamut.figures", description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, required=True, help="output folder (created)")
     parser.add_argument("--size", type=int, default=32, help="case width in pixels (default 32)")
     parser.add_argument("--figures", default="4,5,6,7,9,10,11,12,13", help="comma-separated figure numbers")

@@ -16,7 +16,6 @@ output: the repository's ``docs/``.
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 import time
@@ -415,7 +414,9 @@ Caveats that could move these numbers:
 
 def main(argv: list[str] | None = None) -> int:
     """Command line entry point; returns the exit status."""
-    parser = argparse.ArgumentParser(prog="python -m gamut.validate", description=__doc__.splitlines()[0])
+    from .cli import ArgumentParser
+
+    parser = ArgumentParser(prog="python -m gamut.validate", description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, default=None, help="reference data folder (merl/, envmaps/)")
     parser.add_argument("--out", type=Path, default=None, help="output folder (default: docs/)")
     parser.add_argument("--materials", type=int, default=None, help="use only the first N materials")

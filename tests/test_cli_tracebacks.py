@@ -22,6 +22,9 @@ N = len(load_inkset("alps-reference").names)
 
 def _files(tmp: Path) -> None:
     np.save(tmp / "w.npy", np.full((3, 3, N), 1.0 / N))
+    nan = np.full((3, 3, N), 1.0 / N)
+    nan[2, 1, 0] = np.nan
+    np.save(tmp / "nan.npy", nan)
     np.save(tmp / "complex.npy", np.full((3, 3, N), 1.0 / N) + 0j)
     np.savez(tmp / "w.npz", w=np.full((3, 3, N), 1.0 / N))
     (tmp / "zero.npy").write_bytes(b"")
@@ -68,7 +71,13 @@ CASES = [
     ("halftone", "{t}/w.npy {t}/good.json/job", 1, "good.json"),
     ("gamut.inks", "import {t}/good.csv {t}/good.json/x.json", 1, "x.json: cannot write"),
     ("gamut.document.examples", "{t}/good.json/ex --ppi 5", 1, "good.json/ex"),
+    ("halftone", "{t}/nan.npy {t}/out", 2, "nan.npy: weights is not finite"),
     ("benchmarks", "no-such-benchmark", 2, "no-such-benchmark"),
+    ("benchmarks", "--quick --no-such-option", 2, "--no-such-option"),
+    ("gamut.figures", "--out {t}/fig --figures 3", 2, "unknown figure"),
+    ("gamut.figures", "--out {t}/fig --size x", 2, "--size"),
+    ("gamut.validate", "--data {t}/no-such-data --out {t}/v", 2, "no-such-data"),
+    ("gamut.compare", "--out {t}/cmp --size nan", 2, "--size"),
 ]
 
 
