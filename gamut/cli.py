@@ -242,8 +242,11 @@ def run_command(prog: str, body: Callable[[], int | None], *,
     try:
         try:
             status = body()
-        except ImportError:
-            if _SIGINT_SEEN:  # a Ctrl-C inside a C extension's import (see the start-up guard)
+        except Exception:
+            # A Ctrl-C that a library turned into its own error: numpy's ImportError inside
+            # its C-extension import, CasADi's RuntimeError while it builds derivatives
+            # through a Python callback. The start-up guard's handler saw the signal.
+            if _SIGINT_SEEN:
                 raise KeyboardInterrupt from None
             raise
         finally:

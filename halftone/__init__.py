@@ -17,8 +17,13 @@ that needs the compiled kernels (numba) is imported on first use of its name, so
 
 import sys
 
-if sys.argv[:1] == ["-m"]:  # `python -m halftone|benchmarks` is loading: gamut's start-up guard
-    import gamut  # noqa: F401  (installs it; see gamut.cli.install_startup_guard)
+_argv = getattr(sys, "orig_argv", [])
+if sys.argv[:1] == ["-m"] and "-m" in _argv[:-1] and _argv[_argv.index("-m") + 1].split(".")[0] == "halftone":
+    # `python -m halftone` is loading: gamut's start-up guard (gamut.cli.install_startup_guard)
+    # makes a Ctrl-C from here on exit 130. Never for devices and sim, which import
+    # halftone.folder but must not import gamut.
+    import gamut  # noqa: F401
+del _argv
 
 import importlib
 import sys

@@ -8,6 +8,7 @@ status is the documented one (2 bad input, 1 an output that cannot be written).
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -107,3 +108,14 @@ def test_bom_in_a_csv_header_is_not_an_error(files):
                            str(files / "bom.json")], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert load_inkset(files / "bom.json").names == ("paper",)
+
+
+@pytest.mark.parametrize("command,expected", [("devices", False), ("sim", False), ("halftone", True),
+                                              ("benchmarks", True), ("gamut.inks", True)])
+def test_the_start_up_guard_keeps_the_package_order(command, expected):
+    # devices and sim import halftone.folder; the guard must not pull gamut in behind them.
+    proc = subprocess.run([sys.executable, "-X", "importtime", "-m", command, "--help"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    imported = any(re.search(r"\|\s+gamut$", line.rstrip()) for line in proc.stderr.splitlines())
+    assert imported is expected

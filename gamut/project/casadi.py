@@ -193,7 +193,8 @@ class CasadiProjector:
             "ipopt.mu_strategy": "adaptive",
         }
         opts.update({f"ipopt.{k}": v for k, v in (ipopt_options or {}).items()})
-        self.solver = ca.nlpsol("project", "ipopt", nlp, opts)
+        with interrupt_after():  # CasADi would turn a Ctrl-C here into a RuntimeError
+            self.solver = ca.nlpsol("project", "ipopt", nlp, opts)
 
     def solve_one(self, target: NDArray[np.float64], x0: NDArray[np.float64] | None = None):
         """Weights, D, iterations, status for one perceptual target (S, 3)."""

@@ -409,7 +409,8 @@ def solve_coupled(problem: CoupledProblem, x0: NDArray, *, max_iter: int = 100, 
         "ipopt.warm_start_init_point": "yes", "ipopt.warm_start_bound_push": 1e-9,
         "ipopt.warm_start_mult_bound_push": 1e-9, "ipopt.mu_init": 1e-4,
     }
-    solver = ca.nlpsol("coupled", "ipopt", {"x": ca.vec(X), "f": f, "g": g}, opts)
+    with interrupt_after():  # building the derivatives calls back into Python too
+        solver = ca.nlpsol("coupled", "ipopt", {"x": ca.vec(X), "f": f, "g": g}, opts)
     t_build = time.perf_counter() - t0
     allowed = _allowed_inks(problem, x0, edges, support_tol) if support_tol is not None else np.ones_like(x0, dtype=bool)
     ubx = allowed.astype(np.float64).reshape(-1)
