@@ -16,7 +16,8 @@ import json
 import math
 import signal
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import asdict
 from pathlib import Path
 
@@ -131,9 +132,29 @@ class _Failure(Exception):
         self.status = status
 
 
+@contextmanager
+def _interrupts_held() -> Iterator[None]:
+    """Hold Ctrl-C while the driver's native modules load, then deliver it here.
+
+    A SIGINT that lands inside a C extension's module initialisation can abort the process
+    (OpenImageIO's nanobind: "Critical nanobind error", exit -6), and one that lands in a
+    finalizer running meanwhile is dropped by CPython ("Exception ignored in ... __del__"),
+    after which the CLI went on connecting. Blocked, the signal stays pending;
+    ``pthread_sigmask`` runs the Python handler as it unblocks, so the KeyboardInterrupt
+    comes from one known line. Threads the imports start (OpenBLAS) inherit the mask and
+    never take the signal from the main thread.
+    """
+    held = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, held)
+
+
 def _connect(args: argparse.Namespace, **options: object):
-    from .driver import Printer
-    from .errors import DeviceError
+    with _interrupts_held():
+        from .driver import Printer
+        from .errors import DeviceError
 
     transport_options = {"baud": args.baud} if args.baud else {}
     try:
@@ -154,8 +175,9 @@ def _interrupted(what: str) -> int:
 
 
 def _send(args: argparse.Namespace) -> int:
-    from .driver import pack_job
-    from .errors import DeviceError
+    with _interrupts_held():
+        from .driver import pack_job
+        from .errors import DeviceError
 
     try:
         packed = pack_job(args.folder)
