@@ -511,6 +511,44 @@ class Engine:
             raise NotFound(f"no printer {name!r}")
         return runner
 
+    def _check_size(self, size: int) -> None:
+        """A document's size against ``max-document-size`` (TooLarge) and zero (BadRequest)."""
+        limit = self.config.max_document_bytes
+        if size > limit:
+            raise TooLarge(f"the document is {size} bytes; max-document-size is {limit}")
+        if size == 0:
+            raise BadRequest("the document is empty")
+
+    def _admit(self, printer: str | None, title: str, *,
+               size: int | None = None) -> tuple[str, str, PrinterRunner | None, dict[str, Any]]:
+        """The checks a new job passes before it gets a journal row, in the order its errors
+        take precedence: the daemon accepting, the document's size (``None``: the document
+        comes later), the title, the printer existing and accepting.
+
+        Returns the printer's name, the title with unprintable characters blanked, the
+        printer's runner (``None`` if it has none) and the job's settings, frozen from the
+        configuration now so a reload does not change a queued job.
+        """
+        if not self._accepting:
+            raise Unavailable("printerd is not accepting jobs (starting or shutting down)")
+        if size is not None:
+            self._check_size(size)
+        if not isinstance(title, str) or len(title) > 1024:
+            raise BadRequest("title: at most 1024 characters")
+        title = "".join(c if c.isprintable() else " " for c in title)
+        cfg = self.config
+        name = printer if printer is not None else cfg.printers[0].name
+        try:
+            pc = cfg.printer(name)
+        except KeyError:
+            raise NotFound(f"no printer {name!r}") from None
+        runner = self._runners.get(name)
+        if runner is not None and not runner.accepting:
+            raise Unavailable(f"printer {name!r} is not accepting jobs")
+        settings = {"inkset": pc.inkset, "dpi": pc.dpi, "mapping": cfg.mapping_for(pc).as_dict(),
+                    "halftone": cfg.halftone_for(pc).as_dict()}
+        return name, title, runner, settings
+
     def submit(self, document: bytes, *, printer: str | None = None, title: str = "", hold: bool = False,
                owner_uid: int, owner: str, requesting_user: str | None = None, origin: str = "api") -> dict:
         """Accept a job: returns the Job once its document is durable in the spool and its row
@@ -527,27 +565,8 @@ class Engine:
         NotFound
             No such printer.
         """
-        if not self._accepting:
-            raise Unavailable("printerd is not accepting jobs (starting or shutting down)")
         size = len(document)
-        cfg = self.config
-        if size > cfg.max_document_bytes:
-            raise TooLarge(f"the document is {size} bytes; max-document-size is {cfg.max_document_bytes}")
-        if size == 0:
-            raise BadRequest("the document is empty")
-        if not isinstance(title, str) or len(title) > 1024:
-            raise BadRequest("title: at most 1024 characters")
-        title = "".join(c if c.isprintable() else " " for c in title)
-        name = printer if printer is not None else cfg.printers[0].name
-        try:
-            pc = cfg.printer(name)
-        except KeyError:
-            raise NotFound(f"no printer {name!r}") from None
-        runner = self._runners.get(name)
-        if runner is not None and not runner.accepting:
-            raise Unavailable(f"printer {name!r} is not accepting jobs")
-        settings = {"inkset": pc.inkset, "dpi": pc.dpi, "mapping": cfg.mapping_for(pc).as_dict(),
-                    "halftone": cfg.halftone_for(pc).as_dict()}
+        name, title, runner, settings = self._admit(printer, title, size=size)
         upload = self.spool.write_upload(document)
         try:
             with self._wlock:
@@ -577,22 +596,7 @@ class Engine:
 
         Raises what :meth:`submit` raises, but for the document's checks.
         """
-        if not self._accepting:
-            raise Unavailable("printerd is not accepting jobs (starting or shutting down)")
-        if not isinstance(title, str) or len(title) > 1024:
-            raise BadRequest("title: at most 1024 characters")
-        title = "".join(c if c.isprintable() else " " for c in title)
-        cfg = self.config
-        name = printer if printer is not None else cfg.printers[0].name
-        try:
-            pc = cfg.printer(name)
-        except KeyError:
-            raise NotFound(f"no printer {name!r}") from None
-        runner = self._runners.get(name)
-        if runner is not None and not runner.accepting:
-            raise Unavailable(f"printer {name!r} is not accepting jobs")
-        settings = {"inkset": pc.inkset, "dpi": pc.dpi, "mapping": cfg.mapping_for(pc).as_dict(),
-                    "halftone": cfg.halftone_for(pc).as_dict()}
+        name, title, _runner, settings = self._admit(printer, title)
         with self._wlock:
             row = self.journal.insert(dict(
                 printer=name, title=title, owner_uid=int(owner_uid), owner=str(owner),
@@ -608,10 +612,7 @@ class Engine:
         """The document of a job made by :meth:`create`: durable in the spool, then the job
         is ``pending [job-queued]`` (Conflict if the job is not waiting for its document)."""
         size = len(document)
-        if size > self.config.max_document_bytes:
-            raise TooLarge(f"the document is {size} bytes; max-document-size is {self.config.max_document_bytes}")
-        if size == 0:
-            raise BadRequest("the document is empty")
+        self._check_size(size)
         with self._wlock:
             row = self._row(job_id)
             if row["state"] != "pending-held" or "job-incoming" not in row["state_reasons"]:
