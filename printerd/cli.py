@@ -222,7 +222,28 @@ def _status(args: argparse.Namespace) -> int:
     print(f"printerd {status.get('version')}, pid {status.get('pid')}, up {_duration(status.get('uptime') or 0)}, "
           f"{status.get('queue_length', 0)} jobs queued")
     print(_printers_table(status.get("printers") or []))
+    if status.get("executor"):
+        print(_executor_text(status["executor"]))
     return EXIT_OK
+
+
+def _executor_text(ex: dict) -> str:
+    """Where jobs are prepared: the executor's line and its workers (``GET /v1/status``)."""
+    workers = ex.get("workers") or []
+    head = f"executor: {ex.get('kind')}"
+    if ex.get("address"):
+        head += f" {ex['address']}"
+    head += f", {ex.get('state')}, {len(workers)} worker{'s' if len(workers) != 1 else ''}"
+    if ex.get("fallback"):
+        head += f" (fallback: {ex['fallback']})"
+    lines = [head]
+    if ex.get("message"):
+        lines.append(f"  {ex['message']}")
+    if workers:
+        rows = [[w.get("name"), w.get("pid", ""), w.get("host", ""), w.get("threads", ""),
+                 w.get("tasks", "")] for w in workers]
+        lines.append(_table(rows, ["WORKER", "PID", "HOST", "THREADS", "TASKS"]))
+    return "\n".join(lines)
 
 
 def _jobs(args: argparse.Namespace) -> int:

@@ -174,7 +174,7 @@ def test_a_worker_process_killed_mid_job_is_replaced_and_the_job_prepared_again(
             job = engine.submit(data, owner_uid=1000, owner="alice")
             wait_until(lambda: engine.job(job["id"])["stage"] in ("validating", "mapping"), every=0.005,
                        message="preparing")
-            workers = list(engine._pool._pool._processes.values())
+            workers = engine.executor.processes()
             for w in workers:
                 w.kill()  # as the OOM killer would
             engine.resume("p")
@@ -185,6 +185,6 @@ def test_a_worker_process_killed_mid_job_is_replaced_and_the_job_prepared_again(
             first = states.index("processing")
             assert "pending" in states[first:], states
             assert all(not w.is_alive() for w in workers)
-            assert engine._pool._pool is not None and not set(engine._pool._pool._processes.values()) & set(workers)
+            assert engine.executor.processes() and not set(engine.executor.processes()) & set(workers)
         finally:
             engine.stop()

@@ -33,8 +33,7 @@ import os
 import threading
 import time
 from collections.abc import Callable
-from concurrent.futures import CancelledError, Future
-from concurrent.futures.process import BrokenProcessPool
+from concurrent.futures import Future
 from dataclasses import replace
 from typing import Any
 
@@ -43,7 +42,8 @@ from .errors import BadRequest, Conflict, NotFound, TooLarge, Unavailable
 from .journal import JOB_FIELDS, TERMINAL_STATES, Journal
 from .printers import OPERATOR_REASONS, PrinterRunner
 from .spool import Spool
-from .workers import BadDocument, WorkerPool, prepare_job
+from .executor import Executor, ExecutorUnavailable, PrepareRequest, WorkerLost, make_executor
+from .workers import BadDocument
 
 __all__ = ["Engine", "STAGE_SPANS"]
 
@@ -95,7 +95,7 @@ class Engine:
         self._preparing: dict[int, Future] = {}
         self._deaths: dict[int, int] = {}
         self._last_progress: dict[int, float] = {}
-        self._pool: WorkerPool | None = None
+        self.executor: Executor | None = None
         self._wake = threading.Condition()
         self._scheduler: threading.Thread | None = None
         self._stopping = threading.Event()
@@ -130,8 +130,8 @@ class Engine:
                               stage_detail="", progress=0.0, prepared=0, message="")
             active = {i for i, r in self._jobs.items() if r["state"] not in TERMINAL_STATES}
             self.spool.clean(active, set(self._jobs))
-        self._pool = WorkerPool(self.config.workers, self._worker_progress)
-        self._pool.warm()
+        self.executor = make_executor(self.config, self._worker_progress)
+        self.executor.start()
         for pc in self.config.printers:
             self._start_runner(pc)
         self._scheduler = threading.Thread(target=self._schedule, name="printerd-scheduler", daemon=True)
@@ -157,8 +157,8 @@ class Engine:
             self._wake.notify_all()
         if self._scheduler is not None:
             self._scheduler.join(5.0)
-        if self._pool is not None:
-            self._pool.close()
+        if self.executor is not None:
+            self.executor.close()
         runners = list(self._runners.values())
         for r in runners:
             r.stop()
@@ -410,7 +410,7 @@ class Engine:
     def _dispatch(self) -> None:
         """Start preparing the next jobs, within the workers and the per-printer lookahead."""
         with self._wlock:
-            if self._stopping.is_set() or self._pool is None:
+            if self._stopping.is_set() or self.executor is None:
                 return
             for pc in self.config.printers:
                 runner = self._runners.get(pc.name)
@@ -420,7 +420,7 @@ class Engine:
                             or (r["prepared"] and (runner is None or r["id"] != runner.current_job)))
                 room = self.config.prepare_ahead + 1 - ahead
                 for row in active:
-                    if room <= 0 or len(self._preparing) >= self.config.workers:
+                    if room <= 0 or len(self._preparing) >= self.executor.capacity:
                         break
                     if row["state"] == "pending" and not row["prepared"] and row["id"] not in self._preparing:
                         self._prepare(row)
@@ -436,12 +436,13 @@ class Engine:
         self.spool.cancel_flag(job_id).unlink(missing_ok=True)
         self.spool.drop_separations(job_id)
         self._set(job_id, **fields)
-        assert self._pool is not None
+        assert self.executor is not None
+        request = PrepareRequest(job_id, str(self.spool.document(job_id)), row["title"], s["inkset"], s["dpi"],
+                                 s["mapping"], s["halftone"], str(self.spool.separation(job_id)),
+                                 str(self.spool.cancel_flag(job_id)))
         try:
-            future = self._pool.submit(
-                prepare_job, job_id, str(self.spool.document(job_id)), row["title"], s["inkset"], s["dpi"],
-                s["mapping"], s["halftone"], str(self.spool.separation(job_id)), str(self.spool.cancel_flag(job_id)))
-        except (BrokenProcessPool, RuntimeError) as exc:
+            future = self.executor.submit(request)
+        except ExecutorUnavailable as exc:
             self._set(job_id, state="pending", state_reasons=["job-queued"], stage="queued",
                       message=_one_line(f"waiting for a worker: {exc}"))
             return
@@ -461,19 +462,22 @@ class Engine:
                 future.result()
             except BadDocument as exc:
                 self._finish(job_id, "aborted", ["document-format-error"], str(exc))
-            except (BrokenProcessPool, CancelledError) as exc:
+            except WorkerLost as exc:
                 if self._stopping.is_set():
                     return  # journal says processing, unprepared: prepared again at the next start
                 self._deaths[job_id] = self._deaths.get(job_id, 0) + 1
-                if self._pool is not None:
-                    self._pool.reset()
                 if self._deaths[job_id] >= _MAX_WORKER_DEATHS:
                     self._finish(job_id, "aborted", ["aborted-by-system"],
                                  f"the worker process preparing the job died {self._deaths[job_id]} times "
-                                 f"({type(exc).__name__})")
+                                 f"({exc})")
                 else:
                     self._set(job_id, state="pending", state_reasons=["job-queued"], stage="queued",
                               stage_detail="", progress=0.0)
+            except ExecutorUnavailable as exc:  # not the job's fault: no death counted
+                if self._stopping.is_set():
+                    return
+                self._set(job_id, state="pending", state_reasons=["job-queued"], stage="queued",
+                          stage_detail="", progress=0.0, message=_one_line(f"preparing again: {exc}"))
             except Exception as exc:  # noqa: BLE001 - the job fails, the daemon stays up
                 from printerd.pipeline import Cancelled
 
@@ -720,4 +724,5 @@ class Engine:
             return {"version": _version(), "pid": os.getpid(),
                     "uptime": round(time.monotonic() - self._started_mono, 3),
                     "queue_length": sum(1 for r in self._jobs.values() if r["state"] not in TERMINAL_STATES),
-                    "printers": [self._describe(r) for r in self._runners.values()]}
+                    "printers": [self._describe(r) for r in self._runners.values()],
+                    "executor": self.executor.describe() if self.executor is not None else None}
