@@ -4,7 +4,11 @@
 printer the daemon starts on a pty), starts ``python -m printerd serve --config FILE``,
 and waits until the socket answers ``GET /v1/status``. The daemon's log is kept in the
 folder and shown when it fails to start. Leaving the ``with`` block stops it (SIGTERM,
-then SIGKILL after a grace period). :func:`small_document` makes a small valid document.
+then SIGKILL after a grace period); :meth:`DaemonProcess.kill` is a crash instead.
+:func:`printer_table` writes a printer of the config (a simulator the daemon starts, or a
+device path such as a simulator's pty or ``--link``), :func:`small_document` makes a small
+valid document, and :func:`wait_until` polls a condition (a test waits on what the daemon
+says, never on the clock alone).
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -26,11 +31,52 @@ from printerd.client import Client, ClientError
 #: The source tree this module was imported from: the daemon's child runs the same code.
 SOURCE_ROOT = Path(__file__).resolve().parent.parent
 
-__all__ = ["DaemonProcess", "small_document", "SOURCE_ROOT", "QUICK_MAPPING"]
+__all__ = ["DaemonProcess", "printer_table", "small_document", "wait_until", "SOURCE_ROOT", "QUICK_MAPPING"]
 
 #: Config lines for tests of the daemon rather than of the mapping: the ``clip`` method maps a
 #: small document in milliseconds (the paper's ``cluster`` takes seconds whatever the size).
 QUICK_MAPPING = '[mapping]\nmethod = "clip"\n'
+
+
+def printer_table(name: str = "sim", device: str = "sim", *, inkset: str = "alps-reference", dpi: int = 150,
+                  sim_options: Sequence[str] = (), extra: str = "") -> str:
+    """The ``[printers.NAME]`` table of a config, for :class:`DaemonProcess`'s ``printers``.
+
+    Parameters
+    ----------
+    name
+        The printer's name (the API's ``/v1/printers/NAME``).
+    device
+        ``"sim"``: a simulator the daemon starts on a pty of its own, with ``sim_options``
+        (``python -m sim serve`` arguments); else a device path (a simulator's pty or
+        ``--link`` that the test runs, so it can outlive the daemon).
+    inkset, dpi
+        The printer's ink set and resolution.
+    extra
+        More TOML lines of the table (``reconnect-timeout = 2``).
+    """
+    table = f'[printers.{name}]\ndevice = {json.dumps(str(device))}\ninkset = {json.dumps(inkset)}\ndpi = {int(dpi)}\n'
+    if device == "sim":
+        table += f"sim-options = {json.dumps([str(o) for o in sim_options])}\n"
+    return table + extra + ("" if not extra or extra.endswith("\n") else "\n")
+
+
+def wait_until(what: Callable[[], object], timeout: float = 60.0, every: float = 0.05, message: str = "") -> object:
+    """Call ``what()`` every ``every`` seconds until it returns something true, and return that.
+
+    Raises
+    ------
+    AssertionError
+        ``what()`` was still false after ``timeout`` seconds; names ``message`` and its last value.
+    """
+    deadline = time.monotonic() + timeout
+    last = None
+    while time.monotonic() < deadline:
+        last = what()
+        if last:
+            return last
+        time.sleep(every)
+    raise AssertionError(f"timed out after {timeout} s: {message} (last: {last!r})")
 
 
 def small_document(seed: int = 0, size: tuple[int, int] = (8, 6)) -> bytes:
@@ -63,15 +109,20 @@ class DaemonProcess:
     extra
         More top-level TOML lines (``socket-mode = "0600"``, ``max-document-size = "1M"``).
     printers
-        The ``[printers.*]`` tables; default one simulated printer ``sim`` recording what
-        it prints under ``root/printed``.
+        The ``[printers.*]`` tables (:func:`printer_table`); default one simulated printer
+        ``sim`` recording what it prints under ``root/printed``.
     sim_options
         More ``python -m sim serve`` arguments of that default printer (``--sheets 1000``).
+    verbose
+        Log at INFO level (``printerd serve -v``): a test's failure message shows what ran.
+
+    The config is written when the object is made, so a test may also load it in-process
+    (``Engine(load_config(DaemonProcess(root, ...).config))``) without starting a daemon.
     """
 
     def __init__(self, root: Path, *, extra: str = "", printers: str | None = None,
                  sim_options: tuple[str, ...] = (), socket_group: str = "",
-                 operator_group: str | None = None) -> None:
+                 operator_group: str | None = None, verbose: bool = False) -> None:
         if operator_group is None:
             operator_group = grp.getgrgid(os.getgid()).gr_name
         self.root = Path(root)
@@ -82,11 +133,11 @@ class DaemonProcess:
         self.log = self.root / "daemon.log"
         self.config = self.root / "printerd.toml"
         if printers is None:
-            printers = ('[printers.sim]\ndevice = "sim"\ninkset = "alps-reference"\ndpi = 150\n'
-                        f'sim-options = {json.dumps(["--record", str(self.printed), *sim_options])}\n')
+            printers = printer_table("sim", sim_options=("--record", str(self.printed), *sim_options))
         self.config.write_text(f'spool = "{self.spool}"\nsocket = "{self.socket}"\n'
                                f'socket-group = {json.dumps(socket_group)}\n'
                                f'operator-group = {json.dumps(operator_group)}\n{extra}\n{printers}')
+        self.verbose = verbose
         self.process: subprocess.Popen | None = None
 
     def client(self, **kwargs) -> Client:
@@ -97,7 +148,8 @@ class DaemonProcess:
         env = dict(os.environ, PYTHONPATH=str(SOURCE_ROOT), PYTHONUNBUFFERED="1")
         env.pop("PRINTERD_SOCKET", None)
         with open(self.log, "ab") as log:
-            self.process = subprocess.Popen([sys.executable, "-m", "printerd", "serve", "--config", str(self.config)],
+            self.process = subprocess.Popen([sys.executable, "-m", "printerd", "serve", "--config", str(self.config),
+                                             *(["-v"] if self.verbose else [])],
                                             stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
                                             env=env, cwd=self.root)
         deadline = time.monotonic() + timeout
@@ -136,8 +188,16 @@ class DaemonProcess:
                 self.process.wait()
         return self.process.returncode
 
+    def kill(self) -> int | None:
+        """SIGKILL: a crash (no clean-up, the journal and spool as the kernel leaves them); the exit status."""
+        if self.process is None:
+            return None
+        if self.process.poll() is None:
+            self.process.kill()
+        return self.process.wait(30)
+
     def __enter__(self) -> DaemonProcess:
-        return self.start()
+        return self if self.alive() else self.start()
 
     def __exit__(self, *exc) -> None:
         self.stop()

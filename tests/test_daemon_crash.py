@@ -21,9 +21,8 @@ import halftone
 from gamut.document import save
 from gamut.document.examples import card
 from printerd import pipeline
+from printerd.testing import QUICK_MAPPING, DaemonProcess, printer_table, wait_until
 from sim.testing import SimProcess
-
-from daemon_util import Daemon, wait_until, write_config
 
 DPI = 150
 PPIS = (20.0, 22.0, 24.0, 26.0, 28.0)
@@ -73,9 +72,8 @@ def test_kill_9_at_20_seeded_moments_every_job_completes_exactly_once(tmp_path, 
     hits: Counter[str] = Counter()
     with SimProcess("--record", str(record), "--dpi", str(DPI), str(DPI), "--link", str(link),
                     "--row-time", "0.0005") as sim:
-        config = write_config(tmp_path / "d", device=str(link), dpi=DPI,
-                              extra='[halftone]\nband-rows = 8')
-        daemon = Daemon(config).start()
+        daemon = DaemonProcess(tmp_path / "d", extra=QUICK_MAPPING + '[halftone]\nband-rows = 8\n',
+                               printers=printer_table("p", str(link), dpi=DPI), verbose=True).start()
         try:
             client = daemon.client()
             accepted = [client.submit(doc, title=f"job {k}")["id"] for k, (doc, _) in enumerate(queue_documents)]
@@ -91,14 +89,14 @@ def test_kill_9_at_20_seeded_moments_every_job_completes_exactly_once(tmp_path, 
                 time.sleep(rng.uniform(0.0, 0.3))
                 stages = _stage_snapshot(client)
                 hits.update({s for s, _ in stages})
-                daemon.kill9()
-                daemon = Daemon(config).start()
+                daemon.kill()
+                daemon.start()
                 client = daemon.client()
             finals = [client.wait(i) for i in accepted]
         finally:
-            daemon.terminate()
+            daemon.stop()
         assert sim.proc.poll() is None  # the printer outlived every crash
-    assert [f["state"] for f in finals] == ["completed"] * len(accepted), (finals, daemon.log.read_text()[-3000:])
+    assert [f["state"] for f in finals] == ["completed"] * len(accepted), (finals, daemon.log_text()[-3000:])
     assert [f["id"] for f in finals] == accepted
     # the kills landed in every stage of the pipeline
     assert hits["printing"] > 0 and hits["mapping"] + hits["validating"] > 0 and hits["halftoning"] + hits["mapping"] > 0, hits
@@ -115,7 +113,8 @@ def test_the_printer_restarting_mid_job_prints_every_job_once(tmp_path, queue_do
     sim = SimProcess(*args).start()
     daemon = None
     try:
-        with Daemon(write_config(tmp_path / "d", device=str(link), dpi=DPI)) as daemon:
+        with DaemonProcess(tmp_path / "d", extra=QUICK_MAPPING, printers=printer_table("p", str(link), dpi=DPI),
+                           verbose=True) as daemon:
             client = daemon.client()
             docs = queue_documents[:3]
             accepted = [client.submit(doc)["id"] for doc, _ in docs]
@@ -130,5 +129,5 @@ def test_the_printer_restarting_mid_job_prints_every_job_once(tmp_path, queue_do
     finally:
         sim.stop()
     assert [f["state"] for f in finals] == ["completed"] * 3, (
-        [(f["state"], f["message"]) for f in finals], daemon.log.read_text()[-3000:])
+        [(f["state"], f["message"]) for f in finals], daemon.log_text()[-3000:])
     _check_printed_once(record, finals, [e for _, e in docs])

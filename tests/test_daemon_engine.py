@@ -18,9 +18,8 @@ from gamut.document import save
 from gamut.document.examples import card
 from printerd import pipeline
 from printerd.client import ApiError
+from printerd.testing import QUICK_MAPPING, DaemonProcess, printer_table, wait_until
 from sim.testing import SimProcess
-
-from daemon_util import Daemon, wait_until, write_config
 
 DPI = 100
 
@@ -52,8 +51,8 @@ def assert_same(printed_folder, expected):
 def test_card_through_the_api_completes_and_prints_bit_exact(tmp_path, documents):
     record = tmp_path / "printed"
     with SimProcess("--record", str(record), "--dpi", str(DPI), str(DPI)) as sim:
-        config = write_config(tmp_path / "d", device=sim.path, method="cluster")
-        with Daemon(config) as daemon:
+        with DaemonProcess(tmp_path / "d", extra='[mapping]\nmethod = "cluster"\nclusters = 4\n',
+                           printers=printer_table("p", sim.path, dpi=DPI), verbose=True) as daemon:
             client = daemon.client()
             job = client.submit(documents[10.0].read_bytes(), title="card.svbrdf")
             assert job["state"] in ("pending", "processing") and job["owner_uid"] == os.getuid()
@@ -76,7 +75,8 @@ def running(tmp_path_factory):
     folder = tmp_path_factory.mktemp("running")
     record = folder / "printed"
     with SimProcess("--record", str(record), "--dpi", str(DPI), str(DPI), "--row-time", "0.001") as sim:
-        with Daemon(write_config(folder / "d", device=sim.path)) as daemon:
+        with DaemonProcess(folder / "d", extra=QUICK_MAPPING, printers=printer_table("p", sim.path, dpi=DPI),
+                           verbose=True) as daemon:
             yield daemon.client(), record, folder
 
 

@@ -13,9 +13,8 @@ import halftone
 from gamut.document import save
 from gamut.document.examples import card
 from printerd import pipeline
+from printerd.testing import QUICK_MAPPING, DaemonProcess, printer_table, wait_until
 from sim.testing import SimProcess
-
-from daemon_util import Daemon, wait_until, write_config
 
 DPI = 100
 
@@ -36,7 +35,9 @@ def daemon(tmp_path_factory):
     serves with a simulator of its own (the daemon reconnects to each on its own)."""
     folder = tmp_path_factory.mktemp("faults")
     link = folder / "tty"
-    with Daemon(write_config(folder / "d", device=str(link), printer_extra="reconnect-timeout = 2\n")) as d:
+    printers = printer_table("p", str(link), dpi=DPI, extra="reconnect-timeout = 2")
+    # no printer is on the link yet: each test starts its own
+    with DaemonProcess(folder / "d", extra=QUICK_MAPPING, printers=printers, verbose=True).start(connected=False) as d:
         yield d.client(), link
 
 

@@ -12,9 +12,8 @@ from gamut.document import save
 from gamut.document.examples import card
 from printerd.daemon.config import load_config
 from printerd.daemon.engine import Engine
+from printerd.testing import QUICK_MAPPING, DaemonProcess, printer_table, wait_until
 from sim.testing import SimProcess
-
-from daemon_util import Daemon, wait_until, write_config
 
 DPI = 100
 
@@ -30,15 +29,14 @@ def test_sigterm_finishes_the_printing_job_keeps_the_queue_and_exits_0(tmp_path,
     record, link = tmp_path / "printed", tmp_path / "tty"
     with SimProcess("--record", str(record), "--dpi", str(DPI), str(DPI), "--link", str(link),
                     "--row-time", "0.002"):
-        config = write_config(tmp_path / "d", device=str(link))
-        daemon = Daemon(config).start()
+        daemon = DaemonProcess(tmp_path / "d", extra=QUICK_MAPPING, printers=printer_table("p", str(link), dpi=DPI), verbose=True).start()
         client = daemon.client()
         first = client.submit(data)["id"]
         second = client.submit(data)["id"]
         wait_until(lambda: client.job(first)["stage"] == "printing", message="first job printing")
-        assert daemon.terminate() == 0
+        assert daemon.stop() == 0
         # restart: the first job completed before the exit, the second is still there and prints
-        with Daemon(config) as daemon:
+        with daemon.start():
             client = daemon.client()
             done = client.job(first)
             assert done["state"] == "completed"
@@ -53,15 +51,14 @@ def test_sigterm_does_not_wait_for_a_stopped_job_and_the_next_start_resumes_it(t
     record, link = tmp_path / "printed", tmp_path / "tty"
     with SimProcess("--record", str(record), "--dpi", str(DPI), str(DPI), "--link", str(link),
                     "--fault", "paper-out@pass=2,row=5", "--fault", "reload=never") as sim:
-        config = write_config(tmp_path / "d", device=str(link))
-        daemon = Daemon(config).start()
+        daemon = DaemonProcess(tmp_path / "d", extra=QUICK_MAPPING, printers=printer_table("p", str(link), dpi=DPI), verbose=True).start()
         client = daemon.client()
         job = client.submit(data)["id"]
         wait_until(lambda: "media-empty" in client.job(job)["state_reasons"], message="paper out")
         device_job = client.job(job)["printed_job_id"]
-        # the drain timeout is 60 s: exit 0 well before it (terminate() would SIGKILL after 30)
-        assert daemon.terminate(timeout=30) == 0
-        with Daemon(config) as daemon:
+        # the drain timeout is 60 s: exit 0 well before it (stop() would SIGKILL after 30)
+        assert daemon.stop(timeout=30) == 0
+        with daemon.start():
             client = daemon.client()
             # the device still holds the paused job: the daemon finds it stopped again
             wait_until(lambda: "media-empty" in client.job(job)["state_reasons"], message="still paper out")
@@ -78,13 +75,12 @@ def test_a_job_stopped_on_a_jam_still_waits_for_resume_after_a_restart(tmp_path,
     record, link = tmp_path / "printed", tmp_path / "tty"
     with SimProcess("--record", str(record), "--dpi", str(DPI), str(DPI), "--link", str(link),
                     "--fault", "jam@pass=1,row=5", "--fault", "reload=0.1"):
-        config = write_config(tmp_path / "d", device=str(link))
-        daemon = Daemon(config).start()
+        daemon = DaemonProcess(tmp_path / "d", extra=QUICK_MAPPING, printers=printer_table("p", str(link), dpi=DPI), verbose=True).start()
         client = daemon.client()
         job = client.submit(data)["id"]
         wait_until(lambda: "media-jam" in client.job(job)["state_reasons"], message="jam")
-        daemon.kill9()
-        with Daemon(config) as daemon:
+        daemon.kill()
+        with daemon.start():
             client = daemon.client()
             stopped = client.job(job)
             assert stopped["state"] == "processing-stopped" and stopped["state_reasons"] == ["media-jam"]
@@ -101,19 +97,21 @@ def test_sighup_adds_a_printer_without_losing_a_job(tmp_path, data):
     link_a, link_b = tmp_path / "tty-a", tmp_path / "tty-b"
     with SimProcess("--dpi", str(DPI), str(DPI), "--link", str(link_a)), \
             SimProcess("--dpi", str(DPI), str(DPI), "--link", str(link_b)):
-        config = write_config(tmp_path / "d", device=str(link_a))
-        with Daemon(config) as daemon:
+        daemon = DaemonProcess(tmp_path / "d", extra=QUICK_MAPPING, printers=printer_table("p", str(link_a), dpi=DPI),
+                               verbose=True)
+        config = daemon.config
+        with daemon:
             client = daemon.client()
             held = client.submit(data, hold=True)["id"]
             config.write_text(config.read_text() + f'\n[printers.q]\ndevice = "{link_b}"\ndpi = {DPI}\n')
-            daemon.proc.send_signal(signal.SIGHUP)
+            daemon.process.send_signal(signal.SIGHUP)
             wait_until(lambda: [p["name"] for p in client.printers()] == ["p", "q"], message="q added")
             on_q = client.submit(data, printer="q")["id"]
             assert client.wait(on_q)["state"] == "completed"
             assert client.job(held)["state"] == "pending-held"  # untouched by the reload
             config.write_text("this is = not TOML [")
-            daemon.proc.send_signal(signal.SIGHUP)  # a broken config is refused, the old one kept
-            wait_until(lambda: "reload failed" in daemon.log.read_text(), message="reload refused")
+            daemon.process.send_signal(signal.SIGHUP)  # a broken config is refused, the old one kept
+            wait_until(lambda: "reload failed" in daemon.log_text(), message="reload refused")
             client.release(held)
             assert client.wait(held)["state"] == "completed"
             assert [p["name"] for p in client.printers()] == ["p", "q"]
@@ -121,7 +119,9 @@ def test_sighup_adds_a_printer_without_losing_a_job(tmp_path, data):
 
 def test_preparation_is_bounded_by_prepare_ahead_however_many_jobs_wait(tmp_path, data):
     with SimProcess("--dpi", str(DPI), str(DPI)) as sim:
-        engine = Engine(load_config(write_config(tmp_path / "d", device=sim.path, extra="prepare-ahead = 1")))
+        config = DaemonProcess(tmp_path / "d", extra="prepare-ahead = 1\n" + QUICK_MAPPING,
+                               printers=printer_table("p", sim.path, dpi=DPI)).config
+        engine = Engine(load_config(config))
         engine.start()
         try:
             engine.pause("p")
@@ -142,7 +142,8 @@ def test_preparation_is_bounded_by_prepare_ahead_however_many_jobs_wait(tmp_path
 
 def test_reload_replaces_a_changed_printer_and_new_jobs_take_the_new_defaults(tmp_path, data):
     with SimProcess("--dpi", str(DPI), str(DPI)) as sim:
-        path = write_config(tmp_path / "d", device=sim.path)
+        path = DaemonProcess(tmp_path / "d", extra=QUICK_MAPPING + "seed = 0\n",
+                             printers=printer_table("p", sim.path, dpi=DPI)).config
         engine = Engine(load_config(path))
         engine.start()
         try:
@@ -165,7 +166,8 @@ def test_reload_replaces_a_changed_printer_and_new_jobs_take_the_new_defaults(tm
 
 def test_a_worker_process_killed_mid_job_is_replaced_and_the_job_prepared_again(tmp_path, data):
     with SimProcess("--dpi", str(DPI), str(DPI)) as sim:
-        engine = Engine(load_config(write_config(tmp_path / "d", device=sim.path)))
+        config = DaemonProcess(tmp_path / "d", extra=QUICK_MAPPING, printers=printer_table("p", sim.path, dpi=DPI)).config
+        engine = Engine(load_config(config))
         engine.start()
         try:
             engine.pause("p")

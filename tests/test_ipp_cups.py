@@ -11,9 +11,9 @@ import pytest
 
 from gamut.document import save
 from gamut.document.examples import card
+from printerd.testing import wait_until
 
 from cupsd import Cupsd, PrinterdDaemon, cupsd_missing_reason
-from daemon_util import wait_until
 from ipp_util import free_port, write_jpeg
 
 pytestmark = [pytest.mark.slow,

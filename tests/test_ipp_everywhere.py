@@ -12,8 +12,8 @@ import pytest
 
 from printerd.ipp.encoding import Tag, decode, encode
 from printerd.ipp.operations import Status
+from printerd.testing import QUICK_MAPPING, DaemonProcess, printer_table, wait_until
 
-from daemon_util import Daemon, wait_until, write_config
 from ipp_util import HAVE_GS, HAVE_IPPTOOL, attrs, call, free_port, ipptool_folder, post, request, write_jpeg
 
 pytestmark = pytest.mark.skipif(not HAVE_IPPTOOL, reason="ipptool (cups-ipp-utils) is not installed")
@@ -25,8 +25,8 @@ def daemon(tmp_path_factory):
     port = free_port()
     # 50 dpi: the samples (150 and 300 dpi pages) are box-filtered by 3 and 6, which keeps the
     # dozens of full pages the test files print cheap to convert and to map
-    config = write_config(folder, dpi=50, extra=f'[ipp]\nlisten = "127.0.0.1:{port}"\n')
-    with Daemon(config) as d:
+    with DaemonProcess(folder, extra=f'[ipp]\nlisten = "127.0.0.1:{port}"\n' + QUICK_MAPPING,
+                       printers=printer_table("p", dpi=50), verbose=True) as d:
         d.port = port
         d.uri = f"ipp://127.0.0.1:{port}/ipp/print/p"
         yield d

@@ -12,8 +12,8 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 
 from printerd.ipp.encoding import IppError, Tag, decode, encode
 from printerd.ipp.operations import Status
+from printerd.testing import QUICK_MAPPING, DaemonProcess, printer_table
 
-from daemon_util import Daemon, write_config
 from ipp_util import attrs, call, free_port, request, write_jpeg
 
 
@@ -21,8 +21,8 @@ from ipp_util import attrs, call, free_port, request, write_jpeg
 def daemon(tmp_path_factory):
     folder = tmp_path_factory.mktemp("ipp-fuzz")
     port = free_port()
-    config = write_config(folder, extra=f'max-document-size = "2M"\n[ipp]\nlisten = "127.0.0.1:{port}"\n')
-    with Daemon(config) as d:
+    with DaemonProcess(folder, extra=f'max-document-size = "2M"\n[ipp]\nlisten = "127.0.0.1:{port}"\n' + QUICK_MAPPING,
+                       printers=printer_table("p", dpi=100), verbose=True) as d:
         d.port = port
         d.uri = f"ipp://127.0.0.1:{port}/ipp/print/p"
         d.photo = write_jpeg(folder / "f.jpg", 8, 8).read_bytes()
