@@ -213,8 +213,9 @@ def test_band_document_maps_like_its_array(inks):
 
 
 def test_cluster_interpolation_weights_do_not_depend_on_the_chunking(inks, monkeypatch):
-    # the interpolation runs in chunks of 65536 pixels; each pixel's weights must be those of
-    # one call over all pixels (eps was the mean of each chunk's own nearest distances)
+    # the interpolation runs band by band; each pixel's weights must be those of one call over
+    # all pixels (eps was once the mean of each chunk's own nearest distances): one eps, the
+    # sample's, for every band
     import gamut.svbrdf.cluster as cluster
     from gamut.svbrdf.interpolate import inverse_distance_weights
 
@@ -222,16 +223,17 @@ def test_cluster_interpolation_weights_do_not_depend_on_the_chunking(inks, monke
 
     def recording(d2, power, eps=None):
         w = inverse_distance_weights(d2, power, eps)
-        calls.append((np.array(d2), w))
+        calls.append((np.array(d2), w, eps))
         return w
 
     monkeypatch.setattr(cluster, "inverse_distance_weights", recording)
     curves = figure9_cases(256, 260)["noise"].curves().astype(np.float32)
     map_svbrdf(curves, inks, method="cluster")
-    assert len(calls) == 2  # 66560 pixels: two chunks
-    whole = inverse_distance_weights(np.concatenate([d2 for d2, _ in calls]), 4.0)
-    np.testing.assert_allclose(np.concatenate([w for _, w in calls]), whole, rtol=0, atol=1e-7)
-
+    assert len(calls) >= 2  # 66560 pixels: several bands
+    eps = {e for _, _, e in calls}
+    assert len(eps) == 1 and eps.pop() > 0
+    whole = inverse_distance_weights(np.concatenate([d2 for d2, _, _ in calls]), 4.0, calls[0][2])
+    np.testing.assert_allclose(np.concatenate([w for _, w, _ in calls]), whole, rtol=0, atol=1e-7)
 
 
 @pytest.mark.parametrize("bad", ["bins", "width", "rows"])

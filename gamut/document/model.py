@@ -26,7 +26,7 @@ from .images import BandReader, ImageHeader, decode
 from .manifest import parse_manifest
 from .schema import FORMAT_VERSION, Manifest, MapRef, Material
 from .materials import material_curves
-from .pbr import PBR_ROLE_CHANNELS, pbr_curves, pbr_inputs
+from .pbr import PBR_ROLE_CHANNELS, pbr_curves, pbr_curves_distinct, pbr_inputs
 
 __all__ = ["BAND_BYTES", "FileImage", "Document"]
 
@@ -317,6 +317,29 @@ class Document:
         readers = self._open_readers()
         try:
             return self._curves(readers, y0, y1, dtype)
+        finally:
+            for r in readers.values():
+                r.close()
+
+    def curves_band_distinct(self, y0: int, y1: int,
+                             dtype: type = np.float64) -> tuple[NDArray[np.floating], NDArray[np.int64]]:
+        """The distinct curves of rows ``[y0, y1)`` and each pixel's row in them.
+
+        ``curves_band(y0, y1)`` is ``curves[inverse]`` reshaped to (rows, W, n_theta, 3):
+        a PBR document's texels repeat (8-bit maps), so per-pixel work done on ``curves``
+        (D, n_theta, 3) is done once per distinct curve. A basis document returns every
+        pixel's curve (``inverse`` the identity).
+        """
+        self._check_band(y0, y1)
+        dtype = _curve_dtype(dtype)
+        readers = self._open_readers()
+        try:
+            if self.manifest.basis is not None:
+                curves = self._curves(readers, y0, y1, dtype)
+                n = (y1 - y0) * self.width
+                return curves.reshape((n,) + curves.shape[2:]), np.arange(n, dtype=np.int64)
+            return pbr_curves_distinct(self.manifest.pbr, self._pbr_bands(readers, y0, y1), (y1 - y0, self.width),
+                                       self.n_theta, self.source, y0, dtype)
         finally:
             for r in readers.values():
                 r.close()

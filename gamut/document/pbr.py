@@ -39,7 +39,8 @@ from gamut import reflectance
 from .errors import DocumentError
 from .schema import MapRef, MetallicRoughness, SpecularGlossiness
 
-__all__ = ["PBR_ROLE_CHANNELS", "check_unit_range", "pbr_inputs", "pbr_curves", "evaluate_distinct"]
+__all__ = ["PBR_ROLE_CHANNELS", "check_unit_range", "pbr_inputs", "pbr_curves", "pbr_curves_distinct",
+           "evaluate_distinct", "distinct_curves"]
 
 #: Role -> allowed channel counts of its image (scalar roles: any, with ``channel`` picking).
 PBR_ROLE_CHANNELS: dict[str, tuple[int, ...]] = {
@@ -136,9 +137,9 @@ _MODELS: dict[str, Callable[..., NDArray[np.float64]]] = {
 }
 
 
-def evaluate_distinct(model: Callable[..., NDArray[np.float64]], inputs: tuple[NDArray[np.float64], ...],
-                      n_theta: int, dtype: type = np.float64) -> NDArray[np.floating]:
-    """``model(*inputs, n_theta)`` for per-pixel inputs, evaluated once per distinct tuple.
+def distinct_curves(model: Callable[..., NDArray[np.float64]], inputs: tuple[NDArray[np.float64], ...],
+                    n_theta: int, dtype: type = np.float64) -> tuple[NDArray[np.floating], NDArray[np.int64]]:
+    """``model(*inputs, n_theta)`` once per distinct per-pixel input tuple, and where each pixel's is.
 
     Parameters
     ----------
@@ -147,16 +148,19 @@ def evaluate_distinct(model: Callable[..., NDArray[np.float64]], inputs: tuple[N
         (RGB inputs with a trailing axis of 3).
     inputs : tuple of ndarray
         Leading shape ``(rows, W)``.
-
     dtype : float64 or float32
         Of the result (the model is evaluated in float64).
 
     Returns
     -------
-    ndarray, shape (rows, W, n_theta, 3)
+    curves : ndarray, shape (D, n_theta, 3)
+        The distinct curves (for mostly distinct texels, noise: every pixel's, D = rows * W).
+    inverse : ndarray of int, shape (rows * W,)
+        Row of ``curves`` of each pixel, row-major.
     """
     lead = inputs[0].shape[:2]
-    cols = [np.asarray(a, dtype=np.float64).reshape(lead[0] * lead[1], -1) for a in inputs]
+    n = lead[0] * lead[1]
+    cols = [np.asarray(a, dtype=np.float64).reshape(n, -1) for a in inputs]
     widths = [c.shape[1] for c in cols]
     keys = np.ascontiguousarray(np.concatenate(cols, axis=1))
     # Byte-wise identity of the float64 tuple: equal keys give bit-identical curves.
@@ -164,7 +168,8 @@ def evaluate_distinct(model: Callable[..., NDArray[np.float64]], inputs: tuple[N
     _, first, inverse = np.unique(voids, return_index=True, return_inverse=True)
     if 2 * len(first) > len(voids):
         # Mostly distinct texels (noise): a gather would only add a copy of the whole band.
-        return model(*inputs, n_theta).astype(dtype, copy=False)
+        curves = model(*inputs, n_theta).astype(dtype, copy=False)
+        return curves.reshape((n,) + curves.shape[2:]), np.arange(n, dtype=np.int64)
     distinct = keys[first]
     args = []
     start = 0
@@ -172,8 +177,17 @@ def evaluate_distinct(model: Callable[..., NDArray[np.float64]], inputs: tuple[N
         part = distinct[:, start:start + w]
         args.append(part if np.ndim(a) == 3 else part[:, 0])
         start += w
-    curves = model(*args, n_theta).astype(dtype, copy=False)
-    return curves[inverse.ravel()].reshape(lead + curves.shape[1:])
+    return model(*args, n_theta).astype(dtype, copy=False), inverse.ravel().astype(np.int64)
+
+
+def evaluate_distinct(model: Callable[..., NDArray[np.float64]], inputs: tuple[NDArray[np.float64], ...],
+                      n_theta: int, dtype: type = np.float64) -> NDArray[np.floating]:
+    """:func:`distinct_curves` gathered to every pixel: shape (rows, W, n_theta, 3)."""
+    lead = inputs[0].shape[:2]
+    curves, inverse = distinct_curves(model, inputs, n_theta, dtype)
+    if len(curves) == lead[0] * lead[1]:  # every texel distinct: inverse is the identity
+        return curves.reshape(lead + curves.shape[1:])
+    return curves[inverse].reshape(lead + curves.shape[1:])
 
 
 def pbr_curves(spec: MetallicRoughness | SpecularGlossiness, bands: Mapping[str, NDArray[np.float64]],
@@ -182,3 +196,12 @@ def pbr_curves(spec: MetallicRoughness | SpecularGlossiness, bands: Mapping[str,
     """Curves (rows, W, n_theta, 3) of one band of a PBR document (the rule above)."""
     model, inputs = pbr_inputs(spec, bands, shape, source, y0)
     return evaluate_distinct(_MODELS[model], inputs, n_theta, dtype)
+
+
+def pbr_curves_distinct(spec: MetallicRoughness | SpecularGlossiness, bands: Mapping[str, NDArray[np.float64]],
+                        shape: tuple[int, int], n_theta: int, source: str, y0: int,
+                        dtype: type = np.float64) -> tuple[NDArray[np.floating], NDArray[np.int64]]:
+    """The distinct curves (D, n_theta, 3) of one band and each pixel's row in them (see
+    :func:`distinct_curves`)."""
+    model, inputs = pbr_inputs(spec, bands, shape, source, y0)
+    return distinct_curves(_MODELS[model], inputs, n_theta, dtype)

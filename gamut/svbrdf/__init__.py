@@ -33,14 +33,15 @@ import numpy as np
 from gamut.metric import resolve_metric
 from gamut.registry import Registry
 
-from .base import MappingContext, Progress, SvbrdfMapping
+from .base import DEFAULT_BAND_ROWS, MappingContext, MappingStream, Progress, SvbrdfMapping
 from .clip import map_clip
-from .cluster import map_cluster
+from .cluster import map_cluster, stream_cluster
 from .compress import map_compress
 from .gradient import map_gradient
 from .source import SvbrdfSource, as_source
 
-__all__ = ["map_svbrdf", "MAPPING_METHODS", "SvbrdfMapping", "SvbrdfSource", "as_source"]
+__all__ = ["map_svbrdf", "stream_svbrdf", "MAPPING_METHODS", "STREAMED_METHODS", "SvbrdfMapping", "MappingStream",
+           "SvbrdfSource", "as_source", "DEFAULT_BAND_ROWS"]
 
 #: Mapping methods by name: ``fn(ctx, **params) -> SvbrdfMapping``.
 MAPPING_METHODS: Registry[Callable[..., SvbrdfMapping]] = Registry("svBRDF mapping method", {
@@ -49,6 +50,10 @@ MAPPING_METHODS: Registry[Callable[..., SvbrdfMapping]] = Registry("svBRDF mappi
     "gradient": map_gradient,
     "cluster": map_cluster,
 })
+
+#: Methods with a streamed per-band output: ``fn(ctx, **params) -> MappingStream`` (the
+#: others are computed whole and then handed out band by band).
+STREAMED_METHODS: dict[str, Callable[..., MappingStream]] = {"cluster": stream_cluster}
 
 
 def map_svbrdf(curves: Any, inkset: Any, method: str = "cluster", metric: Any = None, seed: int = 0,
@@ -86,6 +91,32 @@ def map_svbrdf(curves: Any, inkset: Any, method: str = "cluster", metric: Any = 
         An unknown method or parameter, non-finite or negative curves, an empty image, more
         clusters than pixels, ``alpha < 0``, a grid that differs from the ink set's.
     """
+    return stream_svbrdf(curves, inkset, method=method, metric=metric, seed=seed, progress=progress,
+                         **params).collect()
+
+
+def stream_svbrdf(curves: Any, inkset: Any, method: str = "cluster", metric: Any = None, seed: int = 0,
+                  progress: Progress | None = None, **params: Any) -> MappingStream:
+    """:func:`map_svbrdf` with the per-pixel weights handed out band by band.
+
+    The global steps run before this returns (for ``"cluster"``: features, k-means, the pass
+    that assigns every pixel, the coupled optimisation and the projection of the quantised
+    cells); iterating the returned :class:`MappingStream` yields ``(row0, row1, weights)``
+    for consecutive bands (``weights`` (row1 - row0, W, N)), each made when asked for, so a
+    consumer can halftone a band while the next is not yet made. ``stream.bands(rows)``
+    chooses the band height; ``stream.collect()`` is :func:`map_svbrdf`'s result, which is
+    built this way. Same parameters, errors and progress reports as :func:`map_svbrdf`
+    (progress ends at 1 when the last band is made).
+
+    Example
+    -------
+    >>> from gamut.svbrdf import stream_svbrdf
+    >>> from gamut.testcases import figure9_cases, figure9_inkset
+    >>> stream = stream_svbrdf(figure9_cases(16, 8)["edge"].curves(), figure9_inkset(), method="cluster",
+    ...                        n_clusters=4)
+    >>> [(row0, row1, band.shape) for row0, row1, band in stream.bands(rows=5)]
+    [(0, 5, (5, 16, 2)), (5, 8, (3, 16, 2))]
+    """
     fn = MAPPING_METHODS.lookup(method)
     MAPPING_METHODS.check_params(method, params, n_positional=1)
     if "alpha" in params:
@@ -98,6 +129,8 @@ def map_svbrdf(curves: Any, inkset: Any, method: str = "cluster", metric: Any = 
         raise ValueError(f"metric has {metric.n_theta} theta_h bins, ink set {inkset.n_theta}")
     source = as_source(curves, n_theta=inkset.n_theta)
     ctx = MappingContext(source, inkset, metric, seed=int(seed), progress=progress)
-    result = fn(ctx, **params)
+    if method in STREAMED_METHODS:
+        return STREAMED_METHODS[method](ctx, **params)
+    stream = MappingStream.of_mapping(fn(ctx, **params), ctx)
     ctx.report("done", 1.0)
-    return result
+    return stream

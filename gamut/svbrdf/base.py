@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
@@ -15,7 +15,8 @@ from gamut.project import Projector
 
 from .source import SvbrdfSource
 
-__all__ = ["MappingContext", "SvbrdfMapping", "Progress", "weights_dtype", "project_curves", "PROJECT_MAX_ITER"]
+__all__ = ["MappingContext", "SvbrdfMapping", "MappingStream", "Progress", "weights_dtype", "project_curves",
+           "PROJECT_MAX_ITER", "DEFAULT_BAND_ROWS"]
 
 #: ``progress(stage, fraction)``: stage name and the fraction of the whole mapping done.
 Progress = Callable[[str, float], None]
@@ -77,6 +78,16 @@ class MappingContext:
     def report(self, stage: str, fraction: float) -> None:
         if self.progress is not None:
             self.progress(stage, float(min(max(fraction, 0.0), 1.0)))
+
+    @contextmanager
+    def timed(self, name: str):
+        """Add the time of the block to stage ``name`` (no progress report: for work done in
+        pieces, band by band)."""
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.timings[name] = self.timings.get(name, 0.0) + time.perf_counter() - t0
 
     @contextmanager
     def stage(self, name: str, start: float, end: float):
@@ -152,3 +163,103 @@ class SvbrdfMapping:
         """
         w = np.asarray(self.weights[row0:row1], dtype=np.float64)
         return np.tensordot(w, self.inkset.curves, axes=(-1, 0))
+
+
+#: Rows per band of :meth:`MappingStream.bands` by default.
+DEFAULT_BAND_ROWS = 64
+
+
+@dataclass
+class MappingStream:
+    """A mapping whose global steps are done and whose per-pixel weights come band by band.
+
+    Returned by :func:`gamut.svbrdf.stream_svbrdf`. Iterating it (or :meth:`bands`) yields
+    ``(row0, row1, weights)`` with ``weights`` (row1 - row0, W, N) for consecutive bands
+    from the top, each computed when asked for: a caller may halftone band ``i`` while band
+    ``i + 1`` is not yet mapped, and nothing but the bands it keeps and the mapping's global
+    state is held. :meth:`collect` assembles the whole :class:`SvbrdfMapping` (what
+    :func:`gamut.svbrdf.map_svbrdf` returns).
+
+    Attributes
+    ----------
+    shape : (int, int)
+        ``(H, W)`` pixels.
+    method : str
+    inkset : InkSet
+    dtype : numpy dtype
+        Of the weight bands (:func:`weights_dtype` of the whole image).
+    objective, timings, iterations, diagnostics : dict
+        As in :class:`SvbrdfMapping`; ``timings`` gains the per-band stages as bands are made.
+    """
+
+    shape: tuple[int, int]
+    method: str
+    inkset: Any
+    dtype: Any
+    band_fn: Callable[[int, int], tuple[NDArray, NDArray | None]]
+    ctx: MappingContext | None = None
+    objective: dict[str, float] = field(default_factory=dict)
+    timings: dict[str, float] = field(default_factory=dict)
+    iterations: dict[str, int] = field(default_factory=dict)
+    diagnostics: dict[str, Any] = field(default_factory=dict)
+    #: progress fraction at which the bands start (the global steps report up to it)
+    progress_start: float = 1.0
+
+    @property
+    def n_composites(self) -> int:
+        return len(self.inkset.names)
+
+    def band(self, row0: int, row1: int) -> tuple[NDArray, NDArray | None]:
+        """Weights (row1 - row0, W, N) and labels (row1 - row0, W) or None of one band."""
+        height = self.shape[0]
+        if not 0 <= row0 < row1 <= height:
+            raise ValueError(f"band rows {row0}:{row1} outside the image's {height} rows")
+        return self.band_fn(int(row0), int(row1))
+
+    def bands(self, rows: int = DEFAULT_BAND_ROWS) -> Iterator[tuple[int, int, NDArray]]:
+        """Yield ``(row0, row1, weights)`` for consecutive bands of at most ``rows`` rows."""
+        if isinstance(rows, bool) or not isinstance(rows, (int, np.integer)) or rows < 1:
+            raise ValueError(f"rows must be a positive integer, got {rows!r}")
+        height = self.shape[0]
+        for row0 in range(0, height, int(rows)):
+            row1 = min(row0 + int(rows), height)
+            yield row0, row1, self._timed_band(row0, row1)[0]
+
+    def __iter__(self) -> Iterator[tuple[int, int, NDArray]]:
+        return self.bands()
+
+    def _timed_band(self, row0: int, row1: int) -> tuple[NDArray, NDArray | None]:
+        t0 = time.perf_counter()
+        out = self.band(row0, row1)
+        self.timings["bands"] = self.timings.get("bands", 0.0) + time.perf_counter() - t0
+        if self.ctx is not None:
+            start = self.progress_start
+            self.ctx.report("bands", start + (1.0 - start) * row1 / self.shape[0])
+        return out
+
+    def collect(self, rows: int = DEFAULT_BAND_ROWS) -> SvbrdfMapping:
+        """Every band assembled into one :class:`SvbrdfMapping`."""
+        h, w = self.shape
+        weights = np.empty((h, w, self.n_composites), dtype=self.dtype)
+        labels = None
+        for row0 in range(0, h, int(rows)):
+            row1 = min(row0 + int(rows), h)
+            wb, lb = self._timed_band(row0, row1)
+            weights[row0:row1] = wb
+            if lb is not None:
+                if labels is None:
+                    labels = np.empty((h, w), dtype=np.int64)
+                labels[row0:row1] = lb
+        return SvbrdfMapping(weights=weights, method=self.method, inkset=self.inkset, labels=labels,
+                             objective=dict(self.objective), timings=dict(self.timings),
+                             iterations=dict(self.iterations), diagnostics=dict(self.diagnostics))
+
+    @classmethod
+    def of_mapping(cls, result: SvbrdfMapping, ctx: MappingContext | None = None) -> "MappingStream":
+        """The bands of a mapping computed whole (methods without a streamed path)."""
+        def band(row0: int, row1: int):
+            labels = None if result.labels is None else result.labels[row0:row1]
+            return result.weights[row0:row1], labels
+        return cls(shape=tuple(result.weights.shape[:2]), method=result.method, inkset=result.inkset,
+                   dtype=result.weights.dtype, band_fn=band, ctx=ctx, objective=result.objective,
+                   timings=result.timings, iterations=result.iterations, diagnostics=result.diagnostics)

@@ -1,28 +1,52 @@
 """The cluster-based svBRDF mapping of Pereira and Rusinkiewicz (2012, section 5), after Lau,
-Heidrich and Mantiuk (2011).
+Heidrich and Mantiuk (2011), at page scale.
 
-1. **Cluster.** k-means on the features of :mod:`gamut.svbrdf.features` (weighted CIELAB sphere
-   images, reduced by principal components, appended with the weighted pixel coordinates);
-   fitted on a seeded sample of at most ``n_sample`` pixels, then every pixel is assigned.
-2. **Optimise.** The coupled problem of :mod:`gamut.svbrdf.coupled` with ``V`` = the clusters'
-   mean BRDFs (mean of their pixels' curves) and ``E`` = pairs of clusters that touch in the
-   image (4-neighbourhood), warm-started from each mean's projection.
-3. **Interpolate.** ``delta_k = W x_k - y_k`` spread to every pixel with the inverse-distance
-   weights of :mod:`gamut.svbrdf.interpolate` (feature-space distances to the cluster
-   centres), added to the pixel's curve and clamped at 0.
-4. **Clip.** The displaced svBRDF is projected onto the gamut so every pixel is in gamut:
-   ``final_clip="exact"`` projects every distinct displaced pixel; ``"quantised"`` (the
-   paper's choice, 400 centres on average) quantises the input pixels by k-means on their
-   clustering features, within each cluster, to ``n_quantise`` centres in all and projects
-   the centres' mean displaced curves (see :func:`_final_quantised`); ``"auto"`` (default)
-   is exact up to 16 384 pixels, quantised above.
+1. **Fit on a sample** (global). Features (:mod:`gamut.svbrdf.features`: weighted CIELAB
+   sphere images on every third theta_o ring, reduced by principal components, appended with
+   the weighted pixel coordinates) of a seeded sample of ``n_sample`` pixels; k-means on it;
+   within each cluster, k-means *quantisation cells* (``n_quantise`` in all, the paper's ~400,
+   shared in proportion to the clusters' sample counts, at most a cluster's sample points).
+2. **One pass over the bands** (per band, a pure function of the fitted
+   :class:`ClusterModel` and the band's input): features, nearest cluster, nearest cell of
+   that cluster, inverse-distance weights to the cluster centres
+   (:mod:`gamut.svbrdf.interpolate`), and per cell the pixel count and the sums of the source
+   rows (curves, or basis weights) and of the inverse-distance weights; cluster adjacency (4-
+   neighbourhood, across band boundaries too). Only each pixel's cell (int32) is kept.
+3. **Optimise** (global). The coupled problem of :mod:`gamut.svbrdf.coupled` with ``V`` = the
+   clusters' mean BRDFs (clusters within ``merge_distance`` merged) and ``E`` = pairs of
+   clusters that touch, warm-started from each mean's projection.
+4. **Final clip** (global, the paper's quantisation). Each cell's displaced mean curve,
+   ``max(mean_c(y) + mean_c(u) @ Delta, 0)`` (``u`` the inverse-distance weights, ``Delta``
+   the clusters' displacements ``W x_k - y_k``; the sums are linear, so the cell's mean of
+   its pixels' displaced curves, clamped once), projected by the batched solver: a few
+   hundred projections whatever the page size.
+5. **Bands** (streamed, :class:`ClusterState`): each pixel's weights are its cell's.
 
-For a basis document every pixel curve is ``b_p @ B`` and the displaced one
-``b_p @ B + u_p @ Delta``: both are handled as coefficient rows over the stacked bases
-``[B; Delta]`` (images by linearity, curves formed only for the few centres), so a megapixel
-never exists as curves. Then each quantisation centre's curve is the clamped mean of its
-members' coefficient rows (the clamp only binds where a displacement removes more than a
-pixel has).
+``final_clip="exact"`` instead projects every distinct displaced pixel of each band as it is
+streamed (the reference; ``"auto"`` is ``"quantised"`` at every size). For a basis document
+every pixel's curve is ``b_p @ B``: the sums are over basis weights and no per-pixel curve is
+formed. For a PBR document, features are computed once per distinct texel curve of a band
+(:meth:`gamut.svbrdf.source.SvbrdfSource.band_distinct`) and cell sums through the (cell,
+texel) counts.
+
+Conditioning
+------------
+The coupled solve used to be chaotic in its inputs: on ``gold_and_plastic(ppi=25)`` and
+alps-reference (15 vertices, 89 edges, alpha 64), cluster means that agree to 1e-12 gave
+cluster weights up to 0.30 apart and mapped means up to 25.7 Delta E apart, with objectives
+8.46e9, 10.6e9 and 12.1e9 for three such perturbations. The cause was non-convergence, not
+several minima: IPOPT stopped at its 200-iteration limit far from the optimum, on a path that
+the tiny perturbation changed. Converged (about 300-900 iterations), all three reach
+3.2667e9 to within 2e-4, a third of what the 200-iteration solve returned. Two settings kept
+it from converging: the objective was divided by the start's *vertex* sum (6.0e7) while the
+edge term (64 x 2.9e8) dominated, so IPOPT started at ~300 instead of ~1 and its tolerances
+meant little; and the "acceptable" stop (1e-3, 5 iterations) ended L-BFGS on a plateau. Now
+(:data:`SOLVER_OPTIONS`): scaled by the whole start objective, ``tol`` 1e-6 with no looser
+acceptable stop, up to 3000 iterations, and a proximal term ``1e-3 / V * sum |x_p - x0_p|^2``
+(relative to the start objective 1; at most 1e-3 of it) that makes the optimum unique where
+inks of the same appearance can be exchanged. Measured on the same three perturbed problems:
+mapped means within 0.055 Delta E, weights within 0.014; the document and its curve array
+(means 3e-13 apart) map within 0.0075 Delta E (max over pixels).
 
 References
 ----------
@@ -34,21 +58,24 @@ References
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+from typing import Any
+
 import numpy as np
 from numpy.typing import NDArray
+from scipy import sparse
 
 from gamut.colour import XYZN_D50_FROM_LINEAR_SRGB, lab_from_xyzn
 
-from .base import MappingContext, SvbrdfMapping, project_curves, weights_dtype
+from .base import MappingContext, MappingStream, SvbrdfMapping, project_curves, weights_dtype
 from .coupled import CoupledProblem, solve_coupled
-from .features import assign, fit_feature_basis, kmeans, pixel_coordinates, squared_distances
+from .features import FeatureBasis, assign, fit_feature_basis, kmeans, pixel_coordinates, squared_distances
 from .interpolate import DEFAULT_POWER, inverse_distance_weights
 
-__all__ = ["map_cluster", "cluster_edges", "merge_similar", "FINAL_CLIPS", "EXACT_LIMIT"]
+__all__ = ["map_cluster", "stream_cluster", "ClusterModel", "ClusterState", "cluster_edges", "merge_similar",
+           "FINAL_CLIPS", "SOLVER_OPTIONS"]
 
 FINAL_CLIPS = ("auto", "exact", "quantised")
-#: ``final_clip="auto"`` projects every distinct pixel up to this many pixels.
-EXACT_LIMIT = 16384
 
 _XYZN32 = XYZN_D50_FROM_LINEAR_SRGB.T.astype(np.float32)
 
@@ -96,72 +123,81 @@ def cluster_edges(labels: NDArray[np.int64]) -> NDArray[np.int64]:
 
 
 class _Pixels:
-    """Per-band access to the source pixels as images, features and curves."""
+    """Per-band access to the source pixels as sphere images and features (pure functions of
+    the band: no state is kept between bands)."""
 
     def __init__(self, ctx: MappingContext, ring_step: int = 3) -> None:
-        self.ctx = ctx
         self.src = ctx.source
         self.metric = ctx.metric
-        self.rows = max(1, min(self.src.height, (1 << 20) // max(self.src.width, 1) // 8))
+        # ~64 MiB of float64 curves per band (the reader's own working set is a few times that)
+        self.rows = self.src.rows_per_band(64 << 20)
         # features use every ring_step-th ring of the sphere image, each weighing its group
         s = self.metric.n_samples
         step = max(1, min(int(ring_step), s))
         self.rings = np.arange(step // 2, s, step)[: -(-s // step)]
         groups = np.minimum(np.arange(s) // step, len(self.rings) - 1)
         self.ring_weights = np.bincount(groups, weights=self.metric.sample_weights, minlength=len(self.rings))
+        # The metric's image operator on the feature rings only, (C, n_theta, rings), float32:
+        # features are float32, and the rings not used need not be rendered (3x fewer FLOPs).
+        op = np.asarray(self.metric.operator)[:, self.rings]
+        self._ring_op = np.ascontiguousarray(np.swapaxes(op, 1, 2), dtype=np.float32)
         if self.src.has_basis:
             m = self.src.basis_curves.shape[0]
             self.basis_images = self.ring_images(self.src.basis_curves).reshape(m, -1)
 
     def ring_images(self, curves: NDArray) -> NDArray[np.float32]:
-        """Sphere images (P, rings, 3) of curves (P, n_theta, 3); signed curves allowed
-        (images are linear; the metric only accepts non-negative curves, so split the signs)."""
-        if curves.min() < 0:
-            img = self.metric.image(np.maximum(curves, 0)) - self.metric.image(np.maximum(-curves, 0))
-        else:
-            img = self.metric.image(curves)
-        return img[:, self.rings].astype(np.float32)
+        """Sphere images (P, rings, 3) of curves (P, n_theta, 3) on the feature rings, float32:
+        ``metric.image(curves)[:, rings]`` by one float32 matrix product (signed curves allowed:
+        images are linear)."""
+        c = np.asarray(curves, dtype=np.float32)
+        p = c.shape[0]
+        op = self._ring_op
+        if op.shape[0] == 1:
+            rows = np.ascontiguousarray(np.swapaxes(c, 1, 2)).reshape(p * 3, -1)  # (3 P, n_theta)
+            return np.swapaxes((rows @ op[0]).reshape(p, 3, -1), 1, 2)
+        out = np.empty((p, op.shape[2], 3), dtype=np.float32)
+        for ch in range(3):
+            out[:, :, ch] = c[:, :, ch] @ op[ch]
+        return out
 
     def bands(self):
         for row0 in range(0, self.src.height, self.rows):
             yield row0, min(row0 + self.rows, self.src.height)
 
-    def images(self, row0: int, row1: int) -> NDArray[np.float32]:
-        """Linear sphere images (P, rings, 3) of rows ``row0:row1``."""
+    def band_input(self, row0: int, row1: int):
+        """What the band stages need of rows ``row0:row1``: ``("basis", weights (P, M))`` or
+        ``("curves", distinct curves (D, n_theta, 3), inverse (P,))``."""
         if self.src.has_basis:
-            w = self.src.weights[row0:row1].reshape(-1, self.basis_images.shape[0]).astype(np.float32)
-            return (w @ self.basis_images).reshape(-1, len(self.rings), 3)
-        curves = self.src.band(row0, row1)
-        return self.ring_images(curves.reshape((-1,) + curves.shape[2:]))
+            m = self.src.basis_curves.shape[0]
+            return ("basis", self.src.weights[row0:row1].reshape(-1, m))
+        curves, inverse = self.src.band_distinct(row0, row1)
+        return ("curves", curves, inverse)
 
-    def sample_images(self, flat: NDArray[np.int64]) -> NDArray[np.float32]:
+    def perceptual(self, band_input) -> NDArray[np.float32]:
+        """Feature-ring perceptual images (P, rings, 3) of a band input (computed once per
+        distinct curve)."""
+        if band_input[0] == "basis":
+            w = band_input[1].astype(np.float32)
+            img = (w @ self.basis_images).reshape(len(w), len(self.rings), 3)
+            return _perceptual32(self.metric, img)
+        _, curves, inverse = band_input
+        return _perceptual32(self.metric, self.ring_images(curves))[inverse]
+
+    def sample_perceptual(self, flat: NDArray[np.int64]) -> NDArray[np.float32]:
+        """Feature-ring perceptual images of the pixels ``flat`` (sorted row-major indices)."""
         width = self.src.width
         if self.src.has_basis:
-            w = self.src.weights.reshape(-1, self.basis_images.shape[0])[flat].astype(np.float32)
-            return (w @ self.basis_images).reshape(len(flat), len(self.rings), 3)
+            m = self.basis_images.shape[0]
+            return self.perceptual(("basis", self.src.weights.reshape(-1, m)[flat]))
         out = []
         rows = flat // width
         for row0, row1 in self.bands():
             sel = flat[(rows >= row0) & (rows < row1)]
             if len(sel):
-                curves = self.src.band(row0, row1).reshape(-1, self.src.n_theta, 3)
-                out.append(self.ring_images(curves[sel - row0 * width]))
+                curves, inverse = self.src.band_distinct(row0, row1)
+                idx = inverse[sel - row0 * width]
+                out.append(_perceptual32(self.metric, self.ring_images(curves[idx])))
         return np.concatenate(out)
-
-    def curve_sums(self, labels: NDArray[np.int64], k: int) -> NDArray[np.float64]:
-        """Sum of the source curves (k, n_theta * 3) of each label's pixels."""
-        if self.src.has_basis:
-            m = self.src.basis_curves.shape[0]
-            w = self.src.weights.reshape(-1, m)
-            wsum = np.stack([np.bincount(labels, weights=w[:, j], minlength=k) for j in range(m)], axis=1)
-            return wsum @ self.src.basis_curves.reshape(m, -1)
-        sums = np.zeros((k, self.src.n_theta * 3))
-        for row0, row1 in self.bands():
-            lab = labels[row0 * self.src.width: row1 * self.src.width]
-            curves = self.src.band(row0, row1).reshape(len(lab), -1)
-            for j in range(curves.shape[1]):
-                sums[:, j] += np.bincount(lab, weights=curves[:, j], minlength=k)
-        return sums
 
 
 def _sample(n: int, n_sample: int, rng: np.random.Generator) -> NDArray[np.int64]:
@@ -170,11 +206,181 @@ def _sample(n: int, n_sample: int, rng: np.random.Generator) -> NDArray[np.int64
     return np.sort(rng.choice(n, size=n_sample, replace=False)).astype(np.int64)
 
 
-def map_cluster(ctx: MappingContext, n_clusters: int = 16, alpha: float = 64.0,
-                spatial_weight: float = 10.0, merge_distance: float = 1.0, final_clip: str = "auto", n_quantise: int = 400,
-                n_sample: int = 16384, n_components: int = 24, idw_power: float = DEFAULT_POWER,
-                ring_step: int = 3, max_iter: int = 200) -> SvbrdfMapping:
-    """Cluster-based mapping (see the module docstring).
+@dataclass
+class ClusterModel:
+    """The fitted per-cluster state the band stages need (pure inputs: with a band's input,
+    everything a band stage computes follows from it).
+
+    Attributes
+    ----------
+    basis : FeatureBasis
+        Principal components of the perceptual features.
+    spatial_weight : float
+    height, width : int
+        Of the image (pixel coordinates are relative to its long side).
+    centres : ndarray (K, d)
+        k-means centres in feature space.
+    cell_centres : list of ndarray
+        Quantisation centres of each cluster (``Q_k``, d), numbered ``cell_offset[k] +
+        j``.
+    cell_offset : ndarray (K + 1,)
+    idw_power, idw_eps : float
+        Of :func:`gamut.svbrdf.interpolate.inverse_distance_weights`.
+    """
+
+    basis: FeatureBasis
+    spatial_weight: float
+    height: int
+    width: int
+    centres: NDArray[np.float32]
+    cell_centres: list
+    cell_offset: NDArray[np.int64]
+    idw_power: float
+    idw_eps: float
+
+    @property
+    def n_cells(self) -> int:
+        return int(self.cell_offset[-1])
+
+    def features(self, perceptual: NDArray[np.float32], row0: int, row1: int) -> NDArray[np.float32]:
+        """Clustering features (P, d + 2) of the band's perceptual images."""
+        f = np.empty((len(perceptual), self.centres.shape[1]), dtype=np.float32)
+        f[:, :-2] = self.basis.transform(perceptual)
+        f[:, -2:] = pixel_coordinates(self.height, self.width, row0, row1, self.spatial_weight)
+        return f
+
+    def cells(self, feats: NDArray[np.float32], labels: NDArray[np.int64]) -> NDArray[np.int64]:
+        """Quantisation cell of each pixel: the nearest centre of its own cluster's."""
+        cells = np.empty(len(feats), dtype=np.int64)
+        order = np.argsort(labels, kind="stable")
+        bounds = np.searchsorted(labels[order], np.arange(len(self.centres) + 1))
+        for c in range(len(self.centres)):
+            members = order[bounds[c]:bounds[c + 1]]
+            if len(members):
+                cells[members] = assign(feats[members], self.cell_centres[c])[0] + self.cell_offset[c]
+        return cells
+
+    def idw(self, feats: NDArray[np.float32]) -> NDArray[np.float32]:
+        """Inverse-distance weights (P, K) of the pixels to the cluster centres."""
+        return inverse_distance_weights(squared_distances(feats, self.centres), self.idw_power, self.idw_eps)
+
+
+@dataclass
+class _BandSums:
+    """What one band contributes to the global state (summed over bands in order)."""
+
+    row0: int
+    row1: int
+    cells: NDArray[np.int32]  # (P,) cell of each pixel
+    cell_count: NDArray[np.int64]  # (Q,)
+    cell_source: NDArray[np.float64]  # (Q, M) basis weights or (Q, n_theta * 3) curves
+    cell_idw: NDArray[np.float64]  # (Q, K)
+    edges: NDArray[np.int64]  # cluster pairs touching inside the band
+    first_row: NDArray[np.int64]  # cluster labels of the band's first and last rows
+    last_row: NDArray[np.int64]
+
+
+def _one_hot(rows: NDArray[np.int64], cols: NDArray[np.int64], shape: tuple[int, int]) -> sparse.csr_matrix:
+    """Counts matrix: entry (r, c) = how many pixels have row r and column c."""
+    return sparse.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=shape)
+
+
+def _band_sums(model: ClusterModel, px: _Pixels, ctx: MappingContext, row0: int, row1: int) -> _BandSums:
+    """Features, assignment, quantisation cell and inverse-distance weights of one band, and
+    its sums per cell (a pure function of the model and the band's input)."""
+    with ctx.timed("features"):
+        band = px.band_input(row0, row1)
+        feats = model.features(px.perceptual(band), row0, row1)
+    with ctx.timed("k-means"):
+        labels, _ = assign(feats, model.centres)
+        cells = model.cells(feats, labels)
+    with ctx.timed("interpolate"):
+        idw = model.idw(feats)
+    del feats
+    with ctx.timed("k-means"):
+        q = model.n_cells
+        n = len(cells)
+        pix = _one_hot(cells, np.arange(n), (q, n))
+        count = np.bincount(cells, minlength=q)
+        if band[0] == "basis":
+            source = pix @ band[1]
+        else:
+            _, curves, inverse = band
+            source = _one_hot(cells, inverse, (q, len(curves))) @ curves.reshape(len(curves), -1)
+        cell_idw = pix @ idw.astype(np.float64)
+        grid = labels.reshape(row1 - row0, px.src.width)
+        edges = cluster_edges(grid)
+    return _BandSums(row0, row1, cells.astype(np.int32), count, np.asarray(source), np.asarray(cell_idw), edges,
+                     grid[0].copy(), grid[-1].copy())
+
+
+@dataclass
+class ClusterState:
+    """The global state of a cluster mapping after the coupled optimisation: the model, each
+    cell's ink weights, each pixel's cell (int32, 4 bytes a pixel) and each cell's vertex.
+
+    :meth:`band` is what the streamed output of :func:`stream_cluster` computes per band: a
+    pure function of this state and the band rows (``final_clip="exact"`` also reads the
+    band's input).
+    """
+
+    model: ClusterModel
+    cell_weights: NDArray  # (Q, N) in the result dtype
+    cell_vertex: NDArray[np.int64]  # (Q,)
+    pixel_cells: NDArray[np.int32]  # (H * W,)
+    dtype: Any
+    exact: Any = None  # (px, ctx, displacement rows per centre) for final_clip="exact"
+    #: where the exact clip counts the curves it projects (the stream's diagnostics)
+    counters: dict = field(default_factory=dict)
+
+    def band(self, row0: int, row1: int) -> tuple[NDArray, NDArray[np.int64]]:
+        width = self.model.width
+        cells = self.pixel_cells[row0 * width: row1 * width]
+        labels = self.cell_vertex[cells].reshape(row1 - row0, width)
+        if self.exact is None:
+            weights = self.cell_weights[cells]
+        else:
+            weights = _exact_band(self, row0, row1)
+        return weights.reshape(row1 - row0, width, -1), labels
+
+
+def _exact_band(state: ClusterState, row0: int, row1: int) -> NDArray:
+    """Every distinct displaced pixel of the band projected (``final_clip="exact"``)."""
+    px, ctx, delta = state.exact
+    with ctx.timed("final clip"):
+        band = px.band_input(row0, row1)
+        idw = state.model.idw(state.model.features(px.perceptual(band), row0, row1))
+        if band[0] == "basis":
+            m = band[1].shape[1]
+            coeffs = np.concatenate([band[1].astype(np.float32), idw], axis=1)
+            uniq, inverse = np.unique(coeffs, axis=0, return_inverse=True)
+            stacked = np.concatenate([px.src.basis_curves.reshape(m, -1), delta])
+            curves = np.maximum(uniq.astype(np.float64) @ stacked, 0.0)
+        else:
+            _, distinct, inv = band
+            displaced = distinct.reshape(len(distinct), -1)[inv] + idw.astype(np.float64) @ delta
+            curves, inverse = np.unique(np.maximum(displaced, 0.0), axis=0, return_inverse=True)
+        w, _ = project_curves(ctx, curves.reshape(-1, px.src.n_theta, 3))
+        state.counters["n_projected"] = state.counters.get("n_projected", 0) + len(curves)
+        return w.astype(state.dtype)[inverse.ravel()]
+
+
+#: IPOPT settings of the cluster method's coupled solve (see "Conditioning" in the module
+#: docstring): the objective scaled by the start's whole value, converged to ``tol`` (no early
+#: "acceptable" stop), and the proximal term that makes the optimum unique along exchanges of
+#: inks of the same appearance.
+SOLVER_OPTIONS = {"tol": 1e-6, "acceptable_tol": 1e-6, "scale": "total", "regularisation": 1e-3}
+
+
+def stream_cluster(ctx: MappingContext, n_clusters: int = 16, alpha: float = 64.0,
+                   spatial_weight: float = 10.0, merge_distance: float = 1.0, final_clip: str = "auto",
+                   n_quantise: int = 400, n_sample: int = 16384, n_components: int = 24,
+                   idw_power: float = DEFAULT_POWER, ring_step: int = 3, max_iter: int = 3000) -> MappingStream:
+    """Cluster-based mapping (see the module docstring), its per-pixel output as a stream.
+
+    The global steps (features, k-means, the pass that assigns every pixel and sums each
+    cell, the coupled optimisation, the projection of the cells) run before this returns;
+    the returned :class:`MappingStream` makes each band's weights when asked for them.
 
     Parameters
     ----------
@@ -190,11 +396,13 @@ def map_cluster(ctx: MappingContext, n_clusters: int = 16, alpha: float = 64.0,
     merge_distance : float
         Clusters whose mean BRDFs are closer than this (metric distance, Delta E) are one
         vertex of the optimisation (see :func:`merge_similar`); 0 disables merging.
-    final_clip : {"auto", "exact", "quantised"}
+    final_clip : {"auto", "quantised", "exact"}
+        ``"auto"`` is ``"quantised"`` at every size; ``"exact"`` projects every distinct
+        displaced pixel, band by band (the reference; slow).
     n_quantise : int
-        Centres of the quantised final clip.
+        Quantisation cells of the final clip (at least one per cluster).
     n_sample : int
-        Pixels the k-means and principal components are fitted on.
+        Pixels the principal components, the k-means and the quantisation are fitted on.
     n_components : int
         Principal components kept of the perceptual features.
     idw_power : float
@@ -223,170 +431,162 @@ def map_cluster(ctx: MappingContext, n_clusters: int = 16, alpha: float = 64.0,
     px = _Pixels(ctx, ring_step)
     metric = ctx.metric
     iters: dict[str, int] = {}
+    mode = "exact" if final_clip == "exact" else "quantised"
 
-    # 1. features and k-means ------------------------------------------------------------
-    with ctx.stage("features", 0.0, 0.25):
+    # 1. features, k-means and quantisation cells, fitted on a sample ------------------------
+    with ctx.stage("features", 0.0, 0.05):
         sample = _sample(n_pix, max(int(n_sample), int(n_clusters)), rng)
-        basis = fit_feature_basis(_perceptual32(metric, px.sample_images(sample)), px.ring_weights,
-                                  n_components)
-        dim = basis.components.shape[0] + 2
-        feats = np.empty((n_pix, dim), dtype=np.float32)
-        for row0, row1 in px.bands():
-            a, b = row0 * src.width, row1 * src.width
-            feats[a:b, :-2] = basis.transform(_perceptual32(metric, px.images(row0, row1)))
-            feats[a:b, -2:] = pixel_coordinates(src.height, src.width, row0, row1, spatial_weight)
-    with ctx.stage("k-means", 0.25, 0.35):
-        centres, _, iters["kmeans"] = kmeans(feats[sample], int(n_clusters), seed=ctx.seed)
-        labels, nearest = assign(feats, centres)
-        # one eps for every pixel (the interpolation runs in chunks): 1e-3 of the mean squared
-        # distance to the nearest centre, inverse_distance_weights' default over the whole image
+        sample_perc = px.sample_perceptual(sample)
+        basis = fit_feature_basis(sample_perc, px.ring_weights, n_components)
+        sample_feats = np.empty((len(sample), basis.components.shape[0] + 2), dtype=np.float32)
+        sample_feats[:, :-2] = basis.transform(sample_perc)
+        # pixel_coordinates of the sampled pixels
+        scale = np.float32(spatial_weight / max(src.height, src.width))
+        sample_feats[:, -2] = ((sample // src.width).astype(np.float32) + 0.5) * scale
+        sample_feats[:, -1] = ((sample % src.width).astype(np.float32) + 0.5) * scale
+        del sample_perc
+    with ctx.stage("k-means", 0.05, 0.1):
+        centres, _, iters["kmeans"] = kmeans(sample_feats, int(n_clusters), seed=ctx.seed)
+        centres = centres.astype(np.float32)
+        slabels, nearest = assign(sample_feats, centres)
+        # one eps for every pixel: 1e-3 of the sample's mean squared distance to its nearest
+        # centre (inverse_distance_weights' default, estimated on the sample)
         idw_eps = max(1e-3 * float(nearest.mean()), 1e-12)
-        del nearest
-        used = np.flatnonzero(np.bincount(labels, minlength=len(centres)))
-        remap = np.full(len(centres), -1, dtype=np.int64)
+        cell_centres, offset, iters["quantise"] = _fit_cells(sample_feats, slabels, len(centres), int(n_quantise),
+                                                              rng)
+        model = ClusterModel(basis, float(spatial_weight), src.height, src.width, centres, cell_centres, offset,
+                             float(idw_power), idw_eps)
+        del sample_feats
+
+    # 2. one pass over the bands: assignment, cells, inverse-distance weights, sums -----------
+    q = model.n_cells
+    k0 = len(centres)
+    pixel_cells = np.empty(n_pix, dtype=np.int32)
+    cell_count = np.zeros(q, dtype=np.int64)
+    cell_source = None
+    cell_idw = np.zeros((q, k0))
+    edge_parts = []
+    last_row = None
+    for row0, row1 in px.bands():
+        part = _band_sums(model, px, ctx, row0, row1)
+        pixel_cells[row0 * src.width: row1 * src.width] = part.cells
+        cell_count += part.cell_count
+        cell_source = part.cell_source if cell_source is None else cell_source + part.cell_source
+        cell_idw += part.cell_idw
+        edge_parts.append(part.edges)
+        if last_row is not None:
+            edge_parts.append(cluster_edges(np.stack([last_row, part.first_row])))
+        last_row = part.last_row
+        frac = 0.1 + 0.5 * row1 / src.height
+        for name in ("features", "k-means", "interpolate"):
+            ctx.report(name, frac)
+    cell_cluster = np.repeat(np.arange(k0), np.diff(offset))
+
+    # 3. clusters (merged) as the vertices of the coupled problem ---------------------------
+    with ctx.stage("optimise", 0.6, 0.8):
+        counts0 = np.bincount(cell_cluster, weights=cell_count, minlength=k0)
+        sums0 = np.zeros((k0, cell_source.shape[1]))
+        np.add.at(sums0, cell_cluster, cell_source)
+        used = np.flatnonzero(counts0 > 0)
+        remap = np.full(k0, -1, dtype=np.int64)
         remap[used] = np.arange(len(used))
-        labels = remap[labels]
-        centres = centres[used]
-        sums = px.curve_sums(labels, len(centres))
-        counts = np.bincount(labels, minlength=len(centres))
+        src_curves = _source_curves(px, sums0[used] / counts0[used, None])
         # clusters of (nearly) the same BRDF are one region: k-means splits a uniform area
         # into spatial pieces when it has clusters to spare, and an edge of zero target
         # difference between two pieces would let the optimisation step between them (halo)
-        vertex_of_centre = merge_similar((sums / counts[:, None]).reshape(-1, src.n_theta, 3), metric,
-                                         float(merge_distance))
-        k = int(vertex_of_centre.max()) + 1
-        vlabels = vertex_of_centre[labels]
-        counts = np.bincount(vlabels, minlength=k)
-        vsums = np.zeros((k, sums.shape[1]))
-        np.add.at(vsums, vertex_of_centre, sums)
+        vertex_of_used = merge_similar(src_curves.reshape(-1, src.n_theta, 3), metric, float(merge_distance))
+        k = int(vertex_of_used.max()) + 1
+        vertex_of_centre = np.zeros(k0, dtype=np.int64)  # an empty cluster has no pixels: any vertex
+        vertex_of_centre[used] = vertex_of_used
+        counts = np.bincount(vertex_of_used, weights=counts0[used], minlength=k)
+        vsums = np.zeros((k, src_curves.shape[1]))
+        np.add.at(vsums, vertex_of_used, src_curves * counts0[used, None])
         means = (vsums / counts[:, None]).reshape(k, src.n_theta, 3)
-        edges = cluster_edges(vlabels.reshape(src.height, src.width))
-
-    # 2. coupled optimisation over the clusters --------------------------------------------
-    with ctx.stage("optimise", 0.35, 0.5):
+        pairs = np.concatenate(edge_parts) if edge_parts else np.zeros((0, 2), np.int64)
+        vpairs = vertex_of_centre[pairs.reshape(-1, 2)]
+        vpairs = np.sort(vpairs[vpairs[:, 0] != vpairs[:, 1]], axis=1)
+        edges = np.unique(vpairs, axis=0).astype(np.int64) if len(vpairs) else np.zeros((0, 2), np.int64)
         x0, _ = project_curves(ctx, means)
         problem = CoupledProblem(metric, ctx.ink_linear, metric.perceptual(means), edges, float(alpha))
-        sol = solve_coupled(problem, x0, max_iter=max_iter)
+        sol = solve_coupled(problem, x0, max_iter=max_iter, **SOLVER_OPTIONS)
         iters["ipopt"] = sol.iterations
         mapped_means = np.tensordot(sol.weights, ctx.inkset.curves, axes=(1, 0))
         delta = (mapped_means - means).reshape(k, -1)[vertex_of_centre]  # per centre
 
-    # 3. inverse-distance interpolation of the displacements --------------------------------
-    with ctx.stage("interpolate", 0.5, 0.6):
-        idw = np.empty((n_pix, len(centres)), dtype=np.float32)
-        chunk = 1 << 16
-        for i in range(0, n_pix, chunk):
-            idw[i:i + chunk] = inverse_distance_weights(squared_distances(feats[i:i + chunk], centres), idw_power,
-                                                         idw_eps)
-
-    # 4. final clip --------------------------------------------------------------------------
-    mode = final_clip if final_clip != "auto" else ("exact" if n_pix <= EXACT_LIMIT else "quantised")
-    with ctx.stage("final clip", 0.6, 1.0):
-        if mode == "exact":
-            pixel_weights, n_projected = _final_exact(ctx, px, idw, delta)
-        else:
-            pixel_weights, n_projected, iters["quantise"] = _final_quantised(
-                ctx, px, idw, delta, feats, vlabels, rng, int(n_quantise), int(n_sample))
-    del feats
-    weights = pixel_weights.reshape(src.height, src.width, -1)
-    return SvbrdfMapping(
-        weights=weights, method="cluster", inkset=ctx.inkset, labels=vlabels.reshape(src.height, src.width),
+    # 4. final clip: each cell's displaced mean curve projected -----------------------------
+    dtype = weights_dtype(n_pix, ctx.n_composites)
+    with ctx.stage("final clip", 0.8, 0.9):
+        nz = cell_count > 0
+        cell_weights = np.zeros((q, ctx.n_composites), dtype=dtype)
+        n_projected = 0
+        if mode == "quantised":
+            mean_src = _source_curves(px, cell_source[nz] / cell_count[nz, None])
+            curves = np.maximum(mean_src + (cell_idw[nz] / cell_count[nz, None]) @ delta, 0.0)
+            w, _ = project_curves(ctx, curves.reshape(-1, src.n_theta, 3))
+            cell_weights[nz] = w
+            n_projected = int(nz.sum())
+    state = ClusterState(model, cell_weights, vertex_of_centre[cell_cluster], pixel_cells, dtype,
+                         exact=(px, ctx, delta) if mode == "exact" else None)
+    stream = MappingStream(
+        shape=(src.height, src.width), method="cluster", inkset=ctx.inkset, dtype=dtype, band_fn=state.band,
+        ctx=ctx, progress_start=0.9,
         objective={"alpha": float(alpha), "vertex": sol.vertex_term, "edge": sol.edge_term, "total": sol.objective,
                    "start_vertex": sol.diagnostics["start_vertex_term"],
                    "start_edge": sol.diagnostics["start_edge_term"]},
-        timings=dict(ctx.timings), iterations=iters,
-        diagnostics={"n_clusters": k, "cluster_sizes": counts, "cluster_edges": edges, "cluster_means": means,
-                     "cluster_weights": sol.weights,
-                     "displacements": (mapped_means - means), "n_centres": len(centres),
-                     "final_clip": mode, "n_projected": n_projected, "ipopt_status": sol.status,
+        timings=ctx.timings, iterations=iters,
+        diagnostics={"n_clusters": k, "cluster_sizes": counts.astype(np.int64), "cluster_edges": edges,
+                     "cluster_means": means, "cluster_weights": sol.weights,
+                     "displacements": (mapped_means - means), "n_centres": len(used),
+                     "final_clip": mode, "n_projected": n_projected,
+                     "n_cells": int(nz.sum()), "ipopt_status": sol.status,
                      "kept_start": sol.diagnostics["kept_start"], "n_free": sol.diagnostics["n_free"],
                      "feature_variance_kept": basis.explained},
     )
+    state.counters = stream.diagnostics
+    return stream
 
 
-def _displaced_band(px: _Pixels, idw: NDArray, delta: NDArray, row0: int, row1: int) -> NDArray[np.float64]:
-    """Clamped displaced curves (P, n_theta * 3) of rows ``row0:row1``."""
-    src = px.src
-    a, b = row0 * src.width, row1 * src.width
-    # A new array, never in place: a band may be a view of the caller's own curves.
-    curves = src.band(row0, row1).reshape(b - a, -1) + idw[a:b].astype(np.float64) @ delta
-    return np.maximum(curves, 0.0, out=curves)
+def map_cluster(ctx: MappingContext, n_clusters: int = 16, alpha: float = 64.0,
+                spatial_weight: float = 10.0, merge_distance: float = 1.0, final_clip: str = "auto",
+                n_quantise: int = 400, n_sample: int = 16384, n_components: int = 24,
+                idw_power: float = DEFAULT_POWER, ring_step: int = 3, max_iter: int = 3000) -> SvbrdfMapping:
+    """:func:`stream_cluster` with every band collected into one :class:`SvbrdfMapping`."""
+    stream = stream_cluster(ctx, n_clusters=n_clusters, alpha=alpha, spatial_weight=spatial_weight,
+                            merge_distance=merge_distance, final_clip=final_clip, n_quantise=n_quantise,
+                            n_sample=n_sample, n_components=n_components, idw_power=idw_power,
+                            ring_step=ring_step, max_iter=max_iter)
+    return stream.collect()
 
 
-def _coefficients(px: _Pixels, idw: NDArray, a: int, b: int) -> NDArray[np.float32]:
-    m = px.src.basis_curves.shape[0]
-    return np.concatenate([px.src.weights.reshape(-1, m)[a:b].astype(np.float32), idw[a:b]], axis=1)
+def _source_curves(px: _Pixels, rows: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Curves (R, n_theta * 3) of mean source rows: basis weights or curves."""
+    if px.src.has_basis:
+        m = px.src.basis_curves.shape[0]
+        return rows @ px.src.basis_curves.reshape(m, -1)
+    return rows
 
 
-def _final_exact(ctx: MappingContext, px: _Pixels, idw: NDArray, delta: NDArray):
-    src = px.src
-    if src.has_basis:
-        stacked = np.concatenate([src.basis_curves.reshape(len(src.basis_curves), -1), delta])
-        coeffs = _coefficients(px, idw, 0, src.n_pixels)
-        uniq, inverse = np.unique(coeffs, axis=0, return_inverse=True)
-        curves = np.maximum(uniq.astype(np.float64) @ stacked, 0.0)
-    else:
-        rows = [_displaced_band(px, idw, delta, r0, r1) for r0, r1 in px.bands()]
-        uniq, inverse = np.unique(np.concatenate(rows), axis=0, return_inverse=True)
-        curves = uniq
-    w, _ = project_curves(ctx, curves.reshape(-1, src.n_theta, 3))
-    return w.astype(weights_dtype(src.n_pixels, ctx.n_composites))[inverse.ravel()], len(uniq)
-
-
-def _final_quantised(ctx: MappingContext, px: _Pixels, idw: NDArray, delta: NDArray, feats: NDArray,
-                     labels: NDArray[np.int64], rng: np.random.Generator, n_quantise: int, n_sample: int):
-    """Quantise the pixels cluster by cluster and project the centres' displaced curves.
-
-    As the paper does, the *input* svBRDF is quantised: k-means on the clustering features
-    (perceptual features and weighted coordinates). The inverse-distance weights, hence the
-    displacements, are functions of those same features, so pixels of one cell have nearly the
-    same displaced curve, and no second pass over the pixels' images is needed. A cluster gets
-    a share of ``n_quantise`` centres in proportion to its size, and its pixels search only its
-    own centres: ~K times cheaper than one k-means over all pixels, and a cell never mixes
-    pixels of two regions. Each centre's curve is the clamped mean of its members' displaced
-    curves (for basis documents: of their coefficient rows)."""
-    src = px.src
-    n_pix = src.n_pixels
-    qlabels = np.empty(n_pix, dtype=np.int64)
+def _fit_cells(feats: NDArray[np.float32], labels: NDArray[np.int64], k: int, n_quantise: int,
+               rng: np.random.Generator) -> tuple[list, NDArray[np.int64], int]:
+    """Quantisation centres of each cluster, fitted on the sample: a cluster gets a share of
+    ``n_quantise`` in proportion to its share of the sample, at least one, at most its number
+    of sample points (so a small image has a cell per distinct pixel)."""
+    sizes = np.bincount(labels, minlength=k)
+    n = max(len(labels), 1)
+    share = np.maximum(1, np.round(n_quantise * sizes / n).astype(np.int64))
     order = np.argsort(labels, kind="stable")
-    sizes = np.bincount(labels)
-    share = np.maximum(1, np.round(n_quantise * sizes / n_pix).astype(np.int64))
+    bounds = np.concatenate([[0], np.cumsum(sizes)])
+    cell_centres = []
     iterations = 0
-    offset = 0
-    start = 0
-    per_cluster_sample = max(1, n_sample // max(len(sizes), 1))
-    for c, size in enumerate(sizes):
-        members = order[start:start + size]
-        start += size
-        if size == 0:
+    for c in range(k):
+        pts = feats[order[bounds[c]:bounds[c + 1]]]
+        if len(pts) == 0:  # an empty cluster keeps one (unused) cell
+            cell_centres.append(np.zeros((1, feats.shape[1]), np.float32))
             continue
-        pts = feats[members]
-        sample = _sample(size, max(per_cluster_sample, int(share[c])), rng)
-        k = int(min(share[c], len(sample)))
-        centres, _, it = kmeans(pts[sample], k, seed=int(rng.integers(1 << 31)), max_iter=20)
+        n_distinct = len(np.unique(pts, axis=0)) if len(pts) <= 4 * share[c] else len(pts)
+        kc = int(min(share[c], n_distinct))
+        centres, _, it = kmeans(pts, kc, seed=int(rng.integers(1 << 31)), max_iter=20)
         iterations = max(iterations, it)
-        qlabels[members] = assign(pts, centres)[0] + offset
-        offset += k
-    del feats
-    k = offset
-    counts = np.bincount(qlabels, minlength=k)
-    used = counts > 0
-    if src.has_basis:
-        m = src.basis_curves.shape[0]
-        stacked = np.concatenate([src.basis_curves.reshape(m, -1), delta])
-        coeffs = _coefficients(px, idw, 0, n_pix)
-        csum = np.stack([np.bincount(qlabels, weights=coeffs[:, j], minlength=k) for j in range(coeffs.shape[1])],
-                        axis=1)
-        curves = np.maximum((csum[used] / counts[used, None]) @ stacked, 0.0)
-    else:
-        sums = np.zeros((k, src.n_theta * 3))
-        for row0, row1 in px.bands():
-            a, b = row0 * src.width, row1 * src.width
-            band = _displaced_band(px, idw, delta, row0, row1)
-            for j in range(band.shape[1]):
-                sums[:, j] += np.bincount(qlabels[a:b], weights=band[:, j], minlength=k)
-        curves = sums[used] / counts[used, None]
-    w, _ = project_curves(ctx, curves.reshape(-1, src.n_theta, 3))
-    full = np.zeros((k, ctx.n_composites))
-    full[used] = w
-    return full.astype(weights_dtype(n_pix, ctx.n_composites))[qlabels], int(used.sum()), iterations
+        cell_centres.append(centres.astype(np.float32))
+    offset = np.concatenate([[0], np.cumsum([len(c) for c in cell_centres])]).astype(np.int64)
+    return cell_centres, offset, iterations

@@ -225,11 +225,14 @@ def objective_and_gradient(problem: CoupledProblem, weights: NDArray,
 
 
 class _ObjectiveCallback(ca.Callback):
-    """``f(x) = (vertex + alpha edge) / scale`` in numpy, with its gradient as the Jacobian."""
+    """``f(x) = (vertex + alpha edge) / scale + reg |x - x_ref|^2`` in numpy, with its gradient
+    as the Jacobian."""
 
-    def __init__(self, problem: CoupledProblem, scale: float) -> None:
+    def __init__(self, problem: CoupledProblem, scale: float, x_ref: NDArray | None = None,
+                 reg: float = 0.0) -> None:
         ca.Callback.__init__(self)
         self._problem, self._scale = problem, scale
+        self._x_ref, self._reg = x_ref, float(reg)
         self._n, self._v = problem.ink_linear.shape[0], problem.target_lab.shape[0]
         self._cache: tuple[bytes, float, NDArray] | None = None
         self._edge_data = _edge_data(problem) if len(problem.edges) and problem.alpha > 0 else None
@@ -242,7 +245,12 @@ class _ObjectiveCallback(ca.Callback):
             xw = x.reshape(self._v, self._n)  # vec of (N, V) column-major = rows of (V, N)
             vert, edge, grad = objective_and_gradient(self._problem, xw, self._edge_data)
             total = (vert + self._problem.alpha * edge) / self._scale
-            self._cache = (key, total, grad.reshape(-1) / self._scale)
+            grad = grad / self._scale
+            if self._reg > 0:
+                r = xw - self._x_ref
+                total += self._reg * float(np.sum(r * r))
+                grad = grad + (2.0 * self._reg) * r
+            self._cache = (key, total, grad.reshape(-1))
         return self._cache[1], self._cache[2]
 
     def get_n_in(self):
@@ -330,7 +338,9 @@ def _allowed_inks(problem: CoupledProblem, x0: NDArray, edges: NDArray, tol: flo
 
 def solve_coupled(problem: CoupledProblem, x0: NDArray, *, max_iter: int = 100, tol: float = 1e-6,
                   parallel: str = "serial", hessian: str = "limited-memory",
-                  engine: str = "callback", support_tol: float | None = 1e-6) -> CoupledSolution:
+                  engine: str = "callback", support_tol: float | None = 1e-6,
+                  acceptable_tol: float | None = None, scale: str = "vertex",
+                  regularisation: float = 0.0) -> CoupledSolution:
     """Solve the coupled NLP with IPOPT, warm-started at ``x0`` (V, N) (e.g. clipping).
 
     Parameters
@@ -352,6 +362,19 @@ def solve_coupled(problem: CoupledProblem, x0: NDArray, *, max_iter: int = 100, 
         IPOPT's Hessian. L-BFGS (default) needs about three times the iterations of the exact
         sparse Hessian but each is far cheaper: CasADi's forward-over-reverse Hessian of the
         mapped Functions costs about 8 gradient evaluations, and building it takes seconds.
+    acceptable_tol : float, optional
+        IPOPT's "acceptable" tolerance (it stops after 5 iterations, 15 when this is given,
+        within it); default ``1e3 * tol``.
+    scale : {"vertex", "total"}
+        The objective is divided by the start's vertex sum (``"vertex"``) or its whole
+        objective, vertex + alpha * edge (``"total"``), so IPOPT starts near 1. With a large
+        alpha the edge term dominates, and ``"vertex"`` starts IPOPT at hundreds, where its
+        tolerances mean little (see :mod:`gamut.svbrdf.cluster`, "Conditioning").
+    regularisation : float
+        ``mu >= 0`` of the proximal term ``(mu / V) sum_p |x_p - x0_p|^2`` added to the scaled
+        objective: inks of nearly the same appearance leave the objective flat along their
+        exchange, and the term picks the solution nearest the start there (unique), at a cost
+        of ``mu`` times the start objective at most. The returned objective terms exclude it.
 
     Returns
     -------
@@ -369,11 +392,20 @@ def solve_coupled(problem: CoupledProblem, x0: NDArray, *, max_iter: int = 100, 
     edges = np.asarray(problem.edges, dtype=np.int64).reshape(-1, 2)
     metric = problem.metric
 
+    if scale not in ("vertex", "total"):
+        raise ValueError(f"scale must be 'vertex' or 'total', got {scale!r}")
+    if not np.isfinite(regularisation) or regularisation < 0:
+        raise ValueError(f"regularisation must be finite and >= 0, got {regularisation!r}")
     vert0, edge0 = coupled_objective(problem, x0)
-    scale = max(vert0, 1e-9 * (1.0 + edge0), 1e-12)
+    if scale == "vertex":
+        scale_value = max(vert0, 1e-9 * (1.0 + edge0), 1e-12)
+    else:
+        scale_value = max(vert0 + problem.alpha * edge0, 1e-12)
+    x_ref = x0 / x0.sum(axis=1, keepdims=True)
+    reg = float(regularisation) / nv
     X = ca.MX.sym("X", n, nv)
     if engine == "callback":
-        callback = _ObjectiveCallback(problem, scale)
+        callback = _ObjectiveCallback(problem, scale_value, x_ref, reg)
         f = callback(ca.vec(X))
         terms = None
     else:
@@ -390,7 +422,7 @@ def solve_coupled(problem: CoupledProblem, x0: NDArray, *, max_iter: int = 100, 
         lab_v = ca.substitute(lab_x, xs, xv)
         edge_fn = ca.Function("edge", [xs, xv, td], [power_distance_sym(metric, lab_x - lab_v, td, p=problem.q)])
         f_vert = ca.sum2(vertex_fn.map(nv, parallel)(X, ca.DM(target)))
-        f = f_vert / scale
+        f = f_vert / scale_value
         f_edge = ca.MX(0)
         if len(edges) and problem.alpha > 0:
             ne = len(edges)
@@ -398,13 +430,16 @@ def solve_coupled(problem: CoupledProblem, x0: NDArray, *, max_iter: int = 100, 
             tdiff = tdiff.transpose(1, 0, 2).reshape(s, 3 * ne)
             f_edge = ca.sum2(edge_fn.map(ne, parallel)(X[:, edges[:, 0].tolist()], X[:, edges[:, 1].tolist()],
                                                         ca.DM(tdiff)))
-            f = f + problem.alpha * f_edge / scale
+            f = f + problem.alpha * f_edge / scale_value
+        if reg > 0:
+            f = f + reg * ca.sumsqr(X - ca.DM(x_ref.T))
         terms = ca.Function("terms", [X], [f_vert, f_edge])
     g = ca.sum1(X).T
     opts = {
         "ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
         "ipopt.max_iter": int(max_iter), "ipopt.tol": float(tol),
-        "ipopt.acceptable_tol": 1e3 * float(tol), "ipopt.acceptable_iter": 5,
+        "ipopt.acceptable_tol": 1e3 * float(tol) if acceptable_tol is None else float(acceptable_tol),
+        "ipopt.acceptable_iter": 5 if acceptable_tol is None else 15,
         "ipopt.hessian_approximation": hessian,
         "ipopt.warm_start_init_point": "yes", "ipopt.warm_start_bound_push": 1e-9,
         "ipopt.warm_start_mult_bound_push": 1e-9, "ipopt.mu_init": 1e-4,
@@ -441,5 +476,6 @@ def solve_coupled(problem: CoupledProblem, x0: NDArray, *, max_iter: int = 100, 
         iterations=iterations, status=status, seconds=time.perf_counter() - t0,
         diagnostics={"build_seconds": t_build, "start_vertex_term": vert0, "start_edge_term": edge0,
                      "n_variables": n * nv, "n_free": int(allowed.sum()), "n_edges": len(edges),
-                     "kept_start": bool(kept_start)},
+                     "kept_start": bool(kept_start), "scale": scale_value,
+                     "regularisation": float(regularisation)},
     )

@@ -53,6 +53,7 @@ class SvbrdfSource:
     basis_curves: NDArray[np.float64] | None = None
     weights: NDArray[np.float64] | None = None
     reader: Callable[[int, int], NDArray] | None = None
+    distinct_reader: Callable[[int, int], tuple[NDArray, NDArray]] | None = None
 
     @property
     def has_basis(self) -> bool:
@@ -78,6 +79,27 @@ class SvbrdfSource:
         w = self.weights[row0:row1].astype(dtype, copy=False)
         basis = self.basis_curves.reshape(self.basis_curves.shape[0], -1).astype(dtype, copy=False)
         return (w @ basis).reshape(row1 - row0, self.width, self.n_theta, 3)
+
+    def band_distinct(self, row0: int, row1: int, dtype: Any = np.float64) -> tuple[NDArray, NDArray[np.int64]]:
+        """The distinct curves (D, n_theta, 3) of rows ``row0:row1`` and each pixel's row in them.
+
+        ``band(row0, row1)`` is ``curves[inverse]``. Only a document that knows its texels
+        repeat (``curves_band_distinct``, PBR documents) gives ``D`` below the band's pixel
+        count; otherwise ``inverse`` is the identity.
+        """
+        if self.distinct_reader is None:
+            band = self.band(row0, row1, dtype)
+            n = band.shape[0] * band.shape[1]
+            return band.reshape((n,) + band.shape[2:]), np.arange(n, dtype=np.int64)
+        name = f"svBRDF document rows {row0}:{row1}"
+        curves, inverse = self.distinct_reader(row0, row1)
+        curves = check_curves(curves, name=name, n_theta=self.n_theta)
+        inverse = np.asarray(inverse, dtype=np.int64)
+        n = (row1 - row0) * self.width
+        if curves.ndim != 3 or inverse.shape != (n,) or (n and (inverse.min() < 0 or inverse.max() >= len(curves))):
+            raise ValueError(f"{name}: the document returned {curves.shape} distinct curves and an index of "
+                             f"shape {inverse.shape}, expected (D, {self.n_theta}, 3) and ({n},) rows of them")
+        return curves.astype(dtype, copy=False), inverse
 
     def iter_bands(self, rows: int, dtype: Any = np.float64) -> Iterator[tuple[int, int, NDArray]]:
         """Yield ``(row0, row1, curves)`` for consecutive bands of at most ``rows`` rows."""
@@ -146,7 +168,8 @@ def as_source(svbrdf: Any, n_theta: int | None = None) -> SvbrdfSource:
                 raise ValueError(f"svBRDF document: empty image of shape {(h, w)}")
             if n_theta is not None and n != n_theta:
                 raise ValueError(f"svBRDF document: {n} theta_h bins, expected {n_theta}")
-            return SvbrdfSource(h, w, n, reader=reader)
+            distinct = getattr(svbrdf, "curves_band_distinct", None)
+            return SvbrdfSource(h, w, n, reader=reader, distinct_reader=distinct if callable(distinct) else None)
         if hasattr(svbrdf, "curves") and callable(svbrdf.curves):
             svbrdf = svbrdf.curves()
     arr = np.asarray(svbrdf)

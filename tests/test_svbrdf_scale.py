@@ -1,0 +1,103 @@
+"""The cluster method's page-scale stages give the mapping the plain stages give.
+
+The faster stages (issue 15): sphere images for the features rendered on the feature rings only
+by one float32 product; a PBR document's per-pixel work done once per distinct texel curve;
+the final clip projecting each quantisation cell's displaced mean curve instead of every
+pixel; the per-pixel output streamed band by band. The references are the plain computations:
+the metric's own float64 image of every ring, the document's curves as a plain array (every
+pixel on its own), every distinct displaced pixel projected (``final_clip="exact"``), and the
+whole mapping collected at once. Tolerances are Delta E of the mapped curves under the 1/f
+metric.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gamut.document.examples import gold_and_plastic
+from gamut.inks import load_inkset
+from gamut.metric import get_metric
+from gamut.svbrdf import as_source, map_svbrdf, stream_svbrdf
+from gamut.svbrdf import cluster as cluster_module
+from gamut.svbrdf.base import MappingContext
+from gamut.testcases import figure9_cases, figure9_inkset
+
+
+def _reference_ring_images(self, curves):
+    # The former implementation: every ring of the metric's float64 image, then the subset.
+    c = np.asarray(curves, dtype=np.float64)
+    img = self.metric.image(np.maximum(c, 0)) - self.metric.image(np.maximum(-c, 0))
+    return img[:, self.rings].astype(np.float32)
+
+
+@pytest.fixture(scope="module")
+def metric():
+    return get_metric("1/f")
+
+
+def _mapped(result, inks):
+    w = np.asarray(result.weights, dtype=np.float64).reshape(-1, result.weights.shape[-1])
+    return np.tensordot(w, inks.curves, axes=(1, 0))
+
+
+def test_ring_images_are_the_metric_image_on_the_rings(metric):
+    inks = figure9_inkset()
+    rng = np.random.default_rng(0)
+    curves = np.tensordot(rng.dirichlet(np.ones(len(inks.names)), size=50), inks.curves, 1)
+    signed = curves - curves[::-1]  # displacements are signed
+    px = cluster_module._Pixels(MappingContext(as_source(curves[None]), inks, metric))
+    for c in (curves, signed):
+        ref = metric.image(np.maximum(c, 0)) - metric.image(np.maximum(-c, 0))
+        ours = px.ring_images(c)
+        assert ours.dtype == np.float32 and ours.shape == (len(c), len(px.rings), 3)
+        # float32 product: the error is float32 rounding of the image's scale
+        np.testing.assert_allclose(ours, ref[:, px.rings], rtol=0, atol=2e-6 * np.abs(ref).max())
+
+
+def test_pbr_band_distinct_is_the_band():
+    doc = gold_and_plastic(ppi=40)
+    src = as_source(doc, n_theta=90)
+    curves, inverse = src.band_distinct(10, 30)
+    band = src.band(10, 30)
+    assert len(curves) < band.shape[0] * band.shape[1] // 4  # texels repeat
+    np.testing.assert_array_equal(curves[inverse].reshape(band.shape), band)
+
+
+def test_streamed_bands_are_the_collected_mapping():
+    inks = figure9_inkset()
+    curves = figure9_cases(40, 23)["noise"].curves()
+    whole = map_svbrdf(curves, inks, method="cluster", seed=2, n_clusters=8)
+    seen = []
+    stream = stream_svbrdf(curves, inks, method="cluster", seed=2, n_clusters=8,
+                           progress=lambda stage, f: seen.append(f))
+    assert stream.shape == (23, 40) and stream.n_composites == 2
+    bands = list(stream.bands(rows=7))
+    assert [(r0, r1) for r0, r1, _ in bands] == [(0, 7), (7, 14), (14, 21), (21, 23)]
+    np.testing.assert_array_equal(np.concatenate([b for _, _, b in bands]), whole.weights)
+    assert seen == sorted(seen) and seen[-1] == 1.0
+    # any band, in any order, is the same band again (a pure function of the global state)
+    w, labels = stream.band(9, 12)
+    np.testing.assert_array_equal(w, whole.weights[9:12])
+    np.testing.assert_array_equal(labels, whole.labels[9:12])
+    with pytest.raises(ValueError, match="rows"):
+        next(stream.bands(rows=0))
+
+
+def test_streamed_exact_clip_is_the_collected_one():
+    inks = figure9_inkset()
+    curves = figure9_cases(24, 9)["gradient"].curves()
+    whole = map_svbrdf(curves, inks, method="cluster", seed=0, n_clusters=6, final_clip="exact")
+    stream = stream_svbrdf(curves, inks, method="cluster", seed=0, n_clusters=6, final_clip="exact")
+    # the batched projection stops each target at its tolerance, and a batch of other
+    # neighbours moves the last iterate by ~5e-9: not bitwise, within 1e-6
+    np.testing.assert_allclose(np.concatenate([b for _, _, b in stream.bands(rows=4)]), whole.weights,
+                               rtol=0, atol=1e-6)
+
+
+def test_other_methods_stream_their_whole_result():
+    inks = figure9_inkset()
+    curves = figure9_cases(16, 6)["edge"].curves()
+    whole = map_svbrdf(curves, inks, method="clip")
+    bands = list(stream_svbrdf(curves, inks, method="clip").bands(rows=4))
+    np.testing.assert_array_equal(np.concatenate([b for _, _, b in bands]), whole.weights)
