@@ -48,6 +48,7 @@ __all__ = [
     "SeparationFolderError",
     "SeparationFolder",
     "SeparationWriter",
+    "fsync_dir",
     "write_separations",
     "read_separations",
     "read_job",
@@ -509,12 +510,29 @@ def replacing_folder(folder: str | os.PathLike, *, overwrite: bool = True) -> It
             if old.exists() and not out.exists():
                 os.rename(old, out)
             raise
-        _fsync_dir(out.parent)
+        fsync_dir(out.parent)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-def _fsync_dir(path: Path) -> None:
+def fsync_dir(path: str | os.PathLike) -> None:
+    """fsync a directory, making the renames, creations and deletions of its entries durable.
+
+    ``os.replace`` makes a rename atomic, not durable: until the directory itself is synced
+    a power cut may bring back the old entry (Linux ``fsync(2)``: "an explicit fsync() on a
+    file descriptor for the directory is also needed"). Used by :func:`replacing_folder`
+    and by whatever else renames complete files into place (the daemon's spool).
+
+    Parameters
+    ----------
+    path
+        The directory.
+
+    Raises
+    ------
+    OSError
+        ``path`` cannot be opened as a directory, or the sync failed (an I/O error).
+    """
     fd = os.open(path, os.O_RDONLY | os.O_DIRECTORY)
     try:
         os.fsync(fd)
@@ -531,4 +549,4 @@ def _fsync_tree(folder: Path) -> None:
                 os.fsync(fd)
             finally:
                 os.close(fd)
-    _fsync_dir(folder)
+    fsync_dir(folder)

@@ -19,16 +19,9 @@ import shutil
 import tempfile
 from pathlib import Path
 
-__all__ = ["Spool", "fsync_dir"]
+from halftone.folder import fsync_dir
 
-
-def fsync_dir(path: Path) -> None:
-    """fsync a directory, making the renames and creations in it durable."""
-    fd = os.open(path, os.O_RDONLY | os.O_DIRECTORY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
+__all__ = ["Spool"]
 
 
 class Spool:
