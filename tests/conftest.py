@@ -1,5 +1,8 @@
 """Shared fixtures.
 
+``links`` makes :class:`devices.link.Link` objects with :data:`LINK_TIMERS` and closes them
+after the test (the link tests).
+
 Real reference data (measured MERL BRDFs, HDR environment maps) lives outside the repository,
 in ``../shared/data`` beside the checkout, or wherever ``PRINTERD_DATA`` points. Tests that
 need it skip with that reason when it is absent (a user's fresh clone); CI has it.
@@ -11,6 +14,9 @@ import os
 from pathlib import Path
 
 import pytest
+
+from devices.link import Link
+from devices.transport import Transport
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -26,6 +32,28 @@ def _data_dir() -> Path | None:
 
 
 DATA_DIR = _data_dir()
+
+
+#: The link tests' timers: a lost frame is resent within milliseconds, so a test of loss and
+#: repair takes a fraction of a second; a loaded machine may cause a spurious resend, never a loss.
+LINK_TIMERS = dict(min_rto=0.002, initial_rto=0.05, max_rto=0.1, tick=0.005)
+
+
+@pytest.fixture
+def links():
+    """``make(transport, role, **kwargs)``: a :class:`~devices.link.Link` with :data:`LINK_TIMERS`
+    (``kwargs`` override them); every link made is closed when the test ends, so a failing
+    test cannot leave threads behind or hang the suite."""
+    made: list[Link] = []
+
+    def make(transport: Transport, role: str, **kwargs) -> Link:
+        link = Link(transport, role=role, **{**LINK_TIMERS, **kwargs})
+        made.append(link)
+        return link
+
+    yield make
+    for link in made:
+        link.close()
 
 
 @pytest.fixture(scope="session")

@@ -18,21 +18,7 @@ from devices.link import Lane, Link, LinkFailed, LinkState, NotConnected
 from devices.messages import Band, Compression, ErrorCode, ProtocolError, StatusEvent, StatusQuery
 from devices.transport import FaultyTransport, Transport, loopback_pair
 
-FAST = dict(min_rto=0.002, initial_rto=0.05, max_rto=0.1, tick=0.005)
-
-
-@pytest.fixture
-def links():
-    made: list[Link] = []
-
-    def make(transport: Transport, role: str, **kwargs) -> Link:
-        link = Link(transport, role=role, **{**FAST, **kwargs})
-        made.append(link)
-        return link
-
-    yield make
-    for link in made:
-        link.close()
+from conftest import LINK_TIMERS as FAST
 
 
 def connected_pair(links, host_kwargs=None, device_kwargs=None, faults=None):

@@ -21,22 +21,7 @@ from devices.link import LINK_VERSION, Lane, Link, LinkState, sack_bitmap
 from devices.messages import Abort, Band, Compression, ErrorCode, Resume, StatusEvent, StatusQuery
 from devices.transport import FaultyTransport, Transport, loopback_pair
 
-FAST = dict(min_rto=0.002, initial_rto=0.05, max_rto=0.1, tick=0.005)
 CONNECT = struct.Struct("<HIHHH")
-
-
-@pytest.fixture
-def links():
-    made: list[Link] = []
-
-    def make(transport: Transport, role: str, **kwargs) -> Link:
-        link = Link(transport, role=role, **{**FAST, **kwargs})
-        made.append(link)
-        return link
-
-    yield make
-    for link in made:
-        link.close()
 
 
 def band(i: int, size: int = 20) -> Band:
