@@ -54,8 +54,27 @@ __all__ = ["FIGURE_ORDER", "FIGURE9_PARAMS", "CLUSTER_PARAMS", "RESTRICTED", "Fi
 FIGURE_ORDER = ("compress", "clip", "gradient", "cluster")
 #: Parameters of the coupled methods on figure 9 (docs/svbrdf-mapping.md: what alpha means).
 FIGURE9_PARAMS = {"gradient": {"alpha": 3000.0}, "cluster": {"alpha": 16384.0}}
-#: Parameters of the cluster method on figures 10-13.
-CLUSTER_PARAMS = {"alpha": 1024.0}
+#: Parameters of the cluster method on figures 10-13 (the paper, too, sets alpha per figure).
+#: Figures 10, 11 and 13 use the paper's difference term, the metric of the BRDF differences
+#: (``difference="reflectance"``): with the CIELAB-image differences clipping's loss is
+#: barely recovered there (16-20 % at any alpha, docs/svbrdf-mapping.md). Its scale is
+#: another: alpha 0.1 weighs it about as alpha 1024 weighs the perceptual one. Figure 12
+#: keeps the perceptual term (the dove differs from its ground by a highlight, a difference the
+#: diffuse gamut can only answer with the opposite sign, which the reflectance term refuses:
+#: figure 9's edge case).
+CLUSTER_PARAMS: dict[int, dict] = {
+    10: {"alpha": 0.1, "difference": "reflectance"},
+    11: {"alpha": 0.1, "difference": "reflectance"},
+    12: {"alpha": 1024.0},
+    13: {"alpha": 0.1, "difference": "reflectance"},
+}
+
+
+def _cluster_note(number: int) -> str:
+    params = CLUSTER_PARAMS[number]
+    term = ("the paper's difference term d(Wx_u - Wx_v, y_u - y_v)" if params.get("difference") == "reflectance"
+            else "difference term on the CIELAB images")
+    return f"cluster alpha {params['alpha']:g}, {term}, 16 clusters"
 _LIGHTS = ("1/f", "point")
 
 
@@ -169,11 +188,11 @@ def figure9_sheet(width: int = 32, height: int = 8, seed: int = 0) -> FigureShee
                        notes, measures)
 
 
-def _restricted_columns(case: SvbrdfCase, bases, metric, seed: int) -> tuple[list, dict]:
+def _restricted_columns(number: int, case: SvbrdfCase, bases, metric, seed: int) -> tuple[list, dict]:
     target = case.curves()
     ct = region_contrast(case, target, bases, metric)
     clip = map_svbrdf(target, case.inkset, method="clip", seed=seed).mapped_curves()
-    cluster = map_svbrdf(target, case.inkset, method="cluster", seed=seed, **CLUSTER_PARAMS).mapped_curves()
+    cluster = map_svbrdf(target, case.inkset, method="cluster", seed=seed, **CLUSTER_PARAMS[number]).mapped_curves()
     cols, measures = [], {"target_contrast": ct}
     cols.append(_tiles(target, f"contrast {ct:.1f}"))
     for name, mapped in (("clip", clip), ("cluster", cluster)):
@@ -192,12 +211,12 @@ def restricted_sheet(number: int, size: int = 32, seed: int = 0) -> FigureSheet:
     """Figures 10, 11, 13: target, clipping and the cluster method on the restricted gamut."""
     metric = get_metric("1/f")
     case, bases, text = restricted_case(number, size)
-    cols, measures = _restricted_columns(case, bases, metric, seed)
+    cols, measures = _restricted_columns(number, case, bases, metric, seed)
     tiles = [[c[li] for c in cols] for li in range(len(_LIGHTS))]
     rows = [LIGHT_LABELS[light] for light in _LIGHTS]
     notes = [f"Gamut: {text} ({len(case.inkset)} composites).",
              f"Contrast = mean 1/f distance between the regions of {', '.join(case.basis_names[b] for b in bases)}; "
-             f"cluster alpha {CLUSTER_PARAMS['alpha']:g}, 16 clusters."]
+             f"{_cluster_note(number)}."]
     return FigureSheet(f"figure{number}", tiles, rows, ["target", "clip", "cluster"], _TITLES[number], notes,
                        measures)
 
@@ -219,7 +238,8 @@ def figure12_sheet(size: int = 32, seed: int = 0) -> FigureSheet:
         measures[("clip", gname)] = {"contrast": c, "delta_e": de}
         cols.append(_tiles(mapped, f"\u0394E {de:.1f}, contrast {100 * c / ct:.0f} %"))
         names.append(f"clip: {gname} ({len(inks)})")
-    mapped = map_svbrdf(target, gamuts["diffuse-only"], method="cluster", seed=seed, **CLUSTER_PARAMS).mapped_curves()
+    mapped = map_svbrdf(target, gamuts["diffuse-only"], method="cluster", seed=seed,
+                        **CLUSTER_PARAMS[12]).mapped_curves()
     c, de = region_contrast(base, mapped, (0, 1), metric), _mean_de(target, mapped, metric)
     measures[("cluster", "diffuse-only")] = {"contrast": c, "delta_e": de}
     cols.append(_tiles(mapped, f"\u0394E {de:.1f}, contrast {100 * c / ct:.0f} %"))
@@ -228,7 +248,7 @@ def figure12_sheet(size: int = 32, seed: int = 0) -> FigureSheet:
     notes = ["Gamuts (composites): full alps-reference; no-foil = without silver and gold; "
              "no-foil-no-finish = also without the gloss finish; diffuse-only = neither.",
              "Contrast = 1/f distance between the dove's and the ground's mean; "
-             f"cluster alpha {CLUSTER_PARAMS['alpha']:g}."]
+             f"{_cluster_note(12)}."]
     return FigureSheet("figure12", tiles, [LIGHT_LABELS[light] for light in _LIGHTS], names, _TITLES[12], notes,
                        measures)
 

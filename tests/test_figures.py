@@ -16,30 +16,49 @@ def metric():
     return get_metric("1/f")
 
 
-#: Per figure, measured at 16 x 16 (docs/svbrdf-mapping.md): the largest share of the target's
-#: contrast clipping keeps, and the least share of what clipping lost that the cluster method
-#: recovers. The issue asks for 0.5 and 0.5 everywhere; only figure 11 reaches both (see the
-#: docs: the coupled term compares difference vectors, and these gamuts offer the cluster
-#: method directions at a large angle to the lost ones).
-EXPECT = {10: (0.5, 0.05), 11: (0.5, 0.5), 12: (0.75, None), 13: (0.5, 0.05)}
+#: The issue's bounds: clipping keeps at most half of the target's contrast, and the cluster
+#: method recovers at least half of what clipping lost.
+CLIP_KEEPS_AT_MOST, CLUSTER_RECOVERS_AT_LEAST = 0.5, 0.5
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("number", [10, 11, 12, 13])
-def test_clipping_loses_the_contrast_and_cluster_recovers_some(metric, number):
+def _measure(number, metric):
     case, bases, text = restricted_case(number, SIZE)
     assert text and len(case.inkset) < 57  # a restricted gamut, stated
     target = case.curves()
     ct = region_contrast(case, target, bases, metric)
     clip = region_contrast(case, map_svbrdf(target, case.inkset, method="clip").mapped_curves(), bases, metric)
     cluster = region_contrast(case, map_svbrdf(target, case.inkset, method="cluster",
-                                               **CLUSTER_PARAMS).mapped_curves(), bases, metric)
-    kept_max, recovered_min = EXPECT[number]
+                                               **CLUSTER_PARAMS[number]).mapped_curves(), bases, metric)
     assert ct > 5
-    assert clip <= kept_max * ct, f"clipping keeps {clip / ct:.0%} of the contrast"
-    if recovered_min is not None:
-        assert cluster - clip >= recovered_min * (ct - clip), \
-            f"cluster recovers {(cluster - clip) / (ct - clip):.0%} of what clipping lost"
+    return ct, clip, cluster
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("number", [
+    10, 11,
+    pytest.param(12, marks=pytest.mark.xfail(strict=True, reason=(
+        "not met: on the diffuse-only gamut clipping keeps 60 % of the dove/ground contrast "
+        "(docs/svbrdf-mapping.md, figure 12)"))),
+    13])
+def test_clipping_loses_the_contrast_and_cluster_recovers_it(metric, number):
+    ct, clip, cluster = _measure(number, metric)
+    assert clip <= CLIP_KEEPS_AT_MOST * ct, f"clipping keeps {clip / ct:.0%} of the contrast"
+    assert cluster - clip >= CLUSTER_RECOVERS_AT_LEAST * (ct - clip), \
+        f"cluster recovers {(cluster - clip) / (ct - clip):.0%} of what clipping lost"
+
+
+def test_the_perceptual_difference_term_does_not_recover_figure_13(metric):
+    """Why figures 10, 11 and 13 use the paper's reflectance difference: with the CIELAB-image
+    difference term the cluster method recovers little of the brass / mapped-brass contrast
+    (it compares difference vectors, and the foil-less gamut has no direction near the lost
+    one), at any alpha."""
+    case, bases, _ = restricted_case(13, SIZE)
+    target = case.curves()
+    ct = region_contrast(case, target, bases, metric)
+    clip = region_contrast(case, map_svbrdf(target, case.inkset, method="clip").mapped_curves(), bases, metric)
+    cluster = region_contrast(case, map_svbrdf(target, case.inkset, method="cluster", alpha=1024.0,
+                                               difference="perceptual").mapped_curves(), bases, metric)
+    assert (cluster - clip) < 0.3 * (ct - clip)
 
 
 def test_region_contrast_by_hand(metric):

@@ -26,9 +26,10 @@ def inks():
     return figure9_inkset()
 
 
-def _problem(metric, inks, targets, edges, alpha):
+def _problem(metric, inks, targets, edges, alpha, difference="perceptual"):
     return CoupledProblem(metric, precolour_images(metric, inks.curves), metric.perceptual(targets),
-                          np.asarray(edges, dtype=np.int64).reshape(-1, 2), alpha)
+                          np.asarray(edges, dtype=np.int64).reshape(-1, 2), alpha, difference=difference,
+                          target_linear=precolour_images(metric, targets))
 
 
 def test_coupled_objective_is_the_metric_to_the_fourth(metric, inks):
@@ -46,6 +47,37 @@ def test_coupled_objective_is_the_metric_to_the_fourth(metric, inks):
         diff = (pm[u] - pm[v]) - (pt[u] - pt[v])
         expect += np.sum(metric.sample_weights * np.sum(diff ** 2, axis=-1) ** 2)
     assert edge == pytest.approx(expect, rel=1e-9)
+
+
+def test_reflectance_difference_is_the_metric_of_the_brdf_differences(metric, inks):
+    """The paper's term d(W x_u - W x_v, y_u - y_v): CIELAB (gamut.colour.linear_srgb_to_lab)
+    of the sphere images of the two BRDF *differences*, which may be
+    negative (CIELAB's linear segment), compared ring by ring."""
+    from gamut.colour import linear_srgb_to_lab
+
+    mats = figure9_materials()
+    targets = np.stack([mats["metallic"], mats["satin-metallic"], mats["diffuse"]])
+    x = np.array([[0.2, 0.8], [0.5, 0.5], [1.0, 0.0]])
+    prob = _problem(metric, inks, targets, [[0, 1], [1, 2]], 1.0, difference="reflectance")
+    vert, edge = coupled_objective(prob, x)
+    mixed = np.tensordot(x, inks.curves, axes=(1, 0))
+    assert vert == pytest.approx(float(np.sum(metric.distance(mixed, targets) ** 4)), rel=1e-9)
+    expect = 0.0
+    for u, v in [(0, 1), (1, 2)]:
+        # the metric's image is linear: the image of a difference is the difference of images
+        a = linear_srgb_to_lab(metric.image(mixed[u]) - metric.image(mixed[v]))
+        b = linear_srgb_to_lab(metric.image(targets[u]) - metric.image(targets[v]))
+        expect += np.sum(metric.sample_weights * np.sum((a - b) ** 2, axis=-1) ** 2)
+    assert edge == pytest.approx(expect, rel=1e-6)
+    # not the perceptual one: the two terms differ on the same weights
+    assert edge != pytest.approx(coupled_objective(_problem(metric, inks, targets, [[0, 1], [1, 2]], 1.0), x)[1],
+                                 rel=0.1)
+    with pytest.raises(ValueError, match="target_linear"):
+        bad = _problem(metric, inks, targets, [[0, 1]], 1.0, difference="reflectance")
+        bad.target_linear = None
+        solve_coupled(bad, x)
+    with pytest.raises(ValueError, match="difference"):
+        solve_coupled(_problem(metric, inks, targets, [[0, 1]], 1.0, difference="lab"), x)
 
 
 def test_alpha_zero_is_independent_projection(metric, inks):
@@ -201,19 +233,21 @@ def test_source_rejects_bad_weight_maps():
         as_source(_BasisDoc(basis, np.ones((2, 2, 3))))
 
 
-@pytest.mark.parametrize("edge_power", [None, 2.0])
-def test_numpy_gradient_matches_casadi_symbolic(metric, inks, edge_power):
+@pytest.mark.parametrize("edge_power, difference", [(None, "perceptual"), (2.0, "perceptual"),
+                                                     (None, "reflectance")])
+def test_numpy_gradient_matches_casadi_symbolic(metric, inks, edge_power, difference):
     """The callback engine's analytic gradient against CasADi's differentiation of the SX twin
-    (the edge term at the metric's power and at the gradient method's quadratic one)."""
+    (the edge term at the metric's power and at the gradient method's quadratic one, and the
+    paper's reflectance difference)."""
     import casadi as ca
 
     from gamut.svbrdf.coupled import objective_and_gradient
-    from gamut.symbolic import perceptual_from_precoloured_sym, power_distance_sym
+    from gamut.symbolic import perceptual_from_precoloured, perceptual_from_precoloured_sym, power_distance_sym
 
     mats = figure9_materials()
     targets = np.stack([mats["metallic"], mats["diffuse"], mats["satin-metallic"]])
     edges = [[0, 1], [1, 2], [0, 2]]
-    prob = _problem(metric, inks, targets, edges, 3.0)
+    prob = _problem(metric, inks, targets, edges, 3.0, difference=difference)
     prob.edge_power = edge_power
     x = np.array([[0.3, 0.7], [0.9, 0.1], [0.5, 0.5]])
     vert, edge, grad = objective_and_gradient(prob, x)
@@ -222,19 +256,26 @@ def test_numpy_gradient_matches_casadi_symbolic(metric, inks, edge_power):
     lin = [ca.mtimes(ca.DM(prob.ink_linear.reshape(2, -1)).T, xs[v, :].T) for v in range(3)]
     lab = [perceptual_from_precoloured_sym("lab", ca.reshape(li, 3, -1).T) for li in lin]
     f = sum(power_distance_sym(metric, lab[v], ca.DM(prob.target_lab[v])) for v in range(3))
-    f += 3.0 * sum(power_distance_sym(metric, lab[u] - lab[v], ca.DM(prob.target_lab[u] - prob.target_lab[v]),
-                                      p=edge_power) for u, v in edges)
+    if difference == "reflectance":
+        tl = prob.target_linear
+        f += 3.0 * sum(power_distance_sym(metric, perceptual_from_precoloured_sym("lab", ca.reshape(lin[u] - lin[v], 3, -1).T),
+                                          ca.DM(perceptual_from_precoloured("lab", tl[u] - tl[v])), p=edge_power)
+                       for u, v in edges)
+    else:
+        f += 3.0 * sum(power_distance_sym(metric, lab[u] - lab[v], ca.DM(prob.target_lab[u] - prob.target_lab[v]),
+                                          p=edge_power) for u, v in edges)
     fn = ca.Function("f", [xs], [f, ca.gradient(f, xs)])
     value, g = fn(x)
     assert vert + 3.0 * edge == pytest.approx(float(value), rel=1e-9)
     np.testing.assert_allclose(grad, np.array(g), rtol=1e-7, atol=1e-6 * np.abs(grad).max())
 
 
-def test_engines_agree_on_a_small_problem(metric, inks):
+@pytest.mark.parametrize("difference", ["perceptual", "reflectance"])
+def test_engines_agree_on_a_small_problem(metric, inks, difference):
     mats = figure9_materials()
     targets = np.stack([mats["bright-metallic"], mats["satin-metallic"]])
     x0 = project(targets, inks, metric, method="batched").weights
-    prob = _problem(metric, inks, targets, [[0, 1]], 8.0)
+    prob = _problem(metric, inks, targets, [[0, 1]], 8.0, difference=difference)
     a = solve_coupled(prob, x0, engine="callback", tol=1e-9)
     b = solve_coupled(prob, x0, engine="map", tol=1e-9)
     assert a.objective == pytest.approx(b.objective, rel=1e-3)

@@ -67,8 +67,10 @@ from scipy import sparse
 
 from gamut.colour import XYZN_D50_FROM_LINEAR_SRGB, lab_from_xyzn
 
+from gamut.symbolic import precolour_images
+
 from .base import MappingContext, MappingStream, SvbrdfMapping, project_curves, weights_dtype
-from .coupled import CoupledProblem, solve_coupled
+from .coupled import DIFFERENCES, CoupledProblem, solve_coupled
 from .features import FeatureBasis, assign, fit_feature_basis, kmeans, pixel_coordinates, squared_distances
 from .interpolate import DEFAULT_POWER, inverse_distance_weights
 
@@ -375,7 +377,8 @@ SOLVER_OPTIONS = {"tol": 1e-6, "acceptable_tol": 1e-6, "scale": "total", "regula
 def stream_cluster(ctx: MappingContext, n_clusters: int = 16, alpha: float = 64.0,
                    spatial_weight: float = 10.0, merge_distance: float = 1.0, final_clip: str = "auto",
                    n_quantise: int = 400, n_sample: int = 16384, n_components: int = 24,
-                   idw_power: float = DEFAULT_POWER, ring_step: int = 3, max_iter: int = 3000) -> MappingStream:
+                   idw_power: float = DEFAULT_POWER, ring_step: int = 3, max_iter: int = 3000,
+                   difference: str = "perceptual") -> MappingStream:
     """Cluster-based mapping (see the module docstring), its per-pixel output as a stream.
 
     The global steps (features, k-means, the pass that assigns every pixel and sums each
@@ -412,6 +415,12 @@ def stream_cluster(ctx: MappingContext, n_clusters: int = 16, alpha: float = 64.
         weighing its group of rings); 1 uses all.
     max_iter : int
         IPOPT iteration limit of the coupled problem.
+    difference : {"perceptual", "reflectance"}
+        What the difference term compares (:data:`gamut.svbrdf.coupled.DIFFERENCES`): the
+        clusters' CIELAB images' differences, or the paper's ``d(W x_u - W x_v, y_u - y_v)``,
+        the metric of the BRDF differences. The reflectance one keeps far more of a difference
+        the gamut has no matching direction for (figures 10, 13), and nothing of one it can only
+        answer with the opposite sign (figure 9's edge); docs/svbrdf-mapping.md.
     """
     src = ctx.source
     n_pix = src.n_pixels
@@ -419,6 +428,8 @@ def stream_cluster(ctx: MappingContext, n_clusters: int = 16, alpha: float = 64.
         raise ValueError(f"n_clusters must be a positive integer, got {n_clusters!r}")
     if n_clusters > n_pix:
         raise ValueError(f"n_clusters = {n_clusters} exceeds the number of pixels ({src.height} x {src.width} = {n_pix})")
+    if difference not in DIFFERENCES:
+        raise ValueError(f"difference must be one of {DIFFERENCES}, got {difference!r}")
     if final_clip not in FINAL_CLIPS:
         raise ValueError(f"final_clip must be one of {FINAL_CLIPS}, got {final_clip!r}")
     if not np.isfinite(spatial_weight) or spatial_weight < 0:
@@ -507,7 +518,8 @@ def stream_cluster(ctx: MappingContext, n_clusters: int = 16, alpha: float = 64.
         vpairs = np.sort(vpairs[vpairs[:, 0] != vpairs[:, 1]], axis=1)
         edges = np.unique(vpairs, axis=0).astype(np.int64) if len(vpairs) else np.zeros((0, 2), np.int64)
         x0, _ = project_curves(ctx, means)
-        problem = CoupledProblem(metric, ctx.ink_linear, metric.perceptual(means), edges, float(alpha))
+        problem = CoupledProblem(metric, ctx.ink_linear, metric.perceptual(means), edges, float(alpha),
+                                 difference=difference, target_linear=precolour_images(metric, means))
         sol = solve_coupled(problem, x0, max_iter=max_iter, **SOLVER_OPTIONS)
         iters["ipopt"] = sol.iterations
         mapped_means = np.tensordot(sol.weights, ctx.inkset.curves, axes=(1, 0))
@@ -549,12 +561,13 @@ def stream_cluster(ctx: MappingContext, n_clusters: int = 16, alpha: float = 64.
 def map_cluster(ctx: MappingContext, n_clusters: int = 16, alpha: float = 64.0,
                 spatial_weight: float = 10.0, merge_distance: float = 1.0, final_clip: str = "auto",
                 n_quantise: int = 400, n_sample: int = 16384, n_components: int = 24,
-                idw_power: float = DEFAULT_POWER, ring_step: int = 3, max_iter: int = 3000) -> SvbrdfMapping:
+                idw_power: float = DEFAULT_POWER, ring_step: int = 3, max_iter: int = 3000,
+                difference: str = "perceptual") -> SvbrdfMapping:
     """:func:`stream_cluster` with every band collected into one :class:`SvbrdfMapping`."""
     stream = stream_cluster(ctx, n_clusters=n_clusters, alpha=alpha, spatial_weight=spatial_weight,
                             merge_distance=merge_distance, final_clip=final_clip, n_quantise=n_quantise,
                             n_sample=n_sample, n_components=n_components, idw_power=idw_power,
-                            ring_step=ring_step, max_iter=max_iter)
+                            ring_step=ring_step, max_iter=max_iter, difference=difference)
     return stream.collect()
 
 

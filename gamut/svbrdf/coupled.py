@@ -14,9 +14,25 @@ with, for the metric's sample points ``s`` (viewing angles theta_o) of weight ``
 
 - ``D(a, b) = sum_s w_s |phi(a)_s - phi(b)_s|^p = d(a, b)^p``: the metric's own distance to the
   power p, smooth for even p (no square root is taken: ``|.|^4 = (|.|^2)^2``);
-- ``D_diff(u, v) = sum_s w_s |(phi(W x_u) - phi(W x_v))_s - (phi(y_u) - phi(y_v))_s|^p``: the
-  change of the *perceptual difference* between the two neighbours, with the same weights
-  and power, so that both terms are in the same units (Delta E^p).
+- ``D_diff(u, v)``, with the same weights and power, so that both terms are in the same
+  units (Delta E^p), one of :data:`DIFFERENCES`:
+
+  ``"reflectance"`` (the paper's formula, section 5: ``d(W x_u - W x_v, y_u - y_v)``)
+      ``sum_s w_s |phi(W x_u - W x_v)_s - phi(y_u - y_v)_s|^p``: the metric applied to the two
+      *BRDF differences* (the difference's sphere image is linear in the weights; CIELAB's
+      ``f`` is linear below ``(6/29)^3``, so a difference of either sign has a CIELAB image,
+      and a black one is 0). Used by the cluster method.
+  ``"perceptual"``
+      ``sum_s w_s |(phi(W x_u) - phi(W x_v))_s - (phi(y_u) - phi(y_v))_s|^p``: the change of
+      the difference between the neighbours' CIELAB images (docs/math.md's restatement).
+      Used by the gradient method (Kimmel et al.'s gradient term, on images).
+
+  Both compare difference *vectors*. The perceptual one measures a lost difference after
+  CIELAB's compression of each image, where a gamut's available directions (e.g. darker)
+  are at a large angle to the lost one (e.g. more metallic); the reflectance one measures it
+  on the difference's own image, dominated by where the two radiances differ most (a
+  highlight), and recovers most of the contrast the perceptual one cannot
+  (docs/svbrdf-mapping.md, figures 10-13).
 
 Plain sums, as in the paper's formula, so ``alpha`` is the exchange rate between *one*
 vertex's error and *one* edge's difference error (same units): ``alpha = 0`` is clipping;
@@ -69,13 +85,18 @@ from gamut.colour import LAB_A_SCALE, LAB_B_SCALE, LAB_EPSILON, LAB_L_SCALE, LAB
 from gamut.symbolic import perceptual_from_precoloured, perceptual_from_precoloured_sym, power_distance_sym
 
 __all__ = ["CoupledProblem", "CoupledSolution", "solve_coupled", "coupled_objective",
-           "objective_and_gradient", "ENGINES"]
+           "objective_and_gradient", "ENGINES", "DIFFERENCES"]
 
 #: How the objective reaches IPOPT: ``"map"``, SX Functions per vertex and per edge mapped over
 #: the graph (CasADi differentiates); ``"callback"``, the same objective and its analytic
 #: gradient vectorised in numpy behind a ``casadi.Callback`` (10-50x faster per evaluation:
 #: the SX virtual machine spends most of its time in per-sample scalar instructions).
 ENGINES = ("callback", "map")
+
+#: What the difference term compares (module docstring): ``"reflectance"``, the metric of the
+#: two BRDF differences (the paper's formula); ``"perceptual"``, the difference of the CIELAB
+#: images.
+DIFFERENCES = ("perceptual", "reflectance")
 
 @dataclass
 class CoupledProblem:
@@ -97,6 +118,10 @@ class CoupledProblem:
     edge_power : float, optional
         Power ``q`` of the edge term, ``sum_s w_s |dd_s|^q``; default the metric's ``p``. The
         gradient method uses 2, Kimmel et al.'s quadratic gradient term (docs/svbrdf-mapping.md).
+    difference : {"perceptual", "reflectance"}
+        What the edge term compares (:data:`DIFFERENCES`, the module docstring).
+    target_linear : ndarray (V, S, 3), optional
+        :func:`gamut.symbolic.precolour_images` of the targets; needed by ``"reflectance"``.
     """
 
     metric: object
@@ -105,6 +130,8 @@ class CoupledProblem:
     edges: NDArray[np.int64]
     alpha: float = 1.0
     edge_power: float | None = None
+    difference: str = "perceptual"
+    target_linear: NDArray[np.float64] | None = None
 
     @property
     def q(self) -> float:
@@ -135,7 +162,12 @@ def coupled_objective(problem: CoupledProblem, weights: NDArray) -> tuple[float,
     vert = np.sum(w * np.sum((lab - problem.target_lab) ** 2, axis=-1) ** (p / 2), axis=-1).sum()
     if len(problem.edges):
         u, v = problem.edges[:, 0], problem.edges[:, 1]
-        dd = (lab[u] - lab[v]) - (problem.target_lab[u] - problem.target_lab[v])
+        if problem.difference == "reflectance":
+            lin = np.einsum("vn,nsc->vsc", weights, problem.ink_linear)
+            dd = (perceptual_from_precoloured(m.colour_space, lin[u] - lin[v])
+                  - perceptual_from_precoloured(m.colour_space, problem.target_linear[u] - problem.target_linear[v]))
+        else:
+            dd = (lab[u] - lab[v]) - (problem.target_lab[u] - problem.target_lab[v])
         edge = np.sum(w * np.sum(dd ** 2, axis=-1) ** (problem.q / 2), axis=-1).sum()
     else:
         edge = 0.0
@@ -151,6 +183,16 @@ def _lab_and_jacobian(xyzn: NDArray) -> tuple[NDArray, NDArray]:
     return lab_from_f(f), fp
 
 
+def _lab_chain(g_lab: NDArray, fp: NDArray | None) -> NDArray:
+    """Gradient with respect to the linear coordinates from the one with respect to CIELAB
+    (``fp`` from :func:`_lab_and_jacobian`; None: the colour space is linear)."""
+    if fp is None:
+        return g_lab
+    gl, ga, gb = g_lab[..., 0], g_lab[..., 1], g_lab[..., 2]
+    g_f = np.stack([LAB_A_SCALE * ga, LAB_L_SCALE * gl - LAB_A_SCALE * ga + LAB_B_SCALE * gb, -LAB_B_SCALE * gb], -1)
+    return g_f * fp
+
+
 def _incidence(edges: NDArray, nv: int) -> sparse.csr_matrix:
     """Signed vertex-edge incidence (V, E): +1 at an edge's first vertex, -1 at its second."""
     ne = len(edges)
@@ -159,13 +201,21 @@ def _incidence(edges: NDArray, nv: int) -> sparse.csr_matrix:
     return sparse.csr_matrix((vals, (rows, np.tile(np.arange(ne), 2))), shape=(nv, ne))
 
 
+def _target_differences(problem: CoupledProblem) -> NDArray[np.float64]:
+    """The targets' side of the edge term (E, S, 3): ``phi(y_u) - phi(y_v)`` or ``phi(y_u - y_v)``."""
+    u, v = problem.edges[:, 0], problem.edges[:, 1]
+    if problem.difference == "reflectance":
+        t = problem.target_linear
+        return perceptual_from_precoloured(problem.metric.colour_space, t[u] - t[v])
+    return problem.target_lab[u] - problem.target_lab[v]
+
+
 def _edge_data(problem: CoupledProblem) -> tuple[sparse.csr_matrix, NDArray]:
     """Incidence (V, E) and target differences (E, S * 3): constant over the iterations."""
     edges = problem.edges
     nv = problem.target_lab.shape[0]
     inc = _incidence(edges, nv)
-    tdiff = (problem.target_lab[edges[:, 0]] - problem.target_lab[edges[:, 1]]).reshape(len(edges), -1)
-    return inc, tdiff
+    return inc, _target_differences(problem).reshape(len(edges), -1)
 
 
 def objective_and_gradient(problem: CoupledProblem, weights: NDArray,
@@ -204,22 +254,29 @@ def objective_and_gradient(problem: CoupledProblem, weights: NDArray,
     # dD/dlab = p w |d|^(p-2) d
     g_lab = (p * w * dp2)[..., None] * diff
     edge = 0.0
+    g_lin_e = None  # the reflectance difference's gradient, per edge, in linear coordinates
     edges = problem.edges
     if len(edges) and problem.alpha > 0:
         inc, tdiff = edge_data if edge_data is not None else _edge_data(problem)
         ne = len(edges)
-        de = (inc.T @ lab.reshape(nv, -1) - tdiff).reshape(ne, s, 3)
+        reflectance = problem.difference == "reflectance"
+        if reflectance:  # CIELAB of the difference of the linear images
+            lin_e = (inc.T @ lin.reshape(nv, -1)).reshape(ne, s, 3)
+            lab_e, fp_e = _lab_and_jacobian(lin_e) if fp is not None else (lin_e, None)
+            de = lab_e - tdiff.reshape(ne, s, 3)
+        else:
+            de = (inc.T @ lab.reshape(nv, -1) - tdiff).reshape(ne, s, 3)
         q = problem.q
         ep, ep2 = powers(np.einsum("esc,esc->es", de, de), q)
         edge = float(np.sum(ep @ w))
         ge = (problem.alpha * q * w * ep2)[..., None] * de
-        g_lab = g_lab + (inc @ ge.reshape(ne, -1)).reshape(g_lab.shape)
-    if fp is not None:
-        gl, ga, gb = g_lab[..., 0], g_lab[..., 1], g_lab[..., 2]
-        g_f = np.stack([LAB_A_SCALE * ga, LAB_L_SCALE * gl - LAB_A_SCALE * ga + LAB_B_SCALE * gb, -LAB_B_SCALE * gb], -1)
-        g_lin = g_f * fp
-    else:
-        g_lin = g_lab
+        if reflectance:
+            g_lin_e = _lab_chain(ge, fp_e)
+        else:
+            g_lab = g_lab + (inc @ ge.reshape(ne, -1)).reshape(g_lab.shape)
+    g_lin = _lab_chain(g_lab, fp)
+    if g_lin_e is not None:
+        g_lin = g_lin + (inc @ g_lin_e.reshape(ne, -1)).reshape(g_lin.shape)
     grad = g_lin.reshape(nv, -1) @ problem.ink_linear.reshape(n, -1).T
     return vert, edge, grad
 
@@ -308,6 +365,11 @@ def _check_problem(problem: CoupledProblem, x0: NDArray) -> None:
         raise ValueError(f"alpha must be finite and >= 0, got {problem.alpha!r}")
     if x0.shape != (v, n):
         raise ValueError(f"x0: expected shape ({v}, {n}), got {x0.shape}")
+    if problem.difference not in DIFFERENCES:
+        raise ValueError(f"difference must be one of {DIFFERENCES}, got {problem.difference!r}")
+    if problem.difference == "reflectance" and (
+            problem.target_linear is None or np.shape(problem.target_linear) != (v, s, 3)):
+        raise ValueError(f"difference 'reflectance' needs target_linear of shape (V, {s}, 3)")
     e = problem.edges
     if e.size and (e.ndim != 2 or e.shape[1] != 2 or e.min() < 0 or e.max() >= v):
         raise ValueError("edges: expected (E, 2) vertex indices in [0, V)")
@@ -419,15 +481,17 @@ def solve_coupled(problem: CoupledProblem, x0: NDArray, *, max_iter: int = 100, 
         vertex_fn = ca.Function("vertex", [xs, tl], [power_distance_sym(metric, lab_x, tl)])
         xv = ca.SX.sym("xv", n)
         td = ca.SX.sym("td", s, 3)
-        lab_v = ca.substitute(lab_x, xs, xv)
-        edge_fn = ca.Function("edge", [xs, xv, td], [power_distance_sym(metric, lab_x - lab_v, td, p=problem.q)])
+        if problem.difference == "reflectance":
+            lab_d = perceptual_from_precoloured_sym(metric.colour_space, linear - ca.substitute(linear, xs, xv))
+        else:
+            lab_d = lab_x - ca.substitute(lab_x, xs, xv)
+        edge_fn = ca.Function("edge", [xs, xv, td], [power_distance_sym(metric, lab_d, td, p=problem.q)])
         f_vert = ca.sum2(vertex_fn.map(nv, parallel)(X, ca.DM(target)))
         f = f_vert / scale_value
         f_edge = ca.MX(0)
         if len(edges) and problem.alpha > 0:
             ne = len(edges)
-            tdiff = problem.target_lab[edges[:, 0]] - problem.target_lab[edges[:, 1]]
-            tdiff = tdiff.transpose(1, 0, 2).reshape(s, 3 * ne)
+            tdiff = _target_differences(problem).transpose(1, 0, 2).reshape(s, 3 * ne)
             f_edge = ca.sum2(edge_fn.map(ne, parallel)(X[:, edges[:, 0].tolist()], X[:, edges[:, 1].tolist()],
                                                         ca.DM(tdiff)))
             f = f + problem.alpha * f_edge / scale_value
