@@ -334,3 +334,61 @@ def test_allowed_inks_join_every_neighbours_support(metric):
         expected[a] |= x0[b] > 1e-9
         expected[b] |= x0[a] > 1e-9
     np.testing.assert_array_equal(allowed, expected)
+
+
+@pytest.mark.parametrize("edge_power, difference", [(4.0, "perceptual"), (2.0, "perceptual"), (4.0, "reflectance")])
+def test_objective_hessian_is_the_gradients_finite_difference(edge_power, difference):
+    # the exact Hessian the cluster method's Newton solve uses, over each vertex's free inks,
+    # against central differences of the (independently checked) analytic gradient
+    from gamut.inks import load_inkset
+    from gamut.svbrdf.coupled import objective_and_gradient, objective_hessian
+
+    metric = get_metric("1/f")
+    inks = load_inkset("alps-reference")
+    rng = np.random.default_rng(0)
+    targets = np.tensordot(rng.dirichlet(np.ones(len(inks.names)) * 0.2, size=4), inks.curves, 1) * 1.3
+    prob = CoupledProblem(metric, precolour_images(metric, inks.curves), metric.perceptual(targets),
+                          np.array([[0, 1], [1, 2], [0, 3], [2, 3]]), 30.0, edge_power=edge_power,
+                          difference=difference, target_linear=precolour_images(metric, targets))
+    x = rng.dirichlet(np.ones(len(inks.names)), size=4)
+    free = [np.sort(rng.choice(len(inks.names), 5, replace=False)) for _ in range(4)]
+    hess = objective_hessian(prob, x, free)
+    index = [(v, i) for v in range(4) for i in free[v]]
+    fd = np.zeros_like(hess)
+    h = 1e-6
+    for a, (v, i) in enumerate(index):
+        xp, xm = x.copy(), x.copy()
+        xp[v, i] += h
+        xm[v, i] -= h
+        gd = (objective_and_gradient(prob, xp)[2] - objective_and_gradient(prob, xm)[2]) / (2 * h)
+        fd[a] = [gd[vv, ii] for vv, ii in index]
+    np.testing.assert_allclose(hess, fd, rtol=0, atol=1e-6 * np.abs(fd).max())
+    np.testing.assert_allclose(hess, hess.T, rtol=0, atol=1e-9 * np.abs(hess).max())
+
+
+def test_cluster_solve_is_well_posed_in_its_inputs():
+    # The coupled solve was chaotic: cluster means 1e-12 apart gave mapped means up to 25.7
+    # Delta E apart (IPOPT stopped at 200 L-BFGS iterations). Converged with the exact
+    # Hessian, such a perturbation must not move the mapped means measurably.
+    from gamut.document.examples import gold_and_plastic
+    from gamut.inks import load_inkset
+    from gamut.svbrdf import map_svbrdf
+    from gamut.svbrdf.cluster import SOLVER_OPTIONS
+
+    metric = get_metric("1/f")
+    inks = load_inkset("alps-reference")
+    r = map_svbrdf(gold_and_plastic(ppi=12), inks, method="cluster", seed=0, n_clusters=8)
+    means, edges = r.diagnostics["cluster_means"], r.diagnostics["cluster_edges"]
+    assert len(edges) >= 3
+    images = precolour_images(metric, inks.curves)
+    rng = np.random.default_rng(1)
+    mapped = []
+    for i in range(2):
+        m = means * (1 + 1e-12 * rng.standard_normal(means.shape)) if i else means
+        x0 = project(m, inks, metric, method="batched").weights
+        prob = CoupledProblem(metric, images, metric.perceptual(m), edges, 64.0)
+        sol = solve_coupled(prob, x0, max_iter=500, **SOLVER_OPTIONS)
+        assert sol.status == "Solve_Succeeded"
+        assert sol.objective < sol.diagnostics["start_vertex_term"] + 64.0 * sol.diagnostics["start_edge_term"]
+        mapped.append(np.tensordot(sol.weights, inks.curves, axes=(1, 0)))
+    assert float(metric.distance(mapped[0], mapped[1]).max()) < 1e-4

@@ -35,18 +35,19 @@ The coupled solve used to be chaotic in its inputs: on ``gold_and_plastic(ppi=25
 alps-reference (15 vertices, 89 edges, alpha 64), cluster means that agree to 1e-12 gave
 cluster weights up to 0.30 apart and mapped means up to 25.7 Delta E apart, with objectives
 8.46e9, 10.6e9 and 12.1e9 for three such perturbations. The cause was non-convergence, not
-several minima: IPOPT stopped at its 200-iteration limit far from the optimum, on a path that
-the tiny perturbation changed. Converged (about 300-900 iterations), all three reach
-3.2667e9 to within 2e-4, a third of what the 200-iteration solve returned. Two settings kept
-it from converging: the objective was divided by the start's *vertex* sum (6.0e7) while the
-edge term (64 x 2.9e8) dominated, so IPOPT started at ~300 instead of ~1 and its tolerances
-meant little; and the "acceptable" stop (1e-3, 5 iterations) ended L-BFGS on a plateau. Now
-(:data:`SOLVER_OPTIONS`): scaled by the whole start objective, ``tol`` 1e-6 with no looser
-acceptable stop, up to 3000 iterations, and a proximal term ``1e-3 / V * sum |x_p - x0_p|^2``
-(relative to the start objective 1; at most 1e-3 of it) that makes the optimum unique where
-inks of the same appearance can be exchanged. Measured on the same three perturbed problems:
-mapped means within 0.055 Delta E, weights within 0.014; the document and its curve array
-(means 3e-13 apart) map within 0.0075 Delta E (max over pixels).
+several minima: IPOPT with L-BFGS stopped at its 200-iteration limit far from the optimum, on
+a path that the tiny perturbation changed. Converged, all three reach 3.26673e9, 39 % of what
+the 200-iteration solve returned. Three settings kept it from converging: the objective was
+divided by the start's *vertex* sum (6.0e7) while the edge term (64 x 2.9e8) dominated, so
+IPOPT started at ~300 instead of ~1 and its tolerances meant little; the "acceptable" stop
+(1e-3, 5 iterations) ended L-BFGS on plateaus; and L-BFGS itself needs 300-900 iterations on
+these fourth powers of cube roots (mapped means still 0.06-0.3 Delta E apart when it stops).
+Now (:data:`SOLVER_OPTIONS`): scaled by the whole start objective, the exact Hessian
+(:func:`gamut.svbrdf.coupled.objective_hessian`, over the free weights only), ``tol`` 1e-8
+with no looser stop: 35 Newton iterations, 2 s on a loaded machine instead of 9-12 s, and the
+three perturbed problems give the same objective (3.26673e9) and mapped means within 1.4e-10
+Delta E. The objective is the paper's, unchanged (no regulariser is needed); the document
+and its curve array map within 0.0075 Delta E.
 
 References
 ----------
@@ -368,16 +369,15 @@ def _exact_band(state: ClusterState, row0: int, row1: int) -> NDArray:
 
 
 #: IPOPT settings of the cluster method's coupled solve (see "Conditioning" in the module
-#: docstring): the objective scaled by the start's whole value, converged to ``tol`` (no early
-#: "acceptable" stop), and the proximal term that makes the optimum unique along exchanges of
-#: inks of the same appearance.
-SOLVER_OPTIONS = {"tol": 1e-6, "acceptable_tol": 1e-6, "scale": "total", "regularisation": 1e-3}
+#: docstring): the objective scaled by the start's whole value, the exact Hessian, converged
+#: to ``tol`` (no early "acceptable" stop).
+SOLVER_OPTIONS = {"tol": 1e-8, "acceptable_tol": 1e-8, "scale": "total", "hessian": "exact"}
 
 
 def stream_cluster(ctx: MappingContext, n_clusters: int = 16, alpha: float = 64.0,
                    spatial_weight: float = 10.0, merge_distance: float = 1.0, final_clip: str = "auto",
                    n_quantise: int = 400, n_sample: int = 16384, n_components: int = 24,
-                   idw_power: float = DEFAULT_POWER, ring_step: int = 3, max_iter: int = 3000,
+                   idw_power: float = DEFAULT_POWER, ring_step: int = 3, max_iter: int = 500,
                    difference: str = "perceptual") -> MappingStream:
     """Cluster-based mapping (see the module docstring), its per-pixel output as a stream.
 
@@ -561,7 +561,7 @@ def stream_cluster(ctx: MappingContext, n_clusters: int = 16, alpha: float = 64.
 def map_cluster(ctx: MappingContext, n_clusters: int = 16, alpha: float = 64.0,
                 spatial_weight: float = 10.0, merge_distance: float = 1.0, final_clip: str = "auto",
                 n_quantise: int = 400, n_sample: int = 16384, n_components: int = 24,
-                idw_power: float = DEFAULT_POWER, ring_step: int = 3, max_iter: int = 3000,
+                idw_power: float = DEFAULT_POWER, ring_step: int = 3, max_iter: int = 500,
                 difference: str = "perceptual") -> SvbrdfMapping:
     """:func:`stream_cluster` with every band collected into one :class:`SvbrdfMapping`."""
     stream = stream_cluster(ctx, n_clusters=n_clusters, alpha=alpha, spatial_weight=spatial_weight,

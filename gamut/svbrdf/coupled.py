@@ -85,7 +85,7 @@ from gamut.colour import LAB_A_SCALE, LAB_B_SCALE, LAB_EPSILON, LAB_L_SCALE, LAB
 from gamut.symbolic import perceptual_from_precoloured, perceptual_from_precoloured_sym, power_distance_sym
 
 __all__ = ["CoupledProblem", "CoupledSolution", "solve_coupled", "coupled_objective",
-           "objective_and_gradient", "ENGINES", "DIFFERENCES"]
+           "objective_and_gradient", "objective_hessian", "ENGINES", "DIFFERENCES"]
 
 #: How the objective reaches IPOPT: ``"map"``, SX Functions per vertex and per edge mapped over
 #: the graph (CasADi differentiates); ``"callback"``, the same objective and its analytic
@@ -281,6 +281,120 @@ def objective_and_gradient(problem: CoupledProblem, weights: NDArray,
     return vert, edge, grad
 
 
+_LAB_M = np.array([[0.0, LAB_L_SCALE, 0.0], [LAB_A_SCALE, -LAB_A_SCALE, 0.0], [0.0, LAB_B_SCALE, -LAB_B_SCALE]])
+
+
+def _power_hessian(sq: NDArray, vec: NDArray, p: float, scale: NDArray) -> NDArray:
+    """Hessian (..., 3, 3) of ``scale * |v|^p`` in ``v`` from ``sq = |v|^2`` (...) and ``v`` (..., 3):
+    ``p scale (|v|^(p-2) I + (p - 2) |v|^(p-4) v v^T)``."""
+    if p == 4.0:
+        a, b = sq, np.full_like(sq, 2.0)
+    elif p == 2.0:
+        a, b = np.ones_like(sq), np.zeros_like(sq)
+    else:
+        safe = np.maximum(sq, 1e-300)
+        a, b = safe ** (p / 2 - 1), (p - 2) * safe ** (p / 2 - 2)
+    h = (b * p * scale)[..., None, None] * vec[..., :, None] * vec[..., None, :]
+    h[..., [0, 1, 2], [0, 1, 2]] += (a * p * scale)[..., None]
+    return h
+
+
+def objective_hessian(problem: CoupledProblem, weights: NDArray, free: list[NDArray[np.int64]],
+                      edge_data: tuple | None = None) -> NDArray:
+    """Exact Hessian of ``vertex + alpha * edge`` in the free weights, dense (F, F).
+
+    ``free[v]`` are the inks vertex ``v`` may use; the free variables are their weights,
+    vertex after vertex. Chain rule through CIELAB: with ``lab = M f(lin)`` per ring and
+    ``lin`` linear in the weights, the Hessian in ``lin`` is ``J^T H_lab J + diag(g_f f'')``
+    (``J = M diag(f')``, ``g_f = M^T dF/dlab``), and in the weights ``L^T H_lin L`` with the
+    ink images ``L``. Checked against finite differences of :func:`objective_and_gradient`
+    in the tests.
+    """
+    m = problem.metric
+    x = np.asarray(weights, dtype=np.float64)
+    nv, n = x.shape
+    ink = problem.ink_linear  # (N, S, 3)
+    s = ink.shape[1]
+    lin = (x @ ink.reshape(n, -1)).reshape(nv, s, 3)
+    w = np.asarray(m.sample_weights)
+    if m.colour_space == "lab":
+        lab, fp = _lab_and_jacobian(lin)
+        f = lab_f(lin)
+        with np.errstate(divide="ignore"):
+            fpp = np.where(lin > LAB_EPSILON, -2.0 / (9.0 * f ** 5), 0.0)
+        mat = _LAB_M
+    else:
+        lab, fp, fpp, mat = lin, np.ones_like(lin), np.zeros_like(lin), np.eye(3)
+    p = float(m.p)
+    diff = lab - problem.target_lab
+    sq = np.einsum("vsc,vsc->vs", diff, diff)
+    h_lab = _power_hessian(sq, diff, p, np.broadcast_to(w, sq.shape))  # (V, S, 3, 3)
+    g_lab = (p * w * (sq if p == 4.0 else np.maximum(sq, 1e-300) ** (p / 2 - 1)))[..., None] * diff
+    edges = problem.edges
+    h_edge = None
+    h_uv = None
+    reflectance = problem.difference == "reflectance"
+    if len(edges) and problem.alpha > 0:
+        inc, tdiff = edge_data if edge_data is not None else _edge_data(problem)
+        ne = len(edges)
+        if reflectance:  # CIELAB of the difference of the linear images
+            lin_e = (inc.T @ lin.reshape(nv, -1)).reshape(ne, s, 3)
+            if m.colour_space == "lab":
+                lab_e, fp_e = _lab_and_jacobian(lin_e)
+                f_e = lab_f(lin_e)
+                with np.errstate(divide="ignore"):
+                    fpp_e = np.where(lin_e > LAB_EPSILON, -2.0 / (9.0 * f_e ** 5), 0.0)
+            else:
+                lab_e, fp_e, fpp_e = lin_e, np.ones_like(lin_e), np.zeros_like(lin_e)
+            de = lab_e - tdiff.reshape(ne, s, 3)
+        else:
+            de = (inc.T @ lab.reshape(nv, -1) - tdiff).reshape(ne, s, 3)
+        q = problem.q
+        esq = np.einsum("esc,esc->es", de, de)
+        h_edge = _power_hessian(esq, de, q, problem.alpha * np.broadcast_to(w, esq.shape))
+        if q == 4.0:
+            coef = esq
+        elif q == 2.0:
+            coef = np.ones_like(esq)
+        else:
+            coef = np.maximum(esq, 1e-300) ** (q / 2 - 1)
+        ge = (problem.alpha * q * w * coef)[..., None] * de
+        if reflectance:
+            # the edge's own Hessian in its linear difference lin_u - lin_v
+            h_lin_e = (mat.T @ h_edge @ mat) * fp_e[..., :, None] * fp_e[..., None, :]
+            h_lin_e[..., [0, 1, 2], [0, 1, 2]] += (ge @ mat) * fpp_e
+            h_uv = -h_lin_e
+        else:
+            h_lab += (abs(inc) @ h_edge.reshape(ne, -1)).reshape(h_lab.shape)
+            g_lab += (inc @ ge.reshape(ne, -1)).reshape(g_lab.shape)
+    g_f = g_lab @ mat  # M^T g per ring
+    # Hessian in lin per (vertex, ring): diag(f') M^T H M diag(f') + diag(g_f f'')
+    h_lin = (mat.T @ h_lab @ mat) * fp[..., :, None] * fp[..., None, :]
+    h_lin[..., [0, 1, 2], [0, 1, 2]] += g_f * fpp
+    if h_uv is not None:  # reflectance: each edge adds its Hessian to both vertices
+        h_lin += (abs(inc) @ (-h_uv).reshape(ne, -1)).reshape(h_lin.shape)
+    offsets = np.concatenate([[0], np.cumsum([len(f) for f in free])])
+    out = np.zeros((offsets[-1], offsets[-1]))
+    inks_s = ink.transpose(1, 0, 2)  # (S, N, 3)
+    rows = [inks_s[:, f] for f in free]  # (S, n_v, 3)
+    flat = [ink[f].reshape(len(f), -1) for f in free]  # (n_v, S * 3)
+    for k in range(nv):
+        if len(free[k]):
+            t = (rows[k] @ h_lin[k]).transpose(1, 0, 2).reshape(len(free[k]), -1)
+            out[offsets[k]:offsets[k + 1], offsets[k]:offsets[k + 1]] = t @ flat[k].T
+    if h_edge is not None:
+        # off-diagonal block (u, v): -J_u^T H_e J_v (perceptual), -H_e,lin (reflectance), in the weights
+        if h_uv is None:
+            h_uv = -(mat.T @ h_edge @ mat) * fp[edges[:, 0]][..., :, None] * fp[edges[:, 1]][..., None, :]
+        for e, (a, b) in enumerate(edges):
+            if len(free[a]) and len(free[b]):
+                t = (rows[a] @ h_uv[e]).transpose(1, 0, 2).reshape(len(free[a]), -1)
+                blk = t @ flat[b].T
+                out[offsets[a]:offsets[a + 1], offsets[b]:offsets[b + 1]] += blk
+                out[offsets[b]:offsets[b + 1], offsets[a]:offsets[a + 1]] += blk.T
+    return out
+
+
 class _ObjectiveCallback(ca.Callback):
     """``f(x) = (vertex + alpha edge) / scale + reg |x - x_ref|^2`` in numpy, with its gradient
     as the Jacobian."""
@@ -398,6 +512,182 @@ def _allowed_inks(problem: CoupledProblem, x0: NDArray, edges: NDArray, tol: flo
     return allowed
 
 
+class _FreeObjective(ca.Callback):
+    """The scaled objective (+ proximal term) of the free weights ``z`` (F,) and its gradient;
+    ``hessian`` gives IPOPT the Lagrangian's Hessian (the constraints are linear)."""
+
+    def __init__(self, problem: CoupledProblem, free: list, scale: float, x_ref: NDArray, reg: float) -> None:
+        ca.Callback.__init__(self)
+        self._problem, self._free, self._scale, self._reg = problem, free, scale, reg
+        self._nv, self._n = problem.target_lab.shape[0], problem.ink_linear.shape[0]
+        self._rows = np.concatenate([np.full(len(f), v) for v, f in enumerate(free)]).astype(np.int64)
+        self._cols = np.concatenate(free).astype(np.int64)
+        self._z_ref = x_ref[self._rows, self._cols]
+        self._nz = len(self._cols)
+        self._edge_data = _edge_data(problem) if len(problem.edges) and problem.alpha > 0 else None
+        self._cache: tuple[bytes, float, NDArray] | None = None
+        self._jac = None
+        self.construct("coupled_free_objective", {"enable_fd": False})
+
+    def weights(self, z: NDArray) -> NDArray:
+        x = np.zeros((self._nv, self._n))
+        x[self._rows, self._cols] = z
+        return x
+
+    def value_and_grad(self, z: NDArray) -> tuple[float, NDArray]:
+        key = z.tobytes()
+        if self._cache is None or self._cache[0] != key:
+            vert, edge, grad = objective_and_gradient(self._problem, self.weights(z), self._edge_data)
+            r = z - self._z_ref
+            total = (vert + self._problem.alpha * edge) / self._scale + self._reg * float(r @ r)
+            g = grad[self._rows, self._cols] / self._scale + 2.0 * self._reg * r
+            self._cache = (key, total, g)
+        return self._cache[1], self._cache[2]
+
+    def hessian(self, z: NDArray) -> NDArray:
+        h = objective_hessian(self._problem, self.weights(z), self._free, self._edge_data) / self._scale
+        h[np.diag_indices_from(h)] += 2.0 * self._reg
+        return h
+
+    def get_n_in(self):
+        return 1
+
+    def get_n_out(self):
+        return 1
+
+    def get_sparsity_in(self, i):
+        return ca.Sparsity.dense(self._nz, 1)
+
+    def get_sparsity_out(self, i):
+        return ca.Sparsity.dense(1, 1)
+
+    def eval(self, arg):
+        return [self.value_and_grad(np.asarray(arg[0].full()).ravel())[0]]
+
+    def has_jacobian(self):
+        return True
+
+    def get_jacobian(self, name, inames, onames, opts):
+        parent = self
+
+        class _Grad(ca.Callback):
+            def __init__(self) -> None:
+                ca.Callback.__init__(self)
+                self.construct(name, {"enable_fd": False})
+
+            def get_n_in(self):
+                return 2
+
+            def get_n_out(self):
+                return 1
+
+            def get_sparsity_in(self, i):
+                return ca.Sparsity.dense(parent._nz, 1) if i == 0 else ca.Sparsity.dense(1, 1)
+
+            def get_sparsity_out(self, i):
+                return ca.Sparsity.dense(1, parent._nz)
+
+            def eval(self, arg):
+                return [parent.value_and_grad(np.asarray(arg[0].full()).ravel())[1][None, :]]
+
+        self._jac = _Grad()
+        return self._jac
+
+
+class _LagrangianHessian(ca.Callback):
+    """``hess_lag(x, p, lam_f, lam_g)``: upper triangle of ``lam_f`` times the objective's Hessian."""
+
+    def __init__(self, objective: _FreeObjective) -> None:
+        ca.Callback.__init__(self)
+        self._objective = objective
+        self._sparsity = ca.Sparsity.upper(objective._nz)
+        self._tril = np.tril_indices(objective._nz)
+        self.construct("coupled_hess_lag", {"enable_fd": False})
+
+    def get_n_in(self):
+        return 4
+
+    def get_n_out(self):
+        return 1
+
+    def get_name_in(self, i):
+        return ("x", "p", "lam_f", "lam_g")[i]
+
+    def get_name_out(self, i):
+        return "triu_hess_gamma_x_x"
+
+    def get_sparsity_in(self, i):
+        nz, nv = self._objective._nz, self._objective._nv
+        return (ca.Sparsity.dense(nz, 1), ca.Sparsity(0, 0), ca.Sparsity.dense(1, 1), ca.Sparsity.dense(nv, 1))[i]
+
+    def get_sparsity_out(self, i):
+        return ca.Sparsity.upper(self._objective._nz)
+
+    def eval(self, arg):
+        z = np.asarray(arg[0].full()).ravel()
+        h = float(arg[2]) * self._objective.hessian(z)
+        # the upper triangle's nonzeros column by column = the lower one's row by row (symmetric)
+        return [ca.DM(self._sparsity, ca.DM(h[self._tril]))]
+
+
+def _solve_exact(problem: CoupledProblem, x0: NDArray, allowed: NDArray, scale: float, reg: float, t0: float,
+                 vert0: float, edge0: float, *, max_iter: int, tol: float, acceptable_tol: float | None,
+                 regularisation: float) -> CoupledSolution:
+    """IPOPT with the exact Hessian over the free weights only (see :func:`solve_coupled`)."""
+    nv, n = x0.shape
+    free = [np.flatnonzero(allowed[v]) for v in range(nv)]
+    x_ref = x0 / x0.sum(axis=1, keepdims=True)
+    objective = _FreeObjective(problem, free, scale, x_ref, reg)
+    hess = _LagrangianHessian(objective)
+    z = ca.MX.sym("z", objective._nz)
+    offsets = np.concatenate([[0], np.cumsum([len(f) for f in free])]).astype(int)
+    g = ca.vertcat(*[ca.sum1(z[int(offsets[v]):int(offsets[v + 1])]) for v in range(nv)])
+    opts = {
+        "ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+        "ipopt.max_iter": int(max_iter), "ipopt.tol": float(tol),
+        "ipopt.acceptable_tol": 1e3 * float(tol) if acceptable_tol is None else float(acceptable_tol),
+        "ipopt.acceptable_iter": 5 if acceptable_tol is None else 15,
+        "ipopt.warm_start_init_point": "yes", "ipopt.warm_start_bound_push": 1e-9,
+        "ipopt.warm_start_mult_bound_push": 1e-9, "ipopt.mu_init": 1e-4,
+        "hess_lag": hess,
+    }
+    with interrupt_after():
+        solver = ca.nlpsol("coupled_exact", "ipopt", {"x": z, "f": objective(z), "g": g}, opts)
+    t_build = time.perf_counter() - t0
+
+    def to_free(x: NDArray) -> NDArray:
+        zz = np.concatenate([x[v, f] for v, f in enumerate(free)])
+        # renormalise each vertex over its free inks (the start may hold weights below support_tol)
+        sums = np.add.reduceat(zz, offsets[:-1]) if len(zz) else zz
+        return zz / np.repeat(np.maximum(sums, 1e-300), np.diff(offsets))
+
+    interior = 0.9 * x0 + 0.1 * allowed / allowed.sum(axis=1, keepdims=True)
+    best = (x_ref, vert0, edge0)
+    iterations, status, kept_start = 0, "", True
+    for start in (x0, interior):
+        with interrupt_after():
+            sol = solver(x0=to_free(start), lbx=0.0, ubx=1.0, lbg=1.0, ubg=1.0)
+        stats = solver.stats()
+        iterations += int(stats.get("iter_count", 0))
+        status = str(stats.get("return_status", ""))
+        xw = np.clip(objective.weights(np.array(sol["x"]).ravel()), 0.0, None)
+        xw /= xw.sum(axis=1, keepdims=True)
+        fv, fe = coupled_objective(problem, xw)
+        if fv + problem.alpha * fe < best[1] + problem.alpha * best[2]:
+            best, kept_start = (xw, fv, fe), False
+        if not kept_start:
+            break
+    xw, fv, fe = best
+    return CoupledSolution(
+        weights=xw, objective=fv + problem.alpha * fe, vertex_term=fv, edge_term=fe,
+        iterations=iterations, status=status, seconds=time.perf_counter() - t0,
+        diagnostics={"build_seconds": t_build, "start_vertex_term": vert0, "start_edge_term": edge0,
+                     "n_variables": n * nv, "n_free": int(allowed.sum()), "n_edges": len(problem.edges),
+                     "kept_start": bool(kept_start), "scale": scale, "regularisation": regularisation,
+                     "hessian": "exact"},
+    )
+
+
 def solve_coupled(problem: CoupledProblem, x0: NDArray, *, max_iter: int = 100, tol: float = 1e-6,
                   parallel: str = "serial", hessian: str = "limited-memory",
                   engine: str = "callback", support_tol: float | None = 1e-6,
@@ -415,15 +705,18 @@ def solve_coupled(problem: CoupledProblem, x0: NDArray, *, max_iter: int = 100, 
     parallel : {"serial", "openmp", "thread"}
         CasADi map evaluation mode (engine "map").
     engine : {"callback", "map"}
-        See :data:`ENGINES`. The exact Hessian needs ``"map"``.
+        See :data:`ENGINES`.
     support_tol : float or None
         A vertex may only use the inks whose start weight exceeds this at itself or at a
         neighbour, and the 4 inks nearest to its target (see :func:`_allowed_inks`); None
         frees every ink.
     hessian : {"limited-memory", "exact"}
-        IPOPT's Hessian. L-BFGS (default) needs about three times the iterations of the exact
-        sparse Hessian but each is far cheaper: CasADi's forward-over-reverse Hessian of the
-        mapped Functions costs about 8 gradient evaluations, and building it takes seconds.
+        IPOPT's Hessian. With ``engine="map"`` the exact one is CasADi's forward-over-reverse
+        Hessian of the mapped Functions (about 8 gradient evaluations, seconds to build);
+        with ``"callback"`` it is :func:`objective_hessian` in numpy over the free weights
+        only (the inks :func:`_allowed_inks` lets each vertex use), given to IPOPT as the
+        Lagrangian's Hessian: on a 15-vertex, 57-ink cluster problem 20-40 Newton
+        iterations instead of 300-900 of L-BFGS.
     acceptable_tol : float, optional
         IPOPT's "acceptable" tolerance (it stops after 5 iterations, 15 when this is given,
         within it); default ``1e3 * tol``.
@@ -447,8 +740,8 @@ def solve_coupled(problem: CoupledProblem, x0: NDArray, *, max_iter: int = 100, 
     _check_problem(problem, x0)
     if engine not in ENGINES:
         raise ValueError(f"engine must be one of {ENGINES}, got {engine!r}")
-    if engine == "callback" and hessian != "limited-memory":
-        raise ValueError("the exact Hessian needs engine='map'")
+    if hessian not in ("limited-memory", "exact"):
+        raise ValueError(f"hessian must be 'limited-memory' or 'exact', got {hessian!r}")
     n, s, _ = problem.ink_linear.shape
     nv = problem.target_lab.shape[0]
     edges = np.asarray(problem.edges, dtype=np.int64).reshape(-1, 2)
@@ -465,6 +758,11 @@ def solve_coupled(problem: CoupledProblem, x0: NDArray, *, max_iter: int = 100, 
         scale_value = max(vert0 + problem.alpha * edge0, 1e-12)
     x_ref = x0 / x0.sum(axis=1, keepdims=True)
     reg = float(regularisation) / nv
+    if engine == "callback" and hessian == "exact":
+        allowed = _allowed_inks(problem, x0, edges, support_tol) if support_tol is not None \
+            else np.ones_like(x0, dtype=bool)
+        return _solve_exact(problem, x0, allowed, scale_value, reg, t0, vert0, edge0, max_iter=max_iter, tol=tol,
+                            acceptable_tol=acceptable_tol, regularisation=float(regularisation))
     X = ca.MX.sym("X", n, nv)
     if engine == "callback":
         callback = _ObjectiveCallback(problem, scale_value, x_ref, reg)
