@@ -5,6 +5,7 @@ wait."""
 from __future__ import annotations
 
 import signal
+from pathlib import Path
 
 import pytest
 
@@ -91,6 +92,39 @@ def test_a_job_stopped_on_a_jam_still_waits_for_resume_after_a_restart(tmp_path,
             final = client.wait(job)
     assert final["state"] == "completed"
     assert [p.name for p in record.iterdir() if not p.name.endswith("-failed")] == [f"job-{final['printed_job_id']}"]
+
+
+def test_sigterm_after_jobs_leaves_no_resource_tracker_warning(tmp_path, data):
+    # Each worker that halftoned a job has started numba's threading layer, which used to
+    # leave a named semaphore behind when the pool was stopped: the resource tracker then
+    # printed "leaked semaphore objects" on the daemon's stderr at every exit.
+    with DaemonProcess(tmp_path / "d", extra=QUICK_MAPPING, verbose=True) as daemon:
+        client = daemon.client()
+        jobs = [client.submit(data)["id"] for _ in range(2)]
+        assert [client.wait(j)["state"] for j in jobs] == ["completed"] * 2
+        helpers = _children(daemon.process.pid)  # the resource tracker and the forkserver
+        assert daemon.stop() == 0
+    # the tracker writes its warning when the last process holding it ends: wait for it
+    wait_until(lambda: not any(_running(pid) for pid in helpers), message="the daemon's helper processes ended")
+    log = daemon.log_text()
+    assert "engine stopped" in log  # the log is the daemon's stderr
+    assert "resource_tracker" not in log and "leaked" not in log, log[-2000:]
+
+
+def _stat(pid: int) -> list[str]:
+    """Fields of ``/proc/PID/stat`` after the command name (state, ppid, ...); [] if gone."""
+    try:
+        return (Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return []
+
+
+def _children(pid: int) -> list[int]:
+    return [int(p.name) for p in Path("/proc").iterdir() if p.name.isdigit() and _stat(int(p.name))[1:2] == [str(pid)]]
+
+
+def _running(pid: int) -> bool:
+    return _stat(pid)[:1] not in ([], ["Z"])  # a zombie has closed its files
 
 
 def test_sighup_adds_a_printer_without_losing_a_job(tmp_path, data):

@@ -46,10 +46,29 @@ def _init_worker(progress_queue: Any, daemon_pid: int) -> None:
     # worker does (each holds its "alive" pipe), so a worker watches the daemon itself.
     _die_with_parent()
     _exit_when_gone(daemon_pid)
+    _thread_lock_for_numba_start()
     # Import the heavy parts once, at start, not inside the first job.
     import halftone.pipeline  # noqa: F401  (halftone's package import is light; this loads the kernels)
     import halftone.resample  # noqa: F401
     import gamut.svbrdf  # noqa: F401
+
+
+def _thread_lock_for_numba_start() -> None:
+    """Give numba a thread lock for starting its threading layer, before it makes its own.
+
+    numba takes any start method with "fork" in its name, "forkserver" too, for ``fork``
+    and guards that start with a multiprocessing RLock: in a forkserver worker a named
+    POSIX semaphore, which a worker ended by :meth:`WorkerPool.close` (SIGKILL) never
+    unlinks, so the resource tracker warned of "leaked semaphore objects" at every daemon
+    exit. Only this process could ever hold that lock (it is made after the worker starts,
+    and a worker forks no process that runs numba), so a thread lock guards the same thing.
+    """
+    try:
+        from numba.np.ufunc import parallel
+    except ImportError:
+        return
+    if getattr(parallel, "_backend_init_process_lock", None) is None:  # numba's own is made lazily
+        parallel._backend_init_process_lock = threading.RLock()
 
 
 def _exit_when_gone(pid: int) -> None:
