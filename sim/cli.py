@@ -2,7 +2,7 @@
 
 ``serve`` prints the path of its tty (a stable symlink to the current pseudo-terminal) as the
 first line on stdout, then serves until SIGTERM or SIGINT. SIGUSR1 is the operator: reload
-paper, clear a jam. Fault specs are described in ``sim.faults`` and ``docs/simulator.md``.
+paper, clear a jam, close the cover. Fault specs are described in ``sim.faults`` and ``docs/simulator.md``.
 
 Exit status: 0 after a signal stopped it, 2 for a bad option (one line naming it, including
 a ``--link`` that is a user's file or another simulator's link), 1 when the environment fails
@@ -43,7 +43,7 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument("--baud", type=float, help="pace the line at this rate (8N1), e.g. 921600")
     serve.add_argument("--ber", type=float, default=0.0, help="bit error rate on both directions")
     serve.add_argument("--fault", action="append", default=[], metavar="SPEC",
-                       help="inject a fault (repeatable): paper-out@pass=K, jam@pass=K,row=R, "
+                       help="inject a fault (repeatable): paper-out@pass=K, jam@pass=K,row=R, cover-open@pass=K, "
                             "disconnect@pass=K,row=R, restart@pass=K,row=R, drop=P, dup=P, "
                             "slow-ack=S, ribbon=INK:DOTS, reload=S|never, seed=N")
     serve.add_argument("--inks", default=",".join(DEFAULT_INKS), help="physical inks loaded, comma-separated")

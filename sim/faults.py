@@ -1,8 +1,8 @@
 """Faults the simulated printer can inject, and the fault-spec mini language of ``--fault``.
 
 Line faults (bit errors, dropped and duplicated bytes, slow acknowledgements) act on the bytes
-between the printer and the host, in both directions; device faults (paper out, jam,
-disconnect) fire once, at a given pass and row, so a job that survives them completes.
+between the printer and the host, in both directions; device faults (paper out, jam, cover
+open, disconnect) fire once, at a given pass and row, so a job that survives them completes.
 
 Fault specs (``python -m sim serve --fault SPEC``, repeatable)::
 
@@ -12,10 +12,12 @@ Fault specs (``python -m sim serve --fault SPEC``, repeatable)::
     slow-ack=0.2            the printer's replies (acknowledgements included) arrive 0.2 s late
     paper-out@pass=1        paper runs out when printing reaches pass 1 (0-based; row= too)
     jam@pass=2,row=40       the sheet jams at row 40 of pass 2: the job fails (the sheet is lost)
+    cover-open@pass=1       the cover is opened when printing reaches pass 1: the head stops, the
+                            job pauses with its sheet kept (closed again as paper is reloaded)
     disconnect@pass=1,row=64  the cable is pulled right after the band holding row 64 of pass 1 arrives
     restart@pass=1,row=64   as disconnect, and the printer restarts, forgetting the job
     ribbon=cyan:5000        the cyan ribbon holds 5000 dots (runs out mid-job when small)
-    reload=0.5              paper is reloaded and jams cleared 0.5 s after they happen
+    reload=0.5              paper is reloaded, jams cleared and the cover closed 0.5 s after
                             (``reload=never``: only on SIGUSR1 / ``SimPrinter.service()``)
 """
 
@@ -52,13 +54,13 @@ class Faults:
         Seed of the line fault generators.
     slow_ack : float
         Seconds every byte the printer sends is delayed (acknowledgements arrive late).
-    paper_out, jam, disconnect, restart : FaultAt or None
+    paper_out, jam, cover_open, disconnect, restart : FaultAt or None
         One-shot device faults.
     ribbon_dots : dict
         Ink -> ribbon capacity in dots, overriding the printer's default.
     reload_after : float or None
-        Seconds until the simulated operator reloads paper and clears a jam; ``None``: never
-        by itself.
+        Seconds until the simulated operator reloads paper, clears a jam and closes the
+        cover; ``None``: never by itself.
     """
 
     bit_error_rate: float = 0.0
@@ -68,6 +70,7 @@ class Faults:
     slow_ack: float = 0.0
     paper_out: FaultAt | None = None
     jam: FaultAt | None = None
+    cover_open: FaultAt | None = None
     disconnect: FaultAt | None = None
     restart: FaultAt | None = None
     ribbon_dots: dict[str, int] = field(default_factory=dict)
@@ -112,7 +115,7 @@ def parse_fault(spec: str, faults: Faults = Faults()) -> Faults:
     head, at, where = text.partition("@")
     name, eq, value = head.partition("=")
     name = name.strip().lower()
-    if name in ("paper-out", "jam", "disconnect", "restart"):
+    if name in ("paper-out", "jam", "cover-open", "disconnect", "restart"):
         if not at or eq:
             raise ValueError(f"fault {spec!r}: write {name}@pass=K[,row=R]")
         return replace(faults, **{name.replace("-", "_"): _where(spec, where)})
@@ -152,7 +155,7 @@ def parse_fault(spec: str, faults: Faults = Faults()) -> Faults:
             raise ValueError(f"fault {spec!r}: write ribbon=INK:DOTS, e.g. ribbon=cyan:5000")
         return replace(faults, ribbon_dots={**faults.ribbon_dots, ink: capacity})
     raise ValueError(f"fault {spec!r}: unknown fault {name!r}; known: ber, drop, dup, seed, "
-                     "slow-ack, reload, ribbon, paper-out@, jam@, disconnect@, restart@")
+                     "slow-ack, reload, ribbon, paper-out@, jam@, cover-open@, disconnect@, restart@")
 
 
 def parse_faults(specs: list[str] | tuple[str, ...], faults: Faults = Faults()) -> Faults:

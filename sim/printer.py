@@ -45,6 +45,8 @@ DEFAULT_INKS = PHYSICAL_INKS
 # Finished jobs remembered for JOB_QUERY and repeated JOB_END (their rows are dropped).
 _KEPT_JOBS = 64
 _STOPPING = Condition.PAPER_OUT | Condition.RIBBON_OUT | Condition.JAM | Condition.COVER_OPEN
+#: What the operator's service (``reload=``, SIGUSR1) clears.
+_SERVICED = Condition.PAPER_OUT | Condition.JAM | Condition.COVER_OPEN
 _CONDITION_CODE = {
     Condition.PAPER_OUT: ErrorCode.PAPER_OUT, Condition.RIBBON_OUT: ErrorCode.RIBBON_OUT,
     Condition.JAM: ErrorCode.JAM, Condition.COVER_OPEN: ErrorCode.COVER_OPEN,
@@ -196,7 +198,7 @@ class SimPrinter:
     # --- operator ---------------------------------------------------------------------------
 
     def service(self) -> None:
-        """The operator reloads paper and clears a jam (thread- and signal-safe)."""
+        """The operator reloads paper, clears a jam and closes the cover (thread- and signal-safe)."""
         self._service_requested.set()
 
     # --- serving ----------------------------------------------------------------------------
@@ -334,15 +336,14 @@ class SimPrinter:
         now = time.monotonic()
         serviced = self._service_requested.is_set() or (
             self._service_at is not None and now >= self._service_at)
-        if serviced and self.conditions & (Condition.PAPER_OUT | Condition.JAM):
+        if serviced and self.conditions & _SERVICED:
             self._service_requested.clear()
             self._service_at = None
             if self.conditions & Condition.PAPER_OUT:
                 self.sheets = self.config.sheets
-            log.info("operator: paper reloaded, jam cleared")
+            log.info("operator: paper reloaded, jam cleared, cover closed")
             state = DeviceState.PAUSED if self.paused_job else DeviceState.IDLE
-            self._set_status(state, self.conditions & ~(Condition.PAPER_OUT | Condition.JAM),
-                             ErrorCode.OK)
+            self._set_status(state, self.conditions & ~_SERVICED, ErrorCode.OK)
         elif serviced:
             self._service_requested.clear()
             self._service_at = None
@@ -352,7 +353,7 @@ class SimPrinter:
         self.paused_job = True
         if self.job is not None:
             self.job.state = JobState.PAUSED
-        if self.faults.reload_after is not None and condition & (Condition.PAPER_OUT | Condition.JAM):
+        if self.faults.reload_after is not None and condition & _SERVICED:
             self._service_at = time.monotonic() + self.faults.reload_after
         self._set_status(DeviceState.PAUSED, self.conditions | condition)
 
@@ -368,6 +369,10 @@ class SimPrinter:
             return False  # the head is still printing the band before
         p, first, count = self.print_queue[0]
         ink = job.passes[p].ink
+        if self._due("cover_open", self.faults.cover_open, p, first, first + count):
+            # The head stops before this band; the sheet stays in the printer.
+            self._stop_for(Condition.COVER_OPEN)
+            return False
         if self._due("paper_out", self.faults.paper_out, p, first, first + count):
             # The tray runs empty as the sheet is re-fed for this pass: the sheet is lost.
             self.sheets = 0

@@ -251,6 +251,38 @@ def test_paper_out_pauses_and_resume_waits_for_the_operator():
         host.close()
 
 
+def test_an_open_cover_pauses_keeps_the_sheet_and_resume_waits_until_it_is_closed():
+    host = Host(SimConfig(inks=("cyan", "black"), sheets=3), parse_faults(["cover-open@pass=1,row=5", "reload=never"]))
+    try:
+        cyan, black = _rows(1), _rows(2)
+        _begin(host)
+        _send_pass(host, 7, 0, "cyan", cyan)
+        _send_pass(host, 7, 1, "black", black)
+        host.send(JobEnd(7, 2, zlib.crc32(black, zlib.crc32(cyan))))
+        while True:
+            event = host.expect(StatusEvent)
+            if event.state == DeviceState.PAUSED:
+                break
+        assert event.conditions & Condition.COVER_OPEN and not event.conditions & Condition.PAPER_OUT
+        assert event.pass_index == 1
+        job = host.printer.jobs[7]
+        # the head stopped before the band holding row 5 of pass 1
+        assert [p.printed for p in job.passes] == [HEIGHT, 5]
+        host.send(Resume(7))
+        refused = host.expect(ErrorReply)
+        assert refused.error == ErrorCode.COVER_OPEN
+        host.printer.service()  # the operator closes the cover
+        cleared = host.expect(StatusEvent)
+        assert cleared.state == DeviceState.PAUSED and not cleared.conditions & Condition.COVER_OPEN
+        host.send(Resume(7))
+        assert host.expect(StatusReply).state == DeviceState.PRINTING
+        assert host.expect(JobDone).rows == 2 * HEIGHT
+        assert [p.printed for p in job.passes] == [HEIGHT, HEIGHT]
+        assert host.printer.sheets == 2  # the same sheet went on: one taken, none lost
+    finally:
+        host.close()
+
+
 def test_ribbon_level_falls_with_the_dots_printed():
     capacity = 1000
     host = Host(SimConfig(inks=("cyan", "black"), ribbon_dots=capacity))
@@ -272,6 +304,7 @@ def test_ribbon_level_falls_with_the_dots_printed():
 @pytest.mark.parametrize("spec, message", [
     ("jam@pass=x", "not an integer"),
     ("jam", "jam@pass=K"),
+    ("cover-open=1", "cover-open@pass=K"),
     ("ber=2", "not in \\[0, 1\\]"),
     ("ribbon=cyan", "ribbon=INK:DOTS"),
     ("slow-ack=fast", "seconds"),
@@ -285,9 +318,11 @@ def test_bad_fault_specs_name_the_problem(spec, message):
 
 def test_fault_specs_parse():
     f = parse_faults(["ber=1e-4", "drop=1e-3", "dup=2e-3", "seed=9", "slow-ack=0.2",
-                      "paper-out@pass=1", "jam@pass=2,row=40", "ribbon=cyan:500", "reload=never"])
+                      "paper-out@pass=1", "jam@pass=2,row=40", "cover-open@pass=3,row=7", "ribbon=cyan:500",
+                      "reload=never"])
     assert (f.bit_error_rate, f.drop_rate, f.duplicate_rate, f.seed, f.slow_ack) == (1e-4, 1e-3, 2e-3, 9, 0.2)
     assert (f.paper_out.pass_index, f.jam.pass_index, f.jam.row) == (1, 2, 40)
+    assert (f.cover_open.pass_index, f.cover_open.row) == (3, 7)
     assert f.ribbon_dots == {"cyan": 500} and f.reload_after is None
 
 
