@@ -45,6 +45,18 @@ def test_card_materials_and_layout(tmp_path):
         assert back.basis_curves[2, 0, 0] > 10 * back.basis_curves[0, 0, 0]
 
 
+@pytest.mark.parametrize("ppi", [*range(1, 41), 72.0, 96.0, 12.5, 13.7])
+def test_card_is_a_valid_document_at_any_resolution(ppi):
+    # At a few ppi a font cell (a whole pixel) is wider than its millimetre, and the title
+    # runs into the logo: gold over silver foil once gave pixels whose weights summed to 2.
+    doc = card(ppi=ppi)
+    doc.check_pixels()  # the document's own validation: raises at the first bad pixel
+    w = doc.basis_weights()
+    assert w.shape == (doc.height, doc.width, 4)
+    assert (w >= 0).all() and np.allclose(w.sum(axis=-1), 1, atol=1e-4)
+    assert (w[..., 2] + w[..., 3] <= 1 + 1e-4).all()  # gold and silver foil never stack
+
+
 def test_gold_and_plastic_pbr(tmp_path):
     doc = gold_and_plastic(ppi=40)
     save(doc, tmp_path / "p.svbrdf")

@@ -119,7 +119,10 @@ def card(ppi: float = 300.0) -> Document:
     """The business card (basis form): paper, glossy black ink, gold foil, silver foil.
 
     Drawn at 3x supersampling and box-filtered, so edges carry fractional weights as a
-    scanned or rendered document would. Weights are stored as uint16 in one PNG.
+    scanned or rendered document would. Weights are stored as uint16 in one PNG. Each
+    supersampled pixel is one material (gold foil over silver foil over black ink over
+    paper), so the weights sum to 1 at any ``ppi``: at a few pixels per inch the text, a
+    whole pixel per font cell, runs into the logo.
     """
     page = _page(85.6, 54.0, ppi)
     ss = 3
@@ -138,6 +141,7 @@ def card(ppi: float = 300.0) -> Document:
     silver[rr, cc] = 0
     gold[rr, cc] = 1
     gold[round(45 * unit):round(46.2 * unit), round(8 * unit):round(77.6 * unit)] = 1  # a foil rule
+    silver = np.minimum(silver, 1 - gold)
     black = np.minimum(black, 1 - np.maximum(gold, silver))
     paper = 1 - black - gold - silver
     stack = np.stack([paper, black, gold, silver], axis=-1)
