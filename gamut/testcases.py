@@ -215,9 +215,14 @@ def figure11_case(width: int = 64, height: int = 64, n_theta: int = N_THETA,
 
 
 def figure12_case(width: int = 48, height: int = 48, n_theta: int = N_THETA) -> SvbrdfCase:
-    """A glossy dove-grey disk on a matte ground (figure 12; map with :func:`restricted_gamuts`)."""
+    """A glossy dove-grey disk on a matte ground (figure 12; map with :func:`restricted_gamuts`).
+
+    The dove differs from its ground mostly by its gloss (a highlight of rho_s 0.3; diffusely
+    it is only a little darker), as the paper's progression is about specularity: a gamut
+    without glossy inks loses most of the contrast (clipping onto the diffuse inks keeps
+    about 40 %; with a dark matte dove it kept 60 %, the diffuse difference)."""
     inks = load_inkset("alps-reference", n_theta=n_theta)
-    dove = ward([0.35, 0.35, 0.38], [0.2, 0.2, 0.2], 0.07, n_theta=n_theta)
+    dove = ward([0.55, 0.54, 0.52], [0.3, 0.3, 0.3], 0.07, n_theta=n_theta)
     ground = lambert([0.7, 0.68, 0.62], n_theta=n_theta)
     yy, xx = np.meshgrid(np.linspace(-1, 1, height), np.linspace(-1, 1, width), indexing="ij")
     inside = (xx ** 2 + yy ** 2 < 0.6).astype(np.float64)

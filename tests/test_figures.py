@@ -37,8 +37,8 @@ def _measure(number, metric):
 @pytest.mark.parametrize("number", [
     10, 11,
     pytest.param(12, marks=pytest.mark.xfail(strict=True, reason=(
-        "not met: on the diffuse-only gamut clipping keeps 60 % of the dove/ground contrast "
-        "(docs/svbrdf-mapping.md, figure 12)"))),
+        "not met: on the diffuse-only gamut the cluster method recovers nothing of the gloss "
+        "difference clipping loses (docs/svbrdf-mapping.md, figure 12)"))),
     13])
 def test_clipping_loses_the_contrast_and_cluster_recovers_it(metric, number):
     ct, clip, cluster = _measure(number, metric)
