@@ -126,6 +126,13 @@ class Diffuser:
         Seed of the threshold modulation (``"zhou-fang"``); the pseudo-random numbers are a
         hash of (seed, page row, column, composite), so results are deterministic and do not
         depend on the band split.
+    start_row : int
+        Page row of the first band fed.
+    error : ndarray (width, N), optional
+        The error arriving at ``start_row``: another diffuser's :attr:`error` after it fed
+        rows up to ``start_row``. With it a page can be diffused in consecutive swaths by
+        different processes (the state moves, not the page) with exactly the one-pass dots;
+        without it the first row starts with no incoming error, as a page's top does.
 
     Examples
     --------
@@ -135,7 +142,8 @@ class Diffuser:
     """
 
     def __init__(self, n_composites: int, width: int, method: str = "ostromoukhov", *,
-                 tol: float = DEFAULT_TOLERANCE, seed: int = 0, start_row: int = 0) -> None:
+                 tol: float = DEFAULT_TOLERANCE, seed: int = 0, start_row: int = 0,
+                 error: np.ndarray | None = None) -> None:
         if int(n_composites) < 1:
             raise ValueError(f"n_composites must be >= 1; got {n_composites}")
         if int(width) < 1:
@@ -150,6 +158,11 @@ class Diffuser:
         self.dtype = index_dtype(self.n_composites)
         self._carry = np.zeros((self.width, self.n_composites), dtype=np.float32)
         self._scratch = np.zeros((self.width, self.n_composites), dtype=np.float32)
+        if error is not None:
+            error = np.asarray(error)
+            if error.shape != self._carry.shape:
+                raise ValueError(f"error must have shape {self._carry.shape}; got {error.shape}")
+            self._carry[...] = error
         if int(start_row) < 0:
             raise ValueError(f"start_row must be >= 0; got {start_row}")
         # Page row of the next band's first row: it sets the serpentine direction (and the

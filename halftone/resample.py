@@ -150,7 +150,8 @@ def _interpolate(rows, ry0, ry1, wy0, wy1, cx0, cx1, wx0, wx1, out):  # pragma: 
 
 
 def resample_bands(source: Any, out_shape: tuple[int, int], *, band_rows: int = 64,
-                   method: str = "bilinear", dtype: Any = np.float64) -> Iterator[np.ndarray]:
+                   method: str = "bilinear", dtype: Any = np.float64,
+                   rows: tuple[int, int] | None = None) -> Iterator[np.ndarray]:
     """Yield consecutive output row bands (h, W_out, N) of ``source`` resampled to ``out_shape``.
 
     Parameters
@@ -166,11 +167,15 @@ def resample_bands(source: Any, out_shape: tuple[int, int], *, band_rows: int = 
         Interpolation rule; all keep weights convex.
     dtype : dtype
         Floating dtype of the output bands.
+    rows : (int, int), optional
+        Only output rows [y0, y1) (multiples of ``band_rows``, or ``y1`` the height): the bands of the whole
+        page's sequence that cover them, bit for bit, without computing the others (a swath
+        of the page, for a process that halftones only it).
 
     Yields
     ------
     ndarray (h, W_out, N)
-        Bands covering output rows 0, band_rows, 2 * band_rows, ...
+        Bands covering output rows 0, band_rows, 2 * band_rows, ... (from ``y0`` with ``rows``)
 
     Raises
     ------
@@ -186,7 +191,11 @@ def resample_bands(source: Any, out_shape: tuple[int, int], *, band_rows: int = 
         raise ValueError(f"out_shape must be positive; got {out_shape}")
     if band_rows < 1:
         raise ValueError(f"band_rows must be >= 1; got {band_rows}")
-    yield from RESAMPLE_METHODS.lookup(method)(source, shape, h_out, w_out, band_rows, dtype)
+    y0, y1 = (0, h_out) if rows is None else (int(rows[0]), min(int(rows[1]), h_out))
+    if not 0 <= y0 < y1 or y0 % band_rows or (y1 < h_out and y1 % band_rows):
+        raise ValueError(f"rows must be [y0, y1) within {h_out} rows, ends multiples of band_rows = {band_rows} "
+                         f"(or the last row); got {rows}")
+    yield from RESAMPLE_METHODS.lookup(method)(source, shape, h_out, w_out, band_rows, dtype, y0, y1)
 
 
 def _read_rows(source: Any, r0: int, r1: int, shape: tuple, dtype: Any) -> np.ndarray:
@@ -198,14 +207,15 @@ def _read_rows(source: Any, r0: int, r1: int, shape: tuple, dtype: Any) -> np.nd
 
 
 def _area_bands(source: Any, shape: tuple, h_out: int, w_out: int, band_rows: int,
-                dtype: Any) -> Iterator[np.ndarray]:
+                dtype: Any, first: int = 0, last: int | None = None) -> Iterator[np.ndarray]:
     h_in, w_in, n = shape
     y_start, y_count, y_index, y_weight = _area_taps(h_in, h_out)
     x_start, x_count, x_index, x_weight = _area_taps(w_in, w_out)
     y_weight, x_weight = y_weight.astype(dtype), x_weight.astype(dtype)
     vert = np.empty((w_in, n), dtype=dtype)
-    for y0 in range(0, h_out, band_rows):
-        y1 = min(h_out, y0 + band_rows)
+    end = h_out if last is None else last
+    for y0 in range(first, end, band_rows):
+        y1 = min(end, y0 + band_rows)
         lo, hi = y_start[y0], y_start[y1 - 1] + y_count[y1 - 1]
         r0, r1 = int(y_index[lo:hi].min()), int(y_index[lo:hi].max()) + 1
         rows = _read_rows(source, r0, r1, shape, dtype)
@@ -216,14 +226,15 @@ def _area_bands(source: Any, shape: tuple, h_out: int, w_out: int, band_rows: in
 
 
 def _tap_bands(method: str, source: Any, shape: tuple, h_out: int, w_out: int, band_rows: int,
-               dtype: Any) -> Iterator[np.ndarray]:
+               dtype: Any, first: int = 0, last: int | None = None) -> Iterator[np.ndarray]:
     """Bands of the two-tap rules ("bilinear", "nearest"): separable interpolation."""
     ry0, ry1, fy = _taps(shape[0], h_out, method)
     cx0, cx1, fx = _taps(shape[1], w_out, method)
     wy0, wy1 = (1 - fy).astype(dtype), fy.astype(dtype)
     wx0, wx1 = (1 - fx).astype(dtype), fx.astype(dtype)
-    for y0 in range(0, h_out, band_rows):
-        y1 = min(h_out, y0 + band_rows)
+    end = h_out if last is None else last
+    for y0 in range(first, end, band_rows):
+        y1 = min(end, y0 + band_rows)
         r0 = int(ry0[y0:y1].min())
         r1 = int(ry1[y0:y1].max()) + 1
         rows = np.asarray(source[r0:r1], dtype=dtype)
@@ -236,7 +247,8 @@ def _tap_bands(method: str, source: Any, shape: tuple, h_out: int, w_out: int, b
         yield out
 
 
-#: Resampling rules by name: ``fn(source, shape, h_out, w_out, band_rows, dtype)`` yielding bands.
+#: Resampling rules by name: ``fn(source, shape, h_out, w_out, band_rows, dtype, first=0, last=None)``
+#: yielding the bands of output rows [first, last).
 RESAMPLE_METHODS: Registry[Callable[..., Iterator[np.ndarray]]] = Registry("method", {
     "bilinear": partial(_tap_bands, "bilinear"),
     "nearest": partial(_tap_bands, "nearest"),

@@ -115,6 +115,9 @@ class DaemonProcess:
         More ``python -m sim serve`` arguments of that default printer (``--sheets 1000``).
     verbose
         Log at INFO level (``printerd serve -v``): a test's failure message shows what ran.
+    env
+        More environment variables of the daemon (``PYTHONPATH`` given here comes before the
+        source tree: a folder of stand-in packages, e.g. to make one unimportable).
 
     The config is written when the object is made, so a test may also load it in-process
     (``Engine(load_config(DaemonProcess(root, ...).config))``) without starting a daemon.
@@ -122,7 +125,8 @@ class DaemonProcess:
 
     def __init__(self, root: Path, *, extra: str = "", printers: str | None = None,
                  sim_options: tuple[str, ...] = (), socket_group: str = "",
-                 operator_group: str | None = None, verbose: bool = False) -> None:
+                 operator_group: str | None = None, verbose: bool = False,
+                 env: dict[str, str] | None = None) -> None:
         if operator_group is None:
             operator_group = grp.getgrgid(os.getgid()).gr_name
         self.root = Path(root)
@@ -138,6 +142,7 @@ class DaemonProcess:
                                f'socket-group = {json.dumps(socket_group)}\n'
                                f'operator-group = {json.dumps(operator_group)}\n{extra}\n{printers}')
         self.verbose = verbose
+        self.env = dict(env or {})
         self.process: subprocess.Popen | None = None
 
     def client(self, **kwargs) -> Client:
@@ -145,7 +150,8 @@ class DaemonProcess:
 
     def start(self, timeout: float = 120.0, *, connected: bool = True) -> DaemonProcess:
         """Start the daemon; return once its API answers and (``connected``) every printer is connected."""
-        env = dict(os.environ, PYTHONPATH=str(SOURCE_ROOT), PYTHONUNBUFFERED="1")
+        path = os.pathsep.join(p for p in (self.env.get("PYTHONPATH"), str(SOURCE_ROOT)) if p)
+        env = {**os.environ, **self.env, "PYTHONPATH": path, "PYTHONUNBUFFERED": "1"}
         env.pop("PRINTERD_SOCKET", None)
         with open(self.log, "ab") as log:
             self.process = subprocess.Popen([sys.executable, "-m", "printerd", "serve", "--config", str(self.config),

@@ -105,7 +105,17 @@ class Config:
     max_document_bytes : int
         Largest document accepted (413 above it).
     workers : int
-        Worker processes for validating, mapping and halftoning.
+        Local worker processes for validating, mapping and halftoning (``workers = N``, or
+        ``[workers] processes``); with Dask, the fallback's processes.
+    dask : str or None
+        ``[workers] dask``: the Dask scheduler, ``"tcp://HOST:PORT"``, or ``"local:N"`` for a
+        ``LocalCluster`` of N worker processes the daemon starts (``docs/scale-out.md``).
+    dask_fallback : str
+        ``[workers] fallback``: ``"local"`` (prepare on local workers while the scheduler is
+        unreachable) or ``"wait"`` (keep the jobs pending until it is back).
+    swath_rows : int
+        ``[workers] swath-rows``: printer rows per halftone task on Dask (rounded up to a
+        multiple of the halftone's ``band-rows``).
     prepare_ahead : int
         Jobs per printer prepared (mapped and halftoned) ahead of the one printing.
     retention : float
@@ -127,6 +137,9 @@ class Config:
     operator_group: str | None = None
     max_document_bytes: int = 256 << 20
     workers: int = 1
+    dask: str | None = None
+    dask_fallback: str = "local"
+    swath_rows: int = 512
     prepare_ahead: int = 1
     retention: float = 86400.0
     mapping: MapSettings = field(default_factory=MapSettings)
@@ -290,6 +303,39 @@ def _listen(t: _Table, name: str) -> tuple[tuple[str, int], ...]:
     return tuple(out)
 
 
+_DASK = re.compile(r"^(?:tcp://(?:\[[0-9A-Fa-f:.]+\]|[^\s:/\[\]]+):\d{1,5}|local:\d{1,3})$")
+
+
+def _workers(top: _Table) -> tuple[int, str | None, str, int]:
+    """``workers = N`` or the ``[workers]`` table: (processes, dask, fallback, swath-rows)."""
+    value = top.get("workers", (int, dict), 1)
+    if isinstance(value, int):
+        if value < 1:
+            raise top.error("workers", "must be a positive integer")
+        return value, None, "local", 512
+    t = _Table(value, "workers", top.source)
+    processes = t.get("processes", int, 1)
+    dask = t.get("dask", str, None)
+    fallback = t.get("fallback", str, "local")
+    swath_rows = t.get("swath-rows", int, 512)
+    t.finish()
+    if processes < 1:
+        raise t.error("processes", "must be a positive integer")
+    if dask is not None:
+        if not _DASK.match(dask):
+            raise t.error("dask", f"{dask!r} is not \"tcp://HOST:PORT\" (a Dask scheduler) or \"local:N\" "
+                                  "(a LocalCluster of N worker processes)")
+        if dask.startswith("local:") and not 1 <= int(dask[6:]) <= 256:
+            raise t.error("dask", f"{dask!r}: N must be in 1..256")
+        if dask.startswith("tcp://") and not 0 < int(dask.rsplit(":", 1)[1]) < 65536:
+            raise t.error("dask", f"{dask!r}: the port must be in 1..65535")
+    if fallback not in ("local", "wait"):
+        raise t.error("fallback", f"{fallback!r}: must be \"local\" or \"wait\"")
+    if swath_rows < 1:
+        raise t.error("swath-rows", "must be a positive integer")
+    return processes, dask, fallback, swath_rows
+
+
 def parse_config(data: dict[str, Any], source: str = "<config>", base_dir: Path | None = None) -> Config:
     """Build a :class:`Config` from parsed TOML ``data``; relative paths are taken from ``base_dir``."""
     default = default_config()
@@ -343,21 +389,20 @@ def parse_config(data: dict[str, Any], source: str = "<config>", base_dir: Path 
                                       auto_resume, pm, ph))
     if not printers:
         printers = list(default.printers)
+    workers, dask, fallback, swath_rows = _workers(top)
     cfg = Config(
         printers=tuple(printers), spool=spool, socket=socket,
         socket_mode=_mode(top, "socket-mode", 0o660),
         socket_group=_group(top, "socket-group", default.socket_group),
         operator_group=_group(top, "operator-group", default.operator_group),
         max_document_bytes=_size(top, "max-document-size", 256 << 20),
-        workers=top.get("workers", int, 1),
+        workers=workers, dask=dask, dask_fallback=fallback, swath_rows=swath_rows,
         prepare_ahead=top.get("prepare-ahead", int, 1),
         retention=_duration(top, "retention", 86400.0),
         mapping=mapping, halftone=halftone, source=source,
         ipp_listen=_listen(_Table(top.get("ipp", dict, {}), "ipp", source), "listen"),
     )
     top.finish()
-    if cfg.workers < 1:
-        raise top.error("workers", "must be a positive integer")
     if cfg.prepare_ahead < 0:
         raise top.error("prepare-ahead", "must not be negative")
     return cfg

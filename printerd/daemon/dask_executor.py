@@ -1,0 +1,377 @@
+"""The Dask executor: jobs prepared on a ``dask.distributed`` cluster (``docs/scale-out.md``).
+
+``[workers] dask = "tcp://HOST:PORT"`` connects to a running scheduler; ``dask = "local:N"``
+starts a ``LocalCluster`` of N worker processes (one thread each, TCP on loopback) that
+lives as long as the daemon. Each job is driven by a thread of the daemon, which
+
+1. reads the document from the spool and sends its bytes to the cluster, inside the
+   mapping task (so the scheduler can run it again if the worker dies with its inputs);
+2. submits :func:`~printerd.daemon.tasks.map_task` (validate and map; the weights stay on
+   the worker), :func:`~printerd.daemon.tasks.page_task` (the page's size in dots), then
+   the page's chain of :func:`~printerd.daemon.tasks.halftone_swath_task`, each carrying the
+   error rows of the one before, so the dots are those of the local path;
+3. writes the packed planes into the separation folder in the spool as they arrive, under
+   a temporary name renamed when complete (what the local workers do).
+
+Failures: a worker process lost mid-task is Dask's to handle (the scheduler runs the task
+again elsewhere, recomputing lost inputs from their lineage); a task that keeps killing
+workers ends as ``KilledWorker`` -> :class:`~printerd.daemon.executor.WorkerLost`. When the
+scheduler goes away, every job it held ends with
+:class:`~printerd.daemon.executor.ExecutorUnavailable` (the engine puts it back to pending
+with the reason), a monitor thread reconnects every few seconds, and meanwhile new jobs
+go to local worker processes (``fallback = "local"``) or wait (``fallback = "wait"``). A
+job's folder is written only by the thread driving its current attempt, and only after all
+its swaths arrived, so no attempt can leave a second copy or a half folder behind.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import shutil
+import threading
+import time
+from concurrent.futures import CancelledError, Future, ThreadPoolExecutor
+from pathlib import Path
+from typing import Any
+
+from .executor import Executor, ExecutorUnavailable, LocalExecutor, PrepareRequest, ProgressSink, WorkerLost
+from .workers import PrepareResult
+
+__all__ = ["DaskExecutor", "transfer_counters"]
+
+log = logging.getLogger("printerd.dask")
+
+_POLL = 0.2            # seconds between cancel checks while waiting for a task
+_MONITOR_EVERY = 0.5   # seconds between checks of the scheduler connection
+_RECONNECT_EVERY = 3.0  # seconds between attempts to reach a lost scheduler
+_CONNECT_TIMEOUT = 5.0
+
+
+def transfer_counters(dask_worker: Any) -> dict[str, int]:
+    """Bytes a worker sent to and received from other workers (for ``client.run``)."""
+    return {"outgoing": int(getattr(dask_worker, "transfer_outgoing_bytes_total", 0)),
+            "incoming": int(getattr(dask_worker, "transfer_incoming_bytes_total", 0))}
+
+
+def _warm() -> int:
+    """Import the heavy parts in a worker once (numba kernels, the mapping)."""
+    import os
+
+    import gamut.svbrdf  # noqa: F401
+    import halftone.pipeline  # noqa: F401
+    import halftone.resample  # noqa: F401
+
+    return os.getpid()
+
+
+class _Stop(Exception):
+    """Internal: the executor is closing."""
+
+
+class DaskExecutor(Executor):
+    """Prepare jobs on a Dask cluster (see the module docstring).
+
+    Parameters
+    ----------
+    config : Config
+        Uses ``dask``, ``dask_fallback``, ``swath_rows`` and ``workers`` (the fallback's
+        local processes).
+    on_progress : callable
+        ``on_progress(job_id, stage, fraction, detail)``.
+    """
+
+    kind = "dask"
+
+    def __init__(self, config: Any, on_progress: ProgressSink) -> None:
+        self.address: str = config.dask
+        self.fallback: str = config.dask_fallback
+        self.swath_rows: int = config.swath_rows
+        self.on_progress = on_progress
+        self._local_workers = config.workers
+        self._local: LocalExecutor | None = None
+        self._lock = threading.Lock()
+        self._client: Any = None
+        self._cluster: Any = None
+        self._state = "connecting"
+        self._message = ""
+        self._info: dict[str, Any] = {}
+        self._pids: dict[str, int] = {}
+        self._closed = threading.Event()
+        self._drivers = ThreadPoolExecutor(64, thread_name_prefix="printerd-dask-job")
+        self._attempts = itertools.count(1)
+        self._monitor: threading.Thread | None = None
+        #: bytes moved, summed over jobs: daemon -> cluster (documents), cluster -> daemon (planes)
+        self.bytes_sent = 0
+        self.bytes_received = 0
+
+    # --- connection ----------------------------------------------------------------------
+
+    def _connect(self) -> None:
+        """Connect (or start the LocalCluster); raises on failure."""
+        from distributed import Client
+
+        # The scheduler's and workers' INFO lines would drown the daemon's own log.
+        logging.getLogger("distributed").setLevel(logging.WARNING)
+        if self.address.startswith("local:"):
+            from distributed import LocalCluster
+
+            if self._cluster is None:
+                self._cluster = LocalCluster(n_workers=int(self.address[6:]), threads_per_worker=1, processes=True,
+                                             host="127.0.0.1", protocol="tcp", dashboard_address=None,
+                                             silence_logs=logging.WARNING)
+            client = Client(self._cluster, timeout=_CONNECT_TIMEOUT, set_as_default=False)
+        else:
+            client = Client(self.address, timeout=_CONNECT_TIMEOUT, set_as_default=False)
+        with self._lock:
+            self._client = client
+            self._state, self._message = "connected", ""
+        self._refresh()
+        log.info("connected to the Dask scheduler at %s (%d workers)", self.where, len(self._info))
+        threading.Thread(target=self._warm, args=(client,), name="printerd-dask-warm", daemon=True).start()
+
+    @property
+    def where(self) -> str:
+        """The scheduler's address (the LocalCluster's, for ``local:N``)."""
+        client = self._client
+        try:
+            return client.scheduler.address if client is not None else self.address
+        except Exception:  # noqa: BLE001
+            return self.address
+
+    def _warm(self, client: Any, workers: list[str] | None = None) -> None:
+        try:
+            self._pids.update(client.run(_warm, workers=workers))
+        except Exception:  # noqa: BLE001 - only an optimisation (and the pids shown)
+            pass
+
+    def _refresh(self) -> None:
+        client = self._client
+        if client is None:
+            return
+        try:
+            workers = client.scheduler_info(n_workers=-1)["workers"]
+        except TypeError:  # older distributed: no n_workers
+            workers = client.scheduler_info()["workers"]
+        except Exception:  # noqa: BLE001 - judged by the monitor from the client's status
+            return
+        self._info = dict(workers)
+        new = [a for a in workers if a not in self._pids]
+        if new and self._pids:  # a worker (re)started since: warm it, learn its pid
+            threading.Thread(target=self._warm, args=(client, new), name="printerd-dask-warm", daemon=True).start()
+            self._pids.update({a: 0 for a in new})
+
+    def _lost(self, client: Any, why: str) -> None:
+        with self._lock:
+            if self._client is not client or self._state == "lost":
+                return
+            self._state = "lost"
+            self._message = f"lost the Dask scheduler at {self.address}: {why}"
+            self._info = {}
+        log.warning("%s; %s", self._message,
+                    "preparing on local worker processes until it is back" if self.fallback == "local"
+                    else "jobs wait until it is back")
+        try:
+            client.close(timeout=2)
+        except Exception:  # noqa: BLE001
+            pass
+
+    def _watch(self) -> None:
+        last_try = 0.0
+        while not self._closed.wait(_MONITOR_EVERY):
+            client, state = self._client, self._state
+            if state == "connected":
+                if getattr(client, "status", "closed") != "running":
+                    self._lost(client, "the connection closed")
+                else:
+                    self._refresh()
+            elif time.monotonic() - last_try >= _RECONNECT_EVERY:
+                last_try = time.monotonic()
+                try:
+                    self._connect()
+                except Exception as exc:  # noqa: BLE001 - keep trying
+                    with self._lock:
+                        if self._state != "lost":
+                            self._state = "lost"
+                        self._message = f"cannot reach the Dask scheduler at {self.address}: " \
+                                        f"{type(exc).__name__}: {exc}"[:300]
+
+    # --- Executor ------------------------------------------------------------------------
+
+    def start(self) -> None:
+        try:
+            self._connect()
+        except Exception as exc:  # noqa: BLE001 - the daemon starts anyway; the monitor retries
+            self._state = "lost"
+            self._message = f"cannot reach the Dask scheduler at {self.address}: {type(exc).__name__}: {exc}"[:300]
+            log.warning("%s", self._message)
+        self._monitor = threading.Thread(target=self._watch, name="printerd-dask-monitor", daemon=True)
+        self._monitor.start()
+
+    def _local_executor(self) -> LocalExecutor:
+        with self._lock:
+            if self._local is None:
+                self._local = LocalExecutor(self._local_workers, self.on_progress)
+            return self._local
+
+    @property
+    def capacity(self) -> int:
+        if self._state == "connected":
+            return max(1, sum(int(w.get("nthreads", 1)) for w in self._info.values()))
+        return self._local_workers if self.fallback == "local" else 0
+
+    def submit(self, request: PrepareRequest) -> Future:
+        if self._closed.is_set():
+            raise ExecutorUnavailable("the executor is closed")
+        with self._lock:
+            client, state, message = self._client, self._state, self._message
+        if state != "connected":
+            if self.fallback == "local":
+                return self._local_executor().submit(request)
+            raise ExecutorUnavailable(f"waiting for the Dask scheduler at {self.address}: {message}")
+        out: Future = Future()
+        out.set_running_or_notify_cancel()
+        self._drivers.submit(self._drive, request, client, out)
+        return out
+
+    def describe(self) -> dict[str, Any]:
+        workers = []
+        for address, w in sorted(self._info.items()):
+            metrics = w.get("metrics") or {}
+            workers.append({"name": str(w.get("name", address)), "address": address, "host": w.get("host", ""),
+                            "pid": self._pids.get(address) or "", "threads": w.get("nthreads", 1),
+                            "tasks": metrics.get("executing", "")})
+        local = self._local
+        out = {"kind": self.kind, "address": self.where, "state": self._state, "fallback": self.fallback,
+               "workers": workers, "message": self._message, "bytes_sent": self.bytes_sent,
+               "bytes_received": self.bytes_received}
+        if local is not None:
+            out["local"] = local.describe()
+        return out
+
+    def close(self) -> None:
+        self._closed.set()
+        if self._monitor is not None:
+            self._monitor.join(5.0)
+        client, cluster = self._client, self._cluster
+        self._client = self._cluster = None
+        self._state = "closed"
+        if client is not None:
+            try:
+                client.close(timeout=5)
+            except Exception:  # noqa: BLE001
+                pass
+        if cluster is not None:
+            try:
+                cluster.close(timeout=10)
+            except Exception:  # noqa: BLE001
+                pass
+        self._drivers.shutdown(wait=False, cancel_futures=True)
+        if self._local is not None:
+            self._local.close()
+
+    # --- one job -------------------------------------------------------------------------
+
+    def _drive(self, request: PrepareRequest, client: Any, out: Future) -> None:
+        futures: list[Any] = []
+        try:
+            out.set_result(self._run(request, client, futures))
+        except BaseException as exc:  # noqa: BLE001 - every outcome goes to the engine
+            out.set_exception(exc)
+        finally:
+            for f in futures:
+                try:
+                    f.release()
+                except Exception:  # noqa: BLE001
+                    pass
+
+    def _wait(self, future: Any, request: PrepareRequest, client: Any, futures: list[Any]) -> Any:
+        """``future``'s result, watching the cancel flag, the scheduler and shutdown."""
+        from distributed import KilledWorker
+
+        from printerd.pipeline import Cancelled
+
+        flag = Path(request.cancel_flag)
+        while True:
+            try:
+                return future.result(timeout=_POLL)
+            except TimeoutError:
+                pass
+            except KilledWorker as exc:
+                raise WorkerLost(f"Dask gave up on a task after its workers died: {exc}") from None
+            except CancelledError as exc:
+                if flag.exists():
+                    raise Cancelled("cancelled") from None
+                if self._closed.is_set():
+                    raise ExecutorUnavailable("the daemon is stopping") from None
+                if getattr(client, "status", "closed") != "running":
+                    self._lost(client, "the connection closed")
+                    raise ExecutorUnavailable(f"lost the Dask scheduler at {self.address}") from None
+                # the scheduler is there but dropped the task (inputs lost beyond recomputing)
+                raise WorkerLost(f"the cluster dropped a task of the job: {exc}") from None
+            except (OSError, EOFError) as exc:  # CommClosedError is an OSError
+                self._lost(client, f"{type(exc).__name__}: {exc}")
+                raise ExecutorUnavailable(f"lost the Dask scheduler at {self.address}: {exc}") from None
+            if flag.exists():
+                client.cancel(futures)
+                raise Cancelled("cancelled")
+            if self._closed.is_set():
+                raise ExecutorUnavailable("the daemon is stopping")
+            if self._client is not client or self._state != "connected":
+                raise ExecutorUnavailable(f"lost the Dask scheduler at {self.address}")
+
+    def _run(self, request: PrepareRequest, client: Any, futures: list[Any]) -> PrepareResult:
+        import halftone
+        from halftone.folder import SeparationWriter, read_job
+
+        from .tasks import halftone_swath_task, map_task, page_task, unpack_planes
+
+        job = request.job_id
+        report = self.on_progress
+        tag = f"printerd-job{job}-{next(self._attempts)}"
+        priority = -job  # the queue's order: older jobs first
+        document = Path(request.document).read_bytes()
+        report(job, "validating", 0.0, f"sending {len(document)} bytes to the cluster")
+        try:
+            # The bytes go inside the task, not scattered: the scheduler keeps them until the
+            # mapping is done, so a worker lost with its inputs can be recomputed from them.
+            mapped = client.submit(map_task, document, request.title, request.inkset, request.mapping,
+                                   key=f"{tag}-map", priority=priority)
+            futures.append(mapped)
+            self.bytes_sent += len(document)
+            page_f = client.submit(page_task, mapped, request.inkset, request.dpi, request.halftone,
+                                   {"printerd_job": job, "title": request.title}, key=f"{tag}-page", priority=priority)
+            futures.append(page_f)
+        except (OSError, CancelledError, TimeoutError) as exc:
+            self._lost(client, f"{type(exc).__name__}: {exc}")
+            raise ExecutorUnavailable(f"lost the Dask scheduler at {self.address}: {exc}") from None
+        report(job, "validating", 1.0, "on the cluster")
+        report(job, "mapping", 0.0, request.mapping.get("method", ""))
+        page = self._wait(page_f, request, client, futures)
+        report(job, "mapping", 1.0, "done")
+        height, width = page["shape"]
+        band_rows = int(request.halftone.get("band_rows", 32))
+        step = max(band_rows, -(-self.swath_rows // band_rows) * band_rows)
+        swaths = []
+        previous = None
+        for i, y0 in enumerate(range(0, height, step)):
+            previous = client.submit(halftone_swath_task, mapped, request.inkset, request.dpi, request.halftone,
+                                     (y0, min(height, y0 + step)), previous, key=f"{tag}-swath{i}",
+                                     priority=priority)
+            swaths.append(previous)
+        futures.extend(swaths)
+        n = len(swaths)
+        report(job, "halftoning", 0.0, f"{width}x{height} dots, {n} swaths")
+        out = Path(request.out_dir)
+        if out.exists():  # a complete folder from before a crash: deterministic, so replace it
+            shutil.rmtree(out)
+        with halftone.replacing_folder(out) as folder:
+            with SeparationWriter(folder, page["print_order"], width, height, dpi=float(request.dpi),
+                                  metadata=page["metadata"]) as writer:
+                for k, f in enumerate(swaths, 1):
+                    swath = self._wait(f, request, client, futures)
+                    self.bytes_received += swath.nbytes
+                    writer.write_band(unpack_planes(swath))
+                    report(job, "halftoning", k / n, f"swath {k} of {n}")
+        info = read_job(out)
+        return PrepareResult(shape=[info.height, info.width], passes=list(info.print_order))

@@ -1,0 +1,342 @@
+"""The daemon's jobs on a Dask cluster (``[workers] dask``, docs/scale-out.md).
+
+A real ``LocalCluster`` (two worker processes, TCP on loopback) serves the module; the
+scheduler-loss test runs its own scheduler and worker as processes (``dask scheduler``,
+``dask worker``) so it can kill them. Every print is compared bit for bit with what the
+local path makes (the pipeline's functions, which the local workers run) and, for the queue,
+with what the same daemon records when it runs its local worker processes.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import halftone
+from printerd import pipeline
+from printerd.daemon.config import ConfigError, parse_config
+from printerd.testing import DaemonProcess, small_document
+
+from daemon_util import wait_until
+
+distributed = pytest.importorskip("distributed", reason="the dask extra (pip install 'printerd[dask]') is not installed")
+
+DPI = 150
+BAND_ROWS = 8
+SWATH_ROWS = 16       # 2 bands a swath: a 120-row page is 8 swaths, so the error rows travel 7 times
+SIZES = [(40, 30), (36, 34), (44, 26)]
+TERMINAL = ("completed", "aborted", "canceled")
+SETTINGS = (f'[mapping]\nmethod = "clip"\nclusters = 4\nseed = 0\n'
+            f'[halftone]\nband-rows = {BAND_ROWS}\n')
+
+
+def _printers(root: Path) -> str:
+    """One simulated printer ``sim`` recording into ``root/printed-sim``."""
+    return (f'[printers.sim]\ndevice = "sim"\ninkset = "alps-reference"\ndpi = {DPI}\n'
+            f'sim-options = {json.dumps(["--record", str(root / "printed-sim")])}\n')
+
+
+def _daemon(root: Path, workers: str = "", env: dict | None = None) -> DaemonProcess:
+    return DaemonProcess(root, extra=SETTINGS + workers, printers=_printers(root), env=env)
+
+
+def _expected(document: bytes, folder: Path, method: str):
+    """The local path: map_document and halftone_to_folder in this process."""
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / "doc.svbrdf"
+    path.write_bytes(document)
+    mapped = pipeline.map_document(path, "alps-reference", pipeline.MapSettings(method=method, n_clusters=4, seed=0))
+    out = pipeline.halftone_to_folder(mapped, "alps-reference", folder / "sep", dpi=DPI,
+                                      settings=pipeline.HalftoneSettings(band_rows=BAND_ROWS))
+    return halftone.read_separations(out)
+
+
+def _assert_same(got, exp, what: str) -> None:
+    assert got.shape == exp.shape and got.print_order == exp.print_order, what
+    for ink in exp.print_order:
+        np.testing.assert_array_equal(got.planes[ink], exp.planes[ink], err_msg=f"{what}: {ink}")
+
+
+def _recorded(record: Path) -> set[str]:
+    return {p.name for p in record.iterdir()} if record.exists() else set()
+
+
+def _printed_once(record: Path, finals: list[dict], earlier: set[str] = frozenset()) -> list:
+    """Each job recorded once and complete, and no other recording but the ``earlier``
+    ones: their separations."""
+    assert sorted(_recorded(record) - set(earlier)) == sorted(f"job-{f['printed_job_id']}" for f in finals), \
+        "a job printed twice or not at all"
+    return [halftone.read_separations(record / f"job-{f['printed_job_id']}") for f in finals]
+
+
+def _final(client, job_id: int, timeout: float = 120.0) -> dict:
+    return wait_until(lambda: (lambda j: j if j["state"] in TERMINAL else None)(client.job(job_id)),
+                      timeout=timeout, every=0.05, message=f"job {job_id} finished")
+
+
+def _workers_text(cluster) -> str:
+    return f'[workers]\ndask = "{cluster.scheduler_address}"\nswath-rows = {SWATH_ROWS}\n'
+
+
+@pytest.fixture(scope="module")
+def documents(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("dask-docs")
+    docs = [small_document(seed, size) for seed, size in enumerate(SIZES)]
+    return [(d, _expected(d, folder / f"clip-{i}", "clip")) for i, d in enumerate(docs)]
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    """One LocalCluster for the module: two worker processes, one thread each, loopback TCP."""
+    from distributed import LocalCluster
+
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", protocol="tcp",
+                      dashboard_address=None) as c:
+        yield c
+
+
+# --- the swath chain (no cluster) ------------------------------------------------------------
+
+def test_swaths_carrying_the_error_rows_make_the_one_pass_dots(documents):
+    from printerd.daemon import tasks
+
+    document, expected = documents[0]
+    half = {"band_rows": BAND_ROWS, "method": "ostromoukhov", "resample": "bilinear", "limits": {}}
+    mapped = tasks.map_task(document, "doc", "alps-reference", pipeline.MapSettings(method="clip").as_dict())
+    page = tasks.page_task(mapped, "alps-reference", DPI, half, {})
+    height = page["shape"][0]
+    assert list(page["shape"]) == list(expected.shape)
+
+    def chain(carry: bool) -> dict[str, np.ndarray]:
+        previous, parts = None, []
+        for y0 in range(0, height, SWATH_ROWS):
+            swath = tasks.halftone_swath_task(mapped, "alps-reference", DPI, half, (y0, min(height, y0 + SWATH_ROWS)),
+                                              previous if carry else None)
+            assert swath.nbytes == len(page["print_order"]) * swath.rows * -(-swath.width // 8)
+            parts.append(tasks.unpack_planes(swath))
+            previous = swath
+        return {ink: np.concatenate([p[ink] for p in parts]) for ink in page["print_order"]}
+
+    got = chain(carry=True)
+    for ink in expected.print_order:
+        np.testing.assert_array_equal(got[ink], expected.planes[ink], err_msg=ink)
+    # and the carried error is what makes them so: fresh swaths put other dots at their seams
+    fresh = chain(carry=False)
+    assert any(not np.array_equal(fresh[ink], expected.planes[ink]) for ink in expected.print_order)
+    with pytest.raises(ValueError, match="does not follow"):
+        swath = tasks.halftone_swath_task(mapped, "alps-reference", DPI, half, (0, SWATH_ROWS), None)
+        tasks.halftone_swath_task(mapped, "alps-reference", DPI, half, (2 * SWATH_ROWS, 3 * SWATH_ROWS), swath)
+    with pytest.raises(ValueError, match="multiples of band_rows"):
+        next(halftone.resample_bands(mapped.weights, expected.shape, band_rows=BAND_ROWS, rows=(3, 16)))
+
+
+# --- config ------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("workers, message", [
+    ('dask = "tcp://host"', r"workers\.dask: 'tcp://host' is not \"tcp://HOST:PORT\""),
+    ('dask = "local:0"', r"workers\.dask: 'local:0': N must be in 1\.\.256"),
+    ('dask = "tcp://h:70000"', r"the port must be in 1\.\.65535"),
+    ('dask = "local:2"\nfallback = "later"', r"workers\.fallback: 'later': must be \"local\" or \"wait\""),
+    ('processes = 0', r"workers\.processes: must be a positive integer"),
+    ('dask = "local:2"\nthreads = 4', r"workers\.threads: unknown key"),
+    ('swath-rows = 0', r"workers\.swath-rows: must be a positive integer"),
+])
+def test_bad_workers_tables_are_refused_naming_the_key(workers, message):
+    import tomllib
+
+    with pytest.raises(ConfigError, match=message):
+        parse_config(tomllib.loads("[workers]\n" + workers), "printerd.toml")
+
+
+def test_workers_table_and_integer_forms():
+    import tomllib
+
+    cfg = parse_config(tomllib.loads('[workers]\nprocesses = 3\ndask = "tcp://10.0.0.5:8786"\nfallback = "wait"\n'))
+    assert (cfg.workers, cfg.dask, cfg.dask_fallback, cfg.swath_rows) == (3, "tcp://10.0.0.5:8786", "wait", 512)
+    cfg = parse_config(tomllib.loads("workers = 2\n"))
+    assert (cfg.workers, cfg.dask) == (2, None)
+
+
+# --- the daemon on the cluster --------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def dask_daemon(tmp_path_factory, cluster):
+    """``printerd serve`` on the module's cluster, for the tests that do not break it."""
+    with _daemon(tmp_path_factory.mktemp("dask-daemon"), _workers_text(cluster)) as daemon:
+        yield daemon
+
+
+def test_a_queue_on_the_cluster_prints_bit_identical_to_the_local_workers(tmp_path, cluster, dask_daemon, documents):
+    recordings = {}
+    with _daemon(tmp_path / "local") as local:
+        for mode, daemon in (("local", local), ("dask", dask_daemon)):
+            client = daemon.client(timeout=30)
+            status = client.status()
+            assert status["executor"]["kind"] == mode
+            if mode == "dask":
+                assert status["executor"]["state"] == "connected"
+                assert len(status["executor"]["workers"]) == 2
+                before = status["executor"]
+            jobs = [client.submit(doc) for doc, _ in documents]
+            finals = [_final(client, j["id"]) for j in jobs]
+            assert [f["state"] for f in finals] == ["completed"] * len(jobs), finals
+            recordings[mode] = _printed_once(daemon.root / "printed-sim", finals)
+    ex = dask_daemon.client(timeout=30).status()["executor"]
+    # documents out, packed planes back: exactly these bytes
+    assert ex["bytes_sent"] - before["bytes_sent"] == sum(len(d) for d, _ in documents)
+    assert ex["bytes_received"] - before["bytes_received"] == sum(
+        len(e.print_order) * e.shape[0] * -(-e.shape[1] // 8) for _, e in documents)
+    text = subprocess.run([sys.executable, "-m", "printerd.cli", "--socket", str(dask_daemon.socket), "status"],
+                          capture_output=True, text=True, timeout=60).stdout
+    assert f"executor: dask {cluster.scheduler_address}, connected, 2 workers" in text, text
+    for i, (_, expected) in enumerate(documents):
+        _assert_same(recordings["dask"][i], recordings["local"][i], f"job {i}: dask vs local workers")
+        _assert_same(recordings["dask"][i], expected, f"job {i}: dask vs the pipeline")
+
+
+def test_a_worker_killed_mid_job_leaves_the_job_to_complete_once(cluster, dask_daemon, documents):
+    document, expected = documents[1]
+    client = dask_daemon.client(timeout=30)
+    pids = {name: n.process.pid for name, n in cluster.workers.items()}
+    earlier = _recorded(dask_daemon.root / "printed-sim")
+    job = client.submit(document)
+    prefix = f"printerd-job{job['id']}-"
+
+    def mapping_on():
+        for key, ts in list(cluster.scheduler.tasks.items()):
+            if str(key).startswith(prefix) and str(key).endswith("-map") and ts.processing_on is not None:
+                return str(key), ts.processing_on.address
+        return None
+
+    # The moment the scheduler gives the mapping to a worker, that worker dies. Whatever it
+    # had done is lost with it: the mapping's weights, which every swath of the page needs.
+    key, address = wait_until(mapping_on, timeout=60, every=0.001, message="the mapping task on a worker")
+    victim = cluster.scheduler.workers[address].name
+    os.kill(pids[victim], signal.SIGKILL)
+    final = _final(client, job["id"])
+    assert final["state"] == "completed", final
+    (got,) = _printed_once(dask_daemon.root / "printed-sim", [final], earlier)
+    _assert_same(got, expected, "after the worker was killed")
+    # Dask ran the mapping again (it went to processing twice), the engine saw no failure
+    runs = [t for t in cluster.scheduler.story(key) if t[2] == "processing"]
+    assert len(runs) >= 2, cluster.scheduler.story(key)
+    assert not any(str(t.key).startswith(f"printerd-job{job['id']}-") and not str(t.key).startswith(key[:-3])
+                   for t in cluster.scheduler.transition_log), "the daemon prepared the job a second time"
+    assert final["message"] == ""
+    # the nanny started a new worker process in place of the killed one
+    wait_until(lambda: len(cluster.scheduler.workers) == 2
+               and cluster.workers[victim].process.pid not in (None, pids[victim]),
+               timeout=60, message="the worker restarted")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _scheduler(port: int, log: Path) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
+                             "--port", str(port), "--no-dashboard"], stdout=log.open("ab"), stderr=subprocess.STDOUT)
+
+
+def _worker(port: int, log: Path) -> subprocess.Popen:
+    """``dask worker`` (its nanny and worker process) in a process group of its own."""
+    return subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", f"tcp://127.0.0.1:{port}",
+                             "--nthreads", "1", "--nworkers", "1", "--no-dashboard", "--death-timeout", "60"],
+                            stdout=log.open("ab"), stderr=subprocess.STDOUT, start_new_session=True,
+                            env=dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parent.parent)))
+
+
+def _stop(proc: subprocess.Popen, group: bool = False) -> None:
+    if proc.poll() is None:
+        if group:
+            os.killpg(proc.pid, signal.SIGKILL)
+        else:
+            proc.kill()
+    proc.wait(30)
+
+
+def test_the_scheduler_stopped_keeps_the_jobs_and_they_complete_on_the_fallback(tmp_path, documents):
+    import threading
+
+    port = _free_port()
+    log = tmp_path / "dask.log"
+    scheduler = _scheduler(port, log)
+    worker = _worker(port, log)
+    try:
+        workers = f'[workers]\ndask = "tcp://127.0.0.1:{port}"\nfallback = "local"\nswath-rows = {SWATH_ROWS}\n'
+        with _daemon(tmp_path / "d", workers) as daemon:
+            client = daemon.client(timeout=30)
+            wait_until(lambda: client.status()["executor"]["workers"], timeout=60, message="the worker joined")
+            # The worker stopped: the first job stays on the cluster until the scheduler goes.
+            os.killpg(worker.pid, signal.SIGSTOP)
+            queue = documents[:2]
+            jobs = [client.submit(d) for d, _ in queue]
+            events: dict[int, list[dict]] = {j["id"]: [] for j in jobs}
+            finals: dict[int, dict] = {}
+
+            def follow(job_id: int) -> None:
+                finals[job_id] = daemon.client(timeout=30).wait(job_id, on_event=lambda e: events[job_id].append(e["job"]))
+
+            threads = [threading.Thread(target=follow, args=(j["id"],), daemon=True) for j in jobs]
+            for t in threads:
+                t.start()
+            wait_until(lambda: client.job(jobs[0]["id"])["stage"] == "mapping", timeout=60, every=0.01,
+                       message="the first job on the cluster")
+            scheduler.send_signal(signal.SIGKILL)
+            scheduler.wait(10)
+            for t in threads:
+                t.join(120)
+            assert [finals.get(j["id"], {}).get("state") for j in jobs] == ["completed", "completed"], finals
+            # the job on the cluster went back to pending, saying why, and was prepared locally
+            lost = [e for e in events[jobs[0]["id"]] if e["state"] == "pending" and e["message"]]
+            assert lost and "lost the Dask scheduler" in lost[0]["message"], events[jobs[0]["id"]][-5:]
+            ex = client.status()["executor"]
+            assert ex["state"] == "lost" and f"tcp://127.0.0.1:{port}" in ex["message"], ex
+            assert ex["local"]["kind"] == "local" and ex["local"]["workers"]
+            got = _printed_once(daemon.root / "printed-sim", [finals[j["id"]] for j in jobs])
+            for g, (_, expected), j in zip(got, queue, jobs):
+                _assert_same(g, expected, f"job {j['id']} after the fallback")
+            # the scheduler back on its port and the worker running again: the daemon reconnects
+            scheduler = _scheduler(port, log)
+            os.killpg(worker.pid, signal.SIGCONT)
+            wait_until(lambda: client.status()["executor"]["state"] == "connected", timeout=60,
+                       message="reconnected")
+    finally:
+        _stop(scheduler)
+        try:
+            os.killpg(worker.pid, signal.SIGCONT)
+        except ProcessLookupError:
+            pass
+        _stop(worker, group=True)
+
+
+def test_without_dask_the_daemon_runs_local_workers_and_says_why(tmp_path, documents):
+    blocker = tmp_path / "no-dask"
+    for name in ("dask", "distributed"):
+        (blocker / name).mkdir(parents=True)
+        (blocker / name / "__init__.py").write_text(f"raise ImportError('no module named {name!r} (blocked by the test)')\n")
+    probe = subprocess.run([sys.executable, "-c", "import distributed"], env=dict(os.environ, PYTHONPATH=str(blocker)),
+                           capture_output=True, text=True)
+    assert probe.returncode != 0 and "blocked by the test" in probe.stderr
+    with _daemon(tmp_path / "d", '[workers]\ndask = "local:2"\n', env={"PYTHONPATH": str(blocker)}) as daemon:
+        client = daemon.client(timeout=30)
+        ex = client.status()["executor"]
+        assert ex["kind"] == "local"
+        assert "[workers] dask = 'local:2' is unavailable" in ex["message"]
+        assert "pip install 'printerd[dask]'" in ex["message"]
+        job = client.submit(documents[0][0])
+        final = _final(client, job["id"])
+        assert final["state"] == "completed", final
+        (got,) = _printed_once(daemon.root / "printed-sim", [final])
+        _assert_same(got, documents[0][1], "local workers")
+    assert "unavailable" in daemon.log_text()
