@@ -9,7 +9,6 @@ with what the same daemon records when it runs its local worker processes.
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import socket
@@ -23,9 +22,7 @@ import pytest
 import halftone
 from printerd import pipeline
 from printerd.daemon.config import ConfigError, parse_config
-from printerd.testing import DaemonProcess, small_document
-
-from daemon_util import wait_until
+from printerd.testing import DaemonProcess, printer_table, small_document, wait_until
 
 distributed = pytest.importorskip("distributed", reason="the dask extra (pip install 'printerd[dask]') is not installed")
 
@@ -40,8 +37,7 @@ SETTINGS = (f'[mapping]\nmethod = "clip"\nclusters = 4\nseed = 0\n'
 
 def _printers(root: Path) -> str:
     """One simulated printer ``sim`` recording into ``root/printed-sim``."""
-    return (f'[printers.sim]\ndevice = "sim"\ninkset = "alps-reference"\ndpi = {DPI}\n'
-            f'sim-options = {json.dumps(["--record", str(root / "printed-sim")])}\n')
+    return printer_table("sim", dpi=DPI, sim_options=("--record", str(root / "printed-sim")))
 
 
 def _daemon(root: Path, workers: str = "", env: dict | None = None) -> DaemonProcess:
