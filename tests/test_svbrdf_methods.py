@@ -227,9 +227,11 @@ def test_cluster_interpolation_weights_do_not_depend_on_the_chunking(inks, monke
         return w
 
     monkeypatch.setattr(cluster, "inverse_distance_weights", recording)
-    curves = figure9_cases(256, 260)["noise"].curves().astype(np.float32)
+    from gamut.svbrdf.source import SvbrdfSource
+    monkeypatch.setattr(SvbrdfSource, "rows_per_band", lambda self, budget_bytes=0, itemsize=8: 24)
+    curves = figure9_cases(128, 60)["noise"].curves().astype(np.float32)
     map_svbrdf(curves, inks, method="cluster")
-    assert len(calls) >= 2  # 66560 pixels: several bands
+    assert len(calls) >= 3  # 60 rows in bands of 24
     eps = {e for _, _, e in calls}
     assert len(eps) == 1 and eps.pop() > 0
     whole = inverse_distance_weights(np.concatenate([d2 for d2, _, _ in calls]), 4.0, calls[0][2])

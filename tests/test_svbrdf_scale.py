@@ -101,3 +101,56 @@ def test_other_methods_stream_their_whole_result():
     whole = map_svbrdf(curves, inks, method="clip")
     bands = list(stream_svbrdf(curves, inks, method="clip").bands(rows=4))
     np.testing.assert_array_equal(np.concatenate([b for _, _, b in bands]), whole.weights)
+
+
+# Stated tolerances (Delta E of the mapped curves, 1/f metric), measured at the time of writing:
+# figure 9 at 48 x 12, page-scale stages vs float64 images on every ring + every distinct pixel
+# projected: edge max 1.4e-5, gradient max 0.051, noise max 0.50 (mean 0.05).
+FIGURE9_MAX_DE = {"edge": 0.01, "gradient": 0.2, "noise": 1.0}
+
+
+@pytest.mark.parametrize("name", ["edge", "gradient", "noise"])
+def test_figure9_cases_map_as_with_the_plain_stages(metric, monkeypatch, name):
+    inks = figure9_inkset()
+    arr = figure9_cases(48, 12)[name].curves()
+    fast = map_svbrdf(arr, inks, method="cluster", seed=0)
+    assert fast.diagnostics["final_clip"] == "quantised" and fast.diagnostics["n_projected"] <= 400 + 16
+    with monkeypatch.context() as m:
+        m.setattr(cluster_module._Pixels, "ring_images", _reference_ring_images)
+        plain = map_svbrdf(arr, inks, method="cluster", seed=0, final_clip="exact")
+    assert plain.diagnostics["n_projected"] == 48 * 12
+    d = metric.distance(_mapped(fast, inks), _mapped(plain, inks))
+    assert float(d.max()) <= FIGURE9_MAX_DE[name], float(d.max())
+
+
+def test_document_maps_as_its_curves_do_with_the_plain_stages(metric, monkeypatch):
+    # A PBR document through the distinct-texel path and float32 ring images, against its
+    # curves as a plain array through float64 images of every ring. Measured at 12 ppi: labels
+    # identical, mean 0.017, 99th percentile 1.1, max 1.8 Delta E (at 25 ppi one pixel in 6800
+    # changes cluster: mean 0.08, max 5.2): float32 rounding moves a few pixels on a cell
+    # boundary into the neighbouring cell, whose weights they then take.
+    inks = load_inkset("alps-reference")
+    doc = gold_and_plastic(ppi=12)  # 47 x 33 px
+    fast = map_svbrdf(doc, inks, method="cluster", seed=0)
+    with monkeypatch.context() as m:
+        m.setattr(cluster_module._Pixels, "ring_images", _reference_ring_images)
+        plain = map_svbrdf(doc.curves_band(0, doc.height), inks, method="cluster", seed=0)
+    assert (fast.labels == plain.labels).mean() > 0.99
+    d = metric.distance(_mapped(fast, inks), _mapped(plain, inks))
+    assert float(d.mean()) <= 0.1 and float(np.percentile(d, 99)) <= 2.0 and float(d.max()) <= 6.0, \
+        (float(d.mean()), float(d.max()))
+
+
+@pytest.mark.slow
+def test_quantised_final_clip_error_on_a_document(metric):
+    # The quantised final clip (400 cells) against every distinct displaced pixel projected,
+    # on a PBR document at 12 ppi (1551 distinct displaced pixels): measured mean 0.79, 99th
+    # percentile 4.8, max 11.8 Delta E (pixels of a cell share its mean curve's projection).
+    inks = load_inkset("alps-reference")
+    doc = gold_and_plastic(ppi=12)
+    quant = map_svbrdf(doc, inks, method="cluster", seed=0)
+    exact = map_svbrdf(doc, inks, method="cluster", seed=0, final_clip="exact")
+    assert quant.diagnostics["n_projected"] <= 416 < exact.diagnostics["n_projected"]
+    np.testing.assert_array_equal(quant.labels, exact.labels)
+    d = metric.distance(_mapped(quant, inks), _mapped(exact, inks))
+    assert float(d.mean()) <= 1.2 and float(np.percentile(d, 99)) <= 7.0, (float(d.mean()), float(d.max()))

@@ -132,8 +132,12 @@ class _Pixels:
     def __init__(self, ctx: MappingContext, ring_step: int = 3) -> None:
         self.src = ctx.source
         self.metric = ctx.metric
-        # ~64 MiB of float64 curves per band (the reader's own working set is a few times that)
-        self.rows = self.src.rows_per_band(64 << 20)
+        # a basis band is its weights: 2^18 pixels; a curve band up to 256 MiB of float64
+        # curves (a PBR reader holds only its distinct texels' curves, a plain one every pixel's)
+        if self.src.has_basis:
+            self.rows = max(1, min(self.src.height, (1 << 18) // max(self.src.width, 1)))
+        else:
+            self.rows = self.src.rows_per_band(256 << 20)
         # features use every ring_step-th ring of the sphere image, each weighing its group
         s = self.metric.n_samples
         step = max(1, min(int(ring_step), s))
@@ -167,31 +171,30 @@ class _Pixels:
         for row0 in range(0, self.src.height, self.rows):
             yield row0, min(row0 + self.rows, self.src.height)
 
-    def band_input(self, row0: int, row1: int):
-        """What the band stages need of rows ``row0:row1``: ``("basis", weights (P, M))`` or
-        ``("curves", distinct curves (D, n_theta, 3), inverse (P,))``."""
+    def band_input(self, row0: int, row1: int) -> tuple[NDArray, NDArray[np.int64]]:
+        """The distinct source rows of rows ``row0:row1`` and each pixel's row in them:
+        basis weights (D, M) or curves (D, n_theta, 3), and ``inverse`` (P,). Per-pixel work
+        (sphere images, features, distances to the centres' perceptual parts) is done once per
+        distinct row: most documents repeat them (PBR texels, flat basis regions)."""
         if self.src.has_basis:
             m = self.src.basis_curves.shape[0]
-            return ("basis", self.src.weights[row0:row1].reshape(-1, m))
-        curves, inverse = self.src.band_distinct(row0, row1)
-        return ("curves", curves, inverse)
+            w = np.ascontiguousarray(self.src.weights[row0:row1].reshape(-1, m))
+            return _distinct_rows(w)
+        return self.src.band_distinct(row0, row1)
 
-    def perceptual(self, band_input) -> NDArray[np.float32]:
-        """Feature-ring perceptual images (P, rings, 3) of a band input (computed once per
-        distinct curve)."""
-        if band_input[0] == "basis":
-            w = band_input[1].astype(np.float32)
-            img = (w @ self.basis_images).reshape(len(w), len(self.rings), 3)
+    def perceptual(self, rows: NDArray) -> NDArray[np.float32]:
+        """Feature-ring perceptual images (D, rings, 3) of distinct source rows."""
+        if self.src.has_basis:
+            img = (rows.astype(np.float32) @ self.basis_images).reshape(len(rows), len(self.rings), 3)
             return _perceptual32(self.metric, img)
-        _, curves, inverse = band_input
-        return _perceptual32(self.metric, self.ring_images(curves))[inverse]
+        return _perceptual32(self.metric, self.ring_images(rows))
 
     def sample_perceptual(self, flat: NDArray[np.int64]) -> NDArray[np.float32]:
         """Feature-ring perceptual images of the pixels ``flat`` (sorted row-major indices)."""
         width = self.src.width
         if self.src.has_basis:
             m = self.basis_images.shape[0]
-            return self.perceptual(("basis", self.src.weights.reshape(-1, m)[flat]))
+            return self.perceptual(self.src.weights.reshape(-1, m)[flat])
         out = []
         rows = flat // width
         for row0, row1 in self.bands():
@@ -201,6 +204,18 @@ class _Pixels:
                 idx = inverse[sel - row0 * width]
                 out.append(_perceptual32(self.metric, self.ring_images(curves[idx])))
         return np.concatenate(out)
+
+
+def _distinct_rows(rows: NDArray) -> tuple[NDArray, NDArray[np.int64]]:
+    """Distinct rows (D, ...) of a C-contiguous (P, ...) array and each row's index in them;
+    the identity when most rows are distinct (the gather would only add a copy)."""
+    n = len(rows)
+    flat = rows.reshape(n, -1)
+    voids = flat.view(np.dtype((np.void, flat.dtype.itemsize * flat.shape[1]))).ravel()
+    _, first, inverse = np.unique(voids, return_index=True, return_inverse=True)
+    if 2 * len(first) > n:
+        return rows, np.arange(n, dtype=np.int64)
+    return rows[first], inverse.ravel().astype(np.int64)
 
 
 def _sample(n: int, n_sample: int, rng: np.random.Generator) -> NDArray[np.int64]:
@@ -245,27 +260,49 @@ class ClusterModel:
     def n_cells(self) -> int:
         return int(self.cell_offset[-1])
 
-    def features(self, perceptual: NDArray[np.float32], row0: int, row1: int) -> NDArray[np.float32]:
-        """Clustering features (P, d + 2) of the band's perceptual images."""
-        f = np.empty((len(perceptual), self.centres.shape[1]), dtype=np.float32)
-        f[:, :-2] = self.basis.transform(perceptual)
-        f[:, -2:] = pixel_coordinates(self.height, self.width, row0, row1, self.spatial_weight)
-        return f
+    def coordinates(self, row0: int, row1: int) -> NDArray[np.float32]:
+        return pixel_coordinates(self.height, self.width, row0, row1, self.spatial_weight)
 
-    def cells(self, feats: NDArray[np.float32], labels: NDArray[np.int64]) -> NDArray[np.int64]:
+    def features(self, perceptual: NDArray[np.float32]) -> NDArray[np.float32]:
+        """Perceptual part (D, d) of the clustering features of distinct perceptual images."""
+        return self.basis.transform(perceptual)
+
+    @staticmethod
+    def _distances(fd: NDArray, inverse: NDArray, coords: NDArray, centres: NDArray) -> NDArray[np.float32]:
+        """Squared feature distances (P, C) of pixels to centres (C, d + 2): the perceptual
+        part once per distinct row, gathered, plus the coordinate part per pixel."""
+        d2 = squared_distances(fd, centres[:, :-2])
+        if len(fd) != len(inverse) or np.any(inverse != np.arange(len(inverse))):
+            d2 = d2[inverse]
+        for j in (-2, -1):
+            d2 += (coords[:, j, None] - centres[None, :, j]) ** 2
+        return d2
+
+    def centre_distances(self, fd: NDArray, inverse: NDArray, coords: NDArray) -> NDArray[np.float32]:
+        """Squared feature distances (P, K) of the band's pixels to the cluster centres."""
+        return self._distances(fd, inverse, coords, self.centres)
+
+    def cells(self, fd: NDArray, inverse: NDArray, coords: NDArray, labels: NDArray[np.int64]) -> NDArray[np.int64]:
         """Quantisation cell of each pixel: the nearest centre of its own cluster's."""
-        cells = np.empty(len(feats), dtype=np.int64)
+        cells = np.empty(len(labels), dtype=np.int64)
         order = np.argsort(labels, kind="stable")
         bounds = np.searchsorted(labels[order], np.arange(len(self.centres) + 1))
         for c in range(len(self.centres)):
             members = order[bounds[c]:bounds[c + 1]]
-            if len(members):
-                cells[members] = assign(feats[members], self.cell_centres[c])[0] + self.cell_offset[c]
+            if len(members) == 0:
+                continue
+            cen = self.cell_centres[c]
+            if len(fd) <= len(members):  # few distinct rows: their distances once, gathered
+                d2 = self._distances(fd, inverse[members], coords[members], cen)
+            else:
+                idx = inverse[members]
+                d2 = self._distances(fd[idx], np.arange(len(idx)), coords[members], cen)
+            cells[members] = np.argmin(d2, axis=1) + self.cell_offset[c]
         return cells
 
-    def idw(self, feats: NDArray[np.float32]) -> NDArray[np.float32]:
-        """Inverse-distance weights (P, K) of the pixels to the cluster centres."""
-        return inverse_distance_weights(squared_distances(feats, self.centres), self.idw_power, self.idw_eps)
+    def idw(self, d2: NDArray[np.float32]) -> NDArray[np.float32]:
+        """Inverse-distance weights (P, K) from the squared distances to the cluster centres."""
+        return inverse_distance_weights(d2, self.idw_power, self.idw_eps)
 
 
 @dataclass
@@ -292,25 +329,22 @@ def _band_sums(model: ClusterModel, px: _Pixels, ctx: MappingContext, row0: int,
     """Features, assignment, quantisation cell and inverse-distance weights of one band, and
     its sums per cell (a pure function of the model and the band's input)."""
     with ctx.timed("features"):
-        band = px.band_input(row0, row1)
-        feats = model.features(px.perceptual(band), row0, row1)
+        rows, inverse = px.band_input(row0, row1)
+        fd = model.features(px.perceptual(rows))
+        coords = model.coordinates(row0, row1)
     with ctx.timed("k-means"):
-        labels, _ = assign(feats, model.centres)
-        cells = model.cells(feats, labels)
+        d2 = model.centre_distances(fd, inverse, coords)
+        labels = np.argmin(d2, axis=1)
+        cells = model.cells(fd, inverse, coords, labels)
     with ctx.timed("interpolate"):
-        idw = model.idw(feats)
-    del feats
+        idw = model.idw(d2)
+    del d2, fd
     with ctx.timed("k-means"):
         q = model.n_cells
         n = len(cells)
-        pix = _one_hot(cells, np.arange(n), (q, n))
         count = np.bincount(cells, minlength=q)
-        if band[0] == "basis":
-            source = pix @ band[1]
-        else:
-            _, curves, inverse = band
-            source = _one_hot(cells, inverse, (q, len(curves))) @ curves.reshape(len(curves), -1)
-        cell_idw = pix @ idw.astype(np.float64)
+        source = _one_hot(cells, inverse, (q, len(rows))) @ rows.reshape(len(rows), -1)
+        cell_idw = _one_hot(cells, np.arange(n), (q, n)) @ idw.astype(np.float64)
         grid = labels.reshape(row1 - row0, px.src.width)
         edges = cluster_edges(grid)
     return _BandSums(row0, row1, cells.astype(np.int32), count, np.asarray(source), np.asarray(cell_idw), edges,
@@ -350,22 +384,23 @@ class ClusterState:
 def _exact_band(state: ClusterState, row0: int, row1: int) -> NDArray:
     """Every distinct displaced pixel of the band projected (``final_clip="exact"``)."""
     px, ctx, delta = state.exact
+    model = state.model
     with ctx.timed("final clip"):
-        band = px.band_input(row0, row1)
-        idw = state.model.idw(state.model.features(px.perceptual(band), row0, row1))
-        if band[0] == "basis":
-            m = band[1].shape[1]
-            coeffs = np.concatenate([band[1].astype(np.float32), idw], axis=1)
-            uniq, inverse = np.unique(coeffs, axis=0, return_inverse=True)
+        rows, inverse = px.band_input(row0, row1)
+        idw = model.idw(model.centre_distances(model.features(px.perceptual(rows)), inverse,
+                                               model.coordinates(row0, row1)))
+        if px.src.has_basis:
+            m = rows.shape[1]
+            coeffs = np.concatenate([rows[inverse].astype(np.float32), idw], axis=1)
+            uniq, inv = np.unique(coeffs, axis=0, return_inverse=True)
             stacked = np.concatenate([px.src.basis_curves.reshape(m, -1), delta])
             curves = np.maximum(uniq.astype(np.float64) @ stacked, 0.0)
         else:
-            _, distinct, inv = band
-            displaced = distinct.reshape(len(distinct), -1)[inv] + idw.astype(np.float64) @ delta
-            curves, inverse = np.unique(np.maximum(displaced, 0.0), axis=0, return_inverse=True)
+            displaced = rows.reshape(len(rows), -1)[inverse] + idw.astype(np.float64) @ delta
+            curves, inv = np.unique(np.maximum(displaced, 0.0), axis=0, return_inverse=True)
         w, _ = project_curves(ctx, curves.reshape(-1, px.src.n_theta, 3))
         state.counters["n_projected"] = state.counters.get("n_projected", 0) + len(curves)
-        return w.astype(state.dtype)[inverse.ravel()]
+        return w.astype(state.dtype)[inv.ravel()]
 
 
 #: IPOPT settings of the cluster method's coupled solve (see "Conditioning" in the module
