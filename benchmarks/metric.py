@@ -34,6 +34,20 @@ def _synthetic_env():
     return EnvMap(sky + sun, name="synthetic-sky")
 
 
+def _per_pair_loop(metric, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The plain numpy loop the batched distance is measured against: one pair at a time,
+    image by a matrix-vector product, CIELAB by gamut.colour, weighted L_p."""
+    from gamut.colour import XYZN_D50_FROM_LINEAR_SRGB, lab_from_xyzn
+
+    op, w, p = metric.operator[0], metric.sample_weights, metric.p
+    to_xyzn = XYZN_D50_FROM_LINEAR_SRGB.T
+    out = np.empty(len(a))
+    for i in range(len(a)):
+        diff = lab_from_xyzn(op @ a[i] @ to_xyzn) - lab_from_xyzn(op @ b[i] @ to_xyzn)
+        out[i] = (w @ np.sum(diff * diff, axis=1) ** (p / 2)) ** (1 / p)
+    return out
+
+
 def run(quick: bool = False) -> list[dict]:
     from gamut.metric import EnvironmentMetric, get_metric
     from gamut.metric import one_over_f as oof
@@ -81,6 +95,24 @@ def run(quick: bool = False) -> list[dict]:
     )
     row("environment", "operator build, adaptive", t * 1e3, "ms", f"64 px x 8 near the sun ({refined.n_samples} samples)")
     metrics.append(("environment", EnvironmentMetric(env, n_theta=n_theta)))
+    # batched vs the per-pair loop, interleaved so that both see the same machine load
+    one_over_f = metrics[0][1]
+    k_loop = 200 if quick else 2_000
+    ref = _per_pair_loop(one_over_f, a[:k_loop], b[:k_loop])
+    batched = one_over_f.distance(a[:k_loop], b[:k_loop])
+    if not np.allclose(batched, ref, rtol=1e-12, atol=0):
+        raise AssertionError(f"batched 1/f distance differs from the loop by {np.max(np.abs(batched / ref - 1)):.3g}")
+    ratios = []
+    loop_rates = []
+    for _ in range(repeats):
+        t_loop = median_time(lambda: _per_pair_loop(one_over_f, a[:k_loop], b[:k_loop]), repeats=1, warmup=0)
+        t_batch = median_time(lambda: one_over_f.distance(a, b), repeats=1, warmup=1)
+        loop_rates.append(k_loop / t_loop)
+        ratios.append((n_pairs / t_batch) / (k_loop / t_loop))
+    row("1/f", f"distance, per-pair numpy loop ({k_loop} pairs, float64)", float(np.median(loop_rates)), "pairs/s",
+        f"S={one_over_f.n_samples}")
+    row("1/f", "distance, batched / per-pair loop (float64)", float(np.median(ratios)), "x",
+        f"median of {repeats} interleaved runs ({', '.join(f'{r:.1f}' for r in ratios)}), target >= 10")
     for name, m in metrics:
         dtypes = (np.float64, np.float32) if m.colour_space == "lab" else (np.float64,)
         # the environment image has 20x more samples: a tenth of the batch keeps the run short

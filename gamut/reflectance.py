@@ -144,6 +144,11 @@ def check_curves(rho: ArrayLike, name: str = "curves", n_theta: int | None = Non
     if n_theta is not None and arr.shape[-2] != n_theta:
         raise ValueError(f"{name}: {arr.shape[-2]} theta_h bins (shape {arr.shape}), expected {n_theta}")
     arr = arr.astype(np.float64, copy=False)
+    # NaN propagates through min and max, so a non-negative minimum and a finite maximum mean
+    # every value is valid: two reductions instead of two full-size masks (which cost as much
+    # as a batched metric distance); only a failing array pays for locating the problem.
+    if arr.min() >= 0 and np.isfinite(arr.max()):
+        return arr
     bad = ~np.isfinite(arr)
     if bad.any():
         raise ValueError(

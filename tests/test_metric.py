@@ -11,6 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from gamut.colour import XYZN_D50_FROM_LINEAR_SRGB
 from gamut.metric import METRICS, OneOverFMetric, get_metric, one_over_f_matrix
 from gamut.metric import one_over_f as oof
 from gamut.reflectance import lambert, theta_h_edges, theta_h_midpoints, ward
@@ -143,9 +144,13 @@ def test_sample_weights_are_the_projected_area(metric):
 
 
 def reference_distance(metric, rho1, rho2):
-    """Image by einsum, CIELAB by colour-science, weighted L_p: independent of the fast path."""
-    img1 = np.einsum("st,tc->sc", metric.operator[0], rho1)
-    img2 = np.einsum("st,tc->sc", metric.operator[0], rho2)
+    """Image by einsum, CIELAB by colour-science, weighted L_p: independent of the fast path.
+
+    rho1, rho2 : (..., n, 3), the same leading shape; a channel-shared or per-channel operator.
+    """
+    op = np.broadcast_to(metric.operator, (3,) + metric.operator.shape[1:])
+    img1 = np.einsum("cst,...tc->...sc", op, rho1)
+    img2 = np.einsum("cst,...tc->...sc", op, rho2)
     srgb = colour.RGB_COLOURSPACES["sRGB"]
 
     def lab(img):
@@ -156,7 +161,7 @@ def reference_distance(metric, rho1, rho2):
         return colour.XYZ_to_Lab(xyz, illuminant=D50_XY)
 
     de = colour.delta_E(lab(img1), lab(img2), method="CIE 1976")
-    return (np.sum(metric.sample_weights * de**metric.p)) ** (1 / metric.p)
+    return (np.sum(metric.sample_weights * de**metric.p, axis=-1)) ** (1 / metric.p)
 
 
 def random_curves(rng, shape=()):
@@ -172,6 +177,38 @@ def test_distance_matches_independent_evaluation(name):
     rng = np.random.default_rng(3)
     a, b = random_curves(rng), random_curves(rng)
     assert float(m.distance(a, b)) == pytest.approx(reference_distance(m, a, b), rel=1e-9)
+
+
+def _small_environment_metric():
+    from gamut.envmap import EnvMap, texel_directions
+    from gamut.metric import EnvironmentMetric
+
+    d = texel_directions(32, 64)
+    sky = 0.2 + 0.8 * np.clip(d[..., 1], 0, 1)[..., None] * np.array([0.5, 0.8, 1.0])
+    sun = np.exp(-((d @ np.array([0.3, 0.8, 0.52]) - 1) / 0.02) ** 2)[..., None] * 50.0
+    return EnvironmentMetric(EnvMap(sky + sun, name="test-sky"), size=12, env_width=64)
+
+
+@pytest.mark.parametrize("name", ["1/f", "point", "theta-h-l2", "environment"])
+def test_batched_distance_matches_independent_evaluation(name):
+    """Batches longer than one work chunk (2048 pairs of 90 samples), with dark curves (f's
+    linear segment), identical pairs and a per-channel operator (environment), against
+    colour-science pair by pair: float64 within 1e-12 relative, float32 within 2e-5."""
+    m = _small_environment_metric() if name == "environment" else get_metric(name)
+    rng = np.random.default_rng(11)
+    a, b = random_curves(rng, (2500,)), random_curves(rng, (2500,))
+    a[:200] *= 1e-3  # L* below 8: the linear segment of f on one side ...
+    b[100:200] *= 1e-3  # ... and on both
+    b[-5:] = a[-5:]
+    ref = reference_distance(m, a, b)
+    assert np.all(ref[-5:] == 0) and np.all(ref[:-5] > 0)
+    got = m.distance(a, b)
+    np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(m.distance(a, b, dtype=np.float32), ref, rtol=2e-5, atol=1e-6)
+    # the dark curves really reach f's linear segment: Y/Yw below (6/29)^3 somewhere
+    op = np.broadcast_to(m.operator, (3,) + m.operator.shape[1:])
+    y = np.einsum("cst,btc->bsc", op, a[:200]) @ XYZN_D50_FROM_LINEAR_SRGB[1]
+    assert np.mean(y < (6 / 29) ** 3) > 0.5
 
 
 def test_identity_symmetry_triangle_broadcasting(metric):

@@ -24,7 +24,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from gamut.colour import LAB_A_SCALE, LAB_B_SCALE, LAB_L_SCALE, XYZN_D50_FROM_LINEAR_SRGB, lab_f, lab_from_xyzn
+from gamut.colour import XYZN_D50_FROM_LINEAR_SRGB, lab_from_xyzn
+from gamut.metric import _pairs
 from gamut.reflectance import check_curves
 
 __all__ = ["COLOUR_SPACES", "LinearImageMetric", "lab_from_xyzn"]
@@ -37,17 +38,7 @@ COLOUR_SPACES = ("lab", "rgb")
 _CHUNK_SAMPLES = 2048 * 90
 
 
-def _lab_d2(fa: NDArray, fb: NDArray) -> NDArray:
-    """Squared CIE76 difference from f(XYZ/XYZw) arrays, channel axis first: (3, ...) -> (...)."""
-    dx = fa[0] - fb[0]
-    dy = fa[1] - fb[1]
-    dz = fa[2] - fb[2]
-    dx -= dy  # a* / 500
-    dz -= dy  # -b* / 200
-    dy *= LAB_L_SCALE
-    dx *= LAB_A_SCALE
-    dz *= LAB_B_SCALE
-    return dy * dy + dx * dx + dz * dz
+_IDENTITY3 = np.eye(3)
 
 
 class LinearImageMetric:
@@ -201,6 +192,25 @@ class LinearImageMetric:
         """Distance between linear images (..., S, 3) (e.g. convex combinations of ink images)."""
         return self.distance_perceptual(self.perceptual_from_image(image1), self.perceptual_from_image(image2))
 
+    def _op_as(self, dtype) -> NDArray:
+        """The operator (C, S, n) in ``dtype`` (the float32 copy is made once)."""
+        if dtype == np.float64:
+            return self.operator
+        cached = self.__dict__.get("_op32")
+        if cached is None:
+            cached = self.operator.astype(np.float32)
+            self.__dict__["_op32"] = cached
+        return cached
+
+    @property
+    def _row_ranges(self) -> tuple[NDArray[np.uint64], NDArray[np.uint64]]:
+        """Non-zero column range (C, S) of each operator row (computed once)."""
+        cached = self.__dict__.get("_ranges")
+        if cached is None:
+            cached = _pairs.row_ranges(self.operator)
+            self.__dict__["_ranges"] = cached
+        return cached
+
     def _op_t_as(self, dtype) -> NDArray:
         """The transposed operator in ``dtype`` (the float32 copy is made once)."""
         if dtype == np.float64:
@@ -243,14 +253,46 @@ class LinearImageMetric:
             return np.moveaxis(self._image_cs(rho), 2, 0)
         return lab_from_xyzn(self._xyzn_cf(rho), axis=0)
 
-    def _pair_d2(self, a: NDArray[np.float64], b: NDArray[np.float64], dtype) -> NDArray[np.float64]:
-        """Squared colour differences (B, S) of two equally long batches of curves."""
-        if self.colour_space == "rgb":
-            diff = self._image_cs(a) - self._image_cs(b)
-            return np.einsum("bsc,bsc->bs", diff, diff)
-        fa = lab_f(self._xyzn_cf(a, dtype))
-        fb = lab_f(self._xyzn_cf(b, dtype))
-        return _lab_d2(fa, fb).astype(np.float64, copy=False)
+    def _pair_d2(self, a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Squared RGB differences (B, S) of two equally long batches of curves."""
+        diff = self._image_cs(a) - self._image_cs(b)
+        return np.einsum("bsc,bsc->bs", diff, diff)
+
+    def _lab_pair_distances(self, a: NDArray[np.float64], b: NDArray[np.float64], dtype, out: NDArray) -> None:
+        """CIELAB distances of pairs ``(a[i], b[i])`` (B, n, 3) into ``out`` (B,), chunk by chunk.
+
+        Both sides share one buffer of curves and one of images, allocated once and reused:
+        see :mod:`gamut.metric._pairs` for the passes.
+        """
+        n_pairs, n, s_n = a.shape[0], self.n_theta, self.n_samples
+        op = self._op_as(dtype)
+        t_lo, t_hi = self._row_ranges
+        zero = op.dtype.type(0)
+        shared = op.shape[0] == 1
+        step = max(1, min(n_pairs, _CHUNK_SAMPLES // s_n))
+        x_buf = np.empty(3 * 2 * step * n, dtype=dtype)
+        img_buf = x_buf if self._diag is not None else np.empty(3 * 2 * step * s_n, dtype=dtype)
+        # a channel-shared operator commutes with the colour matrix: mix the curves, and the
+        # product gives white-normalised XYZ directly; per-channel operators mix afterwards.
+        mix_first = XYZN_D50_FROM_LINEAR_SRGB if shared else _IDENTITY3
+        diag = None if self._diag is None else self._diag.astype(dtype)
+        for i in range(0, n_pairs, step):
+            k = min(step, n_pairs - i)
+            x = x_buf[: 3 * 2 * k * n].reshape(3, 2 * k, n)
+            _pairs.stack_channels(a[i : i + k], b[i : i + k], mix_first, x)
+            if diag is not None:  # diagonal operator (point light, theta_h metrics): in place
+                img = x
+                np.multiply(img, diag, out=img)
+            else:
+                img = img_buf[: 3 * 2 * k * s_n].reshape(3, 2 * k, s_n)
+                if shared:
+                    _pairs.image_rows(x.reshape(3 * 2 * k, n), op[0], t_lo[0], t_hi[0], zero, img.reshape(3 * 2 * k, s_n))
+                else:
+                    for c in range(3):
+                        _pairs.image_rows(x[c], op[c], t_lo[c], t_hi[c], zero, img[c])
+                    _pairs.mix_channels(img, XYZN_D50_FROM_LINEAR_SRGB)
+            np.cbrt(img, out=img)
+            _pairs.lab_lp(img, k, self.sample_weights, self.p, out[i : i + k])
 
     def distance(self, rho1: ArrayLike, rho2: ArrayLike, dtype: type = np.float64) -> NDArray[np.float64]:
         """Distance between curves, broadcasting over leading axes.
@@ -280,9 +322,12 @@ class LinearImageMetric:
             fa = a.reshape((-1,) + a.shape[-2:])
             fb = b.reshape((-1,) + b.shape[-2:])
             out = np.empty(fa.shape[0])
-            step = max(1, _CHUNK_SAMPLES // self.n_samples)
-            for i in range(0, fa.shape[0], step):
-                out[i : i + step] = self._reduce(self._pair_d2(fa[i : i + step], fb[i : i + step], dtype))
+            if self.colour_space == "lab":
+                self._lab_pair_distances(fa, fb, dtype, out)
+            else:
+                step = max(1, _CHUNK_SAMPLES // self.n_samples)
+                for i in range(0, fa.shape[0], step):
+                    out[i : i + step] = self._reduce(self._pair_d2(fa[i : i + step], fb[i : i + step]))
             return out.reshape(lead)
         # Different leading shapes: perceptual images of each once, then broadcast.
         pa = np.moveaxis(self._perceptual_cs(a.reshape((-1,) + a.shape[-2:])), 0, -1).reshape(la + (self.n_samples, 3))
