@@ -19,7 +19,8 @@ work in flight. Rows:
     Per executor: pages per minute from the first submission to the last completion, the
     model's prediction ``60 * min(workers, cores) / (map + halftone + write)`` seconds per
     page beside it, and the bytes the daemon sent to and received from the cluster per page
-    (``GET /v1/status`` ``executor.bytes_sent`` / ``bytes_received``).
+    (``GET /v1/status`` ``executor.bytes_sent`` / ``bytes_received``), and what the workers
+    sent one another (``bytes_between_workers``, polled every 5 s: read after a pause).
 
 The machine is shared (2 cores, other work running): read the ratio of rows of one run, not
 the absolute rates. ``--quick``: 4 pages of 1 x 1.3 in at 50 ppi with the clip mapping.
@@ -113,6 +114,7 @@ def _run_queue(tmp: Path, docs: list[bytes], dpi: int, workers: str, method: str
         jobs = [client.submit(d, title=f"page {i}") for i, d in enumerate(docs)]
         finals = [client.wait(int(j["id"])) for j in jobs]
         wall = time.monotonic() - t0
+        time.sleep(6.0)  # the executor polls the workers' transfer counters every 5 s
         ex = client.status().get("executor") or {}
     finally:
         if proc.poll() is None:
@@ -153,7 +155,8 @@ def run(quick: bool = False) -> list[dict]:
                        f"write {cost['write_s']:.2f}; bytes: document {cost['document_bytes']}, "
                        f"planes {cost['planes_bytes']}, error rows {cost['error_bytes']} per swath, "
                        f"weights {cost['weights_bytes']}",
-             "sent/page": cost["document_bytes"], "received/page": cost["planes_bytes"]},
+             "sent/page": cost["document_bytes"], "received/page": cost["planes_bytes"],
+             "worker-to-worker/page": ""},
         ]
         for label, workers, n in (("local, 1 process", "workers = 1", 1), ("local, 2 processes", "workers = 2", 2),
                                   ("dask local:2", f'[workers]\ndask = "local:2"\nswath-rows = {swath_rows}', 2)):
@@ -166,6 +169,8 @@ def run(quick: bool = False) -> list[dict]:
                          "detail": f"{pages} pages in {result['wall_s']:.1f} s",
                          "sent/page": round(ex.get("bytes_sent", 0) / pages) if ex.get("kind") == "dask" else "",
                          "received/page": round(ex.get("bytes_received", 0) / pages)
+                         if ex.get("kind") == "dask" else "",
+                         "worker-to-worker/page": round(ex.get("bytes_between_workers", 0) / pages)
                          if ex.get("kind") == "dask" else ""})
         return rows
     finally:

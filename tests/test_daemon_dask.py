@@ -316,6 +316,51 @@ def test_the_scheduler_stopped_keeps_the_jobs_and_they_complete_on_the_fallback(
         _stop(worker, group=True)
 
 
+@pytest.mark.slow
+def test_with_fallback_wait_the_jobs_wait_for_the_scheduler_and_complete_when_it_is_back(tmp_path, documents):
+    port = _free_port()
+    log = tmp_path / "dask.log"
+    scheduler = _scheduler(port, log)
+    worker = _worker(port, log)
+    try:
+        workers = f'[workers]\ndask = "tcp://127.0.0.1:{port}"\nfallback = "wait"\nswath-rows = {SWATH_ROWS}\n'
+        with _daemon(tmp_path / "d", workers) as daemon:
+            client = daemon.client(timeout=30)
+            wait_until(lambda: client.status()["executor"]["workers"], timeout=60, message="the worker joined")
+            os.killpg(worker.pid, signal.SIGSTOP)
+            document, expected = documents[2]
+            job = client.submit(document)
+            wait_until(lambda: client.job(job["id"])["stage"] == "mapping", timeout=60, every=0.01,
+                       message="the job on the cluster")
+            scheduler.send_signal(signal.SIGKILL)
+            scheduler.wait(10)
+            waiting = wait_until(lambda: (lambda j: j if j["state"] == "pending" and j["message"] else None)(
+                client.job(job["id"])), timeout=60, message="the job back to pending")
+            assert "lost the Dask scheduler" in waiting["message"]
+            ex = client.status()["executor"]
+            assert ex["state"] == "lost" and ex["fallback"] == "wait" and "local" not in ex, ex
+            # a reconnection tried and failed (3 s on), the dispatcher ran meanwhile: still pending
+            wait_until(lambda: client.status()["executor"]["message"].startswith("cannot reach"), timeout=60,
+                       message="a failed reconnection")
+            assert client.job(job["id"])["state"] == "pending"
+            # the scheduler back on its port with a new worker (the stopped one timed out meanwhile)
+            _stop(worker, group=True)
+            scheduler = _scheduler(port, log)
+            worker = _worker(port, log)
+            final = _final(client, job["id"])
+            assert final["state"] == "completed", final
+            assert client.status()["executor"]["state"] == "connected"
+            (got,) = _printed_once(daemon.root / "printed-sim", [final])
+            _assert_same(got, expected, "after waiting for the scheduler")
+    finally:
+        _stop(scheduler)
+        try:
+            os.killpg(worker.pid, signal.SIGCONT)
+        except ProcessLookupError:
+            pass
+        _stop(worker, group=True)
+
+
 def test_without_dask_the_daemon_runs_local_workers_and_says_why(tmp_path, documents):
     blocker = tmp_path / "no-dask"
     for name in ("dask", "distributed"):

@@ -104,6 +104,8 @@ class DaskExecutor(Executor):
         #: bytes moved, summed over jobs: daemon -> cluster (documents), cluster -> daemon (planes)
         self.bytes_sent = 0
         self.bytes_received = 0
+        #: bytes the workers sent one another (Dask moving task inputs), as last polled
+        self.bytes_between_workers = 0
 
     # --- connection ----------------------------------------------------------------------
 
@@ -119,7 +121,10 @@ class DaskExecutor(Executor):
             if self._cluster is None:
                 self._cluster = LocalCluster(n_workers=int(self.address[6:]), threads_per_worker=1, processes=True,
                                              host="127.0.0.1", protocol="tcp", dashboard_address=None,
-                                             silence_logs=logging.WARNING)
+                                             silence_logs=logging.WARNING,
+                                             # a daemon killed with SIGKILL takes the scheduler with it:
+                                             # its workers then end on their own instead of waiting forever
+                                             death_timeout=30)
             client = Client(self._cluster, timeout=_CONNECT_TIMEOUT, set_as_default=False)
         else:
             client = Client(self.address, timeout=_CONNECT_TIMEOUT, set_as_default=False)
@@ -176,15 +181,26 @@ class DaskExecutor(Executor):
         except Exception:  # noqa: BLE001
             pass
 
+    def _transfers(self, client: Any) -> None:
+        try:
+            counters = client.run(transfer_counters)
+        except Exception:  # noqa: BLE001 - a statistic only
+            return
+        self.bytes_between_workers = sum(c["outgoing"] for c in counters.values())
+
     def _watch(self) -> None:
         last_try = 0.0
-        while not self._closed.wait(_MONITOR_EVERY):
+        for tick in itertools.count():
+            if self._closed.wait(_MONITOR_EVERY):
+                return
             client, state = self._client, self._state
             if state == "connected":
                 if getattr(client, "status", "closed") != "running":
                     self._lost(client, "the connection closed")
                 else:
                     self._refresh()
+                    if tick % 10 == 0:
+                        self._transfers(client)
             elif time.monotonic() - last_try >= _RECONNECT_EVERY:
                 last_try = time.monotonic()
                 try:
@@ -214,10 +230,14 @@ class DaskExecutor(Executor):
                 self._local = LocalExecutor(self._local_workers, self.on_progress)
             return self._local
 
+    def _threads(self) -> int:
+        return sum(int(w.get("nthreads", 1)) for w in self._info.values())
+
     @property
     def capacity(self) -> int:
-        if self._state == "connected":
-            return max(1, sum(int(w.get("nthreads", 1)) for w in self._info.values()))
+        if self._state == "connected" and self._threads():
+            return self._threads()
+        # unreachable, or a scheduler without workers: the fallback's
         return self._local_workers if self.fallback == "local" else 0
 
     def submit(self, request: PrepareRequest) -> Future:
@@ -225,10 +245,11 @@ class DaskExecutor(Executor):
             raise ExecutorUnavailable("the executor is closed")
         with self._lock:
             client, state, message = self._client, self._state, self._message
-        if state != "connected":
+        if state != "connected" or not self._threads():
             if self.fallback == "local":
                 return self._local_executor().submit(request)
-            raise ExecutorUnavailable(f"waiting for the Dask scheduler at {self.address}: {message}")
+            raise ExecutorUnavailable(f"waiting for the Dask scheduler at {self.address}: "
+                                      f"{message or 'it has no workers'}")
         out: Future = Future()
         out.set_running_or_notify_cancel()
         self._drivers.submit(self._drive, request, client, out)
@@ -244,7 +265,7 @@ class DaskExecutor(Executor):
         local = self._local
         out = {"kind": self.kind, "address": self.where, "state": self._state, "fallback": self.fallback,
                "workers": workers, "message": self._message, "bytes_sent": self.bytes_sent,
-               "bytes_received": self.bytes_received}
+               "bytes_received": self.bytes_received, "bytes_between_workers": self.bytes_between_workers}
         if local is not None:
             out["local"] = local.describe()
         return out
@@ -292,33 +313,33 @@ class DaskExecutor(Executor):
         from printerd.pipeline import Cancelled
 
         flag = Path(request.cancel_flag)
-        while True:
-            try:
-                return future.result(timeout=_POLL)
-            except TimeoutError:
-                pass
-            except KilledWorker as exc:
-                raise WorkerLost(f"Dask gave up on a task after its workers died: {exc}") from None
-            except CancelledError as exc:
-                if flag.exists():
-                    raise Cancelled("cancelled") from None
-                if self._closed.is_set():
-                    raise ExecutorUnavailable("the daemon is stopping") from None
-                if getattr(client, "status", "closed") != "running":
-                    self._lost(client, "the connection closed")
-                    raise ExecutorUnavailable(f"lost the Dask scheduler at {self.address}") from None
-                # the scheduler is there but dropped the task (inputs lost beyond recomputing)
-                raise WorkerLost(f"the cluster dropped a task of the job: {exc}") from None
-            except (OSError, EOFError) as exc:  # CommClosedError is an OSError
-                self._lost(client, f"{type(exc).__name__}: {exc}")
-                raise ExecutorUnavailable(f"lost the Dask scheduler at {self.address}: {exc}") from None
+        # Poll the future's local state, not result(timeout=...): distributed's sync() loses
+        # the outcome when its own timeout and the task's end race (UnboundLocalError).
+        while not future.done():
             if flag.exists():
                 client.cancel(futures)
                 raise Cancelled("cancelled")
-            if self._closed.is_set():
+            if self._closed.wait(_POLL):
                 raise ExecutorUnavailable("the daemon is stopping")
             if self._client is not client or self._state != "connected":
                 raise ExecutorUnavailable(f"lost the Dask scheduler at {self.address}")
+        try:
+            return future.result()
+        except KilledWorker as exc:
+            raise WorkerLost(f"Dask gave up on a task after its workers died: {exc}") from None
+        except CancelledError as exc:
+            if flag.exists():
+                raise Cancelled("cancelled") from None
+            if self._closed.is_set():
+                raise ExecutorUnavailable("the daemon is stopping") from None
+            if getattr(client, "status", "closed") != "running":
+                self._lost(client, "the connection closed")
+                raise ExecutorUnavailable(f"lost the Dask scheduler at {self.address}") from None
+            # the scheduler is there but dropped the task (inputs lost beyond recomputing)
+            raise WorkerLost(f"the cluster dropped a task of the job: {exc}") from None
+        except (OSError, EOFError) as exc:  # CommClosedError is an OSError
+            self._lost(client, f"{type(exc).__name__}: {exc}")
+            raise ExecutorUnavailable(f"lost the Dask scheduler at {self.address}: {exc}") from None
 
     def _run(self, request: PrepareRequest, client: Any, futures: list[Any]) -> PrepareResult:
         import halftone
