@@ -12,7 +12,10 @@ Targets: cluster 1024 x 1024 <= 20 s and <= 2 GiB; gradient 64 x 64 <= 60 s.
 Letter pages (215.9 x 279.4 mm) with the cluster method and the 57-composite reference ink
 set, one run each (issue 15): the PBR example ``gold_and_plastic`` made at letter size (a
 document read by bands) and the business card's basis form stretched to the letter page (its
-weight maps resampled nearest-neighbour), at 150 and 300 ppi. Targets on 2 cores: 150 ppi
+weight maps resampled nearest-neighbour), at 150 and 300 ppi, through
+:func:`gamut.svbrdf.stream_svbrdf` with each band checked and dropped as a consumer would (a
+300 ppi page's weights alone would be 1.9 GiB in float32); ``cpu_s`` is the mapping's CPU
+time (all threads), the figure to compare on a loaded machine. Targets on 2 cores: 150 ppi
 <= 10 s, 300 ppi <= 40 s, peak RSS <= 2 GiB.
 """
 
@@ -103,15 +106,28 @@ def make(ppi, mm):
 
 map_svbrdf(make(10, (20.0, 20.0)), inks, method="cluster", seed=0)  # warm-up: numba, CasADi
 doc = make(ppi, mm)
-t0 = time.perf_counter()
-r = map_svbrdf(doc, inks, method="cluster", seed=0)
-seconds = time.perf_counter() - t0
+t0, c0 = time.perf_counter(), time.process_time()
 convex = True
-for i in range(0, r.weights.shape[0], 256):
-    b = np.asarray(r.weights[i:i + 256], dtype=np.float64).reshape(-1, r.weights.shape[-1])
-    convex = convex and bool(np.all(b >= 0) and np.allclose(b.sum(1), 1, atol=1e-5))
+def check(b):
+    b = np.asarray(b, dtype=np.float64).reshape(-1, b.shape[-1])
+    return bool(np.all(b >= 0) and np.allclose(b.sum(1), 1, atol=1e-5))
+try:
+    from gamut.svbrdf import stream_svbrdf
+except ImportError:  # before the streamed output: the whole result, then checked by bands
+    r = map_svbrdf(doc, inks, method="cluster", seed=0)
+    shape = r.weights.shape[:2]
+    for i in range(0, shape[0], 256):
+        convex = convex and check(r.weights[i:i + 256])
+    streamed = False
+else:  # as a consumer would: each band used (checked) and dropped, never the whole page
+    r = stream_svbrdf(doc, inks, method="cluster", seed=0)
+    shape = r.shape
+    for row0, row1, band in r.bands():
+        convex = convex and check(band)
+    streamed = True
+seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
 print(json.dumps({
-    "seconds": seconds, "shape": list(r.weights.shape[:2]), "convex": convex,
+    "seconds": seconds, "cpu_seconds": cpu, "streamed": streamed, "shape": list(shape), "convex": convex,
     "peak_mib": next(int(l.split()[1]) for l in open("/proc/self/status") if l.startswith("VmHWM:")) / 1024,
     "stages": {k: round(v, 3) for k, v in r.timings.items()},
 }))
@@ -159,9 +175,10 @@ def run(quick: bool = False) -> list[dict]:
         res = _run_letter(kind, ppi)
         h, w = res["shape"]
         rows.append({
-            "method": f"cluster, letter {kind} {ppi} ppi",
+            "method": f"cluster, letter {kind} {ppi} ppi" + (", streamed" if res.get("streamed") else ""),
             "pixels": f"{w}x{h}",
             "median_s": res["seconds"],
+            "cpu_s": res.get("cpu_seconds"),
             "peak_mib": res["peak_mib"],
             "convex": res["convex"],
             "stages": " ".join(f"{k}={v:.2f}" for k, v in res["stages"].items()),

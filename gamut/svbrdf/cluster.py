@@ -117,12 +117,17 @@ def merge_similar(means: NDArray, metric, threshold: float) -> NDArray[np.int64]
 
 def cluster_edges(labels: NDArray[np.int64]) -> NDArray[np.int64]:
     """Unordered pairs (E, 2), ``a < b``, of clusters that are 4-neighbours somewhere in ``labels``."""
-    pairs = [np.stack([labels[:, :-1].ravel(), labels[:, 1:].ravel()], axis=1),
-             np.stack([labels[:-1].ravel(), labels[1:].ravel()], axis=1)]
-    p = np.concatenate(pairs)
-    p = p[p[:, 0] != p[:, 1]]
-    p = np.sort(p, axis=1)
-    return np.unique(p, axis=0).astype(np.int64) if len(p) else np.zeros((0, 2), dtype=np.int64)
+    labels = np.asarray(labels, dtype=np.int64)
+    if labels.size == 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    k = int(labels.max()) + 1
+    seen = np.zeros(k * k, dtype=bool)
+    for a, b in ((labels[:, :-1], labels[:, 1:]), (labels[:-1], labels[1:])):
+        lo, hi = np.minimum(a, b).ravel(), np.maximum(a, b).ravel()
+        differ = lo != hi
+        seen[lo[differ] * k + hi[differ]] = True  # pair codes, in the order np.unique would sort
+    codes = np.flatnonzero(seen)
+    return np.stack([codes // k, codes % k], axis=1).astype(np.int64)
 
 
 class _Pixels:
