@@ -4,15 +4,28 @@ from __future__ import annotations
 
 import csv
 
+import numpy as np
 import OpenImageIO as oiio
 
 from gamut.compare import compare_material, main
+from gamut.envmap import downsample, read_envmap
 
 
 def test_compare_one_material_with_no_foil_subset(data_dir, merl_dir, envmap_dir, tmp_path):
+    # The real map area-downsampled to 16 x 8 (energy kept), written as Radiance HDR for the
+    # command to read: building the environment row's operator (sphere pixels x texels) at
+    # the command's working width of 128 was nearly all of this test's minute; the distances
+    # asserted below do not depend on the map.
+    small = downsample(read_envmap(envmap_dir / "grace.hdr"), 16)
+    env = tmp_path / "grace.hdr"
+    h, w, _ = small.radiance.shape
+    output = oiio.ImageOutput.create(str(env))
+    assert output.open(str(env), oiio.ImageSpec(w, h, 3, oiio.FLOAT)), oiio.geterror()
+    assert output.write_image(np.ascontiguousarray(small.radiance, dtype=np.float32)), output.geterror()
+    output.close()
     out = tmp_path / "pictures"
     rc = main(["--materials", "aluminium", "--metrics", "1/f,point", "--subsets", "all,no-foil",
-               "--env", str(envmap_dir / "grace.hdr"), "--data", str(data_dir), "--size", "192", "--out", str(out)])
+               "--env", str(env), "--data", str(data_dir), "--size", "192", "--out", str(out)])
     assert rc == 0
     for name in ("aluminium.png", "aluminium-no-foil.png"):
         buf = oiio.ImageBuf(str(out / name))
