@@ -317,6 +317,102 @@ def _accumulate_disk(normals, radii, dirs, half, power, dtheta, op):  # pragma: 
                 op[2, s, t] += m * power[j, 2]
 
 
+#: The disk shares of :func:`_accumulate_disk` are tabulated per radius at this many steps
+#: of half-vector distance per theta_h bin, and interpolated linearly between them.
+_DISK_TABLE_STEPS = 16
+#: Tabulated radii: geometric levels this factor apart (interpolated linearly between them).
+_DISK_RADIUS_RATIO = 1.06
+
+
+@numba.njit(parallel=True, cache=True)
+def _disk_tables(levels, widths, offsets, n_theta, dtheta, step, n_steps):  # pragma: no cover - compiled
+    """Shares of a disk of radius ``levels[l]`` centred at distance ``g * step`` from the
+    normal, per theta_h bin from ``base[l, g]`` on (``widths[l]`` bins, flat at
+    ``offsets[l] + g * widths[l]``): what :func:`_accumulate_disk` spreads, once per radius
+    level and distance step."""
+    table = np.zeros(offsets[-1])
+    base = np.zeros((len(levels), n_steps + 1), dtype=np.int64)
+    sub = 4
+    for l in numba.prange(len(levels)):
+        a = levels[l]
+        width = widths[l]
+        for g in range(n_steps + 1):
+            row = offsets[l] + g * width
+            d = g * step
+            t0 = int(max(d - a, 0.0) / dtheta)
+            t1 = int((d + a) / dtheta)
+            if t0 > n_theta - 1:
+                t0 = n_theta - 1
+            if t1 > n_theta - 1:
+                t1 = n_theta - 1
+            if t1 - t0 + 1 > width:
+                t1 = t0 + width - 1
+            base[l, g] = t0
+            total = 0.0
+            for t in range(t0, t1 + 1):
+                m = 0.0
+                for k in range(sub):
+                    r = (t + (k + 0.5) / sub) * dtheta
+                    m += r * _disk_arc(r, d, a)
+                table[row + t - t0] = m
+                total += m
+            if total <= 0.0:  # a disk within one sub-step: all of it in its bin
+                base[l, g] = min(int(d / dtheta), n_theta - 1)
+                for t in range(width):
+                    table[row + t] = 0.0
+                table[row] = 1.0
+            else:
+                for t in range(t1 - t0 + 1):
+                    table[row + t] /= total
+    return table, base
+
+
+@numba.njit(parallel=True, cache=True)
+def _accumulate_tabulated(normals, level, level_w, dirs, half, power, step, table, base, widths, offsets,
+                          op):  # pragma: no cover - compiled
+    """:func:`_accumulate_disk` with the shares of :func:`_disk_tables`: pixel ``s`` between
+    radius levels ``level[s]`` and the next (weight ``level_w[s]`` on the next), each
+    linear between two distance steps. Every interpolated share vector sums to one, so the
+    energy is the exact kernel's."""
+    n_theta = op.shape[2]
+    n_steps = base.shape[1] - 1
+    n_levels = base.shape[0]
+    for s in numba.prange(normals.shape[0]):
+        nx, ny, nz = normals[s, 0], normals[s, 1], normals[s, 2]
+        l0 = level[s]
+        wl = level_w[s]
+        for j in range(dirs.shape[0]):
+            ci = nx * dirs[j, 0] + ny * dirs[j, 1] + nz * dirs[j, 2]
+            if ci <= 0.0:
+                continue
+            ch = nx * half[j, 0] + ny * half[j, 1] + nz * half[j, 2]
+            x = np.arccos(min(max(ch, -1.0), 1.0)) / step
+            g = int(x)
+            if g >= n_steps:
+                g, w = n_steps - 1, 1.0
+            else:
+                w = x - g
+            for li in range(2):
+                l = min(l0 + li, n_levels - 1)
+                fl = wl if li else 1.0 - wl
+                if fl == 0.0:
+                    continue
+                width = widths[l]
+                for side in range(2):
+                    gg = g + side
+                    f = ci * fl * (w if side else 1.0 - w)
+                    if f == 0.0:
+                        continue
+                    b = base[l, gg]
+                    row = offsets[l] + gg * width
+                    for k in range(width):
+                        m = f * table[row + k]
+                        if m != 0.0 and b + k < n_theta:
+                            op[0, s, b + k] += m * power[j, 0]
+                            op[1, s, b + k] += m * power[j, 1]
+                            op[2, s, b + k] += m * power[j, 2]
+
+
 class EnvironmentView:
     """A sphere under an HDR lat-long map, prefiltered for the pixel footprint.
 
@@ -340,10 +436,14 @@ class EnvironmentView:
         Coverage samples per pixel along each axis at the silhouette.
     prefilter : bool
         False spreads nothing (point-sampled bins, as the metric does; for comparison).
+    exact : bool
+        Compute every disk's shares for its own radius and distance (the reference); default
+        False tabulates them (radii :data:`_DISK_RADIUS_RATIO` apart, :data:`_DISK_TABLE_STEPS`
+        distance steps a bin) and interpolates.
     """
 
     def __init__(self, env: EnvMap | str | Path, size: int = MIN_TILE, n_theta: int = 90, env_width: int = 256,
-                 supersample: int = 4, prefilter: bool = True) -> None:
+                 supersample: int = 4, prefilter: bool = True, exact: bool = False) -> None:
         env = env if isinstance(env, EnvMap) else read_envmap(env)
         env = downsample(env, env_width) if env.width > env_width else env
         self.envmap = env
@@ -382,9 +482,25 @@ class EnvironmentView:
         ok = norm > 1e-12
         dirs, power, hv = dirs[ok], power[ok], hv[ok] / norm[ok, None]
         op = np.zeros((3, len(normals), self.n_theta))
-        _accumulate_disk(np.ascontiguousarray(normals), np.ascontiguousarray(radii, dtype=np.float64),
-                         np.ascontiguousarray(dirs), np.ascontiguousarray(hv), np.ascontiguousarray(power),
-                         dtheta, op)
+        args = (np.ascontiguousarray(normals), np.ascontiguousarray(dirs), np.ascontiguousarray(hv),
+                np.ascontiguousarray(power))
+        if exact or not prefilter:
+            _accumulate_disk(args[0], np.ascontiguousarray(radii, dtype=np.float64), *args[1:], dtheta, op)
+        else:
+            # the disks' shares tabulated once per radius level and distance step: the same
+            # operator to about 1e-3 (tests/test_proofsheet.py), several times faster
+            lo, hi = float(radii.min()), float(radii.max())
+            n_levels = max(2, int(math.ceil(math.log(max(hi / lo, 1.0)) / math.log(_DISK_RADIUS_RATIO))) + 1)
+            levels = lo * _DISK_RADIUS_RATIO ** np.arange(n_levels)
+            pos = np.log(radii / lo) / math.log(_DISK_RADIUS_RATIO)
+            level = np.minimum(pos.astype(np.int64), n_levels - 2)
+            level_w = np.clip(pos - level, 0.0, 1.0)
+            step = dtheta / _DISK_TABLE_STEPS
+            n_steps = int(math.ceil((math.pi / 2 + 2 * hi + 2 * dtheta) / step))  # beyond: the last bin
+            widths = (2.0 * levels / dtheta).astype(np.int64) + 3
+            offsets = np.concatenate([[0], np.cumsum(widths * (n_steps + 1))]).astype(np.int64)
+            table, base = _disk_tables(levels, widths, offsets, self.n_theta, dtheta, step, n_steps)
+            _accumulate_tabulated(args[0], level, level_w, *args[1:], step, table, base, widths, offsets, op)
         white = _LUMINANCE @ (op.sum(axis=2) / np.pi)
         area = cov[rows, cols]
         ref = float(white @ area / area.sum())

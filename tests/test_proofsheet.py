@@ -181,6 +181,21 @@ def test_environment_view_has_no_moire_against_a_supersampled_reference():
     assert white_f == pytest.approx(white_p, rel=1e-9)
 
 
+def test_environment_view_tabulated_disks_match_the_exact_kernel():
+    """The default operator (disk shares tabulated per radius level and distance step,
+    interpolated) against the one computed for every pixel's own radius and distance: the
+    same to 1 % of its largest entry, 0.2 % in sum, with exactly the same energy."""
+    rng = np.random.default_rng(5)
+    env = EnvMap(rng.uniform(0.05, 2.0, (24, 48, 3)), "noise")
+    fast = ps.EnvironmentView(env, size=32)
+    exact = ps.EnvironmentView(env, size=32, exact=True)
+    diff = np.abs(fast.operator - exact.operator)
+    assert diff.max() <= 0.01 * exact.operator.max()
+    assert diff.sum() <= 0.002 * exact.operator.sum()
+    assert fast.operator.sum() == pytest.approx(exact.operator.sum(), rel=1e-9)
+    assert diff.max() > 0  # two computations, not one
+
+
 def test_document_sheet_has_both_lights_and_a_delta_e_map():
     rng = np.random.default_rng(3)
     target = np.broadcast_to(lambert([0.6, 0.5, 0.4]), (20, 30, 90, 3)).copy()
