@@ -233,6 +233,33 @@ def test_a_worker_killed_mid_job_leaves_the_job_to_complete_once(cluster, dask_d
                timeout=60, message="the worker restarted")
 
 
+def test_a_job_cancelled_on_the_cluster_drops_its_tasks_and_prints_nothing(cluster, dask_daemon, documents):
+    client = dask_daemon.client(timeout=30)
+    pids = [n.process.pid for n in cluster.workers.values()]
+    earlier = _recorded(dask_daemon.root / "printed-sim")
+    for pid in pids:  # the job's first task stays on its worker until the cancel
+        os.kill(pid, signal.SIGSTOP)
+    try:
+        job = client.submit(documents[0][0])
+        prefix = f"printerd-job{job['id']}-"
+        wait_until(lambda: any(str(k).startswith(prefix) and ts.processing_on is not None
+                               for k, ts in list(cluster.scheduler.tasks.items())),
+                   timeout=60, every=0.01, message="a task of the job on a worker")
+        assert client.cancel(job["id"])["state"] == "canceled"
+    finally:
+        for pid in pids:
+            os.kill(pid, signal.SIGCONT)
+    wait_until(lambda: not any(str(k).startswith(prefix) for k in list(cluster.scheduler.tasks)),
+               timeout=60, message="the scheduler forgot the job's tasks")
+    # the next job runs on the same workers and is the only new recording
+    nxt = client.submit(documents[2][0])
+    final = _final(client, nxt["id"])
+    assert final["state"] == "completed", final
+    (got,) = _printed_once(dask_daemon.root / "printed-sim", [final], earlier)
+    _assert_same(got, documents[2][1], "the job after the cancelled one")
+    assert client.job(job["id"])["state"] == "canceled"
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
