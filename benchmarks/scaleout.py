@@ -17,6 +17,8 @@ work in flight. Rows:
     moves a swath elsewhere).
 ``run``
     Per executor: pages per minute from the first submission to the last completion, the
+    CPU seconds per page of the daemon and all its descendants (workers, scheduler, nannies,
+    simulator) over the run, the
     model's prediction ``60 * min(workers, cores) / (map + halftone + write)`` seconds per
     page beside it, and the bytes the daemon sent to and received from the cluster per page
     (``GET /v1/status`` ``executor.bytes_sent`` / ``bytes_received``), and what the workers
@@ -79,6 +81,30 @@ def _cost(doc: bytes, dpi: int, method: str, swath_rows: int) -> dict:
             "swaths": len(swaths), "weights_bytes": int(mapped.weights.nbytes), "dots": f"{width} x {height}"}
 
 
+def _tree_cpu(root: int) -> float:
+    """User + system CPU seconds of process ``root`` and every live descendant (and what they
+    reaped), from ``/proc``."""
+    tick = os.sysconf("SC_CLK_TCK")
+    stats: dict[int, tuple[int, float]] = {}
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/stat") as fh:
+                fields = fh.read().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        # fields[1] is ppid; [11..14] utime, stime, cutime, cstime (after the command's ")")
+        stats[int(entry)] = (int(fields[1]), sum(int(v) for v in fields[11:15]) / tick)
+    tree, todo = set(), [root]
+    while todo:
+        pid = todo.pop()
+        if pid in stats and pid not in tree:
+            tree.add(pid)
+            todo.extend(p for p, (ppid, _) in stats.items() if ppid == pid)
+    return sum(stats[p][1] for p in tree)
+
+
 def _run_queue(tmp: Path, docs: list[bytes], dpi: int, workers: str, method: str) -> dict:
     from printerd.client import Client, ClientError
 
@@ -110,10 +136,12 @@ def _run_queue(tmp: Path, docs: list[bytes], dpi: int, workers: str, method: str
                 raise RuntimeError("printerd serve did not come up within 180 s")
             time.sleep(0.2)
         time.sleep(2.0)  # let the workers finish importing (warm start, as a running daemon is)
+        cpu0 = _tree_cpu(proc.pid)
         t0 = time.monotonic()
         jobs = [client.submit(d, title=f"page {i}") for i, d in enumerate(docs)]
         finals = [client.wait(int(j["id"])) for j in jobs]
         wall = time.monotonic() - t0
+        cpu = _tree_cpu(proc.pid) - cpu0
         time.sleep(6.0)  # the executor polls the workers' transfer counters every 5 s
         ex = client.status().get("executor") or {}
     finally:
@@ -127,7 +155,7 @@ def _run_queue(tmp: Path, docs: list[bytes], dpi: int, workers: str, method: str
     bad = [f for f in finals if f.get("state") != "completed"]
     if bad:
         raise RuntimeError(f"a job ended {bad[0].get('state')}: {bad[0].get('message')}; see {tmp / 'printerd.log'}")
-    return {"wall_s": wall, "executor": ex}
+    return {"wall_s": wall, "cpu_s": cpu, "executor": ex}
 
 
 def run(quick: bool = False) -> list[dict]:
@@ -150,6 +178,7 @@ def run(quick: bool = False) -> list[dict]:
         cores = os.cpu_count() or 1
         rows: list[dict] = [
             {"row": "cost", "executor": "one page, this process", "pages/min": "", "predicted": "",
+             "CPU s/page": round(per_page, 2),
              "detail": f"{size_mm[0]:g} x {size_mm[1]:g} mm at {ppi:g} ppi -> {cost['dots']} dots, {method}; "
                        f"CPU s: map {cost['map_s']:.2f}, halftone {cost['halftone_s']:.2f} ({cost['swaths']} swaths), "
                        f"write {cost['write_s']:.2f}; bytes: document {cost['document_bytes']}, "
@@ -166,6 +195,7 @@ def run(quick: bool = False) -> list[dict]:
             rows.append({"row": "run", "executor": label,
                          "pages/min": round(60.0 * pages / result["wall_s"], 2),
                          "predicted": round(60.0 * min(n, cores) / per_page, 2),
+                         "CPU s/page": round(result["cpu_s"] / pages, 2),
                          "detail": f"{pages} pages in {result['wall_s']:.1f} s",
                          "sent/page": round(ex.get("bytes_sent", 0) / pages) if ex.get("kind") == "dask" else "",
                          "received/page": round(ex.get("bytes_received", 0) / pages)
