@@ -154,3 +154,19 @@ def test_quantised_final_clip_error_on_a_document(metric):
     np.testing.assert_array_equal(quant.labels, exact.labels)
     d = metric.distance(_mapped(quant, inks), _mapped(exact, inks))
     assert float(d.mean()) <= 1.2 and float(np.percentile(d, 99)) <= 7.0, (float(d.mean()), float(d.max()))
+
+
+def test_threaded_pass_over_the_bands_is_the_serial_one(monkeypatch):
+    # the pass over the bands runs on threads; its sums are added in band order, so the
+    # mapping is bitwise the serial one (here a PBR document, read by the threads)
+    from gamut.svbrdf.source import SvbrdfSource
+
+    inks = load_inkset("alps-reference")
+    doc = gold_and_plastic(ppi=10, size_mm=(60.0, 40.0))
+    monkeypatch.setattr(SvbrdfSource, "rows_per_band", lambda self, budget_bytes=0, itemsize=8: 3)
+    monkeypatch.setattr(cluster_module, "BAND_THREADS", 2)
+    threaded = map_svbrdf(doc, inks, method="cluster", seed=0, n_clusters=6)
+    monkeypatch.setattr(cluster_module, "BAND_THREADS", 1)
+    serial = map_svbrdf(doc, inks, method="cluster", seed=0, n_clusters=6)
+    np.testing.assert_array_equal(threaded.weights, serial.weights)
+    np.testing.assert_array_equal(threaded.labels, serial.labels)

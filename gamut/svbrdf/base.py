@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -44,6 +45,7 @@ class MappingContext:
     timings: dict[str, float] = field(default_factory=dict)
     projector: Projector | None = None
     _basis_images: NDArray | None = None
+    _lock: Any = field(default_factory=threading.Lock, repr=False)
 
     def __post_init__(self) -> None:
         if self.projector is None:
@@ -82,12 +84,13 @@ class MappingContext:
     @contextmanager
     def timed(self, name: str):
         """Add the time of the block to stage ``name`` (no progress report: for work done in
-        pieces, band by band)."""
+        pieces, band by band, possibly on several threads: then the sum of their times)."""
         t0 = time.perf_counter()
         try:
             yield
         finally:
-            self.timings[name] = self.timings.get(name, 0.0) + time.perf_counter() - t0
+            with self._lock:
+                self.timings[name] = self.timings.get(name, 0.0) + time.perf_counter() - t0
 
     @contextmanager
     def stage(self, name: str, start: float, end: float):

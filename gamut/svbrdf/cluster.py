@@ -59,6 +59,9 @@ References
 
 from __future__ import annotations
 
+import os
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -356,6 +359,37 @@ def _band_sums(model: ClusterModel, px: _Pixels, ctx: MappingContext, row0: int,
                      grid[0].copy(), grid[-1].copy())
 
 
+#: Threads of the pass over the bands (numpy releases the GIL in its loops and products).
+BAND_THREADS = max(1, min(2, os.cpu_count() or 1))
+
+
+def _band_passes(model: ClusterModel, px: _Pixels, ctx: MappingContext):
+    """:func:`_band_sums` of every band, in order, on :data:`BAND_THREADS` threads with at most
+    two bands per thread in flight (the sums are then added in band order: deterministic)."""
+    bands = list(px.bands())
+    if BAND_THREADS == 1 or len(bands) == 1:
+        for row0, row1 in bands:
+            yield _band_sums(model, px, ctx, row0, row1)
+        return
+    pool = ThreadPoolExecutor(BAND_THREADS, thread_name_prefix="svbrdf-band")
+    try:
+        pending: deque = deque()
+        todo = iter(bands)
+        for row0, row1 in todo:
+            pending.append(pool.submit(_band_sums, model, px, ctx, row0, row1))
+            if len(pending) >= 2 * BAND_THREADS:
+                break
+        while pending:
+            part = pending.popleft().result()
+            nxt = next(todo, None)
+            if nxt is not None:
+                pending.append(pool.submit(_band_sums, model, px, ctx, *nxt))
+            yield part
+    finally:
+        # a cancellation (an exception from a progress report) must not wait for the rest
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
 @dataclass
 class ClusterState:
     """The global state of a cluster mapping after the coupled optimisation: the model, each
@@ -518,8 +552,8 @@ def stream_cluster(ctx: MappingContext, n_clusters: int = 16, alpha: float = 64.
     cell_idw = np.zeros((q, k0))
     edge_parts = []
     last_row = None
-    for row0, row1 in px.bands():
-        part = _band_sums(model, px, ctx, row0, row1)
+    for part in _band_passes(model, px, ctx):
+        row0, row1 = part.row0, part.row1
         pixel_cells[row0 * src.width: row1 * src.width] = part.cells
         cell_count += part.cell_count
         cell_source = part.cell_source if cell_source is None else cell_source + part.cell_source
