@@ -90,7 +90,7 @@ def test_kill_9_at_20_seeded_moments_every_job_completes_exactly_once(tmp_path, 
                 stages = _stage_snapshot(client)
                 hits.update({s for s, _ in stages})
                 daemon.kill()
-                daemon.start()
+                daemon.start(connected=False)  # the printer reconnects while the jobs are prepared
                 client = daemon.client()
             finals = [client.wait(i) for i in accepted]
         finally:
