@@ -288,6 +288,7 @@ def _stop(proc: subprocess.Popen, group: bool = False) -> None:
     proc.wait(30)
 
 
+@pytest.mark.slow
 def test_the_scheduler_stopped_keeps_the_jobs_and_they_complete_on_the_fallback(tmp_path, documents):
     import threading
 
