@@ -92,8 +92,12 @@ def _serve(args: argparse.Namespace) -> int:
         raise ValueError(f"--sheets {args.sheets}: must not be negative")
     if args.ribbon_dots < 0:
         raise ValueError(f"--ribbon-dots {args.ribbon_dots}: must not be negative")
-    if len(inks) > 255 or len(set(inks)) != len(inks):
-        raise ValueError(f"--inks {args.inks}: at most 255 distinct inks")
+    repeated = sorted({ink for ink in inks if inks.count(ink) > 1}, key=inks.index)
+    if repeated:
+        raise ValueError(f"--inks: {', '.join(map(repr, repeated))} given more than once (each physical ink "
+                         "is one slot of the printer)")
+    if len(inks) > 255:
+        raise ValueError(f"--inks: {len(inks)} inks, the protocol carries at most 255")
     for option, text in (("--serial", args.serial), *(("--inks", ink) for ink in inks)):
         if len(text.encode("utf-8")) > 255:
             raise ValueError(f"{option} {text[:20]}...: longer than the protocol's 255 UTF-8 bytes")

@@ -236,14 +236,16 @@ def test_sim_cli_refuses_a_bad_fault_in_one_line():
     assert "jam@pass=x" in proc.stderr and proc.stderr.count("\n") == 1
 
 
-@pytest.mark.parametrize("option, value", [
-    ("--dpi", ["70000", "600"]),
-    ("--dpi", ["0", "600"]),
-    ("--serial", ["x" * 300]),
-    ("--max-width", ["0"]),
-    ("--inks", ["cyan,cyan"]),
+@pytest.mark.parametrize("option, value, says", [
+    ("--dpi", ["70000", "600"], "65535"),
+    ("--dpi", ["0", "600"], "65535"),
+    ("--serial", ["x" * 300], "255 UTF-8 bytes"),
+    ("--max-width", ["0"], "4294967295"),
+    # a repeated ink is named (it was reported as "at most 255 distinct inks")
+    ("--inks", ["cyan,black,cyan,gloss,black"], "'cyan', 'black' given more than once"),
+    ("--inks", [",".join(f"ink{k}" for k in range(256))], "256 inks, the protocol carries at most 255"),
 ])
-def test_sim_cli_refuses_option_values_the_protocol_cannot_carry(option, value):
+def test_sim_cli_refuses_option_values_the_protocol_cannot_carry(option, value, says):
     # Before, these were accepted and the simulator died (exit 2) at the first IDENTIFY
     # of a connected host, or reported a printer no host can use.
     proc = subprocess.Popen([sys.executable, "-m", "sim", "serve", "--pty", option, *value],
@@ -256,6 +258,7 @@ def test_sim_cli_refuses_option_values_the_protocol_cannot_carry(option, value):
         pytest.fail(f"sim serve {option} {value[0][:10]}: kept serving")
     assert proc.returncode == 2 and out == ""
     assert option in err and err.count("\n") == 1 and "Traceback" not in err
+    assert says in err, err
 
 
 def test_send_cli_ctrl_c_while_connecting_is_130_without_a_traceback(tmp_path, job):
