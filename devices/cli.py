@@ -179,6 +179,11 @@ def _send(args: argparse.Namespace) -> int:
         from .driver import pack_job
         from .errors import DeviceError
 
+        if not args.no_compress:  # numba's native modules load here, not mid-job
+            from .packbits import load_kernels
+
+            load_kernels()
+
     try:
         packed = pack_job(args.folder)
     except ValueError as exc:  # SeparationFolderError is a ValueError

@@ -492,6 +492,32 @@ class Link:
         """Wait until every message sent (on either lane) has been acknowledged by the peer."""
         self._wait(lambda: not any(lane.pending or lane.unacked for lane in self._lanes), timeout, "flush")
 
+    def wait_for(self, predicate: Callable[[], bool], timeout: float | None = None) -> bool:
+        """Wait until ``predicate()`` holds (e.g. ``lambda: not link.connected``); its value.
+
+        The predicate is evaluated under the link's lock, at once and again whenever the link
+        changes state, acknowledges or delivers (and at least every ``tick``); ``False`` when
+        ``timeout`` passes first. For callers that wait on the link's state rather than on a
+        message (tests, a supervisor); not from the polling thread, whose own work it awaits.
+        """
+        if threading.get_ident() == self._polling_thread:
+            raise RuntimeError("link wait_for: cannot wait from the polling thread (an on_message/on_connect callback)")
+        deadline = None if timeout is None else time.monotonic() + timeout
+        with self._cond:
+            while not predicate():
+                remaining = None if deadline is None else deadline - time.monotonic()
+                if remaining is not None and remaining <= 0:
+                    return False
+                if self._thread is None or not self._thread.is_alive():
+                    self._cond.release()  # an unthreaded link makes progress only by polling
+                    try:
+                        self.poll(self.tick if remaining is None else min(remaining, self.tick))
+                    finally:
+                        self._cond.acquire()
+                else:
+                    self._cond.wait(self.tick if remaining is None else min(remaining, self.tick))
+            return True
+
     def receive(self, timeout: float | None = None) -> Any:
         """Queue mode: the next delivered message, control lane first, in order within a lane.
 

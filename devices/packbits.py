@@ -3,8 +3,10 @@
 A header byte ``h`` read as signed 8-bit: ``0..127`` copies the next ``h + 1`` bytes,
 ``-127..-1`` repeats the next byte ``1 - h`` times, ``-128`` is a no-op. Worst-case
 expansion is one header byte per 128 input bytes. The byte loops are numba kernels
-(compiled once, cached), releasing the interpreter lock so the driver can compress one band
-while the link sends another.
+(:mod:`devices._packbits_kernels`, compiled once, cached), releasing the interpreter lock so
+the driver can compress one band while the link sends another. They are imported at the first
+:func:`encode` or :func:`decode` (or :func:`load_kernels`), not with this module: importing
+the driver does not load numba, which a host that sends uncompressed bands never needs.
 
 References
 ----------
@@ -13,10 +15,28 @@ Apple Computer, "Understanding PackBits", Technical Note TN1023 (1996).
 
 from __future__ import annotations
 
-import numpy as np
-from numba import njit
+import importlib
+from types import ModuleType
 
-__all__ = ["PackBitsError", "encode", "decode", "max_encoded_size"]
+import numpy as np
+
+__all__ = ["PackBitsError", "encode", "decode", "max_encoded_size", "load_kernels"]
+
+
+def load_kernels() -> ModuleType:
+    """Import (and on first use compile or load from cache) the numba kernels; they are returned.
+
+    Called by :func:`encode` and :func:`decode`; call it first where the import must happen
+    at a known moment (the devices CLI, while Ctrl-C is held: numba's native modules must not
+    be interrupted halfway through their initialisation).
+    """
+    global _KERNELS
+    if _KERNELS is None:  # the import lock makes a concurrent first call wait, not import twice
+        _KERNELS = importlib.import_module("devices._packbits_kernels")
+    return _KERNELS
+
+
+_KERNELS: ModuleType | None = None
 
 
 class PackBitsError(ValueError):
@@ -38,7 +58,7 @@ def encode(data: bytes | bytearray | memoryview) -> bytes:
     src = np.frombuffer(bytes(data), dtype=np.uint8)
     # 2n + 1 bounds any output (every byte a 1-byte literal), so the kernel never overruns.
     out = np.empty(2 * src.size + 1, dtype=np.uint8)
-    used = _encode_kernel(src, out)
+    used = load_kernels().encode_kernel(src, out)
     return out[:used].tobytes()
 
 
@@ -60,15 +80,16 @@ def decode(data: bytes | bytearray | memoryview, expected_size: int | None = Non
     """
     src = np.frombuffer(bytes(data), dtype=np.uint8)
     n = src.size
+    kernels = load_kernels()
     if expected_size is None:
-        status, offset, size = _decode_kernel(src, np.empty(0, dtype=np.uint8), False)
+        status, offset, size = kernels.decode_kernel(src, np.empty(0, dtype=np.uint8), False)
         _raise_for(status, offset, src, None)
     else:
         if expected_size < 0:
             raise ValueError(f"expected_size: {expected_size} is negative")
         size = expected_size
     out = np.empty(size, dtype=np.uint8)
-    status, offset, produced = _decode_kernel(src, out, True)
+    status, offset, produced = kernels.decode_kernel(src, out, True)
     _raise_for(status, offset, src, expected_size)
     if produced != size:
         raise PackBitsError(
@@ -77,84 +98,16 @@ def decode(data: bytes | bytearray | memoryview, expected_size: int | None = Non
     return out.tobytes()
 
 
-_OK, _LITERAL_TRUNCATED, _REPEAT_TRUNCATED, _OVERFLOW = 0, 1, 2, 3
-
-
 def _raise_for(status: int, offset: int, src: np.ndarray, expected_size: int | None) -> None:
-    if status == _OK:
+    k = load_kernels()  # its status codes
+    if status == k.OK:
         return
-    if status == _LITERAL_TRUNCATED:
+    if status == k.LITERAL_TRUNCATED:
         count = int(src[offset]) + 1
         raise PackBitsError(
             f"packbits: literal packet at byte offset {offset} needs {count} bytes, "
             f"only {src.size - offset - 1} remain"
         )
-    if status == _REPEAT_TRUNCATED:
+    if status == k.REPEAT_TRUNCATED:
         raise PackBitsError(f"packbits: repeat packet at byte offset {offset} lacks its byte")
     raise PackBitsError(f"packbits: packet at byte offset {offset} decodes past the expected {expected_size} bytes")
-
-
-@njit(cache=True, nogil=True)
-def _encode_kernel(src: np.ndarray, out: np.ndarray) -> int:  # pragma: no cover - compiled
-    n = src.size
-    o = 0
-    i = 0
-    lit = 0  # start of the pending literal bytes
-    while i < n:
-        b = src[i]
-        j = i + 1
-        while j < n and src[j] == b and j - i < 128:
-            j += 1
-        if j - i >= 3:
-            o = _flush_literal(src, lit, i, out, o)
-            out[o] = 257 - (j - i)  # header -(run - 1) as an unsigned byte
-            out[o + 1] = b
-            o += 2
-            lit = j
-        i = j
-    return _flush_literal(src, lit, n, out, o)
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _flush_literal(src: np.ndarray, start: int, end: int, out: np.ndarray, o: int) -> int:  # pragma: no cover
-    while start < end:
-        m = min(128, end - start)
-        out[o] = m - 1
-        out[o + 1 : o + 1 + m] = src[start : start + m]
-        o += 1 + m
-        start += m
-    return o
-
-
-@njit(cache=True, nogil=True)
-def _decode_kernel(src: np.ndarray, out: np.ndarray, write: bool) -> tuple[int, int, int]:  # pragma: no cover
-    """Decode into ``out`` (or, if not ``write``, only measure); (status, offset, produced)."""
-    n = src.size
-    limit = out.size
-    o = 0
-    i = 0
-    while i < n:
-        h = src[i]
-        if h < 128:
-            count = h + 1
-            if i + 1 + count > n:
-                return _LITERAL_TRUNCATED, i, o
-            if write:
-                if o + count > limit:
-                    return _OVERFLOW, i, o
-                out[o : o + count] = src[i + 1 : i + 1 + count]
-            o += count
-            i += 1 + count
-        elif h == 128:
-            i += 1
-        else:
-            count = 257 - h
-            if i + 1 >= n:
-                return _REPEAT_TRUNCATED, i, o
-            if write:
-                if o + count > limit:
-                    return _OVERFLOW, i, o
-                out[o : o + count] = src[i + 1]
-            o += count
-            i += 2
-    return _OK, 0, o

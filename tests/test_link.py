@@ -411,9 +411,8 @@ def test_retries_exhausted_fail_the_host(links):
 def test_idle_silent_peer_is_detected_by_keepalive(links):
     host, device = connected_pair(links, host_kwargs={"keepalive": 0.05, "dead_after": 0.3})
     device.close()
-    deadline = time.monotonic() + 3
-    while host.connected and time.monotonic() < deadline:
-        time.sleep(0.02)
+    # woken by the link's own state change; 30 s only bounds a broken keepalive
+    assert host.wait_for(lambda: not host.connected, timeout=30)
     assert host.state == LinkState.FAILED and "peer silent" in str(host.failure)
 
 
@@ -443,12 +442,29 @@ def test_device_send_without_a_session(links):
         device.send(StatusEvent(), timeout=5)
 
 
+def test_wait_for_wakes_on_the_state_change_and_refuses_the_polling_thread(links):
+    host, device = connected_pair(links)
+    assert not device.wait_for(lambda: not device.connected, timeout=0.05)  # nothing happened
+    errors: list = []
+    device.on_message = lambda msg: errors.append(_raised(lambda: device.wait_for(lambda: True, 1)))
+    host.send(StatusQuery(), timeout=5)
+    host.flush(timeout=5)
+    assert device.wait_for(lambda: bool(errors), timeout=30)
+    assert isinstance(errors[0], RuntimeError) and "polling thread" in str(errors[0])
+
+
+def _raised(call):
+    try:
+        call()
+    except Exception as exc:  # noqa: BLE001 - returned for the assertion
+        return exc
+    return None
+
+
 def test_host_close_tells_the_device(links):
     host, device = connected_pair(links)
     host.close()
-    deadline = time.monotonic() + 3
-    while device.connected and time.monotonic() < deadline:
-        time.sleep(0.01)
+    assert device.wait_for(lambda: not device.connected, timeout=30)
     assert device.state == LinkState.UNCONNECTED
 
 
@@ -500,19 +516,19 @@ def test_rto_bounds_and_granularity():
 
 def test_waiting_from_a_callback_is_an_error_not_a_hang(links):
     seen: list = []
+    answered = threading.Event()
 
     def on_message(msg):
         try:
             device.receive(timeout=1)  # nothing queued: only this thread could deliver it
         except RuntimeError as exc:
             seen.append(str(exc))
+        answered.set()  # also after a wrong outcome: the assertion below says which
 
     host, device = connected_pair(links, device_kwargs={"on_message": on_message})
     host.send(StatusQuery(), timeout=5)
     host.flush(timeout=5)
-    deadline = time.monotonic() + 5
-    while not seen and time.monotonic() < deadline:
-        time.sleep(0.01)
+    assert answered.wait(timeout=30)
     assert seen and "polling thread" in seen[0]
 
 

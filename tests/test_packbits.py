@@ -116,3 +116,19 @@ def test_accepts_any_buffer():
     assert decode(bytearray(encode(data))) == bytes(data)
     with pytest.raises(ValueError, match="expected_size"):
         decode(b"", expected_size=-1)
+
+
+def test_the_driver_loads_numba_only_for_the_first_compressed_band():
+    # A fresh interpreter (this one has numba loaded): importing the driver does not import
+    # numba; the first encode does, and the kernels then round-trip.
+    import subprocess
+    import sys
+
+    code = ("import sys, devices.driver\n"
+            "before = 'numba' in sys.modules\n"
+            "from devices import packbits\n"
+            "data = bytes(300) + bytes(range(256))\n"
+            "ok = packbits.decode(packbits.encode(data), len(data)) == data\n"
+            "print(before, 'numba' in sys.modules, ok)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
+    assert out.stdout.split() == ["False", "True", "True"], out.stdout + out.stderr

@@ -203,8 +203,10 @@ def test_device_side_imports_do_not_load_numba():
     import subprocess
     import sys
 
+    # devices.driver and its PackBits module too: the compiled kernels load at the first
+    # compressed band (devices.packbits.load_kernels), not with the driver.
     code = ("import sys, devices, sim, halftone, halftone.folder, sim.printer, sim.__main__, devices.messages, "
-            "devices.link, devices.transport\n"
+            "devices.link, devices.transport, devices.driver, devices.packbits, devices.cli\n"
             "heavy = sorted(m for m in ('numba', 'scipy', 'halftone.kernels', 'halftone.diffuse') if m in sys.modules)\n"
             "print(','.join(heavy))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
