@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gamut.cli import ArgumentParser, run_command
+from gamut.cli import ArgumentParser, check_memory, run_command
 from gamut.inks import InkSet, load_inkset
 from gamut.metric import get_metric
 from gamut.proofsheet import LIGHT_LABELS, MIN_TILE, Tile, render_cylinder_tile, write_sheet
@@ -298,6 +298,12 @@ def build_figure(number: int, size: int = 32, seed: int = 0) -> FigureSheet:
     raise KeyError(f"figure {number}: not one of 9, 10, 11, 12, 13")
 
 
+#: Bytes per case pixel (``--size`` squared) a figure needs at most: the peak RSS of figures 9
+#: and 12 grew by 13.5 and 18.3 kB a pixel from 16 to 48 px (above ~100 MB of solvers and
+#: sheets), doubled as :data:`gamut.compare.MEMORY_PER_PIXEL` is.
+MEMORY_PER_PIXEL = 40_000
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = ArgumentParser(prog="python -m gamut.figures", description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, required=True, help="output folder (created)")
@@ -317,6 +323,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.size < 8:
         print("--size must be at least 8", file=sys.stderr)
         return 2
+    if any(n not in MERL_FIGURES for n in numbers):  # figures 4-7 do not use --size
+        status = run_command("python -m gamut.figures",
+                             lambda: check_memory(MEMORY_PER_PIXEL * args.size ** 2, f"--size {args.size}"))
+        if status:
+            return status
     try:
         args.out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:  # a file of that name, no permission
