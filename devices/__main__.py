@@ -1,10 +1,15 @@
 """Command line: ``python -m devices send|status|abort|list`` (see :mod:`devices.cli`)."""
 # The first statement is the guard: a Ctrl-C while the command loads (numpy, pyserial) is
 # exit 130 and one line from here on. Before it, the interpreter itself is starting (runpy,
-# site) and no code of the project can catch the signal.
+# site) and no code of the project can catch the signal. Once devices.interrupts is
+# installed, a Ctrl-C is only recorded (never raised inside an import) and acted on at the
+# command's first wait.
 try:
     import sys
 
+    from devices import interrupts
+
+    interrupts.install()
     from devices.cli import main
 except KeyboardInterrupt:
     import signal

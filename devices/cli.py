@@ -5,8 +5,9 @@ printer confirmed the whole job (``JOB_DONE`` with matching totals). ``status`` 
 printer's state and the job it holds; ``abort`` drops that job (one a crashed or interrupted
 host left behind, which keeps the printer busy). Exit status, for every subcommand: 0 done,
 1 the printer failed the job or could not be reached (the environment), 2 bad input (an
-option, the folder), 130 interrupted (Ctrl-C, at any moment). Errors are one line on stderr,
-naming the option, file or port; never a traceback.
+option, the folder), 130 interrupted (Ctrl-C, at any moment: :mod:`devices.interrupts`
+records it, the driver acts on it at its next wait and aborts the job it was sending). Errors
+are one line on stderr, naming the option, file or port; never a traceback.
 """
 
 from __future__ import annotations
@@ -16,10 +17,11 @@ import json
 import math
 import signal
 import sys
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from dataclasses import asdict
 from pathlib import Path
+
+from . import interrupts
 
 __all__ = ["main", "build_parser", "ProgressPrinter", "EXIT_OK", "EXIT_FAILED", "EXIT_USAGE",
            "EXIT_INTERRUPTED"]
@@ -132,29 +134,9 @@ class _Failure(Exception):
         self.status = status
 
 
-@contextmanager
-def _interrupts_held() -> Iterator[None]:
-    """Hold Ctrl-C while the driver's native modules load, then deliver it here.
-
-    A SIGINT that lands inside a C extension's module initialisation can abort the process
-    (OpenImageIO's nanobind: "Critical nanobind error", exit -6), and one that lands in a
-    finalizer running meanwhile is dropped by CPython ("Exception ignored in ... __del__"),
-    after which the CLI went on connecting. Blocked, the signal stays pending;
-    ``pthread_sigmask`` runs the Python handler as it unblocks, so the KeyboardInterrupt
-    comes from one known line. Threads the imports start (OpenBLAS) inherit the mask and
-    never take the signal from the main thread.
-    """
-    held = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-    try:
-        yield
-    finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, held)
-
-
 def _connect(args: argparse.Namespace, **options: object):
-    with _interrupts_held():
-        from .driver import Printer
-        from .errors import DeviceError
+    from .driver import Printer
+    from .errors import DeviceError
 
     transport_options = {"baud": args.baud} if args.baud else {}
     try:
@@ -175,14 +157,14 @@ def _interrupted(what: str) -> int:
 
 
 def _send(args: argparse.Namespace) -> int:
-    with _interrupts_held():
-        from .driver import pack_job
-        from .errors import DeviceError
+    from .driver import pack_job
+    from .errors import DeviceError
 
-        if not args.no_compress:  # numba's native modules load here, not mid-job
-            from .packbits import load_kernels
+    if not args.no_compress:  # numba loads here, before the job, not at its first band
+        from .packbits import load_kernels
 
-            load_kernels()
+        load_kernels()
+    interrupts.check()  # one that came while the modules loaded: nothing was sent
 
     try:
         packed = pack_job(args.folder)
@@ -212,6 +194,8 @@ def _send(args: argparse.Namespace) -> int:
         raise _Failure(f"{exc}" + (f"; {left}" if left else ""), EXIT_FAILED) from None
     finally:
         printer.close()
+    if interrupts.requested():  # after the job's last wait: it printed, but the user asked to stop
+        return _interrupted(f"job {result.job_id} had printed and was confirmed")
     if not args.quiet:
         levels = ", ".join(f"{ink} {level}%" for ink, level in result.ink_levels.items() if level != 255)
         print(f"job {result.job_id} confirmed: {result.pass_count} passes, {result.rows} rows, "
@@ -319,8 +303,12 @@ _COMMANDS = {"send": _send, "status": _status, "abort": _abort, "list": _list}
 def main(argv: list[str] | None = None) -> int:
     """Run a subcommand; returns the exit status (usage errors exit 2 through argparse)."""
     try:
+        interrupts.check()
         args = build_parser().parse_args(argv)
-        return _COMMANDS[args.command](args)
+        status = _COMMANDS[args.command](args)
+        if status != EXIT_INTERRUPTED:  # (the command said so already)
+            interrupts.check()  # one that came after the command's last wait still ends in 130
+        return status
     except KeyboardInterrupt:  # anywhere else: reading the folder, reaching the printer
         return _interrupted("nothing was sent" if "send" in (argv or sys.argv[1:2]) else "no change made")
     except _Failure as exc:

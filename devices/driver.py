@@ -42,7 +42,7 @@ import OpenImageIO as oiio
 
 from halftone.folder import SeparationFolder, SeparationFolderError, read_job, read_separations
 
-from . import packbits
+from . import interrupts, packbits
 from .errors import DeviceError, LinkFailed, PrinterError, TransportError
 from .link import Link
 from .messages import (
@@ -503,6 +503,7 @@ class Printer:
                 raise _Lost(str(exc)) from exc
 
     def _next_message(self, timeout: float) -> Message | None:
+        interrupts.check()  # every wait of the driver for the device passes here
         try:
             item = self._inbox.get(timeout=timeout)
         except queue.Empty:
@@ -881,21 +882,26 @@ class Printer:
             return
         deadline = time.monotonic() + ABORT_WAIT
         try:
-            link.send(Abort(run.job_id, ErrorCode.ABORTED), timeout=ABORT_WAIT)
-            while (remaining := deadline - time.monotonic()) > 0:
-                try:
-                    m = self._inbox.get(timeout=min(remaining, _EVENT_SLICE))
-                except queue.Empty:
-                    if link.failure is not None:
-                        return
-                    continue
-                if isinstance(m, (JobFailed, JobDone)) and m.job_id == run.job_id \
-                        or isinstance(m, ErrorReply) and m.request_type == Abort.TYPE:
-                    # JOB_FAILED(ABORTED); UNKNOWN_JOB: it never began; JOB_DONE: printed after all.
-                    self.left_behind = None
-                    return
+            with interrupts.held():  # the interrupt that brought us here must not end the abort
+                self._send_abort(link, run, deadline)
         except (DeviceError, TimeoutError, ValueError) as exc:
             log.info("could not abort job %d: %s", run.job_id, exc)
+
+    def _send_abort(self, link: Link, run: _JobRun, deadline: float) -> None:
+        """Send ``ABORT`` and wait until ``deadline`` for the device to confirm it."""
+        link.send(Abort(run.job_id, ErrorCode.ABORTED), timeout=ABORT_WAIT)
+        while (remaining := deadline - time.monotonic()) > 0:
+            try:
+                m = self._inbox.get(timeout=min(remaining, _EVENT_SLICE))
+            except queue.Empty:
+                if link.failure is not None:
+                    return
+                continue
+            if isinstance(m, (JobFailed, JobDone)) and m.job_id == run.job_id \
+                    or isinstance(m, ErrorReply) and m.request_type == Abort.TYPE:
+                # JOB_FAILED(ABORTED); UNKNOWN_JOB: it never began; JOB_DONE: printed after all.
+                self.left_behind = None
+                return
 
     def _with_reconnect(self, action: Callable[[], Message], run: _JobRun, deadline: float | None) -> Message:
         while True:
@@ -984,6 +990,7 @@ class Printer:
             except (TransportError, LinkFailed, TimeoutError, _Lost, DeviceProtocolError) as exc:
                 last = exc
                 self._drop_link()
+                interrupts.check()
                 time.sleep(_RECONNECT_PAUSE)
         self._drop_link()
         if deadline is not None and time.monotonic() >= deadline and give_up == deadline:

@@ -40,6 +40,7 @@ from collections.abc import Collection, Iterable
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
+from . import interrupts
 from .errors import LinkFailed, NotConnected  # defined there, re-exported here
 from .frame import (
     FLAG_ACK_REQUESTED, FLAG_CONTROL, MAX_PAYLOAD, OVERHEAD, Frame, FrameKind, FrameParser, encode_frame,
@@ -505,6 +506,7 @@ class Link:
         deadline = None if timeout is None else time.monotonic() + timeout
         with self._cond:
             while not predicate():
+                interrupts.check()
                 remaining = None if deadline is None else deadline - time.monotonic()
                 if remaining is not None and remaining <= 0:
                     return False
@@ -675,6 +677,7 @@ class Link:
             raise RuntimeError(f"link {what}: cannot wait from the polling thread (an on_message/on_connect callback)")
         deadline = None if timeout is None else time.monotonic() + timeout
         while True:
+            interrupts.check()  # Ctrl-C of a command (devices.interrupts): ends the wait here
             with self._lock:
                 if fail_first:
                     self._raise_if_dead()

@@ -5,6 +5,9 @@
 try:
     import sys
 
+    from devices import interrupts  # Ctrl-C recorded from here on, acted on at known points
+
+    interrupts.install()
     from sim.cli import main
 except KeyboardInterrupt:
     import sys

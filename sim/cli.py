@@ -19,6 +19,8 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+from devices import interrupts
+
 from .faults import parse_faults
 from .printer import DEFAULT_INKS, SimConfig, SimPrinter
 
@@ -123,13 +125,21 @@ def _serve(args: argparse.Namespace) -> int:
         server.stop()
 
     signal.signal(signal.SIGTERM, stop)
-    signal.signal(signal.SIGINT, stop)
+    # Ctrl-C is recorded by devices.interrupts (installed by python -m sim): serving, it stops
+    # the server; one that came during start-up, before this line, is exit 130 just below.
+    interrupts.on_interrupt(server.stop)
+    try:
+        interrupts.check()
+    except KeyboardInterrupt:
+        server.cleanup()
+        raise
     signal.signal(signal.SIGUSR1, lambda signum, frame: printer.service())
 
     def ready(path: Path) -> None:
         print(path, flush=True)
 
-    server.serve(ready)
+    with interrupts.held():  # serving, Ctrl-C stops the server (above); the link's waits go on
+        server.serve(ready)
     return 0
 
 
@@ -139,6 +149,7 @@ class _Environment(Exception):
 
 def main(argv: list[str] | None = None) -> int:
     try:
+        interrupts.check()
         args = build_parser().parse_args(argv)
         logging.basicConfig(level=logging.INFO if getattr(args, "verbose", False) else logging.WARNING,
                             format="sim: %(message)s", stream=sys.stderr)

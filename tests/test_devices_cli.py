@@ -185,13 +185,21 @@ def _wait_for_line(proc: subprocess.Popen, text: str) -> None:
             return
 
 
-def test_ctrl_c_mid_job_aborts_it_and_the_next_job_prints(tmp_path, slow_job, job):
+# (the line the CLI prints when the interrupt comes, how many Ctrl-Cs): streaming bands;
+# all passes sent, waiting for JOB_DONE; two at once (the second lands in the give-up path,
+# which must still abort the job). The driver acts on a recorded interrupt at its next wait
+# (devices.interrupts), so each ends the same way.
+@pytest.mark.parametrize("at, signals", [("pass 2/5", 1), ("waiting for the printer", 1), ("pass 2/5", 2)],
+                         ids=["streaming", "waiting-for-job-done", "twice"])
+def test_ctrl_c_mid_job_aborts_it_and_the_next_job_prints(tmp_path, slow_job, job, at, signals):
     record = tmp_path / "rec"
-    with SimProcess("--record", record, "--row-time", "0.002") as sim:
+    # 10 ms a row: the printer is still printing the 3000 rows when the host has sent them all
+    with SimProcess("--record", record, "--row-time", "0.01") as sim:
         proc = subprocess.Popen([sys.executable, "-m", "devices", "send", "--port", sim.path, str(slow_job)],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        _wait_for_line(proc, "pass 2/5")
-        proc.send_signal(signal.SIGINT)
+        _wait_for_line(proc, at)
+        for _ in range(signals):
+            proc.send_signal(signal.SIGINT)
         code, err = _finish(proc)
         assert code == 130 and "Traceback" not in err
         assert err.strip().splitlines()[-1].endswith("aborted on the printer"), err
@@ -413,6 +421,21 @@ def test_sim_ctrl_c_at_start_up_is_never_a_traceback_of_ours(tmp_path, delay):
     assert code in (0, 130), (code, err)
     assert err == ("" if code == 0 else "python -m sim: interrupted\n")
     assert not link.exists()
+
+
+def test_sim_ctrl_c_while_a_host_streams_stops_it_cleanly(tmp_path, slow_job):
+    # The simulator's main thread is inside its link's waits mid-job: Ctrl-C stops the server
+    # (exit 0, link removed), it does not raise out of a wait (it was exit 130 there).
+    with SimProcess("--link", tmp_path / "tty", "--row-time", "0.01") as sim:
+        proc = subprocess.Popen([sys.executable, "-m", "devices", "send", "--reconnect-timeout", "1",
+                                 "--port", sim.path, str(slow_job)],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        _wait_for_line(proc, "pass 2/5")
+        sim.signal(signal.SIGINT)
+        assert sim.proc.wait(DEADLINE) == 0
+        assert sim.log() == "" and not (tmp_path / "tty").exists()
+        code, err = _finish(proc)
+    assert code == 1 and "Traceback" not in err  # the host lost its printer: exit 1, said so
 
 
 def test_sim_ctrl_c_while_serving_stops_it_cleanly(tmp_path):
