@@ -7,7 +7,10 @@ Modules (one thing each):
 - :mod:`.config`: the TOML config and its embedded default.
 - :mod:`.journal`: the SQLite job journal (WAL, ``synchronous=FULL``, versioned schema).
 - :mod:`.spool`: the spool folder and its durable writes.
+- :mod:`.executor`: where jobs are prepared: the executor interface and the local one.
 - :mod:`.workers`: the worker processes that validate, map and halftone.
+- :mod:`.dask_executor`: jobs prepared on a Dask cluster (``docs/scale-out.md``).
+- :mod:`.tasks`: the job stages as the cluster's tasks (bytes in, packed planes out).
 - :mod:`.printers`: one thread per printer, owning its device; device conditions -> IPP reasons.
 - :mod:`.engine`: :class:`~printerd.daemon.engine.Engine`, the jobs and printers, thread-safe.
 - :mod:`.api`: the HTTP/JSON API on a Unix socket (aiohttp), specified in ``docs/api.md``.
