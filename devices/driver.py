@@ -40,7 +40,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import OpenImageIO as oiio
 
-from halftone.folder import SeparationFolder, SeparationFolderError, read_job, read_separations
+from halftone.folder import (GrowingReader, SeparationFolder, SeparationFolderError, read_job,
+                             read_separations)
 
 from . import interrupts, packbits
 from .errors import DeviceError, LinkFailed, PrinterError, TransportError
@@ -57,7 +58,7 @@ from .sizing import BAND_HEADER_SIZE, BandSizer  # re-exported: band sizing live
 __all__ = [
     "DeviceError", "PrinterError", "DeviceProtocolError", "JobRejectedError", "JobFailedError",
     "JobAbortedError", "RibbonOutError", "JamError", "JobLostError", "ConnectionLostError",
-    "PrinterBusyError", "Progress", "JobResult", "PackedJob", "pack_job", "Printer", "BandSizer",
+    "PrinterBusyError", "Progress", "JobResult", "PackedJob", "pack_job", "GrowingJob", "Printer", "BandSizer",
     "BAND_HEADER_SIZE", "ABORT_WAIT",
 ]
 
@@ -81,6 +82,8 @@ _RECONNECT_PAUSE = 0.2
 _HANDSHAKE_GRACE = 5.0
 #: Seconds a host that gives up on a job waits for the device to confirm its ``ABORT``.
 ABORT_WAIT = 5.0
+#: Seconds per wait for the next rows of a growing folder (the link is serviced meanwhile).
+_ROWS_SLICE = 0.01
 
 
 class DeviceProtocolError(PrinterError):
@@ -258,6 +261,80 @@ class PackedJob:
     @property
     def byte_count(self) -> int:
         return self.stride * self.height * len(self.inks)
+
+    def rows_ready(self) -> int:
+        """Rows of every pass there to send: all of them."""
+        return self.height
+
+
+class GrowingJob:
+    """A job sent from a growing separation folder while it is written.
+
+    The interface :meth:`Printer.print_job` uses of a :class:`PackedJob`, read from a
+    :class:`halftone.folder.GrowingReader`: :meth:`rows_ready` picks up the bands that have
+    appeared, and the driver waits (servicing the link) for rows not there yet. The CRCs
+    are computed once all rows are there (the driver needs them at the end of the first
+    pass at the earliest, when every row of every ink is there: bands carry all inks).
+
+    Parameters
+    ----------
+    folder : path
+        A growing folder (its ``growing.json`` written).
+    check : callable, optional
+        Called each time the driver waits for rows; an exception it raises ends
+        :meth:`Printer.print_job` like any other (the caller's way to stop waiting for a
+        writer that will not finish).
+
+    Raises
+    ------
+    SeparationFolderError
+        No header or a bad one.
+    ValueError
+        A dpi that is not whole dots per inch.
+    """
+
+    def __init__(self, folder: "str | os.PathLike", check: Callable[[], object] | None = None) -> None:
+        self.reader = GrowingReader(folder)
+        dpi = self.reader.dpi
+        if any(d != int(d) or not 0 < d < 65536 for d in dpi):
+            raise ValueError(f"separation folder dpi {dpi}: the protocol needs whole numbers 1..65535")
+        self.inks = self.reader.print_order
+        self.width, self.height = self.reader.width, self.reader.height
+        self.dpi = (int(dpi[0]), int(dpi[1]))
+        self.rows = [self.reader.packed(i) for i in range(len(self.inks))]
+        self.check = check
+        self._crcs: tuple[int, ...] | None = None
+
+    stride = PackedJob.stride
+    byte_count = PackedJob.byte_count
+
+    def rows_ready(self) -> int:
+        """Rows of every pass there to send (reads the bands that have appeared)."""
+        return self.reader.poll()
+
+    def waiting(self) -> None:
+        """The driver waits for rows: the caller's ``check`` may end the job."""
+        if self.check is not None:
+            self.check()
+
+    def _all_crcs(self) -> tuple[int, ...]:
+        if self._crcs is None:
+            if self.rows_ready() < self.height:
+                raise RuntimeError("growing job: CRCs asked for before every row is there")
+            self._crcs = tuple(zlib.crc32(r) for r in self.rows)
+        return self._crcs
+
+    @property
+    def pass_crcs(self) -> tuple[int, ...]:
+        return self._all_crcs()
+
+    @property
+    def job_crc(self) -> int:
+        crc = 0
+        for r in self.rows:
+            crc = zlib.crc32(r, crc)
+        self._all_crcs()
+        return crc
 
 
 def pack_job(job: "SeparationFolder | str | os.PathLike") -> PackedJob:
@@ -817,7 +894,7 @@ class Printer:
             raise ValueError(f"timeout: {timeout!r} is not a positive number of seconds")
         if self.link is None:
             raise ConnectionLostError(f"{self.url}: not connected")
-        packed = job if isinstance(job, PackedJob) else pack_job(job)
+        packed = job if isinstance(job, (PackedJob, GrowingJob)) else pack_job(job)
         self._check_job(packed)
         self.left_behind = None
         job_id = job_id if job_id is not None else (secrets.randbits(32) or 1)
@@ -917,6 +994,7 @@ class Printer:
         assert link is not None
         sizer = BandSizer(self._band_rows(p.stride, band_rows), p.stride, link.peer_window)
         started, wire_at_start = time.monotonic(), run.wire_bytes
+        ready = p.rows_ready()
         for i in range(start_pass, len(p.inks)):
             run.pass_index = i
             first = start_row if i == start_pass else 0
@@ -933,6 +1011,9 @@ class Printer:
                 rate = (run.wire_bytes - wire_at_start) / elapsed if elapsed > _RATE_AFTER else None
                 y1 = min(p.height, y0 + sizer.update(link.stats.retransmissions, link.stats.data_transmissions,
                                                       link.stats.data_wire_bytes, rate))
+                if ready < y1:  # a growing folder: send what is there, wait for the first row
+                    ready = self._await_rows(run, y0 + 1, deadline)
+                    y1 = min(y1, ready)
                 raw = plane[y0:y1].tobytes()
                 data, method = raw, Compression.NONE
                 if compress:
@@ -957,6 +1038,19 @@ class Printer:
         run.pass_index = len(p.inks) - 1
         self._send(JobEnd(run.job_id, len(p.inks), p.job_crc))
         self._report("waiting", "all passes sent; waiting for the printer to finish")
+
+    def _await_rows(self, run: _JobRun, rows: int, deadline: float | None) -> int:
+        """Wait until a growing job has ``rows`` rows, servicing the link; return what it has."""
+        p = run.packed
+        while (ready := p.rows_ready()) < rows:
+            p.waiting()
+            self._service(_ROWS_SLICE)  # acknowledgements, events, abort and resume
+            link = self.link
+            if link is None or link.failure is not None:
+                raise _Lost(str(link.failure) if link is not None else "not connected")
+            self._check_run()
+            _check_deadline(deadline)
+        return ready
 
     def _wait_done(self, run: _JobRun, deadline: float | None) -> JobDone:
         while run.done is None:
@@ -1025,6 +1119,8 @@ class Printer:
 
     def _continue(self, run: _JobRun, state: JobStateReply) -> tuple[int, int, JobDone | None]:
         """Where to go on with a job the device holds in ``state``: (pass, row, JOB_DONE if printed)."""
+        if state.state in (JobState.FAILED, JobState.DONE):
+            self._await_rows(run, run.packed.height, None)  # JOB_END carries the job's CRC
         if state.state == JobState.FAILED:
             reply = self._request(JobEnd(run.job_id, len(run.packed.inks), run.packed.job_crc),
                                   (JobFailed, JobDone))

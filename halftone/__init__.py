@@ -29,8 +29,8 @@ import importlib
 import sys
 import types
 
-from .folder import (PHYSICAL_INKS, SeparationFolder, SeparationFolderError, SeparationWriter,
-                     iter_bands, read_job, read_separations, replacing_folder,
+from .folder import (PHYSICAL_INKS, GrowingReader, GrowingWriter, SeparationFolder,
+                     SeparationFolderError, SeparationWriter, iter_bands, read_job, read_separations, replacing_folder,
                      write_separations)
 from .inkstacks import InkStacks, check_inkset, empty_composite, stack_membership
 
@@ -78,6 +78,8 @@ __all__ = [
     "separations",
     "check_weights",
     "PHYSICAL_INKS",
+    "GrowingReader",
+    "GrowingWriter",
     "SeparationFolder",
     "SeparationFolderError",
     "SeparationWriter",

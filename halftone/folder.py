@@ -23,6 +23,13 @@ the simulated printer records, so that the three can be compared bit for bit::
 
 Each TIFF is single-channel, 1 bit per sample, MinIsBlack, zip-compressed: a set bit is a
 dot of that ink. Planes are read and written through OpenImageIO.
+
+A *growing folder* (:class:`GrowingWriter`, :class:`GrowingReader`) is a separation folder
+written in place with a header (``growing.json``) and each band's packed rows
+(``rows/<first row>.bits``) published as it is written, so that a reader (the daemon's
+printer) can send the first pass while the rest is halftoned; ``job.json``, written last,
+still says the folder is complete, and readers of complete folders ignore the extra files.
+The contract is in ``docs/halftone.md``, "Growing folders".
 """
 
 from __future__ import annotations
@@ -54,6 +61,9 @@ __all__ = [
     "read_job",
     "iter_bands",
     "replacing_folder",
+    "GrowingWriter",
+    "GrowingReader",
+    "GROWING_FORMAT",
 ]
 
 #: The physical inks of the reference printer, in print order (foils first, the clear finish
@@ -272,6 +282,7 @@ class SeparationWriter:
                 f"{self.folder}: {self.rows_written} of {self.height} rows written; "
                 "the folder is left without job.json")
         self._close_outputs()
+        self._before_manifest()
         manifest = {
             "format": FORMAT,
             "version": VERSION,
@@ -282,10 +293,14 @@ class SeparationWriter:
             "inks": {name: f"{name}.tif" for name in self.print_order},
             "metadata": self.metadata,
         }
-        tmp = self.folder / (MANIFEST + ".tmp")
-        tmp.write_text(json.dumps(manifest, indent=2) + "\n")
-        os.replace(tmp, self.folder / MANIFEST)
+        _write_json(self.folder / MANIFEST, manifest, durable=self._durable)
         return self.folder
+
+    #: Whether ``job.json`` is fsynced (with its folder) when written.
+    _durable = False
+
+    def _before_manifest(self) -> None:
+        """Called when every plane is closed, just before ``job.json`` is written."""
 
     def __enter__(self) -> SeparationWriter:
         return self
@@ -295,6 +310,179 @@ class SeparationWriter:
             self.close()
         else:  # leave no manifest: the folder is visibly incomplete
             self._close_outputs()
+
+
+GROWING_FORMAT = "printerd-growing-separations"
+GROWING_VERSION = 1
+GROWING_HEADER = "growing.json"
+GROWING_ROWS = "rows"
+
+
+def _write_json(path: Path, data: Any, *, durable: bool = False) -> None:
+    """Write ``data`` to ``path`` under a temporary name and rename it into place."""
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w") as fh:
+        fh.write(json.dumps(data, indent=2) + "\n")
+        if durable:
+            fh.flush()
+            os.fsync(fh.fileno())
+    os.replace(tmp, path)
+    if durable:
+        _fsync_dir(path.parent)
+
+
+def _band_name(y0: int) -> str:
+    return f"{y0:08d}.bits"
+
+
+class GrowingWriter(SeparationWriter):
+    """Write a separation folder in place so that a reader can follow it band by band.
+
+    A :class:`SeparationWriter` that also writes the growing folder's header
+    (``growing.json``, at once) and each band's rows packed like the wire
+    (``rows/<first row>.bits``, renamed into place when written), and that fsyncs the
+    planes and the folder before ``job.json``, so ``job.json`` present means complete also
+    after a crash. See "Growing folders" in ``docs/halftone.md``; :class:`GrowingReader`
+    reads one. On an exception inside ``with`` the folder is left without ``job.json`` (the
+    caller removes it).
+
+    Parameters
+    ----------
+    As :class:`SeparationWriter`.
+    """
+
+    _durable = True
+
+    def __init__(self, folder: str | os.PathLike, print_order: Any, width: int, height: int,
+                 *, dpi: float | tuple[float, float] = (600, 600),
+                 metadata: Mapping[str, Any] | None = None) -> None:
+        super().__init__(folder, print_order, width, height, dpi=dpi, metadata=metadata)
+        try:
+            self._rows = self.folder / GROWING_ROWS
+            self._rows.mkdir(exist_ok=True)
+            _write_json(self.folder / GROWING_HEADER, {
+                "format": GROWING_FORMAT, "version": GROWING_VERSION, "width": self.width,
+                "height": self.height, "dpi": list(self.dpi), "print_order": list(self.print_order),
+                "metadata": self.metadata})
+        except BaseException:
+            self._close_outputs()
+            raise
+
+    def write_band(self, band: Mapping[str, np.ndarray]) -> None:
+        """Append the next rows (as :meth:`SeparationWriter.write_band`) and publish them."""
+        y0 = self.rows_written
+        super().write_band(band)  # checks the band; the planes get it first
+        packed = np.stack([np.packbits(np.asarray(band[name], dtype=bool), axis=1)
+                           for name in self.print_order])
+        path = self._rows / _band_name(y0)
+        tmp = path.with_name(path.name + ".tmp")
+        with open(tmp, "wb") as fh:
+            fh.write(memoryview(np.ascontiguousarray(packed)).cast("B"))
+        os.replace(tmp, path)
+
+    def _before_manifest(self) -> None:
+        _fsync_tree(self.folder)
+
+
+class GrowingReader:
+    """Follow a growing separation folder (see :class:`GrowingWriter`) band by band.
+
+    Parameters
+    ----------
+    folder
+        A folder with ``growing.json`` (written first by the writer).
+
+    Attributes
+    ----------
+    width, height, dpi, print_order, metadata
+        From the header.
+    stride : int
+        Bytes of a packed row, ``ceil(width / 8)``.
+    rows_available : int
+        Rows of every ink read so far (consecutive from row 0).
+
+    Raises
+    ------
+    SeparationFolderError
+        No header yet, or a malformed one (the message names the file and field).
+    """
+
+    def __init__(self, folder: str | os.PathLike) -> None:
+        self.folder = Path(folder)
+        where = self.folder / GROWING_HEADER
+        try:
+            header = json.loads(where.read_text())
+        except FileNotFoundError:
+            raise SeparationFolderError(f"{where}: missing (not a growing folder, or not begun)") from None
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise SeparationFolderError(f"{where}: not valid JSON: {exc}") from None
+        if not isinstance(header, dict) or header.get("format") != GROWING_FORMAT:
+            raise SeparationFolderError(f"{where}: format: expected {GROWING_FORMAT!r}")
+        if header.get("version") != GROWING_VERSION:
+            raise SeparationFolderError(f"{where}: version: {header.get('version')!r} is not supported "
+                                        f"(this reader knows version {GROWING_VERSION})")
+        width, height = header.get("width"), header.get("height")
+        for key, value in (("width", width), ("height", height)):
+            if not isinstance(value, int) or isinstance(value, bool) or value <= 0:
+                raise SeparationFolderError(f"{where}: {key}: {value!r} must be a positive integer")
+        if width * height > MAX_DOTS:
+            raise SeparationFolderError(f"{where}: width x height = {width} x {height} exceeds the "
+                                        f"limit of {MAX_DOTS} dots")
+        order = header.get("print_order")
+        if not isinstance(order, list) or not order or len(set(map(str, order))) != len(order):
+            raise SeparationFolderError(f"{where}: print_order: must be a non-empty list of distinct inks")
+        for i, name in enumerate(order):
+            _check_ink_name(name, f"{where}: print_order[{i}]")
+        try:
+            self.dpi = _check_dpi(tuple(header.get("dpi")))
+        except (TypeError, SeparationFolderError):
+            raise SeparationFolderError(f"{where}: dpi: {header.get('dpi')!r} must be [x, y], "
+                                        "finite positive numbers") from None
+        self.width, self.height = width, height
+        self.print_order = tuple(order)
+        self.metadata = header.get("metadata") if isinstance(header.get("metadata"), dict) else {}
+        self.stride = (width + 7) // 8
+        self.rows_available = 0
+        self._packed = np.zeros((len(order), height, self.stride), dtype=np.uint8)
+        self._row_bytes = len(order) * self.stride
+
+    def packed(self, ink: int | str) -> np.ndarray:
+        """Ink ``ink``'s (index or name) packed rows, uint8 (height, stride); rows from
+        :attr:`rows_available` on are not there yet (zero)."""
+        i = self.print_order.index(ink) if isinstance(ink, str) else int(ink)
+        return self._packed[i]
+
+    @property
+    def complete(self) -> bool:
+        """Whether the writer has finished (``job.json`` is there) and every row was read."""
+        return self.rows_available == self.height and (self.folder / MANIFEST).is_file()
+
+    def poll(self) -> int:
+        """Read the band files that have appeared since the last call; return
+        :attr:`rows_available`.
+
+        Raises
+        ------
+        SeparationFolderError
+            A band file of a size that is not whole rows, or past the page's height.
+        """
+        while self.rows_available < self.height:
+            path = self.folder / GROWING_ROWS / _band_name(self.rows_available)
+            try:
+                with open(path, "rb") as fh:
+                    data = fh.read()
+            except FileNotFoundError:
+                break
+            rows, extra = divmod(len(data), self._row_bytes)
+            if extra or rows == 0 or self.rows_available + rows > self.height:
+                raise SeparationFolderError(
+                    f"{path}: {len(data)} bytes is not whole rows of {self._row_bytes} bytes "
+                    f"within the page's {self.height} rows")
+            y0 = self.rows_available
+            band = np.frombuffer(data, dtype=np.uint8).reshape(len(self.print_order), rows, self.stride)
+            self._packed[:, y0:y0 + rows] = band
+            self.rows_available = y0 + rows
+        return self.rows_available
 
 
 def write_separations(planes: Mapping[str, np.ndarray], folder: str | os.PathLike,

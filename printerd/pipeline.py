@@ -50,7 +50,7 @@ if TYPE_CHECKING:  # the heavy imports happen when a stage runs, not on import
 
 __all__ = [
     "Cancelled", "MapSettings", "HalftoneSettings", "Mapped", "ProgressCallback", "CancelCheck",
-    "check_document", "load_inkset", "map_document", "halftone_to_folder", "print_folder",
+    "check_document", "load_inkset", "map_document", "halftone_to_folder", "print_folder", "RowStream",
     "STAGES",
 ]
 
@@ -281,12 +281,20 @@ def halftone_to_folder(mapped: Mapped, inkset: "InkSet | str", out_dir: str | os
                        settings: HalftoneSettings = HalftoneSettings(),
                        metadata: Mapping[str, Any] | None = None,
                        progress: ProgressCallback | None = None, cancel: CancelCheck = None,
-                       overwrite: bool = False) -> Path:
+                       overwrite: bool = False, growing: bool = False) -> Path:
     """Resample, error-diffuse and separate ``mapped`` into the separation folder ``out_dir``.
 
-    The folder is written under a temporary name beside ``out_dir`` and renamed when
-    complete (then the parent directory is fsynced), so a failure, a cancellation or a
-    crash leaves either the whole folder or nothing at ``out_dir``.
+    By default the folder is written under a temporary name beside ``out_dir`` and renamed
+    when complete (then the parent directory is fsynced), so a failure, a cancellation or a
+    crash leaves either the whole folder or nothing at ``out_dir``. With ``growing`` it is
+    written in place as a growing folder (:class:`halftone.folder.GrowingWriter`: its header
+    before the first band is halftoned, each band published as it is done, ``job.json``
+    last once everything is fsynced), so that a printer can follow it; a failure or a
+    cancellation removes it, a crash leaves it without ``job.json``.
+
+    ``mapped.weights`` is read in row order, band by band, so it may be a
+    :class:`RowStream` of bands that are still being mapped: the error diffusion carries
+    its error rows from band to band, and the dots are those of the whole array.
 
     Parameters
     ----------
@@ -304,12 +312,16 @@ def halftone_to_folder(mapped: Mapped, inkset: "InkSet | str", out_dir: str | os
         See the module docstring; checked after each band.
     overwrite : bool
         Replace an existing ``out_dir`` (default: ``FileExistsError``).
+    growing : bool
+        Write a growing folder in place (see above).
 
     Returns
     -------
     Path
         ``out_dir``.
     """
+    import shutil
+
     import halftone
 
     report, check = _reporter(progress), _checker(cancel)
@@ -323,36 +335,109 @@ def halftone_to_folder(mapped: Mapped, inkset: "InkSet | str", out_dir: str | os
     n_bands = -(-shape[0] // settings.band_rows)
     meta = {"inkset": getattr(inks, "name", ""), "mapping": mapped.settings.as_dict(),
             "halftone": settings.as_dict(), **dict(metadata or {})}
-    with halftone.replacing_folder(out, overwrite=overwrite) as folder:
+
+    def write(folder: Path, writer_type: type) -> None:
         check()
-        report("halftoning", 0.0, f"{shape[1]}x{shape[0]} dots, {n_bands} bands")
-        bands = halftone.resample_bands(mapped.weights, shape, band_rows=settings.band_rows,
-                                        method=settings.resample)
-        with halftone.SeparationWriter(folder, inks.physical, shape[1], shape[0], dpi=float(dpi),
-                                       metadata=meta) as writer:
+        with writer_type(folder, inks.physical, shape[1], shape[0], dpi=float(dpi), metadata=meta) as writer:
+            report("halftoning", 0.0, f"{shape[1]}x{shape[0]} dots, {n_bands} bands")
+            bands = halftone.resample_bands(mapped.weights, shape, band_rows=settings.band_rows,
+                                            method=settings.resample)
             for k, band in enumerate(halftone.stream_halftone(
                     bands, inks, method=settings.method, limits=dict(settings.limits) or None), 1):
                 writer.write_band(band.planes)
                 check()
                 report("halftoning", k / n_bands, f"band {k} of {n_bands}")
+
+    if not growing:
+        with halftone.replacing_folder(out, overwrite=overwrite) as folder:
+            write(folder, halftone.SeparationWriter)
+        return out
+    if out.exists():
+        shutil.rmtree(out)
+    try:
+        write(out, halftone.GrowingWriter)
+    except BaseException:
+        shutil.rmtree(out, ignore_errors=True)  # nothing half-written is left for a reader
+        raise
     return out
+
+
+class RowStream:
+    """Rows of an (H, W, N) array that arrive as consecutive bands from an iterator.
+
+    A lazy row source for :func:`halftone.resample_bands`: ``stream[r0:r1]`` pulls bands
+    from ``bands`` until row ``r1`` is there and returns those rows; rows before the last
+    slice's start are dropped, so memory stays at the few bands a slice spans. Slices must
+    not go back (resampling reads rows in order: each band's start is at or after the
+    previous one's), which is checked.
+
+    Parameters
+    ----------
+    bands : iterable of ndarray (h, W, N)
+        Consecutive row bands, e.g. a mapping method's streamed weight bands.
+    shape : (int, int, int)
+        (H, W, N) of the whole array.
+
+    Raises
+    ------
+    ValueError
+        A band of the wrong width or depth, too few or too many rows, or a slice going back.
+    """
+
+    def __init__(self, bands: Any, shape: tuple[int, int, int]) -> None:
+        self.shape = tuple(int(s) for s in shape)
+        self._bands = iter(bands)
+        self._start = 0          # page row of self._rows[0]
+        self._rows = np.empty((0,) + self.shape[1:])
+        self._ended = False
+
+    def _pull(self) -> bool:
+        try:
+            band = np.asarray(next(self._bands))
+        except StopIteration:
+            self._ended = True
+            return False
+        if band.ndim != 3 or band.shape[1:] != self.shape[1:]:
+            raise ValueError(f"weight band of shape {band.shape}; expected (rows,) + {self.shape[1:]}")
+        if self._start + len(self._rows) + len(band) > self.shape[0]:
+            raise ValueError(f"weight bands give more than the page's {self.shape[0]} rows")
+        self._rows = np.concatenate([self._rows, band]) if len(self._rows) else band
+        return True
+
+    def __getitem__(self, rows: slice) -> np.ndarray:
+        r0, r1, _ = rows.indices(self.shape[0])
+        if r0 < self._start:
+            raise ValueError(f"rows {r0}:{r1} asked after rows from {self._start} on: a RowStream "
+                             "is read in order")
+        while self._start + len(self._rows) < r1:
+            if not self._pull():
+                raise ValueError(f"weight bands ended at row {self._start + len(self._rows)} of "
+                                 f"{self.shape[0]}")
+        self._rows, self._start = self._rows[r0 - self._start:], r0  # drop rows no slice needs again
+        return self._rows[: r1 - r0]
 
 
 def print_folder(folder: str | os.PathLike, printer: "Printer", *, progress: ProgressCallback | None = None,
                  cancel: CancelCheck = None, on_event: Callable[[Any], None] | None = None,
-                 **options: Any) -> "JobResult":
+                 waiting: Callable[[], object] | None = None, **options: Any) -> "JobResult":
     """Print the separation folder on a connected :class:`devices.driver.Printer`.
 
     Parameters
     ----------
     folder : path
-        A complete separation folder.
+        A complete separation folder, or a growing one (``growing.json`` but no
+        ``job.json`` yet: :class:`devices.driver.GrowingJob` sends the rows as they
+        appear).
     printer : devices.driver.Printer
     progress, cancel
         See the module docstring; on cancellation the printer is told to abort the job.
     on_event : callable, optional
         Called with each :class:`devices.driver.Progress` as it comes (paused, resumed,
         reconnecting, ...), for callers that follow the device's state.
+    waiting : callable, optional
+        For a growing folder: called while the driver waits for the next rows; an exception
+        it raises ends the print (the caller's way to stop waiting for a writer that will
+        not finish).
     **options
         Passed to :meth:`~devices.driver.Printer.print_job` (``job_id``, ``on_pause``,
         ``timeout``, ``band_rows``, ...).
@@ -392,8 +477,25 @@ def print_folder(folder: str | os.PathLike, printer: "Printer", *, progress: Pro
             detail = p.message
         report("printing", p.fraction, detail)
 
+    job: Any = folder
+    path = Path(folder)
+    if not (path / "job.json").is_file() and (path / "growing.json").is_file():
+        from devices.driver import GrowingJob
+
+        def wait_check() -> None:  # as on_progress: a cancel aborts the job on the printer
+            nonlocal cancelled
+            if not cancelled:
+                try:
+                    check()
+                except Cancelled:
+                    cancelled = True
+                    printer.abort()
+            if waiting is not None:
+                waiting()
+
+        job = GrowingJob(path, check=wait_check)
     try:
-        result = printer.print_job(folder, progress=on_progress, **options)
+        result = printer.print_job(job, progress=on_progress, **options)
     except JobFailedError as exc:
         if cancelled and exc.code == ErrorCode.ABORTED:
             raise Cancelled("cancelled; the printer dropped the job") from None

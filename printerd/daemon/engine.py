@@ -18,6 +18,11 @@ A job's life (IPP job states, RFC 8011; ``state_reasons`` in brackets)::
     bad document --> aborted [document-format-error], message = the validator's one line
     cancel --> canceled [job-canceled-by-user]
 
+Streaming: a job's printer may claim it while its worker still halftones it, once the
+worker has begun its growing separation folder (``docs/daemon.md``, "Streaming"); the job
+is then ``processing [job-printing]`` while both run, and only the folder's completion
+makes it ``prepared`` in the journal.
+
 Crash safety: the journal is the truth. At start, a job that was being prepared restarts
 its preparation (same settings, same seed, same dots); a job whose separation folder is
 complete goes to its printer, which continues it where the device says (the same device
@@ -96,6 +101,7 @@ class Engine:
         self._deaths: dict[int, int] = {}
         self._last_progress: dict[int, float] = {}
         self.executor: Executor | None = None
+        self._halftoning: dict[int, str] = {}  # halftoning detail of jobs printed while prepared
         self._wake = threading.Condition()
         self._scheduler: threading.Thread | None = None
         self._stopping = threading.Event()
@@ -283,19 +289,33 @@ class Engine:
             if state == "aborted":
                 log.warning("job %d aborted (%s): %s", job_id, ", ".join(reasons), _one_line(message))
             self._set(job_id, **fields)
+            if job_id in self._preparing:  # streamed: its worker may still be halftoning it
+                self.spool.set_cancel(job_id)
             self.spool.forget(job_id)
             self._last_progress.pop(job_id, None)
+            self._halftoning.pop(job_id, None)
             self._deaths.pop(job_id, None)
         runner = self._runners.get(self._jobs[job_id]["printer"])
         if runner is not None:
             self._printer_changed(runner.name)
         self._kick()
 
+    def _streamable(self, job_id: int) -> bool:
+        """Whether job ``job_id`` is being prepared and its printer may follow it: its growing
+        folder has begun, or it is printing already (a preparation started again)."""
+        row = self._jobs.get(job_id)
+        if row is None or job_id not in self._preparing or row["state"] not in ("processing", "processing-stopped"):
+            return False
+        return row["stage"] == "printing" or (row["stage"] == "halftoning"
+                                              and self.spool.separations_growing(job_id))
+
     def _claim(self, printer: str) -> dict[str, Any] | None:
-        """The next job ready to print on ``printer`` (called by its thread), or None."""
+        """The next job ready to print on ``printer`` (called by its thread), or None: a
+        prepared one, or one whose separations are growing (streaming)."""
         with self._rlock:
             ready = [r for i, r in sorted(self._jobs.items())
-                     if r["printer"] == printer and r["prepared"] and r["state"] in ("processing", "processing-stopped")]
+                     if r["printer"] == printer and r["state"] in ("processing", "processing-stopped")
+                     and (r["prepared"] or self._streamable(i))]
             # A job the device may hold already (it has a device job id: the daemon restarted
             # mid-print) goes first: the device refuses any other job until it is finished.
             ready.sort(key=lambda r: (r["printed_job_id"] is None, r["id"]))
@@ -353,6 +373,9 @@ class Engine:
 
     def _print_progress(self, job_id: int, fraction: float, detail: str) -> None:
         lo, hi = STAGE_SPANS["printing"]
+        halftoning = self._halftoning.get(job_id)
+        if halftoning:
+            detail = f"{detail}; halftoning {halftoning}"
         self._progress(job_id, "printing", lo + (hi - lo) * min(max(fraction, 0.0), 1.0), detail)
 
     def _progress(self, job_id: int, stage: str, overall: float, detail: str) -> None:
@@ -378,10 +401,20 @@ class Engine:
         overall = lo + (hi - lo) * min(max(fraction, 0.0), 1.0)
         with self._wlock:
             row = self._jobs.get(job_id)
-            if row is None or job_id not in self._preparing or row["state"] != "processing":
+            if row is None or job_id not in self._preparing or row["state"] not in ("processing",
+                                                                                   "processing-stopped"):
+                return
+            if row["stage"] == "printing":  # streaming: the stage is the printer's now
+                self._halftoning[job_id] = _one_line(detail, 80) if stage == "halftoning" else stage
+                return
+            if row["state"] != "processing":
                 return
             if row["stage"] != stage:  # a stage change is journalled
                 self._set(job_id, stage=stage, stage_detail=_one_line(detail, 200), progress=overall)
+                if stage == "halftoning":  # its growing folder has begun: the printer may follow it
+                    runner = self._runners.get(row["printer"])
+                    if runner is not None:
+                        runner.wake()
             else:
                 self._progress(job_id, stage, overall, detail)
 
@@ -416,8 +449,9 @@ class Engine:
                 runner = self._runners.get(pc.name)
                 active = [r for i, r in sorted(self._jobs.items())
                           if r["printer"] == pc.name and r["state"] not in TERMINAL_STATES]
-                ahead = sum(1 for r in active if r["id"] in self._preparing
-                            or (r["prepared"] and (runner is None or r["id"] != runner.current_job)))
+                current = runner.current_job if runner is not None else None
+                ahead = sum(1 for r in active if r["id"] != current
+                            and (r["id"] in self._preparing or r["prepared"]))
                 room = self.config.prepare_ahead + 1 - ahead
                 for row in active:
                     if room <= 0 or len(self._preparing) >= self.executor.capacity:
@@ -426,7 +460,9 @@ class Engine:
                         self._prepare(row)
                         room -= 1
 
-    def _prepare(self, row: dict[str, Any]) -> None:
+    def _prepare(self, row: dict[str, Any], *, printing: bool = False) -> None:
+        """Start preparing a job in a worker; ``printing``: again, for a job its printer is
+        streaming (it keeps its state; the new folder makes the same bits)."""
         job_id = row["id"]
         s = row["settings"]
         fields: dict[str, Any] = dict(state="processing", state_reasons=["job-transforming"], stage="validating",
@@ -435,7 +471,10 @@ class Engine:
             fields["started"] = time.time()
         self.spool.cancel_flag(job_id).unlink(missing_ok=True)
         self.spool.drop_separations(job_id)
-        self._set(job_id, **fields)
+        if printing:
+            self._halftoning[job_id] = "starting again (the worker died)"
+        else:
+            self._set(job_id, **fields)
         assert self.executor is not None
         request = PrepareRequest(job_id, str(self.spool.document(job_id)), row["title"], s["inkset"], s["dpi"],
                                  s["mapping"], s["halftone"], str(self.spool.separation(job_id)),
@@ -443,11 +482,22 @@ class Engine:
         try:
             future = self.executor.submit(request)
         except ExecutorUnavailable as exc:
+            if printing:
+                self._stop_streaming(job_id, f"no worker to prepare it again: {exc}")
+                return
             self._set(job_id, state="pending", state_reasons=["job-queued"], stage="queued",
                       message=_one_line(f"waiting for a worker: {exc}"))
             return
         self._preparing[job_id] = future
         future.add_done_callback(lambda f, job_id=job_id: self._prepared(job_id, f))
+
+    def _stop_streaming(self, job_id: int, message: str) -> None:
+        """A streamed job's preparation failed for good: abort it, on the device too."""
+        row = self._jobs.get(job_id)
+        runner = self._runners.get(row["printer"]) if row is not None else None
+        self._finish(job_id, "aborted", ["aborted-by-system"], message)
+        if runner is not None and runner.current_job == job_id:
+            runner.cancel_current()  # its thread then finds the job ended
 
     def _prepared(self, job_id: int, future: Future) -> None:
         """A worker finished (pool thread)."""
@@ -458,6 +508,7 @@ class Engine:
                 self.spool.forget(job_id)
                 self._kick()
                 return
+            streaming = row["stage"] == "printing"  # its printer follows the growing folder
             try:
                 future.result()
             except BadDocument as exc:
@@ -467,26 +518,45 @@ class Engine:
                     return  # journal says processing, unprepared: prepared again at the next start
                 self._deaths[job_id] = self._deaths.get(job_id, 0) + 1
                 if self._deaths[job_id] >= _MAX_WORKER_DEATHS:
-                    self._finish(job_id, "aborted", ["aborted-by-system"],
-                                 f"the worker process preparing the job died {self._deaths[job_id]} times "
-                                 f"({exc})")
+                    message = (f"the worker process preparing the job died {self._deaths[job_id]} times "
+                               f"({exc})")
+                    if streaming:
+                        self._stop_streaming(job_id, message)
+                    else:
+                        self._finish(job_id, "aborted", ["aborted-by-system"], message)
+                elif streaming:  # the print goes on; the new folder has the same bits
+                    self._prepare(row, printing=True)
                 else:
                     self._set(job_id, state="pending", state_reasons=["job-queued"], stage="queued",
                               stage_detail="", progress=0.0)
             except ExecutorUnavailable as exc:  # not the job's fault: no death counted
                 if self._stopping.is_set():
                     return
+                if streaming:
+                    self._prepare(row, printing=True)
+                    return
                 self._set(job_id, state="pending", state_reasons=["job-queued"], stage="queued",
                           stage_detail="", progress=0.0, message=_one_line(f"preparing again: {exc}"))
             except Exception as exc:  # noqa: BLE001 - the job fails, the daemon stays up
                 from printerd.pipeline import Cancelled
 
-                if isinstance(exc, Cancelled):
+                if isinstance(exc, Cancelled) and streaming:
+                    self._prepare(row, printing=True)
+                elif isinstance(exc, Cancelled):
                     self._set(job_id, state="pending", state_reasons=["job-queued"], stage="queued", progress=0.0)
                 else:
                     log.warning("job %d: preparation failed: %s: %s", job_id, type(exc).__name__, exc)
-                    self._finish(job_id, "aborted", ["aborted-by-system"], f"{type(exc).__name__}: {exc}")
+                    message = f"{type(exc).__name__}: {exc}"
+                    if streaming:
+                        self._stop_streaming(job_id, message)
+                    else:
+                        self._finish(job_id, "aborted", ["aborted-by-system"], message)
             else:
+                self._halftoning.pop(job_id, None)
+                if streaming:  # complete now; its printer is sending it
+                    self._set(job_id, prepared=1)
+                    self._kick()
+                    return
                 self._set(job_id, prepared=1, state="processing", state_reasons=["job-queued-for-marker"],
                           stage="halftoning", stage_detail="separations ready; waiting for the printer",
                           progress=STAGE_SPANS["halftoning"][1])
@@ -654,13 +724,13 @@ class Engine:
             if row["state"] in TERMINAL_STATES:
                 raise Conflict(f"job {job_id} is already {row['state']}")
             runner = self._runners.get(row["printer"])
+            if job_id in self._preparing:  # also a streamed job: its worker stops
+                self.spool.set_cancel(job_id)
             if runner is not None and runner.current_job == job_id:
                 runner.cancel_current()
                 if "processing-to-stop-point" not in row["state_reasons"]:
                     self._set(job_id, state_reasons=row["state_reasons"] + ["processing-to-stop-point"])
             else:
-                if job_id in self._preparing:
-                    self.spool.set_cancel(job_id)
                 self._finish(job_id, "canceled", ["job-canceled-by-user"], "canceled")
             return self._public(self._jobs[job_id])
 

@@ -1,8 +1,10 @@
 """One thread per printer: it owns the :class:`devices.driver.Printer`, prints one job at a time.
 
 The thread connects (starting the simulated printer first for ``device = "sim"``), takes
-the next job whose separations are ready from the engine, prints it with
-:func:`printerd.pipeline.print_folder`, and reports every change back to the engine. Device
+the next job whose separations are ready, or growing (its worker still halftones it: the
+first pass follows the halftoning, ``docs/daemon.md``, "Streaming"), from the engine,
+prints it with :func:`printerd.pipeline.print_folder`, and reports every change back to
+the engine. Device
 conditions become IPP keywords (:data:`CONDITION_REASONS`, :data:`ERROR_REASONS`):
 
 =====================  ===========================  =====================================
@@ -128,6 +130,10 @@ class SimChild:
                 proc.wait(5.0)
         if proc.stdout is not None:
             proc.stdout.close()
+
+
+class _Stopping(Exception):
+    """The daemon stops while a streamed job waits for rows its stopped worker will not write."""
 
 
 def _pdeathsig() -> None:
@@ -312,8 +318,13 @@ class PrinterRunner:
                     eng._finish(job_id, "canceled", ["job-canceled-by-user"], "canceled while stopped")
                     return
                 if not eng.spool.separations_complete(job_id):
-                    eng._unprepared(job_id)  # its separations are gone: prepare it again
-                    return
+                    if not eng._streamable(job_id):
+                        eng._unprepared(job_id)  # its separations are gone: prepare it again
+                        return
+                    if not eng.spool.separations_growing(job_id):  # being prepared again
+                        self._wake.wait(0.2)
+                        self._wake.clear()
+                        continue
                 if self.device is None and not self._connect():
                     self._wake.wait(1.0)
                     self._wake.clear()
@@ -331,7 +342,12 @@ class PrinterRunner:
                         folder, self.device, progress=lambda s, f, d: self._progress(job_id, f, d),
                         cancel=self._cancel_current, on_pause=lambda status: self._on_pause(job_id, status),
                         on_event=lambda p: self._on_event(job_id, p), job_id=device_id,
+                        waiting=self._check_stopping,
                         abort_on_give_up=False)  # the job stays resumable: the journal has its device id
+                except _Stopping:
+                    log.info("%s: job %d left on the device for the next start (its preparation "
+                             "stopped with the daemon)", self.name, job_id)
+                    return
                 except pipeline.Cancelled:
                     eng._finish(job_id, "canceled", ["job-canceled-by-user"], "canceled; the printer dropped it")
                     return
@@ -404,6 +420,12 @@ class PrinterRunner:
             self.current_job = None
             self.device_paused = False
             self._changed()
+
+    def _check_stopping(self) -> None:
+        """While a streamed job waits for rows: the daemon's stop ends the wait (its workers
+        are stopped; the device keeps the job, continued at the next start)."""
+        if self.engine._stopping.is_set():
+            raise _Stopping("the daemon is stopping")
 
     def _drop_left_behind(self) -> bool:
         """Abort the device's current job if no active job of the journal is it; True if dropped."""

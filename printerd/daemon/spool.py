@@ -4,7 +4,8 @@ Layout (all under the configured ``spool``)::
 
     journal.sqlite          the job journal (printerd.daemon.journal)
     documents/<id>.svbrdf   each accepted job's document, exactly the bytes submitted
-    separations/<id>/       its separation folder, present only when complete
+    separations/<id>/       its separation folder: growing while its worker halftones it
+                            (growing.json, rows/), complete once job.json is there
     cancel/<id>             exists while job <id> is asked to stop (read by worker processes)
     tmp/                    uploads and partial work; emptied at every start
 
@@ -69,8 +70,13 @@ class Spool:
         return dest
 
     def separations_complete(self, job_id: int) -> bool:
-        """Whether job ``job_id``'s separation folder exists (it is renamed in only when complete)."""
+        """Whether job ``job_id``'s separation folder is complete (``job.json`` is written last,
+        after everything else is fsynced)."""
         return (self.separation(job_id) / "job.json").is_file()
+
+    def separations_growing(self, job_id: int) -> bool:
+        """Whether job ``job_id``'s separation folder has begun (its growing header is written)."""
+        return (self.separation(job_id) / "growing.json").is_file()
 
     def set_cancel(self, job_id: int) -> None:
         self.cancel_flag(job_id).touch()

@@ -153,12 +153,11 @@ def prepare_job(job_id: int, document: str, title: str, inkset: str, dpi: int, m
     except DocumentError as exc:
         raise BadDocument(str(exc)) from None
     out = Path(out_dir)
-    if out.exists():  # a complete folder from before a crash: deterministic, so keep it
-        import shutil
-
-        shutil.rmtree(out)
+    # A growing folder (halftone.folder.GrowingWriter): the job's printer may send its first
+    # pass while the rest is halftoned (docs/daemon.md, "Streaming"). A folder left by an
+    # earlier attempt is replaced; the dots are the same (same settings, same seed).
     pipeline.halftone_to_folder(mapped, ink, out, dpi=dpi, settings=half, progress=progress, cancel=flag.exists,
-                                metadata={"printerd_job": job_id, "title": title})
+                                metadata={"printerd_job": job_id, "title": title}, overwrite=True, growing=True)
     from halftone.folder import read_job
 
     info = read_job(out)
