@@ -34,7 +34,9 @@ def test_sigterm_finishes_the_printing_job_keeps_the_queue_and_exits_0(tmp_path,
         client = daemon.client()
         first = client.submit(data)["id"]
         second = client.submit(data)["id"]
-        wait_until(lambda: client.job(first)["stage"] == "printing", message="first job printing")
+        # printing, and (its halftoning done: the first pass follows it) the second preparing
+        wait_until(lambda: client.job(first)["stage"] == "printing" and client.job(second)["started"] is not None,
+                   message="first job printing, second preparing")
         assert daemon.stop() == 0
         # restart: the first job completed before the exit, the second is still there and prints
         with daemon.start():

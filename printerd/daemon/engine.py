@@ -102,6 +102,7 @@ class Engine:
         self._last_progress: dict[int, float] = {}
         self.executor: Executor | None = None
         self._halftoning: dict[int, str] = {}  # halftoning detail of jobs printed while prepared
+        self._print_detail: dict[int, str] = {}  # the printer's last detail of those jobs
         self._wake = threading.Condition()
         self._scheduler: threading.Thread | None = None
         self._stopping = threading.Event()
@@ -163,14 +164,22 @@ class Engine:
             self._wake.notify_all()
         if self._scheduler is not None:
             self._scheduler.join(5.0)
+        runners = list(self._runners.values())
+        deadline = time.monotonic() + (timeout if drain else 0.0)
+        # A job printing while its worker halftones it (streaming) is a job printing now:
+        # its worker finishes it (within the drain) before the workers are stopped.
+        with self._wlock:
+            streamed = [f for job_id, f in self._preparing.items() if any(r.current_job == job_id for r in runners)]
+        if streamed:
+            from concurrent.futures import wait
+
+            wait(streamed, timeout=max(0.0, deadline - time.monotonic()))
         if self.executor is not None:
             self.executor.close()
-        runners = list(self._runners.values())
         for r in runners:
             r.stop()
         # Wait for the jobs printing now, but not for one stopped on a device condition (it
         # may wait for the operator for hours): the device keeps it, the next start resumes it.
-        deadline = time.monotonic() + (timeout if drain else 0.0)
         for r in runners:
             while not r.join(0.1) and time.monotonic() < deadline:
                 job = self._jobs.get(r.current_job) if r.current_job is not None else None
@@ -294,6 +303,7 @@ class Engine:
             self.spool.forget(job_id)
             self._last_progress.pop(job_id, None)
             self._halftoning.pop(job_id, None)
+            self._print_detail.pop(job_id, None)
             self._deaths.pop(job_id, None)
         runner = self._runners.get(self._jobs[job_id]["printer"])
         if runner is not None:
@@ -375,6 +385,7 @@ class Engine:
         lo, hi = STAGE_SPANS["printing"]
         halftoning = self._halftoning.get(job_id)
         if halftoning:
+            self._print_detail[job_id] = detail
             detail = f"{detail}; halftoning {halftoning}"
         self._progress(job_id, "printing", lo + (hi - lo) * min(max(fraction, 0.0), 1.0), detail)
 
@@ -404,8 +415,10 @@ class Engine:
             if row is None or job_id not in self._preparing or row["state"] not in ("processing",
                                                                                    "processing-stopped"):
                 return
-            if row["stage"] == "printing":  # streaming: the stage is the printer's now
+            if row["stage"] == "printing":  # streaming: the stage is the printer's now; its detail says both
                 self._halftoning[job_id] = _one_line(detail, 80) if stage == "halftoning" else stage
+                base = self._print_detail.get(job_id, row["stage_detail"].split("; halftoning ")[0])
+                self._progress(job_id, "printing", row["progress"], f"{base}; halftoning {self._halftoning[job_id]}")
                 return
             if row["state"] != "processing":
                 return
@@ -553,8 +566,9 @@ class Engine:
                         self._finish(job_id, "aborted", ["aborted-by-system"], message)
             else:
                 self._halftoning.pop(job_id, None)
+                base = self._print_detail.pop(job_id, None)
                 if streaming:  # complete now; its printer is sending it
-                    self._set(job_id, prepared=1)
+                    self._set(job_id, prepared=1, stage_detail=base or row["stage_detail"].split("; halftoning ")[0])
                     self._kick()
                     return
                 self._set(job_id, prepared=1, state="processing", state_reasons=["job-queued-for-marker"],

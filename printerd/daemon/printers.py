@@ -422,9 +422,11 @@ class PrinterRunner:
             self._changed()
 
     def _check_stopping(self) -> None:
-        """While a streamed job waits for rows: the daemon's stop ends the wait (its workers
-        are stopped; the device keeps the job, continued at the next start)."""
-        if self.engine._stopping.is_set():
+        """While a streamed job waits for rows: once the daemon stopped its worker (the drain
+        timed out), end the wait; the device keeps the job, continued at the next start."""
+        eng, job_id = self.engine, self.current_job
+        if eng._stopping.is_set() and job_id is not None and job_id not in eng._preparing \
+                and not eng.spool.separations_complete(job_id):
             raise _Stopping("the daemon is stopping")
 
     def _drop_left_behind(self) -> bool:
