@@ -328,7 +328,7 @@ def _write_json(path: Path, data: Any, *, durable: bool = False) -> None:
             os.fsync(fh.fileno())
     os.replace(tmp, path)
     if durable:
-        _fsync_dir(path.parent)
+        fsync_dir(path.parent)
 
 
 def _band_name(y0: int) -> str:
