@@ -9,7 +9,11 @@ followed on the event stream. Rows:
 
 ``stage``
     seconds in each of the daemon's stages (``validating`` = load and check the document,
-    ``mapping``, ``halftoning``, ``printing`` = send), from the first event showing each;
+    ``mapping``, ``halftoning``, ``printing`` = send), from the first event showing each to
+    the next stage's; the printer sends the first pass while the worker halftones
+    (``docs/daemon.md``, "Streaming"), so ``halftoning`` is shown to its last report (the
+    printing job's ``stage_detail`` carries it) and ``send`` from its first printing event
+    to the end, and ``halftoning and send overlap`` is the time both ran;
 ``to first band``, ``to last band``
     from the submission to the first printing event reporting rows sent (events are the
     daemon's progress reports, so this is an upper bound), and to the job's completion
@@ -176,12 +180,15 @@ def run(quick: bool = False) -> list[dict]:
         t_accepted = time.monotonic() - t0
         first_seen: dict[str, float] = {}
         first_band = None
+        halftone_end = None
 
         def on_event(event: dict) -> None:
-            nonlocal first_band
+            nonlocal first_band, halftone_end
             j = event["job"]
             now = time.monotonic() - t0
             first_seen.setdefault(j.get("stage") or "", now)
+            if j.get("stage") == "halftoning" or "; halftoning " in (j.get("stage_detail") or ""):
+                halftone_end = now
             m = _ROWS.search(j.get("stage_detail") or "")
             if first_band is None and j.get("stage") == "printing" and m and int(m.group(1)) > 0:
                 first_band = now
@@ -207,9 +214,16 @@ def run(quick: bool = False) -> list[dict]:
     rows: list[dict] = [{"measure": "page", "value": f"{size_mm[0]:g} x {size_mm[1]:g} mm at {ppi:g} ppi, "
                                                       f"{dpi} dpi", "target": "", "met": ""},
                         {"measure": "submit -> accepted (s)", "value": round(t_accepted, 3), "target": "", "met": ""}]
-    for (s, t), (_, t_next) in zip(seen, seen[1:]):
+    ends = {s: t_next for (s, _), (_, t_next) in zip(seen, seen[1:])}
+    if "halftoning" in ends and halftone_end is not None:
+        ends["halftoning"] = max(ends["halftoning"], halftone_end)
+    for s, t in seen[:-1]:
         name = {"validating": "load + validate", "printing": "send"}.get(s, s)
-        rows.append({"measure": f"stage {name} (s)", "value": round(t_next - t, 2), "target": "", "met": ""})
+        rows.append({"measure": f"stage {name} (s)", "value": round(ends[s] - t, 2), "target": "", "met": ""})
+    if "halftoning" in ends and "printing" in first_seen:
+        overlap = max(0.0, ends["halftoning"] - first_seen["printing"])
+        rows.append({"measure": "halftoning and send overlap (s)", "value": round(overlap, 2), "target": "",
+                     "met": ""})
     fb = first_band if first_band is not None else first_seen.get("printing")
     rows.append({"measure": "submit -> first band (s)", "value": round(fb, 2) if fb is not None else "n/a",
                  "target": TARGETS["first_band_s"], "met": fb is not None and fb <= TARGETS["first_band_s"]})

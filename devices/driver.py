@@ -381,6 +381,17 @@ def _check_one_bit(folder: "str | os.PathLike") -> None:
                                         "1-bit (halftoned) TIFFs")
 
 
+_warm = False
+
+
+def _warm_kernels() -> None:
+    """Load the PackBits kernel (numba's cache) once, before a job: not at its first band."""
+    global _warm
+    if not _warm:
+        packbits.encode(bytes(64))
+        _warm = True
+
+
 class _Lost(Exception):
     """The link died mid-job (internal: triggers reconnection)."""
 
@@ -491,6 +502,7 @@ class Printer:
         the printer cannot be reached, :class:`DeviceProtocolError` if it answers wrongly.
         """
         printer = cls(url, **options)  # type: ignore[arg-type]
+        _warm_kernels()
         try:
             printer._open()
         except (TransportError, LinkFailed, TimeoutError, _Lost) as exc:

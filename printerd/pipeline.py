@@ -6,6 +6,7 @@ cancelled between units of work (a mapping step, a halftone band, a printed band
 =================================  =======================================================
 :func:`check_document`             read and validate a ``.svbrdf`` file (``DocumentError``)
 :func:`map_document`               gamut-map it to composite-ink weights (:class:`Mapped`)
+:func:`streamed_mapping`           the same, its weights made band by band as they are read
 :func:`halftone_to_folder`         error-diffuse the weights into a separation folder
 :func:`print_folder`               stream a separation folder to a connected printer
 =================================  =======================================================
@@ -36,8 +37,9 @@ Example
 
 from __future__ import annotations
 
+import contextlib
 import os
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol, Union
@@ -50,7 +52,8 @@ if TYPE_CHECKING:  # the heavy imports happen when a stage runs, not on import
 
 __all__ = [
     "Cancelled", "MapSettings", "HalftoneSettings", "Mapped", "ProgressCallback", "CancelCheck",
-    "check_document", "load_inkset", "map_document", "halftone_to_folder", "print_folder", "RowStream",
+    "check_document", "load_inkset", "map_document", "streamed_mapping", "halftone_to_folder", "print_folder",
+    "RowStream",
     "STAGES",
 ]
 
@@ -275,6 +278,58 @@ def map_document(document: "str | os.PathLike | Any", inkset: "InkSet | str", se
             doc.close()
     report("mapping", 1.0, "done")
     return mapped
+
+
+@contextlib.contextmanager
+def streamed_mapping(document: "str | os.PathLike", inkset: "InkSet | str", settings: MapSettings = MapSettings(),
+                     *, progress: ProgressCallback | None = None, cancel: CancelCheck = None,
+                     source: str | None = None, band_rows: int = 16) -> Iterator[Mapped]:
+    """:func:`map_document` whose per-pixel weights are made band by band as they are read.
+
+    The document is read and validated and the mapping's global steps run
+    (:func:`gamut.svbrdf.stream_svbrdf`: for ``cluster``, features, k-means, the coupled
+    optimisation) before the block starts; the yielded :class:`Mapped` has a
+    :class:`RowStream` as its ``weights``, so :func:`halftone_to_folder` maps each band of
+    ``band_rows`` document rows when it needs it, and halftones band k while band k + 1 is
+    not mapped yet. The weights, and so the dots, are those of :func:`map_document` (which
+    collects the same stream). The document stays open until the block ends.
+
+    The mapping's progress is reported up to its global steps (then ``mapping`` 1.0); the
+    per-band mapping is part of the halftoning stage's time. Cancellation is checked at each
+    of the mapping's reports, also those of its bands.
+
+    Raises
+    ------
+    gamut.document.DocumentError, ValueError, Cancelled
+        As :func:`map_document`; a ``DocumentError`` may also come from reading a band
+        inside the block.
+    """
+    from gamut.document import load
+    from gamut.svbrdf import stream_svbrdf
+
+    report, check = _reporter(progress), _checker(cancel)
+    inks = load_inkset(inkset)
+    check()
+    report("validating", 0.0, f"reading {source or os.fspath(document)}")
+    with load(document, source=source) as doc:
+        report("validating", 1.0, f"{doc.width}x{doc.height} pixels at {doc.ppi:g} ppi")
+        check()
+        global_steps = True
+
+        def mapping_progress(step: str, fraction: float) -> None:
+            check()
+            if global_steps:  # later reports are of bands, made inside the halftoning
+                report("mapping", float(fraction), step)
+
+        report("mapping", 0.0, settings.method)
+        stream = stream_svbrdf(doc, inks, method=settings.method, metric=settings.metric, seed=settings.seed,
+                               progress=mapping_progress, **settings.keywords())
+        global_steps = False
+        report("mapping", 1.0, "global steps done; pixels are mapped band by band while halftoning")
+        height, width = (int(s) for s in stream.shape)
+        weights = RowStream((band for _, _, band in stream.bands(band_rows)),
+                            (height, width, len(inks.names)))
+        yield Mapped(weights, float(doc.ppi), (height, width), tuple(inks.names), settings)  # type: ignore[arg-type]
 
 
 def halftone_to_folder(mapped: Mapped, inkset: "InkSet | str", out_dir: str | os.PathLike, *, dpi: float,

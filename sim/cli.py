@@ -135,6 +135,13 @@ def _serve(args: argparse.Namespace) -> int:
         raise
     signal.signal(signal.SIGUSR1, lambda signum, frame: printer.service())
 
+    # The PackBits kernels (numba) load now, not inside the first BAND: on a loaded machine
+    # loading them took seconds, during which the link answered nothing and the host's
+    # first job ran at a tenth of its speed (retransmissions into a deaf device).
+    from devices import packbits
+
+    packbits.decode(packbits.encode(bytes(64)), expected_size=64)
+
     def ready(path: Path) -> None:
         print(path, flush=True)
 

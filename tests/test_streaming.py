@@ -192,3 +192,26 @@ def test_row_stream_gives_the_dots_of_the_whole_array(tmp_path, mapped, expected
     short = pipeline.RowStream(iter([w[:3]]), w.shape)
     with pytest.raises(ValueError, match="ended at row 3"):
         short[0:5]
+
+
+@pytest.mark.parametrize("method", ["cluster", "clip"])
+def test_streamed_mapping_halftones_to_the_dots_of_the_collected_mapping(tmp_path, method):
+    """The worker's path (weights mapped band by band as the halftoner reads them) makes the
+    dots of the ordinary path (the whole mapping collected, then halftoned)."""
+    path = tmp_path / "card.svbrdf"
+    save(card(ppi=12.0), path)
+    settings = pipeline.MapSettings(method=method, n_clusters=4, seed=3)
+    whole = pipeline.map_document(path, "alps-reference", settings)
+    expected = halftone.read_separations(
+        pipeline.halftone_to_folder(whole, "alps-reference", tmp_path / "whole", dpi=DPI, settings=SETTINGS))
+    stages = []
+    with pipeline.streamed_mapping(path, "alps-reference", settings, band_rows=3,
+                                   progress=lambda s, f, d: stages.append(s)) as mapped:
+        assert isinstance(mapped.weights, pipeline.RowStream) and mapped.shape == whole.shape
+        out = pipeline.halftone_to_folder(mapped, "alps-reference", tmp_path / "streamed", dpi=DPI,
+                                          settings=SETTINGS, growing=True,
+                                          progress=lambda s, f, d: stages.append(s))
+    assert_same(halftone.read_separations(out), expected)
+    # the stages follow each other once: no mapping report among the halftoning's
+    assert [s for k, s in enumerate(stages) if k == 0 or stages[k - 1] != s] == ["validating", "mapping",
+                                                                                   "halftoning"]

@@ -132,6 +132,11 @@ class Engine:
                         self._set(job_id, state="processing", state_reasons=["job-queued-for-marker"],
                                   stage="halftoning", stage_detail="separations ready; waiting for the printer",
                                   progress=STAGE_SPANS["halftoning"][1], message="")
+                elif row["state"] == "processing-stopped" and set(row["state_reasons"]) & OPERATOR_REASONS:
+                    # Stopped on a failed sheet while it streamed (its folder not complete at
+                    # the crash): it still waits for the operator's resume, and is prepared
+                    # again meanwhile (_dispatch), keeping that state.
+                    self._set(job_id, prepared=0)
                 else:  # its preparation was cut short: do it again (same settings, same dots)
                     self._set(job_id, state="pending", state_reasons=["job-queued"], stage="queued",
                               stage_detail="", progress=0.0, prepared=0, message="")
@@ -469,8 +474,13 @@ class Engine:
                 for row in active:
                     if room <= 0 or len(self._preparing) >= self.executor.capacity:
                         break
-                    if row["state"] == "pending" and not row["prepared"] and row["id"] not in self._preparing:
+                    if row["prepared"] or row["id"] in self._preparing:
+                        continue
+                    if row["state"] == "pending":
                         self._prepare(row)
+                        room -= 1
+                    elif row["state"] == "processing-stopped" and set(row["state_reasons"]) & OPERATOR_REASONS:
+                        self._prepare(row, printing=True)  # see start(): keeps waiting for resume
                         room -= 1
 
     def _prepare(self, row: dict[str, Any], *, printing: bool = False) -> None:
@@ -504,11 +514,11 @@ class Engine:
         self._preparing[job_id] = future
         future.add_done_callback(lambda f, job_id=job_id: self._prepared(job_id, f))
 
-    def _stop_streaming(self, job_id: int, message: str) -> None:
+    def _stop_streaming(self, job_id: int, message: str, reasons: tuple[str, ...] = ("aborted-by-system",)) -> None:
         """A streamed job's preparation failed for good: abort it, on the device too."""
         row = self._jobs.get(job_id)
         runner = self._runners.get(row["printer"]) if row is not None else None
-        self._finish(job_id, "aborted", ["aborted-by-system"], message)
+        self._finish(job_id, "aborted", list(reasons), message)
         if runner is not None and runner.current_job == job_id:
             runner.cancel_current()  # its thread then finds the job ended
 
@@ -521,11 +531,14 @@ class Engine:
                 self.spool.forget(job_id)
                 self._kick()
                 return
-            streaming = row["stage"] == "printing"  # its printer follows the growing folder
+            # its printer follows the growing folder, or (after a restart) it waits for the
+            # operator's resume: either way the job keeps its state when prepared
+            streaming = row["stage"] == "printing" or (row["state"] == "processing-stopped"
+                                                       and bool(set(row["state_reasons"]) & OPERATOR_REASONS))
             try:
                 future.result()
-            except BadDocument as exc:
-                self._finish(job_id, "aborted", ["document-format-error"], str(exc))
+            except BadDocument as exc:  # while streaming: a band of the document was bad
+                self._stop_streaming(job_id, str(exc), ("document-format-error",))
             except WorkerLost as exc:
                 if self._stopping.is_set():
                     return  # journal says processing, unprepared: prepared again at the next start

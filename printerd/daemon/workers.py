@@ -147,17 +147,19 @@ def prepare_job(job_id: int, document: str, title: str, inkset: str, dpi: int, m
     ink = _inkset(inkset)
     map_settings = pipeline.MapSettings.from_dict(mapping)
     half = pipeline.HalftoneSettings.from_dict(halftone)
-    try:
-        mapped = pipeline.map_document(document, ink, map_settings, progress=progress, cancel=flag.exists,
-                                       source=title or os.path.basename(document))
-    except DocumentError as exc:
-        raise BadDocument(str(exc)) from None
     out = Path(out_dir)
-    # A growing folder (halftone.folder.GrowingWriter): the job's printer may send its first
-    # pass while the rest is halftoned (docs/daemon.md, "Streaming"). A folder left by an
-    # earlier attempt is replaced; the dots are the same (same settings, same seed).
-    pipeline.halftone_to_folder(mapped, ink, out, dpi=dpi, settings=half, progress=progress, cancel=flag.exists,
-                                metadata={"printerd_job": job_id, "title": title}, overwrite=True, growing=True)
+    try:
+        # The weights are mapped band by band as the halftoner reads them, into a growing
+        # folder (halftone.folder.GrowingWriter) whose first pass the job's printer may send
+        # while the rest is made (docs/daemon.md, "Streaming"). A folder left by an earlier
+        # attempt is replaced; the dots are the same (same settings, same seed).
+        with pipeline.streamed_mapping(document, ink, map_settings, progress=progress, cancel=flag.exists,
+                                       source=title or os.path.basename(document)) as mapped:
+            pipeline.halftone_to_folder(mapped, ink, out, dpi=dpi, settings=half, progress=progress,
+                                        cancel=flag.exists, metadata={"printerd_job": job_id, "title": title},
+                                        overwrite=True, growing=True)
+    except DocumentError as exc:  # also one found reading a band while halftoning
+        raise BadDocument(str(exc)) from None
     from halftone.folder import read_job
 
     info = read_job(out)
