@@ -242,6 +242,12 @@ class SeparationWriter:
 
     def write_band(self, band: Mapping[str, np.ndarray]) -> None:
         """Append the next rows: ``{ink: bool (rows, width)}`` for every ink of the order."""
+        rows = self._check_band(band)
+        self._write_planes(band, self.rows_written, rows)
+        self.rows_written += rows
+
+    def _check_band(self, band: Mapping[str, np.ndarray]) -> int:
+        """The band's rows, after checking its inks and shapes fit what is left."""
         if set(band) != set(self.print_order):
             raise SeparationFolderError(
                 f"band: inks {sorted(band)} are not exactly the print order "
@@ -256,16 +262,18 @@ class SeparationWriter:
             raise SeparationFolderError(
                 f"band: rows {self.rows_written}-{self.rows_written + rows - 1} exceed the "
                 f"height of {self.height}")
+        return rows
+
+    def _write_planes(self, band: Mapping[str, np.ndarray], y0: int, rows: int) -> None:
         for name in self.print_order:
             out = self._outputs[name]
             dots = np.where(np.asarray(band[name], dtype=bool), np.uint8(255), np.uint8(0))
             # One scanline per call: OpenImageIO 3.x's TIFF writer packs multi-row 1-bit
             # writes wrongly (and can crash on wide images); single rows are packed correctly.
             for i in range(rows):
-                if not out.write_scanline(self.rows_written + i, 0, dots[i]):
+                if not out.write_scanline(y0 + i, 0, dots[i]):
                     raise OSError(f"{self.folder / (name + '.tif')}: writing row "
-                                  f"{self.rows_written + i} failed: {out.geterror()}")
-        self.rows_written += rows
+                                  f"{y0 + i} failed: {out.geterror()}")
 
     def _close_outputs(self) -> None:
         for out in self._outputs.values():
@@ -341,10 +349,15 @@ class GrowingWriter(SeparationWriter):
     A :class:`SeparationWriter` that also writes the growing folder's header
     (``growing.json``, at once) and each band's rows packed like the wire
     (``rows/<first row>.bits``, renamed into place when written), and that fsyncs the
-    planes and the folder before ``job.json``, so ``job.json`` present means complete also
-    after a crash. See "Growing folders" in ``docs/halftone.md``; :class:`GrowingReader`
-    reads one. On an exception inside ``with`` the folder is left without ``job.json`` (the
-    caller removes it).
+    bands, planes and the folder before ``job.json``, so ``job.json`` present means
+    complete also after a crash. See "Growing folders" in ``docs/halftone.md``;
+    :class:`GrowingReader` reads one. On an exception inside ``with`` the folder is left
+    without ``job.json`` (the caller removes it).
+
+    The planes (TIFF encoding, a quarter of a page's halftoning time) are written by a
+    thread of the writer, up to :attr:`PLANE_QUEUE` bands behind the published ones, so the
+    band a reader waits for is not delayed by them; an error there is raised by the next
+    :meth:`write_band` or by :meth:`close`.
 
     Parameters
     ----------
@@ -352,11 +365,20 @@ class GrowingWriter(SeparationWriter):
     """
 
     _durable = True
+    #: Bands the plane thread may be behind (each holds one band of dots in memory).
+    PLANE_QUEUE = 8
 
     def __init__(self, folder: str | os.PathLike, print_order: Any, width: int, height: int,
                  *, dpi: float | tuple[float, float] = (600, 600),
                  metadata: Mapping[str, Any] | None = None) -> None:
+        import queue
+        import threading
+
         super().__init__(folder, print_order, width, height, dpi=dpi, metadata=metadata)
+        self._planes: queue.Queue = queue.Queue(maxsize=self.PLANE_QUEUE)
+        self._plane_error: BaseException | None = None
+        self._plane_thread = threading.Thread(target=self._plane_worker, name="growing-planes", daemon=True)
+        self._plane_thread.start()
         try:
             self._rows = self.folder / GROWING_ROWS
             self._rows.mkdir(exist_ok=True)
@@ -365,22 +387,62 @@ class GrowingWriter(SeparationWriter):
                 "height": self.height, "dpi": list(self.dpi), "print_order": list(self.print_order),
                 "metadata": self.metadata})
         except BaseException:
+            self._stop_planes()
             self._close_outputs()
             raise
 
+    def _plane_worker(self) -> None:
+        while True:
+            item = self._planes.get()
+            if item is None:
+                return
+            if self._plane_error is None:
+                try:
+                    self._write_planes(*item)
+                except BaseException as exc:  # raised in the writer's thread
+                    self._plane_error = exc
+
+    def _stop_planes(self) -> None:
+        if self._plane_thread.is_alive():
+            self._planes.put(None)
+            self._plane_thread.join()
+
+    def _raise_plane_error(self) -> None:
+        if self._plane_error is not None:
+            raise self._plane_error
+
     def write_band(self, band: Mapping[str, np.ndarray]) -> None:
         """Append the next rows (as :meth:`SeparationWriter.write_band`) and publish them."""
+        self._raise_plane_error()
         y0 = self.rows_written
-        super().write_band(band)  # checks the band; the planes get it first
-        packed = np.stack([np.packbits(np.asarray(band[name], dtype=bool), axis=1)
-                           for name in self.print_order])
+        rows = self._check_band(band)
+        band = {name: np.array(band[name], dtype=bool) for name in self.print_order}  # the thread's copy
+        packed = np.stack([np.packbits(band[name], axis=1) for name in self.print_order])
         path = self._rows / _band_name(y0)
         tmp = path.with_name(path.name + ".tmp")
         with open(tmp, "wb") as fh:
             fh.write(memoryview(np.ascontiguousarray(packed)).cast("B"))
         os.replace(tmp, path)
+        self._planes.put((band, y0, rows))
+        self.rows_written += rows
+
+    def close(self) -> Path:
+        """Finish the planes (waiting for the plane thread) and write ``job.json``."""
+        self._stop_planes()
+        if self._plane_error is not None:
+            self._close_outputs()
+            raise self._plane_error
+        return super().close()
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is not None:
+            self._stop_planes()
+        super().__exit__(exc_type, exc, tb)
 
     def _before_manifest(self) -> None:
+        # The bands too: a complete growing folder is sent from them (no TIFF decoding), so
+        # they must be as durable as the planes when job.json says complete.
+        _fsync_tree(self._rows)
         _fsync_tree(self.folder)
 
 
@@ -464,7 +526,8 @@ class GrowingReader:
         Raises
         ------
         SeparationFolderError
-            A band file of a size that is not whole rows, or past the page's height.
+            A band file of a size that is not whole rows, or past the page's height; or
+            missing from a complete folder.
         """
         while self.rows_available < self.height:
             path = self.folder / GROWING_ROWS / _band_name(self.rows_available)
@@ -472,6 +535,11 @@ class GrowingReader:
                 with open(path, "rb") as fh:
                     data = fh.read()
             except FileNotFoundError:
+                # Every band is published before job.json is written: a complete folder
+                # missing one will never get it.
+                if (self.folder / MANIFEST).is_file() and not path.is_file():
+                    raise SeparationFolderError(f"{path}: missing, and the folder is complete "
+                                                f"({self.rows_available} of {self.height} rows)") from None
                 break
             rows, extra = divmod(len(data), self._row_bytes)
             if extra or rows == 0 or self.rows_available + rows > self.height:

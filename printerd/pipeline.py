@@ -480,9 +480,8 @@ def print_folder(folder: str | os.PathLike, printer: "Printer", *, progress: Pro
     Parameters
     ----------
     folder : path
-        A complete separation folder, or a growing one (``growing.json`` but no
-        ``job.json`` yet: :class:`devices.driver.GrowingJob` sends the rows as they
-        appear).
+        A complete separation folder, or a growing one (:class:`devices.driver.GrowingJob`
+        sends its band files' rows as they appear; complete or not).
     printer : devices.driver.Printer
     progress, cancel
         See the module docstring; on cancellation the printer is told to abort the job.
@@ -534,7 +533,9 @@ def print_folder(folder: str | os.PathLike, printer: "Printer", *, progress: Pro
 
     job: Any = folder
     path = Path(folder)
-    if not (path / "job.json").is_file() and (path / "growing.json").is_file():
+    # A growing folder, complete or not, is sent from its band files: packed already, and
+    # (when complete) as durable as its planes; other folders are packed from their planes.
+    if (path / "growing.json").is_file():
         from devices.driver import GrowingJob
 
         def wait_check() -> None:  # as on_progress: a cancel aborts the job on the printer

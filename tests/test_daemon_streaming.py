@@ -12,6 +12,8 @@ API. Each test acts at a moment it sees on the event stream (the job printing wh
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
@@ -81,8 +83,9 @@ def test_a_streamed_print_is_bit_identical_to_the_non_overlapped_path(tmp_path, 
             client = daemon.client()
             job = client.submit(doc)
             seen = follow_until_streaming(client, job["id"])
-            rows = int(seen["stage_detail"].split("row ")[1].split()[0])
-            assert rows < expected.height  # the first pass had begun, not ended
+            # printing while halftoning band k of n, k < n: the halftoning had not ended
+            k, n = re.search(r"halftoning band (\d+) of (\d+)", seen["stage_detail"]).groups()
+            assert int(k) < int(n), seen["stage_detail"]
             final = client.wait(job["id"])
             assert final["state"] == "completed", final
             assert "halftoning" not in final["stage_detail"]

@@ -172,6 +172,11 @@ def test_growing_folder_contract(tmp_path):
             GrowingReader(bad).poll()
         writer.write_band({ink: p[8:] for ink, p in planes.items()})
 
+    # a complete folder missing a band is refused, not waited on
+    (folder / "rows" / "00000008.bits").unlink()
+    with pytest.raises(SeparationFolderError, match="00000008.bits: missing, and the folder is complete"):
+        GrowingReader(folder).poll()
+
 
 def test_a_failed_growing_halftone_removes_its_folder(tmp_path, mapped):
     wrong = pipeline.Mapped(mapped.weights[..., :-1], mapped.ppi, mapped.shape, (), mapped.settings)
