@@ -198,6 +198,39 @@ def test_a_queue_on_the_cluster_prints_bit_identical_to_the_local_workers(tmp_pa
         _assert_same(recordings["dask"][i], expected, f"job {i}: dask vs the pipeline")
 
 
+def test_the_printer_follows_the_swaths_as_they_come_back(cluster, dask_daemon, documents):
+    """Streaming: the job prints while the cluster still halftones it (workers held after
+    the first swath), and the print is the local path's."""
+    document, expected = documents[0]
+    client = dask_daemon.client(timeout=30)
+    pids = [n.process.pid for n in cluster.workers.values()]
+    earlier = _recorded(dask_daemon.root / "printed-sim")
+    job = client.submit(document)
+    prefix = f"printerd-job{job['id']}-"
+
+    def first_swath_done():
+        tasks = {str(k): ts for k, ts in list(cluster.scheduler.tasks.items()) if str(k).startswith(prefix)}
+        return any(k.endswith("-swath0") and ts.state == "memory" for k, ts in tasks.items())
+
+    wait_until(first_swath_done, timeout=60, every=0.001, message="the first swath made")
+    for pid in pids:
+        os.kill(pid, signal.SIGSTOP)
+    try:
+        held = wait_until(lambda: (lambda j: j if j["stage"] == "printing" else None)(client.job(job["id"])),
+                          timeout=60, message="the printer following the growing folder")
+        assert held["state"] == "processing"
+        swaths = [ts for k, ts in list(cluster.scheduler.tasks.items()) if str(k).startswith(prefix) and "-swath" in str(k)]
+        assert any(ts.state != "memory" for ts in swaths), "all swaths were made: nothing was streamed"
+        assert not (dask_daemon.spool / "separations" / str(job["id"]) / "job.json").exists()
+    finally:
+        for pid in pids:
+            os.kill(pid, signal.SIGCONT)
+    final = _final(client, job["id"])
+    assert final["state"] == "completed", final
+    (got,) = _printed_once(dask_daemon.root / "printed-sim", [final], earlier)
+    _assert_same(got, expected, "streamed from the cluster")
+
+
 def test_a_worker_killed_mid_job_leaves_the_job_to_complete_once(cluster, dask_daemon, documents):
     document, expected = documents[1]
     client = dask_daemon.client(timeout=30)

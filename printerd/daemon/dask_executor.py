@@ -10,8 +10,9 @@ lives as long as the daemon. Each job is driven by a thread of the daemon, which
    the worker), :func:`~printerd.daemon.tasks.page_task` (the page's size in dots), then
    the page's chain of :func:`~printerd.daemon.tasks.halftone_swath_task`, each carrying the
    error rows of the one before, so the dots are those of the local path;
-3. writes the packed planes into the separation folder in the spool as they arrive, under
-   a temporary name renamed when complete (what the local workers do).
+3. writes the packed planes into the job's separation folder in the spool as they arrive,
+   as a growing folder (``halftone.folder.GrowingWriter``, what the local workers write):
+   the printer may send the first swaths while the cluster halftones the rest.
 
 Failures: a worker process lost mid-task is Dask's to handle (the scheduler runs the task
 again elsewhere, recomputing lost inputs from their lineage); a task that keeps killing
@@ -20,8 +21,9 @@ scheduler goes away, every job it held ends with
 :class:`~printerd.daemon.executor.ExecutorUnavailable` (the engine puts it back to pending
 with the reason), a monitor thread reconnects every few seconds, and meanwhile new jobs
 go to local worker processes (``fallback = "local"``) or wait (``fallback = "wait"``). A
-job's folder is written only by the thread driving its current attempt, and only after all
-its swaths arrived, so no attempt can leave a second copy or a half folder behind.
+job's folder is written only by the thread driving its current attempt and is complete
+only with its ``job.json``, written after the last swath, so no attempt can leave a second
+copy or a half folder taken for whole.
 """
 
 from __future__ import annotations
@@ -246,7 +248,9 @@ class DaskExecutor(Executor):
         with self._lock:
             client, state, message = self._client, self._state, self._message
         if state != "connected" or not self._threads():
-            if self.fallback == "local":
+            # a job its printer is printing (streamed) has its sheet in the printer: it is
+            # prepared again here, whatever the fallback, rather than held mid-page
+            if self.fallback == "local" or request.printing:
                 return self._local_executor().submit(request)
             raise ExecutorUnavailable(f"waiting for the Dask scheduler at {self.address}: "
                                       f"{message or 'it has no workers'}")
@@ -342,8 +346,7 @@ class DaskExecutor(Executor):
             raise ExecutorUnavailable(f"lost the Dask scheduler at {self.address}: {exc}") from None
 
     def _run(self, request: PrepareRequest, client: Any, futures: list[Any]) -> PrepareResult:
-        import halftone
-        from halftone.folder import SeparationWriter, read_job
+        from halftone.folder import GrowingWriter, read_job
 
         from .tasks import halftone_swath_task, map_task, page_task, unpack_planes
 
@@ -382,17 +385,24 @@ class DaskExecutor(Executor):
             swaths.append(previous)
         futures.extend(swaths)
         n = len(swaths)
-        report(job, "halftoning", 0.0, f"{width}x{height} dots, {n} swaths")
         out = Path(request.out_dir)
-        if out.exists():  # a complete folder from before a crash: deterministic, so replace it
+        if out.exists():  # a folder from before a crash or an attempt cut short: same bits, made again
             shutil.rmtree(out)
-        with halftone.replacing_folder(out) as folder:
-            with SeparationWriter(folder, page["print_order"], width, height, dpi=float(request.dpi),
-                                  metadata=page["metadata"]) as writer:
+        # A growing folder in place (docs/daemon.md, "Streaming"): once its header is there and
+        # the stage is halftoning, the printer may follow it as the swaths arrive; job.json,
+        # written last, makes it complete. Nothing half-written is left for a reader.
+        try:
+            with GrowingWriter(out, page["print_order"], width, height, dpi=float(request.dpi),
+                               metadata=page["metadata"]) as writer:
+                report(job, "halftoning", 0.0, f"{width}x{height} dots, {n} swaths")
                 for k, f in enumerate(swaths, 1):
                     swath = self._wait(f, request, client, futures)
                     self.bytes_received += swath.nbytes
                     writer.write_band(unpack_planes(swath))
+                    f.release()  # its planes are written; the next swath has its error rows
                     report(job, "halftoning", k / n, f"swath {k} of {n}")
+        except BaseException:
+            shutil.rmtree(out, ignore_errors=True)
+            raise
         info = read_job(out)
         return PrepareResult(shape=[info.height, info.width], passes=list(info.print_order))

@@ -501,7 +501,7 @@ class Engine:
         assert self.executor is not None
         request = PrepareRequest(job_id, str(self.spool.document(job_id)), row["title"], s["inkset"], s["dpi"],
                                  s["mapping"], s["halftone"], str(self.spool.separation(job_id)),
-                                 str(self.spool.cancel_flag(job_id)))
+                                 str(self.spool.cancel_flag(job_id)), printing=printing)
         try:
             future = self.executor.submit(request)
         except ExecutorUnavailable as exc:

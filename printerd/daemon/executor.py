@@ -74,6 +74,9 @@ class PrepareRequest:
         The separation folder to make (``spool/separations/<id>``).
     cancel_flag : str
         The file whose existence asks the job to stop.
+    printing : bool
+        The job's printer is printing it already (it follows the growing folder): it is being
+        prepared again after its worker was lost, and must not wait for a cluster to return.
     """
 
     job_id: int
@@ -85,6 +88,7 @@ class PrepareRequest:
     halftone: dict
     out_dir: str
     cancel_flag: str
+    printing: bool = False
 
     def args(self) -> tuple:
         """The positional arguments of :func:`~printerd.daemon.workers.prepare_job`."""
