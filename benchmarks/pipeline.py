@@ -21,7 +21,10 @@ followed on the event stream. Rows:
 ``peak RSS``, ``CPU``
     VmHWM and user + system CPU seconds of every process of the run (the daemon, its
     workers, the simulator, this client), sampled from ``/proc`` every 0.2 s while they
-    live. On a loaded machine the CPU seconds say what the wall times would be alone.
+    live. On a loaded machine the CPU seconds say what the wall times would be alone;
+    ``CPU workers in STAGE`` splits the workers' CPU seconds by the stage the job showed
+    (read at each stage's first event): the mapping's global steps, then the halftoning
+    with its per-band mapping (the send runs meanwhile in the daemon and the simulator).
 
 Targets: first band <= 15 s, last band <= 30 s, peak RSS <= 2 GiB in every process. One run
 (a page takes tens of seconds); the machine is shared, so read the times as loaded-machine
@@ -109,6 +112,14 @@ class _RssSampler(threading.Thread):
         self.cpu: dict[int, float] = {}
         self.stop = threading.Event()
 
+    def workers_cpu(self) -> float:
+        """CPU seconds of the worker processes so far (read now)."""
+        total = 0.0
+        for p, (label, _) in list(self.peaks.items()):
+            if label == "worker":
+                total += _cpu_seconds(p) or self.cpu.get(p, 0.0)
+        return total
+
     def sample(self) -> None:
         pids, todo = [], [self.root]
         while todo:
@@ -179,6 +190,7 @@ def run(quick: bool = False) -> list[dict]:
         job = client.submit(body, printer="sim", title="letter.svbrdf")
         t_accepted = time.monotonic() - t0
         first_seen: dict[str, float] = {}
+        stage_cpu: dict[str, float] = {}  # workers' CPU seconds at each stage's first event
         first_band = None
         halftone_end = None
 
@@ -186,7 +198,9 @@ def run(quick: bool = False) -> list[dict]:
             nonlocal first_band, halftone_end
             j = event["job"]
             now = time.monotonic() - t0
-            first_seen.setdefault(j.get("stage") or "", now)
+            if (j.get("stage") or "") not in first_seen:
+                first_seen[j.get("stage") or ""] = now
+                stage_cpu[j.get("stage") or ""] = sampler.workers_cpu()
             if j.get("stage") == "halftoning" or "; halftoning " in (j.get("stage_detail") or ""):
                 halftone_end = now
             m = _ROWS.search(j.get("stage_detail") or "")
@@ -196,6 +210,7 @@ def run(quick: bool = False) -> list[dict]:
         final = client.wait(int(job["id"]), on_event=on_event)
         t_done = time.monotonic() - t0
         sampler.sample()
+        stage_cpu["done"] = sampler.workers_cpu()
     finally:
         sampler.stop.set()
         if proc.poll() is None:
@@ -224,6 +239,12 @@ def run(quick: bool = False) -> list[dict]:
         overlap = max(0.0, ends["halftoning"] - first_seen["printing"])
         rows.append({"measure": "halftoning and send overlap (s)", "value": round(overlap, 2), "target": "",
                      "met": ""})
+    # the workers' CPU from the mapping's first event to the halftoning's, and from there to
+    # the end (the halftoning, with the per-band mapping; the workers idle once it is done)
+    for s, s_next in (("mapping", "halftoning"), ("halftoning", "done")):
+        if s in stage_cpu and s_next in stage_cpu:
+            rows.append({"measure": f"CPU workers in {s} (s)", "value": round(stage_cpu[s_next] - stage_cpu[s], 1),
+                         "target": "", "met": ""})
     fb = first_band if first_band is not None else first_seen.get("printing")
     rows.append({"measure": "submit -> first band (s)", "value": round(fb, 2) if fb is not None else "n/a",
                  "target": TARGETS["first_band_s"], "met": fb is not None and fb <= TARGETS["first_band_s"]})
