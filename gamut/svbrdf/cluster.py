@@ -140,10 +140,12 @@ class _Pixels:
     def __init__(self, ctx: MappingContext, ring_step: int = 3) -> None:
         self.src = ctx.source
         self.metric = ctx.metric
-        # a basis band is its weights: 2^18 pixels; a curve band up to 256 MiB of float64
-        # curves (a PBR reader holds only its distinct texels' curves, a plain one every pixel's)
+        # a basis band: 2^17 pixels (with every weight row distinct, a band's images, features
+        # and distances take a few hundred MiB, and up to two bands a thread are in flight:
+        # 755 MiB peak for a 1024 x 1024 noise page); a curve band up to 256 MiB of float64
+        # curves (a PBR reader holds only its distinct texels' curves)
         if self.src.has_basis:
-            self.rows = max(1, min(self.src.height, (1 << 18) // max(self.src.width, 1)))
+            self.rows = max(1, min(self.src.height, (1 << 17) // max(self.src.width, 1)))
         else:
             self.rows = self.src.rows_per_band(256 << 20)
         # features use every ring_step-th ring of the sphere image, each weighing its group

@@ -396,14 +396,11 @@ def objective_hessian(problem: CoupledProblem, weights: NDArray, free: list[NDAr
 
 
 class _ObjectiveCallback(ca.Callback):
-    """``f(x) = (vertex + alpha edge) / scale + reg |x - x_ref|^2`` in numpy, with its gradient
-    as the Jacobian."""
+    """``f(x) = (vertex + alpha edge) / scale`` in numpy, with its gradient as the Jacobian."""
 
-    def __init__(self, problem: CoupledProblem, scale: float, x_ref: NDArray | None = None,
-                 reg: float = 0.0) -> None:
+    def __init__(self, problem: CoupledProblem, scale: float) -> None:
         ca.Callback.__init__(self)
         self._problem, self._scale = problem, scale
-        self._x_ref, self._reg = x_ref, float(reg)
         self._n, self._v = problem.ink_linear.shape[0], problem.target_lab.shape[0]
         self._cache: tuple[bytes, float, NDArray] | None = None
         self._edge_data = _edge_data(problem) if len(problem.edges) and problem.alpha > 0 else None
@@ -417,10 +414,6 @@ class _ObjectiveCallback(ca.Callback):
             vert, edge, grad = objective_and_gradient(self._problem, xw, self._edge_data)
             total = (vert + self._problem.alpha * edge) / self._scale
             grad = grad / self._scale
-            if self._reg > 0:
-                r = xw - self._x_ref
-                total += self._reg * float(np.sum(r * r))
-                grad = grad + (2.0 * self._reg) * r
             self._cache = (key, total, grad.reshape(-1))
         return self._cache[1], self._cache[2]
 
@@ -516,13 +509,12 @@ class _FreeObjective(ca.Callback):
     """The scaled objective (+ proximal term) of the free weights ``z`` (F,) and its gradient;
     ``hessian`` gives IPOPT the Lagrangian's Hessian (the constraints are linear)."""
 
-    def __init__(self, problem: CoupledProblem, free: list, scale: float, x_ref: NDArray, reg: float) -> None:
+    def __init__(self, problem: CoupledProblem, free: list, scale: float) -> None:
         ca.Callback.__init__(self)
-        self._problem, self._free, self._scale, self._reg = problem, free, scale, reg
+        self._problem, self._free, self._scale = problem, free, scale
         self._nv, self._n = problem.target_lab.shape[0], problem.ink_linear.shape[0]
         self._rows = np.concatenate([np.full(len(f), v) for v, f in enumerate(free)]).astype(np.int64)
         self._cols = np.concatenate(free).astype(np.int64)
-        self._z_ref = x_ref[self._rows, self._cols]
         self._nz = len(self._cols)
         self._edge_data = _edge_data(problem) if len(problem.edges) and problem.alpha > 0 else None
         self._cache: tuple[bytes, float, NDArray] | None = None
@@ -538,16 +530,13 @@ class _FreeObjective(ca.Callback):
         key = z.tobytes()
         if self._cache is None or self._cache[0] != key:
             vert, edge, grad = objective_and_gradient(self._problem, self.weights(z), self._edge_data)
-            r = z - self._z_ref
-            total = (vert + self._problem.alpha * edge) / self._scale + self._reg * float(r @ r)
-            g = grad[self._rows, self._cols] / self._scale + 2.0 * self._reg * r
+            total = (vert + self._problem.alpha * edge) / self._scale
+            g = grad[self._rows, self._cols] / self._scale
             self._cache = (key, total, g)
         return self._cache[1], self._cache[2]
 
     def hessian(self, z: NDArray) -> NDArray:
-        h = objective_hessian(self._problem, self.weights(z), self._free, self._edge_data) / self._scale
-        h[np.diag_indices_from(h)] += 2.0 * self._reg
-        return h
+        return objective_hessian(self._problem, self.weights(z), self._free, self._edge_data) / self._scale
 
     def get_n_in(self):
         return 1
@@ -630,14 +619,14 @@ class _LagrangianHessian(ca.Callback):
         return [ca.DM(self._sparsity, ca.DM(h[self._tril]))]
 
 
-def _solve_exact(problem: CoupledProblem, x0: NDArray, allowed: NDArray, scale: float, reg: float, t0: float,
+def _solve_exact(problem: CoupledProblem, x0: NDArray, allowed: NDArray, scale: float, t0: float,
                  vert0: float, edge0: float, *, max_iter: int, tol: float, acceptable_tol: float | None,
-                 regularisation: float) -> CoupledSolution:
+                 ) -> CoupledSolution:
     """IPOPT with the exact Hessian over the free weights only (see :func:`solve_coupled`)."""
     nv, n = x0.shape
     free = [np.flatnonzero(allowed[v]) for v in range(nv)]
     x_ref = x0 / x0.sum(axis=1, keepdims=True)
-    objective = _FreeObjective(problem, free, scale, x_ref, reg)
+    objective = _FreeObjective(problem, free, scale)
     hess = _LagrangianHessian(objective)
     z = ca.MX.sym("z", objective._nz)
     offsets = np.concatenate([[0], np.cumsum([len(f) for f in free])]).astype(int)
@@ -683,7 +672,7 @@ def _solve_exact(problem: CoupledProblem, x0: NDArray, allowed: NDArray, scale: 
         iterations=iterations, status=status, seconds=time.perf_counter() - t0,
         diagnostics={"build_seconds": t_build, "start_vertex_term": vert0, "start_edge_term": edge0,
                      "n_variables": n * nv, "n_free": int(allowed.sum()), "n_edges": len(problem.edges),
-                     "kept_start": bool(kept_start), "scale": scale, "regularisation": regularisation,
+                     "kept_start": bool(kept_start), "scale": scale,
                      "hessian": "exact"},
     )
 
@@ -691,8 +680,7 @@ def _solve_exact(problem: CoupledProblem, x0: NDArray, allowed: NDArray, scale: 
 def solve_coupled(problem: CoupledProblem, x0: NDArray, *, max_iter: int = 100, tol: float = 1e-6,
                   parallel: str = "serial", hessian: str = "limited-memory",
                   engine: str = "callback", support_tol: float | None = 1e-6,
-                  acceptable_tol: float | None = None, scale: str = "vertex",
-                  regularisation: float = 0.0) -> CoupledSolution:
+                  acceptable_tol: float | None = None, scale: str = "vertex") -> CoupledSolution:
     """Solve the coupled NLP with IPOPT, warm-started at ``x0`` (V, N) (e.g. clipping).
 
     Parameters
@@ -725,11 +713,6 @@ def solve_coupled(problem: CoupledProblem, x0: NDArray, *, max_iter: int = 100, 
         objective, vertex + alpha * edge (``"total"``), so IPOPT starts near 1. With a large
         alpha the edge term dominates, and ``"vertex"`` starts IPOPT at hundreds, where its
         tolerances mean little (see :mod:`gamut.svbrdf.cluster`, "Conditioning").
-    regularisation : float
-        ``mu >= 0`` of the proximal term ``(mu / V) sum_p |x_p - x0_p|^2`` added to the scaled
-        objective: inks of nearly the same appearance leave the objective flat along their
-        exchange, and the term picks the solution nearest the start there (unique), at a cost
-        of ``mu`` times the start objective at most. The returned objective terms exclude it.
 
     Returns
     -------
@@ -749,23 +732,19 @@ def solve_coupled(problem: CoupledProblem, x0: NDArray, *, max_iter: int = 100, 
 
     if scale not in ("vertex", "total"):
         raise ValueError(f"scale must be 'vertex' or 'total', got {scale!r}")
-    if not np.isfinite(regularisation) or regularisation < 0:
-        raise ValueError(f"regularisation must be finite and >= 0, got {regularisation!r}")
     vert0, edge0 = coupled_objective(problem, x0)
     if scale == "vertex":
         scale_value = max(vert0, 1e-9 * (1.0 + edge0), 1e-12)
     else:
         scale_value = max(vert0 + problem.alpha * edge0, 1e-12)
-    x_ref = x0 / x0.sum(axis=1, keepdims=True)
-    reg = float(regularisation) / nv
     if engine == "callback" and hessian == "exact":
         allowed = _allowed_inks(problem, x0, edges, support_tol) if support_tol is not None \
             else np.ones_like(x0, dtype=bool)
-        return _solve_exact(problem, x0, allowed, scale_value, reg, t0, vert0, edge0, max_iter=max_iter, tol=tol,
-                            acceptable_tol=acceptable_tol, regularisation=float(regularisation))
+        return _solve_exact(problem, x0, allowed, scale_value, t0, vert0, edge0, max_iter=max_iter, tol=tol,
+                            acceptable_tol=acceptable_tol)
     X = ca.MX.sym("X", n, nv)
     if engine == "callback":
-        callback = _ObjectiveCallback(problem, scale_value, x_ref, reg)
+        callback = _ObjectiveCallback(problem, scale_value)
         f = callback(ca.vec(X))
         terms = None
     else:
@@ -793,8 +772,6 @@ def solve_coupled(problem: CoupledProblem, x0: NDArray, *, max_iter: int = 100, 
             f_edge = ca.sum2(edge_fn.map(ne, parallel)(X[:, edges[:, 0].tolist()], X[:, edges[:, 1].tolist()],
                                                         ca.DM(tdiff)))
             f = f + problem.alpha * f_edge / scale_value
-        if reg > 0:
-            f = f + reg * ca.sumsqr(X - ca.DM(x_ref.T))
         terms = ca.Function("terms", [X], [f_vert, f_edge])
     g = ca.sum1(X).T
     opts = {
@@ -838,6 +815,5 @@ def solve_coupled(problem: CoupledProblem, x0: NDArray, *, max_iter: int = 100, 
         iterations=iterations, status=status, seconds=time.perf_counter() - t0,
         diagnostics={"build_seconds": t_build, "start_vertex_term": vert0, "start_edge_term": edge0,
                      "n_variables": n * nv, "n_free": int(allowed.sum()), "n_edges": len(edges),
-                     "kept_start": bool(kept_start), "scale": scale_value,
-                     "regularisation": float(regularisation)},
+                     "kept_start": bool(kept_start), "scale": scale_value},
     )
