@@ -10,8 +10,8 @@ work in flight. Rows:
 
 ``cost``
     The cost model's inputs, measured in this process on one page: CPU seconds of the
-    mapping and of the halftoning (all swaths), of writing the separation folder from the
-    planes (what the daemon does for a Dask job), and the bytes that would move per page:
+    mapping and of the halftoning (all swaths), of writing the growing separation folder from
+    the planes (what the daemon does for a Dask job), and the bytes that would move per page:
     the document (daemon -> cluster), the packed planes (cluster -> daemon), the error rows
     a swath hands the next one, and the weights (which stay on their worker unless Dask
     moves a swath elsewhere).
@@ -54,7 +54,7 @@ def _config(tmp: Path, dpi: int, workers: str, pages: int, method: str) -> str:
 
 def _cost(doc: bytes, dpi: int, method: str, swath_rows: int) -> dict:
     """CPU seconds and bytes of one page, stage by stage (in this process)."""
-    from halftone.folder import SeparationWriter
+    from halftone.folder import GrowingWriter
     from printerd.daemon import tasks
     from printerd.pipeline import HalftoneSettings, MapSettings
 
@@ -72,7 +72,7 @@ def _cost(doc: bytes, dpi: int, method: str, swath_rows: int) -> dict:
         swaths.append(previous)
     c2 = time.process_time()
     with tempfile.TemporaryDirectory() as d:
-        with SeparationWriter(Path(d) / "sep", page["print_order"], width, height, dpi=float(dpi)) as w:
+        with GrowingWriter(Path(d) / "sep", page["print_order"], width, height, dpi=float(dpi)) as w:
             for s in swaths:
                 w.write_band(tasks.unpack_planes(s))
     c3 = time.process_time()
