@@ -14,6 +14,8 @@ References
 ----------
 .. [NW06] J. Nocedal, S. J. Wright, "Numerical Optimization", 2nd ed., Springer 2006,
    chapter 16 (active-set methods) and 3 (line search).
+.. [GVL13] G. H. Golub, C. F. Van Loan, "Matrix Computations", 4th ed., Johns Hopkins
+   University Press 2013, section 3.4 (Gaussian elimination with partial pivoting).
 .. [Jag13] M. Jaggi, "Revisiting Frank-Wolfe: Projection-Free Sparse Convex Optimization",
    ICML 2013.
 """
@@ -64,8 +66,47 @@ def _face_hessian(a3, hz, idx, k, out):
 
 
 @numba.njit(cache=True)
+def _solve_small(m, v):
+    """Solve m y = v in place (m, v destroyed; y left in v) by LU with partial pivoting.
+
+    The systems are tiny (a face of a handful of inks plus one multiplier), where a loop
+    beats a LAPACK call, and ``np.linalg.solve`` alone costs several seconds of numba
+    compilation. A zero pivot (a singular system) leaves non-finite entries in v, which the
+    caller rejects, instead of raising. Partial pivoting as in LAPACK's ``gesv``
+    ([GVL13]_, algorithm 3.4.1).
+    """
+    n = v.shape[0]
+    for c in range(n):
+        piv = c
+        big = abs(m[c, c])
+        for i in range(c + 1, n):
+            if abs(m[i, c]) > big:
+                big = abs(m[i, c])
+                piv = i
+        if piv != c:
+            for j in range(c, n):
+                tmp = m[c, j]
+                m[c, j] = m[piv, j]
+                m[piv, j] = tmp
+            tmp = v[c]
+            v[c] = v[piv]
+            v[piv] = tmp
+        for i in range(c + 1, n):
+            f = m[i, c] / m[c, c]
+            if f != 0.0:
+                for j in range(c + 1, n):
+                    m[i, j] -= f * m[c, j]
+                v[i] -= f * v[c]
+    for c in range(n - 1, -1, -1):
+        acc = v[c]
+        for j in range(c + 1, n):
+            acc -= m[c, j] * v[j]
+        v[c] = acc / m[c, c]
+
+
+@numba.njit(cache=True)
 def _newton_face(h, g, idx, k):
-    """Step d (k,) minimising g.d + d.H.d / 2 subject to sum d = 0, or empty if singular."""
+    """Step d (k,) minimising g.d + d.H.d / 2 subject to sum d = 0 (non-finite if singular)."""
     kkt = np.zeros((k + 1, k + 1))
     rhs = np.zeros(k + 1)
     trace = 0.0
@@ -79,8 +120,8 @@ def _newton_face(h, g, idx, k):
         kkt[j, k] = 1.0
         kkt[k, j] = 1.0
         rhs[j] = -g[idx[j]]
-    sol = np.linalg.solve(kkt, rhs)
-    return sol[:k]
+    _solve_small(kkt, rhs)
+    return rhs[:k]
 
 
 @numba.njit(cache=True)
@@ -161,7 +202,9 @@ def _solve_one(a3, w, p, lab, target, x, tol, max_iter, D_floor):
     """
     s_n, _, n = a3.shape
     idx = np.empty(n, dtype=np.int64)
-    k = 0
+    # Not ``k = 0``: numba would type the first calls with k as the literal 0 and compile
+    # every helper twice (once for Literal[int](0), once for int64).
+    k = np.int64(0)
     for i in range(n):
         if x[i] > 0.0:
             idx[k] = i
