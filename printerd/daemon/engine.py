@@ -303,9 +303,12 @@ class Engine:
             if state == "aborted":
                 log.warning("job %d aborted (%s): %s", job_id, ", ".join(reasons), _one_line(message))
             self._set(job_id, **fields)
-            if job_id in self._preparing:  # streamed: its worker may still be halftoning it
-                self.spool.set_cancel(job_id)
             self.spool.forget(job_id)
+            if job_id in self._preparing:
+                # Its worker is still at it (a cancel, or a streamed job's print ended): the
+                # flag stops it at its next check; forget() removed any flag set before, so it
+                # is set after, and removed when the worker's result comes (_prepared).
+                self.spool.set_cancel(job_id)
             self._last_progress.pop(job_id, None)
             self._halftoning.pop(job_id, None)
             self._print_detail.pop(job_id, None)
