@@ -17,6 +17,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from printerd.client import ApiError
+from printerd.daemon.journal import TERMINAL_STATES
 from printerd.testing import QUICK_MAPPING, DaemonProcess
 
 FUZZ = settings(max_examples=150, deadline=None, derandomize=True,
@@ -29,7 +31,11 @@ def daemon(tmp_path_factory):
         d.client().pause("sim")  # fuzzed submissions stay queued (they are canceled at the end)
         yield d
         for job in d.client().jobs():
-            d.client().cancel(job["id"])
+            try:
+                d.client().cancel(job["id"])
+            except ApiError:
+                # a fuzzed document may fail its validation between the listing and the cancel
+                assert d.client().job(job["id"])["state"] in TERMINAL_STATES
         assert d.alive(), d.log_text()[-3000:]
         assert "Traceback" not in d.log_text(), d.log_text()[-5000:]
 
