@@ -395,27 +395,18 @@ def objective_hessian(problem: CoupledProblem, weights: NDArray, free: list[NDAr
     return out
 
 
-class _ObjectiveCallback(ca.Callback):
-    """``f(x) = (vertex + alpha edge) / scale`` in numpy, with its gradient as the Jacobian."""
+class _NumpyObjective(ca.Callback):
+    """CasADi's view of a scalar objective of ``size`` variables that a subclass evaluates in
+    numpy (``value_and_grad``), with the gradient as its Jacobian (no finite differences).
 
-    def __init__(self, problem: CoupledProblem, scale: float) -> None:
-        ca.Callback.__init__(self)
-        self._problem, self._scale = problem, scale
-        self._n, self._v = problem.ink_linear.shape[0], problem.target_lab.shape[0]
-        self._cache: tuple[bytes, float, NDArray] | None = None
-        self._edge_data = _edge_data(problem) if len(problem.edges) and problem.alpha > 0 else None
-        self._jac: ca.Callback | None = None
-        self.construct("coupled_objective", {"enable_fd": False})
+    A subclass sets ``_size`` and calls :meth:`construct` (``ca.Callback`` needs the sizes then).
+    """
+
+    _size: int
+    _jac: ca.Callback | None = None
 
     def value_and_grad(self, x: NDArray) -> tuple[float, NDArray]:
-        key = x.tobytes()
-        if self._cache is None or self._cache[0] != key:
-            xw = x.reshape(self._v, self._n)  # vec of (N, V) column-major = rows of (V, N)
-            vert, edge, grad = objective_and_gradient(self._problem, xw, self._edge_data)
-            total = (vert + self._problem.alpha * edge) / self._scale
-            grad = grad / self._scale
-            self._cache = (key, total, grad.reshape(-1))
-        return self._cache[1], self._cache[2]
+        raise NotImplementedError
 
     def get_n_in(self):
         return 1
@@ -424,7 +415,7 @@ class _ObjectiveCallback(ca.Callback):
         return 1
 
     def get_sparsity_in(self, i):
-        return ca.Sparsity.dense(self._n * self._v, 1)
+        return ca.Sparsity.dense(self._size, 1)
 
     def get_sparsity_out(self, i):
         return ca.Sparsity.dense(1, 1)
@@ -450,10 +441,10 @@ class _ObjectiveCallback(ca.Callback):
                 return 1
 
             def get_sparsity_in(self, i):
-                return ca.Sparsity.dense(parent._n * parent._v, 1) if i == 0 else ca.Sparsity.dense(1, 1)
+                return ca.Sparsity.dense(parent._size, 1) if i == 0 else ca.Sparsity.dense(1, 1)
 
             def get_sparsity_out(self, i):
-                return ca.Sparsity.dense(1, parent._n * parent._v)
+                return ca.Sparsity.dense(1, parent._size)
 
             def eval(self, arg):
                 return [parent.value_and_grad(np.asarray(arg[0].full()).ravel())[1][None, :]]
@@ -461,6 +452,29 @@ class _ObjectiveCallback(ca.Callback):
         # CasADi keeps no Python reference: hold it as long as the parent lives
         self._jac = _Grad()
         return self._jac
+
+
+class _ObjectiveCallback(_NumpyObjective):
+    """``f(x) = (vertex + alpha edge) / scale`` in numpy, with its gradient as the Jacobian."""
+
+    def __init__(self, problem: CoupledProblem, scale: float) -> None:
+        ca.Callback.__init__(self)
+        self._problem, self._scale = problem, scale
+        self._n, self._v = problem.ink_linear.shape[0], problem.target_lab.shape[0]
+        self._cache: tuple[bytes, float, NDArray] | None = None
+        self._edge_data = _edge_data(problem) if len(problem.edges) and problem.alpha > 0 else None
+        self._size = self._n * self._v
+        self.construct("coupled_objective", {"enable_fd": False})
+
+    def value_and_grad(self, x: NDArray) -> tuple[float, NDArray]:
+        key = x.tobytes()
+        if self._cache is None or self._cache[0] != key:
+            xw = x.reshape(self._v, self._n)  # vec of (N, V) column-major = rows of (V, N)
+            vert, edge, grad = objective_and_gradient(self._problem, xw, self._edge_data)
+            total = (vert + self._problem.alpha * edge) / self._scale
+            grad = grad / self._scale
+            self._cache = (key, total, grad.reshape(-1))
+        return self._cache[1], self._cache[2]
 
 
 def _check_problem(problem: CoupledProblem, x0: NDArray) -> None:
@@ -505,8 +519,8 @@ def _allowed_inks(problem: CoupledProblem, x0: NDArray, edges: NDArray, tol: flo
     return allowed
 
 
-class _FreeObjective(ca.Callback):
-    """The scaled objective (+ proximal term) of the free weights ``z`` (F,) and its gradient;
+class _FreeObjective(_NumpyObjective):
+    """The scaled objective of the free weights ``z`` (F,) and its gradient;
     ``hessian`` gives IPOPT the Lagrangian's Hessian (the constraints are linear)."""
 
     def __init__(self, problem: CoupledProblem, free: list, scale: float) -> None:
@@ -518,7 +532,7 @@ class _FreeObjective(ca.Callback):
         self._nz = len(self._cols)
         self._edge_data = _edge_data(problem) if len(problem.edges) and problem.alpha > 0 else None
         self._cache: tuple[bytes, float, NDArray] | None = None
-        self._jac = None
+        self._size = self._nz
         self.construct("coupled_free_objective", {"enable_fd": False})
 
     def weights(self, z: NDArray) -> NDArray:
@@ -537,50 +551,6 @@ class _FreeObjective(ca.Callback):
 
     def hessian(self, z: NDArray) -> NDArray:
         return objective_hessian(self._problem, self.weights(z), self._free, self._edge_data) / self._scale
-
-    def get_n_in(self):
-        return 1
-
-    def get_n_out(self):
-        return 1
-
-    def get_sparsity_in(self, i):
-        return ca.Sparsity.dense(self._nz, 1)
-
-    def get_sparsity_out(self, i):
-        return ca.Sparsity.dense(1, 1)
-
-    def eval(self, arg):
-        return [self.value_and_grad(np.asarray(arg[0].full()).ravel())[0]]
-
-    def has_jacobian(self):
-        return True
-
-    def get_jacobian(self, name, inames, onames, opts):
-        parent = self
-
-        class _Grad(ca.Callback):
-            def __init__(self) -> None:
-                ca.Callback.__init__(self)
-                self.construct(name, {"enable_fd": False})
-
-            def get_n_in(self):
-                return 2
-
-            def get_n_out(self):
-                return 1
-
-            def get_sparsity_in(self, i):
-                return ca.Sparsity.dense(parent._nz, 1) if i == 0 else ca.Sparsity.dense(1, 1)
-
-            def get_sparsity_out(self, i):
-                return ca.Sparsity.dense(1, parent._nz)
-
-            def eval(self, arg):
-                return [parent.value_and_grad(np.asarray(arg[0].full()).ravel())[1][None, :]]
-
-        self._jac = _Grad()
-        return self._jac
 
 
 class _LagrangianHessian(ca.Callback):
