@@ -37,13 +37,12 @@ import json
 import os
 import re
 import shutil
-import signal
-import subprocess
-import sys
 import tempfile
 import threading
 import time
 from pathlib import Path
+
+from ._daemon import serve
 
 __all__ = ["run", "TARGETS"]
 
@@ -150,77 +149,54 @@ def _config(tmp: Path, dpi: int) -> str:
                       'inkset = "alps-reference"', f"dpi = {dpi}", ""])
 
 
+def _follow(client, doc_path: Path, sampler: "_RssSampler"):
+    """Submit the page and follow its job on the event stream to the end."""
+    body = doc_path.read_bytes()
+    t0 = time.monotonic()
+    job = client.submit(body, printer="sim", title="letter.svbrdf")
+    t_accepted = time.monotonic() - t0
+    first_seen: dict[str, float] = {}
+    stage_cpu: dict[str, float] = {}  # workers' CPU seconds at each stage's first event
+    first_band = None
+    halftone_end = None
+
+    def on_event(event: dict) -> None:
+        nonlocal first_band, halftone_end
+        j = event["job"]
+        now = time.monotonic() - t0
+        if (j.get("stage") or "") not in first_seen:
+            first_seen[j.get("stage") or ""] = now
+            stage_cpu[j.get("stage") or ""] = sampler.workers_cpu()
+        if j.get("stage") == "halftoning" or "; halftoning " in (j.get("stage_detail") or ""):
+            halftone_end = now
+        m = _ROWS.search(j.get("stage_detail") or "")
+        if first_band is None and j.get("stage") == "printing" and m and int(m.group(1)) > 0:
+            first_band = now
+
+    final = client.wait(int(job["id"]), on_event=on_event)
+    t_done = time.monotonic() - t0
+    sampler.sample()
+    stage_cpu["done"] = sampler.workers_cpu()
+    return final, t_accepted, t_done, first_seen, stage_cpu, first_band, halftone_end
+
+
 def run(quick: bool = False) -> list[dict]:
     from gamut.document import save
     from gamut.document.examples import gold_and_plastic
-    from printerd.client import Client, ClientError
 
     size_mm, ppi, dpi = ((25.4, 33.0), 50.0, 150) if quick else (_LETTER_MM, 150.0, 600)
     tmp = Path(tempfile.mkdtemp(prefix="printerd-bench-"))
     doc_path = tmp / "letter.svbrdf"
     save(gold_and_plastic(ppi=ppi, size_mm=size_mm), doc_path)
     (tmp / "printerd.toml").write_text(_config(tmp, dpi))
-    env = dict(os.environ)
-    root = str(Path(__file__).resolve().parents[1])
-    env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
-    for k in ("PRINTERD_SOCKET", "NOTIFY_SOCKET", "LISTEN_FDS"):
-        env.pop(k, None)
-    log = open(tmp / "printerd.log", "wb")
-    proc = subprocess.Popen([sys.executable, "-m", "printerd", "serve", "--config", str(tmp / "printerd.toml")],
-                            stdin=subprocess.DEVNULL, stdout=log, stderr=log, env=env, start_new_session=True)
-    sampler = _RssSampler(proc.pid)
-    sampler.start()
-    client = Client(tmp / "printerd.sock", timeout=600.0)
-    try:
-        deadline = time.monotonic() + 120
-        while True:
-            if proc.poll() is not None:
-                raise RuntimeError(f"printerd serve exited with {proc.returncode}; see {tmp / 'printerd.log'}")
-            try:
-                st = client.status()
-                if st["printers"] and all(p.get("connected") for p in st["printers"]):
-                    break
-            except ClientError:
-                pass
-            if time.monotonic() > deadline:
-                raise RuntimeError("printerd serve did not come up within 120 s")
-            time.sleep(0.2)
-        body = doc_path.read_bytes()
-        t0 = time.monotonic()
-        job = client.submit(body, printer="sim", title="letter.svbrdf")
-        t_accepted = time.monotonic() - t0
-        first_seen: dict[str, float] = {}
-        stage_cpu: dict[str, float] = {}  # workers' CPU seconds at each stage's first event
-        first_band = None
-        halftone_end = None
-
-        def on_event(event: dict) -> None:
-            nonlocal first_band, halftone_end
-            j = event["job"]
-            now = time.monotonic() - t0
-            if (j.get("stage") or "") not in first_seen:
-                first_seen[j.get("stage") or ""] = now
-                stage_cpu[j.get("stage") or ""] = sampler.workers_cpu()
-            if j.get("stage") == "halftoning" or "; halftoning " in (j.get("stage_detail") or ""):
-                halftone_end = now
-            m = _ROWS.search(j.get("stage_detail") or "")
-            if first_band is None and j.get("stage") == "printing" and m and int(m.group(1)) > 0:
-                first_band = now
-
-        final = client.wait(int(job["id"]), on_event=on_event)
-        t_done = time.monotonic() - t0
-        sampler.sample()
-        stage_cpu["done"] = sampler.workers_cpu()
-    finally:
-        sampler.stop.set()
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(60)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
-        log.close()
+    with serve(tmp) as (proc, client):
+        sampler = _RssSampler(proc.pid)
+        sampler.start()
+        try:
+            final, t_accepted, t_done, first_seen, stage_cpu, first_band, halftone_end = _follow(
+                client, doc_path, sampler)
+        finally:
+            sampler.stop.set()
     if final.get("state") != "completed":
         raise RuntimeError(f"the job ended {final.get('state')}: {final.get('message')}; see {tmp / 'printerd.log'}")
     shutil.rmtree(tmp, ignore_errors=True)  # the spool holds the page's separations (tens of MB)

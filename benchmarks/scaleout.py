@@ -33,11 +33,11 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
+
+from ._daemon import serve
 
 __all__ = ["run"]
 
@@ -106,35 +106,14 @@ def _tree_cpu(root: int) -> float:
 
 
 def _run_queue(tmp: Path, docs: list[bytes], dpi: int, workers: str, method: str) -> dict:
-    from printerd.client import Client, ClientError
-
     tmp.mkdir(parents=True)
     (tmp / "printerd.toml").write_text(_config(tmp, dpi, workers, len(docs), method))
-    env = dict(os.environ)
-    root = str(Path(__file__).resolve().parents[1])
-    env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
-    for k in ("PRINTERD_SOCKET", "NOTIFY_SOCKET", "LISTEN_FDS"):
-        env.pop(k, None)
-    with open(tmp / "printerd.log", "wb") as log:
-        proc = subprocess.Popen([sys.executable, "-m", "printerd", "serve", "--config", str(tmp / "printerd.toml")],
-                                stdin=subprocess.DEVNULL, stdout=log, stderr=log, env=env, start_new_session=True)
-    client = Client(tmp / "printerd.sock", timeout=600.0)
-    try:
-        deadline = time.monotonic() + 180
-        while True:
-            if proc.poll() is not None:
-                raise RuntimeError(f"printerd serve exited with {proc.returncode}; see {tmp / 'printerd.log'}")
-            try:
-                st = client.status()
-                ex = st.get("executor") or {}
-                if st["printers"] and all(p.get("connected") for p in st["printers"]) and \
-                        (ex.get("kind") != "dask" or len(ex.get("workers") or []) >= 2):
-                    break
-            except ClientError:
-                pass
-            if time.monotonic() > deadline:
-                raise RuntimeError("printerd serve did not come up within 180 s")
-            time.sleep(0.2)
+
+    def cluster_up(status: dict) -> bool:
+        ex = status.get("executor") or {}
+        return ex.get("kind") != "dask" or len(ex.get("workers") or []) >= 2
+
+    with serve(tmp, timeout=180.0, ready=cluster_up) as (proc, client):
         time.sleep(2.0)  # let the workers finish importing (warm start, as a running daemon is)
         cpu0 = _tree_cpu(proc.pid)
         t0 = time.monotonic()
@@ -144,14 +123,6 @@ def _run_queue(tmp: Path, docs: list[bytes], dpi: int, workers: str, method: str
         cpu = _tree_cpu(proc.pid) - cpu0
         time.sleep(6.0)  # the executor polls the workers' transfer counters every 5 s
         ex = client.status().get("executor") or {}
-    finally:
-        if proc.poll() is None:
-            proc.terminate()
-            try:
-                proc.wait(60)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
     bad = [f for f in finals if f.get("state") != "completed"]
     if bad:
         raise RuntimeError(f"a job ended {bad[0].get('state')}: {bad[0].get('message')}; see {tmp / 'printerd.log'}")
