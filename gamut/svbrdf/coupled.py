@@ -73,6 +73,7 @@ References
 from __future__ import annotations
 
 import time
+from typing import Any, Callable
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -589,6 +590,46 @@ class _LagrangianHessian(ca.Callback):
         return [ca.DM(self._sparsity, ca.DM(h[self._tril]))]
 
 
+def _ipopt_options(max_iter: int, tol: float, acceptable_tol: float | None) -> dict:
+    """IPOPT settings both coupled solves share: quiet, warm-started close to the start."""
+    return {
+        "ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+        "ipopt.max_iter": int(max_iter), "ipopt.tol": float(tol),
+        "ipopt.acceptable_tol": 1e3 * float(tol) if acceptable_tol is None else float(acceptable_tol),
+        "ipopt.acceptable_iter": 5 if acceptable_tol is None else 15,
+        "ipopt.warm_start_init_point": "yes", "ipopt.warm_start_bound_push": 1e-9,
+        "ipopt.warm_start_mult_bound_push": 1e-9, "ipopt.mu_init": 1e-4,
+    }
+
+
+def _best_of_starts(problem: CoupledProblem, solver: Any, starts: list, best: tuple,
+                    evaluate: Callable[[NDArray], tuple[float, float]]) -> tuple[tuple, int, str, bool]:
+    """Run ``solver(start) -> (weights (V, N), stats)`` from each start, the second only when
+    the first ended no better than ``best`` = (weights, vertex, edge) (the start itself).
+
+    A non-convex problem and an interior point started on a vertex of the simplex (clipping's
+    usual answer) can end worse than its start: then retry once from a point inside the
+    allowed face, and never return worse than the start itself. IPOPT's interior point may
+    leave tiny bound violations: each result is projected back onto the simplex.
+
+    Returns ``(best, iterations, status, kept_start)``.
+    """
+    iterations, status, kept_start = 0, "", True
+    for start in starts:
+        with interrupt_after():  # CasADi would swallow a Ctrl-C inside IPOPT
+            xw, stats = solver(start)
+        iterations += int(stats.get("iter_count", 0))
+        status = str(stats.get("return_status", ""))
+        xw = np.clip(xw, 0.0, None)
+        xw /= xw.sum(axis=1, keepdims=True)
+        fv, fe = evaluate(xw)
+        if fv + problem.alpha * fe < best[1] + problem.alpha * best[2]:
+            best, kept_start = (xw, fv, fe), False
+        if not kept_start:
+            break
+    return best, iterations, status, kept_start
+
+
 def _solve_exact(problem: CoupledProblem, x0: NDArray, allowed: NDArray, scale: float, t0: float,
                  vert0: float, edge0: float, *, max_iter: int, tol: float, acceptable_tol: float | None,
                  ) -> CoupledSolution:
@@ -601,15 +642,7 @@ def _solve_exact(problem: CoupledProblem, x0: NDArray, allowed: NDArray, scale: 
     z = ca.MX.sym("z", objective._nz)
     offsets = np.concatenate([[0], np.cumsum([len(f) for f in free])]).astype(int)
     g = ca.vertcat(*[ca.sum1(z[int(offsets[v]):int(offsets[v + 1])]) for v in range(nv)])
-    opts = {
-        "ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
-        "ipopt.max_iter": int(max_iter), "ipopt.tol": float(tol),
-        "ipopt.acceptable_tol": 1e3 * float(tol) if acceptable_tol is None else float(acceptable_tol),
-        "ipopt.acceptable_iter": 5 if acceptable_tol is None else 15,
-        "ipopt.warm_start_init_point": "yes", "ipopt.warm_start_bound_push": 1e-9,
-        "ipopt.warm_start_mult_bound_push": 1e-9, "ipopt.mu_init": 1e-4,
-        "hess_lag": hess,
-    }
+    opts = {**_ipopt_options(max_iter, tol, acceptable_tol), "hess_lag": hess}
     with interrupt_after():
         solver = ca.nlpsol("coupled_exact", "ipopt", {"x": z, "f": objective(z), "g": g}, opts)
     t_build = time.perf_counter() - t0
@@ -620,22 +653,13 @@ def _solve_exact(problem: CoupledProblem, x0: NDArray, allowed: NDArray, scale: 
         sums = np.add.reduceat(zz, offsets[:-1]) if len(zz) else zz
         return zz / np.repeat(np.maximum(sums, 1e-300), np.diff(offsets))
 
+    def run(start: NDArray) -> tuple[NDArray, dict]:
+        sol = solver(x0=to_free(start), lbx=0.0, ubx=1.0, lbg=1.0, ubg=1.0)
+        return objective.weights(np.array(sol["x"]).ravel()), solver.stats()
+
     interior = 0.9 * x0 + 0.1 * allowed / allowed.sum(axis=1, keepdims=True)
-    best = (x_ref, vert0, edge0)
-    iterations, status, kept_start = 0, "", True
-    for start in (x0, interior):
-        with interrupt_after():
-            sol = solver(x0=to_free(start), lbx=0.0, ubx=1.0, lbg=1.0, ubg=1.0)
-        stats = solver.stats()
-        iterations += int(stats.get("iter_count", 0))
-        status = str(stats.get("return_status", ""))
-        xw = np.clip(objective.weights(np.array(sol["x"]).ravel()), 0.0, None)
-        xw /= xw.sum(axis=1, keepdims=True)
-        fv, fe = coupled_objective(problem, xw)
-        if fv + problem.alpha * fe < best[1] + problem.alpha * best[2]:
-            best, kept_start = (xw, fv, fe), False
-        if not kept_start:
-            break
+    best, iterations, status, kept_start = _best_of_starts(
+        problem, run, [x0, interior], (x_ref, vert0, edge0), lambda xw: coupled_objective(problem, xw))
     xw, fv, fe = best
     return CoupledSolution(
         weights=xw, objective=fv + problem.alpha * fe, vertex_term=fv, edge_term=fe,
@@ -744,41 +768,23 @@ def solve_coupled(problem: CoupledProblem, x0: NDArray, *, max_iter: int = 100, 
             f = f + problem.alpha * f_edge / scale_value
         terms = ca.Function("terms", [X], [f_vert, f_edge])
     g = ca.sum1(X).T
-    opts = {
-        "ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
-        "ipopt.max_iter": int(max_iter), "ipopt.tol": float(tol),
-        "ipopt.acceptable_tol": 1e3 * float(tol) if acceptable_tol is None else float(acceptable_tol),
-        "ipopt.acceptable_iter": 5 if acceptable_tol is None else 15,
-        "ipopt.hessian_approximation": hessian,
-        "ipopt.warm_start_init_point": "yes", "ipopt.warm_start_bound_push": 1e-9,
-        "ipopt.warm_start_mult_bound_push": 1e-9, "ipopt.mu_init": 1e-4,
-    }
+    opts = {**_ipopt_options(max_iter, tol, acceptable_tol), "ipopt.hessian_approximation": hessian}
     with interrupt_after():  # building the derivatives calls back into Python too
         solver = ca.nlpsol("coupled", "ipopt", {"x": ca.vec(X), "f": f, "g": g}, opts)
     t_build = time.perf_counter() - t0
     allowed = _allowed_inks(problem, x0, edges, support_tol) if support_tol is not None else np.ones_like(x0, dtype=bool)
     ubx = allowed.astype(np.float64).reshape(-1)
-    # a non-convex problem and a quasi-Newton interior point started on a vertex of the
-    # simplex (clipping's usual answer) can end worse than its start: then retry once from a
-    # point inside the allowed face, and never return worse than the start itself
+
+    def run(start: NDArray) -> tuple[NDArray, dict]:
+        sol = solver(x0=start.T.reshape(-1), lbx=0.0, ubx=ubx, lbg=1.0, ubg=1.0)
+        return np.array(sol["x"]).reshape(nv, n), solver.stats()
+
+    def evaluate(xw: NDArray) -> tuple[float, float]:
+        return coupled_objective(problem, xw) if terms is None else tuple(float(t) for t in terms(xw.T))
+
     interior = 0.9 * x0 + 0.1 * allowed / allowed.sum(axis=1, keepdims=True)
-    best = (x0 / x0.sum(axis=1, keepdims=True), vert0, edge0)
-    iterations, status, kept_start = 0, "", True
-    for start in (x0, interior):
-        with interrupt_after():  # CasADi would swallow a Ctrl-C inside IPOPT
-            sol = solver(x0=start.T.reshape(-1), lbx=0.0, ubx=ubx, lbg=1.0, ubg=1.0)
-        stats = solver.stats()
-        iterations += int(stats.get("iter_count", 0))
-        status = str(stats.get("return_status", ""))
-        xw = np.array(sol["x"]).reshape(nv, n)
-        # IPOPT's interior point may leave tiny bound violations: project back onto the simplex
-        xw = np.clip(xw, 0.0, None)
-        xw /= xw.sum(axis=1, keepdims=True)
-        fv, fe = coupled_objective(problem, xw) if terms is None else (float(t) for t in terms(xw.T))
-        if fv + problem.alpha * fe < best[1] + problem.alpha * best[2]:
-            best, kept_start = (xw, fv, fe), False
-        if not kept_start:
-            break
+    best, iterations, status, kept_start = _best_of_starts(
+        problem, run, [x0, interior], (x0 / x0.sum(axis=1, keepdims=True), vert0, edge0), evaluate)
     xw, fv, fe = best
     return CoupledSolution(
         weights=xw, objective=fv + problem.alpha * fe, vertex_term=fv, edge_term=fe,
