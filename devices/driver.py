@@ -1014,8 +1014,9 @@ class Printer:
         # at once). It is known once the first frames in flight have all come back, which is
         # a few milliseconds on a pty or USB and a few frame times on a serial line.
         started = time.monotonic()
-        frames_at_start = link.stats.frames_acknowledged
-        bytes_at_start = link.stats.payload_bytes_acknowledged
+        at_start = link.stats_snapshot()
+        frames_at_start = at_start.frames_acknowledged
+        bytes_at_start = at_start.payload_bytes_acknowledged
         ready = p.rows_ready()
         for i in range(start_pass, len(p.inks)):
             run.pass_index = i
@@ -1030,11 +1031,11 @@ class Printer:
                 self._check_run()
                 _check_deadline(deadline)
                 elapsed = time.monotonic() - started
-                stats = link.stats
+                stats = link.stats_snapshot()  # counters that agree (the link thread changes them)
                 rate = ((stats.payload_bytes_acknowledged - bytes_at_start) / elapsed
                         if stats.frames_acknowledged - frames_at_start >= sizer.min_in_flight else None)
-                y1 = min(p.height, y0 + sizer.update(link.stats.retransmissions, link.stats.data_transmissions,
-                                                      link.stats.data_wire_bytes, rate))
+                y1 = min(p.height, y0 + sizer.update(stats.retransmissions, stats.data_transmissions,
+                                                      stats.data_wire_bytes, rate))
                 if ready < y1:  # a growing folder: send what is there, wait for the first row
                     ready = self._await_rows(run, y0 + 1, deadline)
                     y1 = min(y1, ready)

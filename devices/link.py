@@ -17,6 +17,13 @@ It is driven by :meth:`Link.poll` (one read-process-timers step), either from a 
 thread (:meth:`Link.start`) or from the caller's own loop; :meth:`Link.send`, :meth:`Link.flush` and
 :meth:`Link.receive` drive ``poll`` themselves when no thread runs.
 
+Threads: every piece of session state (the lanes' queues and sequence numbers, the timers,
+``state``, :class:`LinkStats`) is changed only under the link's lock, by the polling thread or
+by a caller of the public methods, and every public method and property reads it under the
+same lock. The lanes (``_Lane``) have no lock of their own: they are the link's state, only
+touched with the link's lock held. Callbacks (``on_message``, ``on_connect``, ``on_error``)
+run in the polling thread outside the lock.
+
 References
 ----------
 V. Jacobson, "Congestion avoidance and control", SIGCOMM 1988 (SRTT/RTTVAR).
@@ -30,6 +37,7 @@ RFC 8985, "The RACK-TLP loss detection algorithm for TCP" (time-based loss detec
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import secrets
 import struct
@@ -99,6 +107,9 @@ class LinkState:
 class LinkStats:
     """Counters and timer state of a :class:`Link` (read them; do not write).
 
+    The link changes them under its lock; for several counters that must agree (a rate, a
+    loss ratio) read :meth:`Link.stats_snapshot` rather than this live object.
+
     ``retransmissions`` counts every repeated DATA transmission; ``fast_retransmissions``
     those sent on evidence of a loss (a SACK gap, a NAK, duplicate acknowledgements) rather
     than on a timeout (``timeouts``). ``data_transmissions`` and ``data_wire_bytes`` count
@@ -159,7 +170,11 @@ class _Outgoing:
 
 
 class _Lane:
-    """One lane's sequence spaces: what we send on it and what we receive on it."""
+    """One lane's sequence spaces: what we send on it and what we receive on it.
+
+    Not locked: part of its :class:`Link`'s state, read and changed only with the link's
+    lock held.
+    """
 
     def __init__(self, lane: Lane, window: int) -> None:
         self.lane = lane
@@ -369,29 +384,36 @@ class Link:
     @property
     def connected(self) -> bool:
         """Whether a session is open."""
-        return self.state == LinkState.OPEN
+        with self._lock:
+            return self.state == LinkState.OPEN
 
     @property
     def peer_window(self) -> int:
         """The peer's receive window on the data lane, as declared in the handshake."""
-        return self._data.peer_window
+        with self._lock:
+            return self._data.peer_window
 
     @property
     def control_lane(self) -> bool:
         """Whether the session has a control lane (version 2, both ends declared a window)."""
-        return self._control.peer_window > 0
+        with self._lock:
+            return self._control.peer_window > 0
 
     @property
     def in_flight(self) -> int:
         """Data-lane DATA frames that may still be on the line: sent, neither acknowledged
         nor reported held by the peer (SACK). A gap does not freeze this count: frames the
         peer holds beyond a lost one are not in flight."""
-        return sum(1 for out in self._data.unacked if not out.sacked)
+        # Under the lock: the polling thread appends to and pops from this deque, and
+        # iterating a deque that changes meanwhile raises RuntimeError.
+        with self._lock:
+            return sum(1 for out in self._data.unacked if not out.sacked)
 
     @property
     def peer_credit(self) -> int:
         """The peer's current credit on the data lane (``WINDOW`` of its latest frame)."""
-        return self._data.peer_credit
+        with self._lock:
+            return self._data.peer_credit
 
     @property
     def data_window_open(self) -> bool:
@@ -406,7 +428,18 @@ class Link:
     @property
     def unacknowledged(self) -> int:
         """Data-lane DATA frames not yet cumulatively acknowledged (bounded by the peer's window)."""
-        return len(self._data.unacked)
+        with self._lock:
+            return len(self._data.unacked)
+
+    def stats_snapshot(self) -> LinkStats:
+        """A copy of :attr:`stats` taken under the lock: counters that agree with each other.
+
+        Each counter of :attr:`stats` read alone is current; several read one after another
+        may straddle a frame the polling thread handled between the reads (a retransmission
+        counted, its transmission not yet). Take a snapshot to compute with several.
+        """
+        with self._lock:
+            return dataclasses.replace(self.stats)
 
     # --- public API ------------------------------------------------------------------------
 
