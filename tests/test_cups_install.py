@@ -60,7 +60,7 @@ def test_install_creates_backend_mime_files_and_an_enabled_accepting_queue(cupsd
     # cupsd runs a backend as root only if it is not readable by others (mode 0700/0744...);
     # 0755, owned by root, not writable by others, not setuid: it runs as lp.
     assert stat.S_IMODE(st.st_mode) == 0o755 and st.st_uid == 0
-    assert backend.read_text().startswith(f"#!{python_for('lp')} -I\n")
+    assert backend.read_bytes().startswith(f"#!{python_for('lp')} -I\n".encode())
     for name in ("printerd.types", "printerd.convs"):
         assert (cupsd.serverroot / name).read_bytes() == (REPO / "printerd" / "cups" / name).read_bytes()
     assert "backend as lp: printerd backend: uid 7" in r.stdout or "backend as lp: printerd backend: uid" in r.stdout
@@ -244,3 +244,34 @@ def test_without_the_mime_files_a_document_is_not_typed(cupsd, documents):
     cupsd.restart()
     cupsd.run("lp", "-d", "sim", "-H", "indefinite", str(documents["card-no-extension"]))
     assert cupsd.job_state(1)["document-format-detected"] == "application/octet-stream"
+
+
+# -- the backend file needs no sources ----------------------------------------------------------
+
+def test_the_backend_runs_as_nobody_without_reading_the_sources(tmp_path):
+    """The installed backend carries its modules: it names no source folder and runs as a user
+    who cannot read them (a checkout under a 0700 home, as cupsd's lp meets it)."""
+    from printerd.cups.install import BACKEND_MODULES, backend_script
+
+    if os.geteuid() != 0:
+        pytest.skip("running the backend as another user needs root")
+    python = python_for("nobody")
+    data = backend_script(python, "/nonexistent/printerd.sock")
+    assert data == backend_script(python, "/nonexistent/printerd.sock")  # reinstalling changes nothing
+    assert str(REPO).encode() not in data
+    folder = Path(tempfile.mkdtemp(prefix="printerd-backend-"))
+    try:
+        folder.chmod(0o755)
+        backend = folder / "printerd"
+        backend.write_bytes(data)
+        backend.chmod(0o755)
+        with zipfile.ZipFile(backend) as archive:
+            assert sorted(archive.namelist()) == sorted(["__main__.py", *BACKEND_MODULES])
+        r = subprocess.run([str(backend), "--check"], user="nobody", group="nogroup", extra_groups=[],
+                           cwd="/", env={"PATH": "/usr/bin:/bin"}, capture_output=True, text=True, timeout=60)
+        assert r.returncode == 0, r.stderr
+        assert "uid 65534" in r.stdout and "/nonexistent/printerd.sock" in r.stdout
+    finally:
+        for entry in folder.iterdir():
+            entry.unlink()
+        folder.rmdir()

@@ -1,7 +1,8 @@
 """``printerd cups install`` / ``printerd cups uninstall``: the backend, the MIME files, a queue.
 
-``install`` writes a small executable ``printerd`` into CUPS's ``ServerBin/backend`` (mode
-0755, owned by root, so cupsd runs it as its unprivileged ``User``, ``lp``), copies
+``install`` writes a self-contained executable ``printerd`` into CUPS's ``ServerBin/backend``
+(a zipapp of the backend and the client, needing only the standard library; mode 0755,
+owned by root, so cupsd runs it as its unprivileged ``User``, ``lp``), copies
 ``printerd.types`` and ``printerd.convs`` into the ``ServerRoot``, checks that the backend
 runs as that user, and creates or updates the queue with
 ``lpadmin -p QUEUE -E -v printerd:/PRINTER -o printer-error-policy=abort-job`` (no PPD, no
@@ -17,16 +18,18 @@ Which cupsd: the client commands follow ``CUPS_SERVER`` as usual; the folders ar
 from __future__ import annotations
 
 import argparse
+import io
 import os
 import shutil
 import subprocess
 import sys
 import tempfile
+import zipfile
 from pathlib import Path
 
 from printerd.cups.backend import SCHEME, device_uri
 
-__all__ = ["InstallError", "MIME_FILES", "backend_script", "default_serverbin", "default_serverroot",
+__all__ = ["BACKEND_MODULES", "InstallError", "MIME_FILES", "backend_script", "default_serverbin", "default_serverroot",
            "install", "uninstall", "printerd_queues", "add_parser"]
 
 #: The MIME files, shipped beside this module and copied into the ServerRoot.
@@ -76,23 +79,45 @@ def _cups_user(serverroot: Path) -> tuple[str, str | None]:
 
 # -- the backend file ------------------------------------------------------------------------
 
-def backend_script(python: str, socket: str | None) -> str:
-    """The text of the executable installed as ``ServerBin/backend/printerd``.
+#: The modules the backend runs from, copied into it (the standard library does the rest).
+#: The backend must not depend on the printerd sources it was installed from: cupsd runs it
+#: as ``lp`` with no supplementary groups, which cannot read a checkout under a private
+#: (0700) home, and a later ``git checkout`` there must not change what cupsd runs.
+BACKEND_MODULES = ("printerd/__init__.py", "printerd/client.py", "printerd/cups/__init__.py",
+                   "printerd/cups/backend.py")
+# A fixed timestamp for the members, so that installing the same printerd twice writes the
+# same bytes (install reports "unchanged" then).
+_MEMBER_TIME = (2024, 1, 1, 0, 0, 0)
 
-    A shebang to ``python`` in isolated mode (``-I``: no PYTHONPATH, no user site from cupsd's
-    environment), the folder holding this printerd on ``sys.path``, the daemon's socket.
+
+def backend_script(python: str, socket: str | None) -> bytes:
+    """The executable installed as ``ServerBin/backend/printerd``: a self-contained zipapp.
+
+    A shebang to ``python`` in isolated mode (``-I``: no PYTHONPATH, no user site from
+    cupsd's environment), then a zip archive (:mod:`zipapp`'s layout) holding
+    :data:`BACKEND_MODULES` and a ``__main__`` that sets the daemon's socket and runs
+    :func:`printerd.cups.backend.main`. It needs nothing but the standard library.
     """
-    lines = [
-        f"#!{python} -I",
+    main = [
         "# The printerd CUPS backend (backend(7)), written by `printerd cups install`.",
         "# cupsd runs it as its User (lp): keep it mode 0755, owned by root.",
         "import os, sys",
-        f"sys.path.insert(0, {str(_PACKAGE_ROOT)!r})",
     ]
     if socket:
-        lines.append(f"os.environ.setdefault('PRINTERD_SOCKET', {socket!r})")
-    lines += ["from printerd.cups.backend import main", "sys.exit(main())", ""]
-    return "\n".join(lines)
+        main.append(f"os.environ.setdefault('PRINTERD_SOCKET', {socket!r})")
+    main += ["from printerd.cups.backend import main", "sys.exit(main())", ""]
+    members = {"__main__.py": "\n".join(main).encode()}
+    for name in BACKEND_MODULES:
+        members[name] = (_PACKAGE_ROOT / name).read_bytes()
+    buffer = io.BytesIO()
+    buffer.write(f"#!{python} -I\n".encode())
+    with zipfile.ZipFile(buffer, "w", compression=zipfile.ZIP_DEFLATED) as archive:
+        for name, data in members.items():
+            info = zipfile.ZipInfo(name, date_time=_MEMBER_TIME)
+            info.external_attr = 0o644 << 16
+            info.compress_type = zipfile.ZIP_DEFLATED
+            archive.writestr(info, data)
+    return buffer.getvalue()
 
 
 def _write_file(path: Path, data: bytes, mode: int) -> bool:
@@ -150,8 +175,7 @@ def _check_as(user: str, group: str | None, backend: Path) -> str:
     if r.returncode != 0:
         last = (r.stderr.strip().splitlines() or ["no output"])[-1]
         raise InstallError(f"{user} cannot run {backend} (exit {r.returncode}: {last}); "
-                           f"pass --python with an interpreter {user} can run, and make the printerd "
-                           f"sources readable by {user}")
+                           f"pass --python with an interpreter {user} can run (e.g. /usr/bin/python3)")
     return r.stdout.strip()
 
 
@@ -244,7 +268,7 @@ def install(queue: str | None = None, printer: str | None = None, *, serverbin: 
     queue = queue or printer
 
     backend = serverbin / "backend" / SCHEME
-    if _write_file(backend, backend_script(python, socket).encode(), 0o755):
+    if _write_file(backend, backend_script(python, socket), 0o755):
         done.append(f"installed the backend {backend}")
     user, group = _cups_user(serverroot)
     done.append(f"backend as {user}: {_check_as(user, group, backend)}")
