@@ -204,14 +204,28 @@ def test_lp_prints_bit_exact_and_lpstat_lists_the_completed_job(cupsd, daemon, d
 
 
 def test_the_daemon_believes_a_user_name_only_from_lp_or_root(daemon, documents):
-    """The same request the backend makes, from another uid that may use the socket."""
+    """The same request the backend makes, from another uid that may use the socket.
+
+    The client comes from the backend's own archive (what ``cups install`` writes), which
+    nobody can read wherever this checkout is."""
+    from printerd.cups.install import backend_script
+
+    folder = Path(tempfile.mkdtemp(prefix="printerd-client-"))
+    folder.chmod(0o755)
+    archive = folder / "printerd-backend.pyz"
+    archive.write_bytes(backend_script(python_for("nobody"), None))
+    archive.chmod(0o644)
     code = ("import sys; from printerd.client import Client, ApiError\n"
             "c = Client(sys.argv[1])\n"
             "try:\n    c.submit(open(sys.argv[2], 'rb').read(), printer='sim', user='alice', origin='cups:999999')\n"
             "except ApiError as e:\n    print(e.status, e.code)\n")
-    r = subprocess.run([python_for("nobody"), "-I", "-c", f"import sys; sys.path.insert(0, {str(REPO)!r})\n" + code,
-                        str(daemon.socket), str(documents["card.svbrdf"])], user="nobody", group="lp",
-                       extra_groups=[], capture_output=True, text=True, timeout=60, cwd="/")
+    try:
+        r = subprocess.run([python_for("nobody"), "-I", "-c", f"import sys; sys.path.insert(0, {str(archive)!r})\n" + code,
+                            str(daemon.socket), str(documents["card.svbrdf"])], user="nobody", group="lp",
+                           extra_groups=[], capture_output=True, text=True, timeout=60, cwd="/")
+    finally:
+        archive.unlink()
+        folder.rmdir()
     assert r.stdout.strip() == "403 forbidden", r.stderr
     assert not [j for j in daemon.client().jobs(all=True) if j.get("origin") == "cups:999999"]
 
