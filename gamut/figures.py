@@ -190,8 +190,14 @@ def figure9_sheet(width: int = 32, height: int = 8, seed: int = 0) -> FigureShee
             else:
                 kept = C.contrast_ratio(target, mapped, metric, step=max(width // 8, 1))
                 extra = f", contrast {100 * kept:.0f} %"
+            if cname == "noise":  # the out-of-gamut half's noise, which clipping loses entirely
+                right = slice(width // 2, None)
+                noise_kept = C.detail(mapped, metric, right) / C.detail(target, metric, right)
+                extra += f", right-half noise {100 * noise_kept:.0f} %"
             de = _mean_de(target, mapped, metric)
             measures[(cname, method)] = {"delta_e": de, "kept": kept}
+            if cname == "noise":
+                measures[(cname, method)]["right_half_noise_kept"] = noise_kept
             rows_by.setdefault(method, []).append(_tiles(mapped, f"\u0394E {de:.1f}{extra}"))
     tiles, rows = [], []
     for key in ("target",) + FIGURE_ORDER:

@@ -19,9 +19,11 @@ variation only (rows are identical unless noise is added), as in the paper's cyl
     specular -> metallic, left to right: out of gamut everywhere but the first column.
 ``"noise"``
     diffuse -> specular over the left half (in gamut), specular -> metallic over the right half
-    (out of gamut), with uniform noise of +-0.15 added to the combination weights per pixel
-    (clamped at 0 and renormalised): "a gradient with noise added to the combination
-    weights", half out of gamut.
+    (out of gamut), with uniform noise of +-0.15 added per pixel to the metal's weight on the
+    right half only (clamped to [0, 1]; the specular ink takes the rest): "a gradient with
+    noise added to the combination weights", half out of gamut. Clipping reproduces the left
+    half exactly and maps every pixel of the right half to the specular ink, "losing all
+    variations in the right half", as the paper says.
 ``"edge"``
     bright-metallic on the left half, satin-metallic on the right: a hard edge between two
     out-of-gamut materials that clip to the same ink (target distance 20, clipped 0).
@@ -140,13 +142,14 @@ def figure9_cases(width: int = 64, height: int = 32, seed: int = 0,
 
     grad = np.stack([np.broadcast_to(1 - t, (height, width)), np.broadcast_to(t, (height, width))], axis=-1)
 
-    # noise: diffuse -> specular -> metallic, weights on three bases
+    # noise: diffuse -> specular -> metallic, weights on three bases; the noise moves only the
+    # metal's share of the right half, so the left half stays in gamut and clipping exact there
     s = np.clip(2 * t, 0, 1)
-    g = np.clip(2 * t - 1, 0, 1)
-    base = np.stack([1 - s, s - g, g], axis=-1)  # (W, 3)
     rng = np.random.default_rng(seed)
-    noisy = np.clip(base[None] + rng.uniform(-0.15, 0.15, (height, width, 3)), 0.0, None)
-    noisy /= noisy.sum(axis=-1, keepdims=True)
+    out_of_gamut = t > 0.5
+    g = np.clip(2 * t - 1 + out_of_gamut * rng.uniform(-0.15, 0.15, (height, width)), 0.0, 1.0)
+    g = np.where(out_of_gamut, g, 0.0)
+    noisy = np.stack([np.broadcast_to(1 - s, g.shape), s - g, g], axis=-1)
 
     edge_col = width // 2
     edge = np.zeros((height, width, 2))

@@ -91,6 +91,10 @@ def test_edge_case_contrast_and_halo(mapped, metric, method):
 
 
 def test_noise_case_keeps_detail_where_clipping_flattens_it(metric):
+    """The paper's second cylinder: clipping reproduces the in-gamut left half and "loses all
+    variations in the right half" (its noise is on the metal's share only, which clips to the
+    specular ink); the cluster method at its default keeps some of it (measured 8 %; 30 % at
+    alpha 1024, the gradient method 34 %: docs/svbrdf-mapping.md, figure 9)."""
     inks = figure9_inkset()
     case = figure9_cases(16, 4)["noise"]
     target = case.curves()
@@ -98,7 +102,8 @@ def test_noise_case_keeps_detail_where_clipping_flattens_it(metric):
     clip = map_svbrdf(target, inks, method="clip").mapped_curves()
     cluster = map_svbrdf(target, inks, method="cluster").mapped_curves()
     detail_target = C.detail(target, metric, right)
-    assert C.detail(cluster, metric, right) / detail_target > C.detail(clip, metric, right) / detail_target + 0.15
+    assert C.detail(clip, metric, right) < 1e-6 * detail_target
+    assert C.detail(cluster, metric, right) / detail_target > 0.05
     # the in-gamut half: clipping is exact there, the cluster method stays close
     assert C.detail(clip, metric, left) / C.detail(target, metric, left) > 0.9
     assert C.detail(cluster, metric, left) / C.detail(target, metric, left) > 0.6
