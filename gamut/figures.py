@@ -48,7 +48,8 @@ from gamut.testcases import (SvbrdfCase, figure9_cases, figure10_case, figure11_
                              figure13_case, restricted_gamuts)
 
 __all__ = ["FIGURE_ORDER", "FIGURE9_PARAMS", "CLUSTER_PARAMS", "RESTRICTED", "FigureSheet", "region_contrast", "region_delta_e",
-           "restricted_case", "MERL_FIGURES", "merl_sheets", "figure9_sheet", "restricted_sheet", "FIGURE12_CLUSTER_GAMUTS", "figure12_sheet", "build_figure", "main"]
+           "restricted_case", "MERL_FIGURES", "merl_sheets", "figure9_sheet", "restricted_sheet", "FIGURE12_CLUSTER_GAMUTS", "figure12_sheet", "PAIR_CLIP_KEEPS_UNDER", "PAIR_COUPLED_KEEP", "pair_geometry",
+           "figure9_pair_rows", "build_figure", "main"]
 
 #: Methods top to bottom, as in the paper's figure 9.
 FIGURE_ORDER = ("compress", "clip", "gradient", "cluster")
@@ -212,6 +213,59 @@ def figure9_sheet(width: int = 32, height: int = 8, seed: int = 0) -> FigureShee
     cols = ["specular \u2192 metallic", "noisy diffuse \u2192 specular \u2192 metallic", "bright | satin metal"]
     return FigureSheet("figure9", tiles, rows, cols, "Figure 9: four svBRDF mappings on the two-ink gamut",
                        notes, measures)
+
+
+#: Figure 9 on the two-ink gamuts of its kind (:func:`figure9_pair_rows`): clipping keeps under
+#: this share of the first cylinder's contrast, the gradient and cluster methods at least
+#: :data:`PAIR_COUPLED_KEEP` of it, unless the pair's geometry cannot (:func:`pair_geometry`).
+PAIR_CLIP_KEEPS_UNDER, PAIR_COUPLED_KEEP = 0.10, 0.40
+
+
+def pair_geometry(case: SvbrdfCase, metric=None, step: int = 1) -> dict[str, float]:
+    """What a two-ink gamut (diffuse, glossy) can keep of figure 9's first cylinder (glossy ->
+    metal, clipped wholly onto the glossy ink).
+
+    ``span``: the column contrast of a gradient across the whole gamut (glossy -> diffuse)
+    over the target's: the most a map that crosses the gamut once can keep (more needs the
+    map to go back and forth). ``cosine``: between the gamut's one direction (glossy - diffuse,
+    as the paper's maps use diffuse ink on the left) and the lost difference (metal - glossy)
+    in the metric's CIELAB rings, area-weighted: the share of the lost difference a
+    difference-preserving term can follow along the gamut (none if <= 0)."""
+    metric = metric if metric is not None else get_metric("1/f")
+    glossy, metal = case.basis_curves
+    diffuse = case.inkset.curves[0]
+    t = (np.arange(case.shape[1]) + 0.5) / case.shape[1]
+    across = ((1 - t)[:, None, None] * glossy + t[:, None, None] * diffuse)[None]
+    span = C.column_contrast(across, metric, step) / C.column_contrast(case.curves()[:1], metric, step)
+    pg, pd, pm = (metric.perceptual(x) for x in (glossy, diffuse, metal))
+    w = metric.sample_weights[:, None]
+    a, b = pg - pd, pm - pg
+    cosine = float(np.sum(w * a * b) / np.sqrt(np.sum(w * a * a) * np.sum(w * b * b)))
+    return {"span": float(span), "cosine": cosine}
+
+
+def figure9_pair_rows(inkset: str | InkSet = "alps-reference", width: int = 16, height: int = 1,
+                      seed: int = 0) -> list[dict]:
+    """Figure 9's first cylinder on every pair of :func:`gamut.testcases.figure9_ink_pairs`:
+    the contrast kept by clipping, the gradient method (:data:`FIGURE9_PARAMS`) and the cluster
+    method (the daemon's default), with :func:`pair_geometry`, one dict per pair."""
+    from gamut.testcases import figure9_ink_pairs, figure9_pair_case
+
+    inks = load_inkset(inkset) if isinstance(inkset, str) else inkset
+    metric = get_metric("1/f", n_theta=inks.n_theta)
+    step = max(width // 8, 1)
+    rows = []
+    for diffuse, glossy in figure9_ink_pairs(inks, metric=metric):
+        case = figure9_pair_case(inks, diffuse, glossy, width=width, height=height)
+        target = case.curves()
+        row = {"diffuse": diffuse, "glossy": glossy, **pair_geometry(case, metric, step)}
+        for method in ("clip", "gradient", "cluster"):
+            params = FIGURE9_PARAMS.get(method, {}) if method == "gradient" else {}
+            mapped = map_svbrdf(target, case.inkset, method=method, metric=metric, seed=seed,
+                                **params).mapped_curves()
+            row[method] = C.contrast_ratio(target, mapped, metric, step=step)
+        rows.append(row)
+    return rows
 
 
 def _restricted_columns(number: int, case: SvbrdfCase, bases, metric, seed: int) -> tuple[list, dict]:

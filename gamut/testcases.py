@@ -61,7 +61,8 @@ from numpy.typing import NDArray
 from gamut.inks import InkSet, PhysicalInk, load_inkset
 from gamut.reflectance import N_THETA, cook_torrance_ggx, lambert, ward
 
-__all__ = ["SvbrdfCase", "figure9_materials", "figure9_inkset", "figure9_cases", "scaled_inkset",
+__all__ = ["SvbrdfCase", "figure9_materials", "figure9_inkset", "figure9_cases", "figure9_ink_pairs",
+           "figure9_pair_case", "scaled_inkset",
            "figure10_case", "figure11_case", "figure12_case", "figure13_case", "restricted_gamuts",
            "all_cases"]
 
@@ -165,6 +166,52 @@ def figure9_cases(width: int = 64, height: int = 32, seed: int = 0,
                            ("bright-metallic", "satin-metallic"), "hard edge between two out-of-gamut metals",
                            edge_column=edge_col),
     }
+
+
+def figure9_ink_pairs(inkset: InkSet, metal: str = "silver", metric=None) -> list[tuple[str, str]]:
+    """The two-ink gamuts of figure 9's kind in ``inkset``: pairs (diffuse, glossy) of
+    composites, the first without foil or finish, the second with a finish and no foil, onto
+    which the ``metal`` foil composite projects onto the glossy one alone, as the paper's
+    metallic ink projects onto its specular ink. Pairs in the ink set's order.
+
+    A pair's gamut is a segment, so its projection is a one-dimensional search: the metal is
+    nearest the glossy end (weight of the diffuse ink under 0.001) when no mix on a grid of
+    steps 0.01, nor the mix at 0.001, is nearer (``gamut.project`` agrees, tested)."""
+    from gamut.metric import get_metric
+
+    metric = metric if metric is not None else get_metric("1/f", n_theta=inkset.n_theta)
+    kinds = inkset.kinds
+    comps = inkset.composites()
+
+    def has(c, kind):
+        return any(kinds[s] == kind for s in c.stack)
+
+    diffuse = [c.name for c in comps if not has(c, "foil") and not has(c, "finish")]
+    glossy = [c.name for c in comps if has(c, "finish") and not has(c, "foil")]
+    rho = inkset.curves[inkset.names.index(metal)]
+    x = np.concatenate([[0.0, 1e-3], np.linspace(0.01, 1.0, 100)])[:, None, None]
+    candidates = [(d, g) for d in diffuse for g in glossy]
+    if not candidates:
+        return []
+    curves = inkset.curves[[inkset.names.index(n) for pair in candidates for n in pair]].reshape(
+        len(candidates), 2, 1, *inkset.curves.shape[1:])
+    dist = metric.distance((1 - x) * curves[:, 1] + x * curves[:, 0], rho)  # (pairs, mixes), one call
+    return [pair for pair, row in zip(candidates, dist) if np.all(row[1:] > row[0])]
+
+
+def figure9_pair_case(inkset: InkSet, diffuse: str, glossy: str, metal: str = "silver",
+                      width: int = 16, height: int = 1) -> SvbrdfCase:
+    """Figure 9's first cylinder on a pair of :func:`figure9_ink_pairs`: a horizontal gradient
+    from the glossy composite (in gamut) to the ``metal`` foil composite (which clips onto the
+    glossy one), on the gamut of the two composites."""
+    if width < 2 or height < 1:
+        raise ValueError(f"figure-9 cases need width >= 2 and height >= 1, got {width} x {height}")
+    pair = inkset.subset(names=[diffuse, glossy], name=f"{diffuse} | {glossy}")
+    t = _ramp(width)
+    w = np.stack([np.broadcast_to(1 - t, (height, width)), np.broadcast_to(t, (height, width))], axis=-1)
+    bases = np.stack([inkset.curves[inkset.names.index(glossy)], inkset.curves[inkset.names.index(metal)]])
+    return SvbrdfCase("gradient", bases, w, pair, (glossy, metal),
+                      f"horizontal gradient {glossy} -> {metal} on the gamut {diffuse} | {glossy}")
 
 
 def scaled_inkset(inkset: InkSet, factor: float) -> InkSet:

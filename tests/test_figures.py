@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from gamut.figures import CLUSTER_PARAMS, build_figure, main, region_contrast, region_delta_e, restricted_case
+from gamut.inks import load_inkset
 from gamut.metric import get_metric
 from gamut.svbrdf import map_svbrdf
 
@@ -173,3 +174,50 @@ def test_figure_sheet_is_labelled_and_large_enough(tmp_path):
 def test_cli_rejects_an_unknown_figure(tmp_path, capsys):
     assert main(["--out", str(tmp_path), "--figures", "8"]) == 2
     assert "unknown figure" in capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def pair_rows():
+    from gamut.figures import figure9_pair_rows
+
+    return figure9_pair_rows(width=16, height=1)
+
+
+@pytest.mark.slow
+def test_figure9_on_every_two_ink_gamut_of_its_kind(pair_rows, metric):
+    """Figure 9's first cylinder (glossy -> silver foil) on every pair of a diffuse and a
+    glossy shipped composite onto which silver foil projects alone: clipping keeps under 10 %;
+    the gradient and cluster methods keep at least 40 % wherever the pair's geometry allows it
+    (:func:`gamut.figures.pair_geometry`: a gradient across the whole gamut carries at least
+    40 % of the lost contrast, at a cosine of at least 0.4 to it). Where it does not, the
+    methods keep under 40 % as docs/svbrdf-mapping.md's table says (27 pairs: the finish
+    layer's highlight is 6-27 % of silver's; one: a yellow-vs-grey gamut at a cosine of 0.04)."""
+    from gamut.figures import PAIR_CLIP_KEEPS_UNDER, PAIR_COUPLED_KEEP
+    from gamut.project import project
+
+    assert len(pair_rows) >= 10
+    inks = load_inkset("alps-reference")
+    silver = inks.curves[inks.names.index("silver")]
+    for row in pair_rows:
+        assert "finish" in row["glossy"] and not {"silver", "gold", "finish"} & set(row["diffuse"].split("+"))
+        # silver's projection onto the pair (the solver, not the listing's grid) is the glossy ink alone
+        assert project(silver, inks.subset(names=[row["diffuse"], row["glossy"]]), metric).weights[1] > 0.999, row
+        assert row["clip"] < PAIR_CLIP_KEEPS_UNDER, row
+        possible = row["span"] >= PAIR_COUPLED_KEEP and row["cosine"] >= PAIR_COUPLED_KEEP
+        for method in ("gradient", "cluster"):
+            assert (row[method] >= PAIR_COUPLED_KEEP) == possible, (method, row)
+
+
+def test_pair_geometry_on_figure9s_own_gamut(metric):
+    """The paper's own two-ink gamut allows it (span 3.7, cosine 0.55), and there the gradient
+    method keeps over 40 % at the pair test's size, as on the figure-9 sheet."""
+    from gamut.figures import FIGURE9_PARAMS, PAIR_COUPLED_KEEP, pair_geometry
+    from gamut.svbrdf import contrast as C
+    from gamut.testcases import figure9_cases
+
+    case = figure9_cases(16, 1)["gradient"]
+    geometry = pair_geometry(case, metric, step=2)
+    assert geometry["span"] > 3 and 0.5 < geometry["cosine"] < 0.6
+    target = case.curves()
+    mapped = map_svbrdf(target, case.inkset, method="gradient", **FIGURE9_PARAMS["gradient"]).mapped_curves()
+    assert C.contrast_ratio(target, mapped, metric, step=2) >= PAIR_COUPLED_KEEP
