@@ -22,12 +22,33 @@ Exit status (:data:`EXIT_OK` ...):
 
 from __future__ import annotations
 
+import signal
+import sys
+
+
+def _interrupted_while_loading(signum: int, frame: object) -> None:
+    """Ctrl-C while this module's imports load: exit 130 quietly, not with a traceback."""
+    sys.stderr.write("printerctl: interrupted\n")
+    sys.stderr.flush()
+    import os as _os
+
+    _os._exit(130)
+
+
+# The imports below take a noticeable part of a second; a Ctrl-C in them would print a
+# KeyboardInterrupt traceback from the console script. The handler is Python's own again
+# at the end of this module, and main() reports an interrupt itself from its first line.
+_LOADING = signal.getsignal(signal.SIGINT) is signal.default_int_handler
+if _LOADING:
+    signal.signal(signal.SIGINT, _interrupted_while_loading)
+
 import argparse
 import json
 import os
-import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+
+from printerd import __version__
 
 __all__ = ["EXIT_OK", "EXIT_FAILURE", "EXIT_BAD_INPUT", "EXIT_UNAVAILABLE", "EXIT_INTERRUPTED",
            "SUBCOMMANDS", "build_parser", "main"]
@@ -116,6 +137,11 @@ def _call(fn: Callable, *a, **kw):
         raise _Refused(exc.message or exc.code, exc.status) from None
 
 
+def _count(n: int, noun: str) -> str:
+    """``1 job``, ``2 jobs``."""
+    return f"{n} {noun}" if n == 1 else f"{n} {noun}s"
+
+
 def _print_json(value) -> None:
     print(json.dumps(value, indent=2))
 
@@ -200,10 +226,23 @@ def _jobs_table(jobs: list[dict]) -> str:
     def title(t: str) -> str:
         return t if len(t) <= 32 else t[:31] + "…"
 
-    rows = [[j.get("id"), j.get("printer"), j.get("owner"), title(j.get("title") or ""), j.get("state"),
-             j.get("stage"), f"{100 * (j.get('progress') or 0):.0f} %", _size(j.get("size")), _reasons(j),
-             j.get("message") or ""] for j in jobs]
-    return _table(rows, ["ID", "PRINTER", "OWNER", "TITLE", "STATE", "STAGE", "DONE", "SIZE", "REASONS", "MESSAGE"])
+    rows = [[j.get("id"), j.get("printer"), j.get("owner"), title(j.get("title") or ""), _when(j.get("created")),
+             j.get("state"), j.get("stage"), f"{100 * (j.get('progress') or 0):.0f} %", _size(j.get("size")),
+             _reasons(j), j.get("message") or ""] for j in jobs]
+    return _table(rows, ["ID", "PRINTER", "OWNER", "TITLE", "SUBMITTED", "STATE", "STAGE", "DONE", "SIZE",
+                         "REASONS", "MESSAGE"])
+
+
+def _when(timestamp: float | None) -> str:
+    """A job's time in local time: ``HH:MM:SS`` today, else ``YYYY-MM-DD HH:MM``."""
+    if not timestamp:
+        return "-"
+    import time
+
+    moment = time.localtime(timestamp)
+    if time.strftime("%Y-%m-%d", moment) == time.strftime("%Y-%m-%d"):
+        return time.strftime("%H:%M:%S", moment)
+    return time.strftime("%Y-%m-%d %H:%M", moment)
 
 
 def _status(args: argparse.Namespace) -> int:
@@ -220,7 +259,7 @@ def _status(args: argparse.Namespace) -> int:
         _print_json(status)
         return EXIT_OK
     print(f"printerd {status.get('version')}, pid {status.get('pid')}, up {_duration(status.get('uptime') or 0)}, "
-          f"{status.get('queue_length', 0)} jobs queued")
+          f"{_count(status.get('queue_length', 0), 'job')} queued")
     print(_printers_table(status.get("printers") or []))
     if status.get("executor"):
         print(_executor_text(status["executor"]))
@@ -249,7 +288,7 @@ def _executor_text(ex: dict) -> str:
 def _jobs(args: argparse.Namespace) -> int:
     jobs = _call(_client(args).jobs, all=args.all, printer=args.printer)
     if args.json:
-        _print_json(jobs)
+        _print_json({"jobs": jobs})  # shaped like GET /v1/jobs
     elif jobs:
         print(_jobs_table(jobs))
     else:
@@ -277,6 +316,51 @@ def _job_action(action: str) -> Callable[[argparse.Namespace], int]:
         return EXIT_OK
 
     return run
+
+
+def _cancel(args: argparse.Namespace) -> int:
+    """``cancel ID...``, ``cancel -a`` (every unfinished job you may cancel), ``--user NAME``.
+
+    Each job is canceled on its own: one refused (not yours, already finished) is reported
+    and the others still go; the exit status is that of the worst outcome.
+    """
+    client = _client(args)
+    ids = list(args.ids)
+    if args.all or args.user:
+        if ids:
+            raise CommandError("give job ids, or -a / --user, not both")
+        owner = args.user
+        if args.all and owner is None:
+            import pwd
+
+            try:
+                owner = pwd.getpwuid(os.getuid()).pw_name
+            except KeyError:
+                owner = str(os.getuid())
+            if os.getuid() == 0:
+                owner = None  # root's -a: every unfinished job, as CUPS's cancel -a
+        jobs = _call(client.jobs, all=False, printer=args.printer)
+        ids = [j["id"] for j in jobs if owner is None or j.get("owner") == owner]
+    elif args.printer:
+        raise CommandError("--printer goes with -a or --user")
+    if not ids and not (args.all or args.user):
+        raise CommandError("which job? give one or more ids, or -a")
+    done, worst = [], EXIT_OK
+    for job_id in ids:
+        try:
+            job = _call(client.cancel, job_id)
+        except _Refused as exc:
+            print(f"printerctl cancel: job {job_id}: {_one_line(str(exc))}", file=sys.stderr)
+            worst = max(worst, exc.exit)
+            continue
+        done.append(job)
+        if not args.json:
+            print(_job_line(job))
+    if args.json:  # one id: the job, as POST /v1/jobs/N/cancel answers; else a list, as GET /v1/jobs
+        _print_json(done[0] if len(args.ids) == 1 and done else {"jobs": done})
+    elif not ids:
+        print("no jobs to cancel")
+    return worst
 
 
 def _printer_action(action: str) -> Callable[[argparse.Namespace], int]:
@@ -322,20 +406,29 @@ class _WaitProgress:
 
 
 def _submit(args: argparse.Namespace) -> int:
+    title = args.title
+    if title is not None:
+        try:
+            title.encode("utf-8")
+        except UnicodeEncodeError:  # bytes that are not UTF-8 arrive as surrogate escapes
+            raise CommandError(f"--title {_one_line(title)!s} is not valid UTF-8") from None
     if args.file == "-":
+        if sys.stdin is None:
+            raise CommandError("standard input is closed: nothing to read the document from")
         document, name = sys.stdin.buffer, "stdin"
     else:
         try:
             document = open(args.file, "rb")  # noqa: SIM115 - closed below; streamed to the daemon
         except OSError as exc:
             raise CommandError(f"{args.file}: {exc.strerror or exc}") from None
-        name = os.path.basename(args.file)
+        # The default title: the file's name, undecodable bytes shown as U+FFFD.
+        name = os.path.basename(args.file).encode("utf-8", "surrogateescape").decode("utf-8", "replace")
     client = _client(args)
     try:
-        job = _call(client.submit, document, printer=args.printer, title=args.title or name, hold=args.hold,
+        job = _call(client.submit, document, printer=args.printer, title=title or name, hold=args.hold,
                     origin="cli")
     finally:
-        if document is not sys.stdin.buffer:
+        if args.file != "-":
             document.close()
     if not args.wait:
         if args.json:
@@ -408,6 +501,17 @@ def _add_job_action(name: str, help: str) -> Callable[[argparse._SubParsersActio
     return add
 
 
+def _add_cancel(sub: argparse._SubParsersAction) -> None:
+    p = _daemon_parser(sub, "cancel", "cancel jobs",
+                       "Cancel jobs by id, or all your unfinished jobs (-a; root: everyone's), or one user's "
+                       "(--user; root or an operator).")
+    p.add_argument("ids", metavar="ID", type=int, nargs="*", help="the jobs' ids")
+    p.add_argument("-a", "--all", action="store_true", help="every unfinished job of yours (root: of everyone)")
+    p.add_argument("--user", metavar="NAME", help="every unfinished job of this user")
+    p.add_argument("--printer", help="with -a or --user: only this printer's jobs")
+    p.set_defaults(func=_cancel)
+
+
 def _add_printer_action(name: str, help: str) -> Callable[[argparse._SubParsersAction], None]:
     def add(sub: argparse._SubParsersAction) -> None:
         p = _daemon_parser(sub, name, help, f"{help[0].upper()}{help[1:]} (root or the operator group only).")
@@ -429,7 +533,7 @@ SUBCOMMANDS: dict[str, Callable[[argparse._SubParsersAction], None]] = {
     "status": _add_status,
     "jobs": _add_jobs,
     "submit": _add_submit,
-    "cancel": _add_job_action("cancel", "cancel a job"),
+    "cancel": _add_cancel,
     "hold": _add_job_action("hold", "hold a pending job"),
     "release": _add_job_action("release", "release a held job"),
     "pause": _add_printer_action("pause", "stop a printer from starting jobs"),
@@ -450,6 +554,7 @@ def build_parser() -> argparse.ArgumentParser:
                                             "130 interrupted.")
     parser.add_argument("--socket", metavar="PATH",
                         help="the daemon's socket (default: $PRINTERD_SOCKET, else the default config's)")
+    parser.add_argument("--version", action="version", version=f"printerctl {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for add in SUBCOMMANDS.values():
         add(sub)
@@ -458,28 +563,43 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point (``printerctl`` in pyproject.toml); returns the exit status."""
-    parser = build_parser()
-    args = parser.parse_args(argv)  # usage errors: argparse prints one line, exits 2
-    from printerd.client import DaemonUnreachable
-
+    command = "printerctl"
     try:
-        return args.func(args)
-    except CommandError as exc:
-        print(f"printerctl {args.command}: error: {_one_line(str(exc))}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    except _Refused as exc:
-        print(f"printerctl {args.command}: error: {_one_line(str(exc))}", file=sys.stderr)
-        return exc.exit
-    except DaemonUnreachable as exc:
-        print(f"printerctl {args.command}: {_one_line(str(exc))}", file=sys.stderr)
-        return EXIT_UNAVAILABLE
+        parser = build_parser()
+        args = parser.parse_args(argv)  # usage errors: argparse prints one line, exits 2
+        command = f"printerctl {args.command}"
+        from printerd.client import DaemonUnreachable
+
+        try:
+            status = args.func(args)
+            sys.stdout.flush()  # a reader gone shows here, inside the handlers below
+            return status
+        except CommandError as exc:
+            print(f"{command}: error: {_one_line(str(exc))}", file=sys.stderr)
+            return EXIT_BAD_INPUT
+        except _Refused as exc:
+            print(f"{command}: error: {_one_line(str(exc))}", file=sys.stderr)
+            return exc.exit
+        except DaemonUnreachable as exc:
+            print(f"{command}: {_one_line(str(exc))}", file=sys.stderr)
+            return EXIT_UNAVAILABLE
     except KeyboardInterrupt:
-        print(f"printerctl {args.command}: interrupted", file=sys.stderr)
+        print(f"{command}: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except BrokenPipeError:
+        # The reader stopped reading (`printerctl jobs | head -1`): not an error of ours.
+        # Point stdout at /dev/null so that the interpreter's final flush stays quiet.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+        return EXIT_OK
     except Exception as exc:  # noqa: BLE001 - the CLI promise: a message, never a traceback
-        print(f"printerctl {args.command}: internal error: {type(exc).__name__}: {exc}", file=sys.stderr)
+        print(f"{command}: internal error: {type(exc).__name__}: {exc}", file=sys.stderr)
         return EXIT_FAILURE
 
+
+if _LOADING and signal.getsignal(signal.SIGINT) is _interrupted_while_loading:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -82,12 +82,13 @@ def test_submit_wait_completes_and_jobs_lists_it(daemon, files):
     assert job["owner_uid"] == os.getuid()
     r = printerctl("jobs", "--all", socket=daemon.socket)
     row = next(line.split() for line in out(r).splitlines() if line.split()[0] == str(job["id"]))
-    assert row[1:5] == ["sim", job["owner"], "card.svbrdf", "completed"]
+    assert row[1:4] == ["sim", job["owner"], "card.svbrdf"] and row[5] == "completed"
+    assert row[4] == time.strftime("%H:%M:%S", time.localtime(job["created"]))  # submitted today
     r = printerctl("jobs", "--all", "--json", socket=daemon.socket)
-    assert job["id"] in [j["id"] for j in json.loads(r.stdout)]
+    assert job["id"] in [j["id"] for j in json.loads(r.stdout)["jobs"]]  # shaped like GET /v1/jobs
     # finished jobs are not in the queue
     r = printerctl("jobs", "--json", socket=daemon.socket)
-    assert job["id"] not in [j["id"] for j in json.loads(r.stdout)]
+    assert job["id"] not in [j["id"] for j in json.loads(r.stdout)["jobs"]]
 
 
 def test_hold_release_cancel_and_their_refusals(daemon, files):
@@ -96,7 +97,7 @@ def test_hold_release_cancel_and_their_refusals(daemon, files):
     job_id = int(out(r).split()[1])
     assert out(r).strip() == f"job {job_id} on sim: pending-held (job-hold-until-specified)"
     r = printerctl("jobs", "--json", socket=daemon.socket)
-    assert {j["id"]: j["state"] for j in json.loads(r.stdout)}[job_id] == "pending-held"
+    assert {j["id"]: j["state"] for j in json.loads(r.stdout)["jobs"]}[job_id] == "pending-held"
     r = printerctl("cancel", str(job_id), "--json", socket=daemon.socket)
     assert r.returncode == 0 and json.loads(r.stdout)["state"] == "canceled"
     r = printerctl("release", str(job_id), socket=daemon.socket)
@@ -236,3 +237,98 @@ def test_without_socket_or_environment_the_default_configs_socket_is_used(tmp_pa
     r = subprocess.run([sys.executable, "-m", "printerd.cli", "status", "--socket", str(tmp_path / "no.sock")],
                        capture_output=True, env=env, timeout=120)
     assert r.returncode == 69 and str(tmp_path / "no.sock") in r.stderr.decode()
+
+
+# -- daily use: pipes, several jobs, times, --version, interrupts (issue 27, 29) ---------------
+
+def test_version_names_the_package_version():
+    from printerd import __version__
+
+    r = printerctl("--version")
+    assert r.returncode == 0 and out(r).strip() == f"printerctl {__version__}"
+
+
+def test_a_closed_pipe_is_not_an_error(daemon):
+    """``printerctl status | head -1``: the reader goes away; no traceback, no 'internal error'."""
+    for args in (["status"], ["jobs", "--all"], ["status", "--json"]):
+        read_end, write_end = os.pipe()
+        os.close(read_end)  # every write now fails with EPIPE, whatever the timing
+        env = dict(os.environ, PYTHONPATH=str(SOURCE_ROOT), PRINTERD_SOCKET=str(daemon.socket))
+        r = subprocess.run([sys.executable, "-m", "printerd.cli", *args], stdout=write_end,
+                           stderr=subprocess.PIPE, env=env, timeout=120)
+        os.close(write_end)
+        assert r.returncode == 0 and r.stderr == b"", (args, r.stderr)
+
+
+def test_cancel_several_ids_all_and_by_user(daemon, files):
+    me = daemon.client().status()  # any call: the daemon is up
+    assert me
+    ids = []
+    for _ in range(4):
+        r = printerctl("submit", str(files / "other.svbrdf"), "--hold", "--json", socket=daemon.socket)
+        ids.append(json.loads(r.stdout)["id"])
+    r = printerctl("cancel", str(ids[0]), str(ids[1]), "999999", socket=daemon.socket)
+    assert r.returncode == 2, r.stderr  # the unknown one is bad input; the others still go
+    lines = out(r).splitlines()
+    assert all(line.startswith(f"job {i} on sim: canceled") for line, i in zip(lines, ids[:2], strict=True))
+    assert "999999" in r.stderr.decode()
+    owner = daemon.client().job(ids[2])["owner"]
+    r = printerctl("cancel", "--user", owner, "--json", socket=daemon.socket)
+    assert r.returncode == 0, r.stderr
+    canceled = {j["id"] for j in json.loads(r.stdout)["jobs"]}
+    assert {ids[2], ids[3]} <= canceled and not canceled & {ids[0], ids[1]}
+    for i in ids:
+        assert daemon.client().job(i)["state"] == "canceled"
+    r = printerctl("cancel", "-a", socket=daemon.socket)
+    assert r.returncode == 0 and out(r).strip() == "no jobs to cancel"
+    r = printerctl("cancel", socket=daemon.socket)
+    assert r.returncode == 2 and "-a" in r.stderr.decode()
+    r = printerctl("cancel", "-a", str(ids[0]), socket=daemon.socket)
+    assert r.returncode == 2
+
+
+def test_status_counts_one_job_in_the_singular(daemon, files):
+    r = printerctl("submit", str(files / "other.svbrdf"), "--hold", "--json", socket=daemon.socket)
+    job_id = json.loads(r.stdout)["id"]
+    try:
+        queued = daemon.client().status()["queue_length"]
+        first = out(printerctl("status", socket=daemon.socket)).splitlines()[0]
+        assert first.endswith(f"{queued} job queued" if queued == 1 else f"{queued} jobs queued"), first
+        assert "1 jobs" not in first
+    finally:
+        printerctl("cancel", str(job_id), socket=daemon.socket)
+
+
+def test_submit_refuses_closed_stdin_and_a_title_that_is_not_utf8(daemon, files):
+    env = dict(os.environ, PYTHONPATH=str(SOURCE_ROOT), PRINTERD_SOCKET=str(daemon.socket))
+    r = subprocess.run(["sh", "-c", f'exec "{sys.executable}" -m printerd.cli submit - <&-'], env=env,
+                       capture_output=True, timeout=120)
+    assert r.returncode == 2 and "standard input is closed" in r.stderr.decode(), r.stderr
+    title = os.fsdecode(b"caf\xe9")  # Latin-1 bytes in a UTF-8 locale: a surrogate escape
+    r = subprocess.run([sys.executable, "-m", "printerd.cli", "submit", str(files / "card.svbrdf"),
+                        "--title", title], env=env, capture_output=True, timeout=120)
+    err = r.stderr.decode("utf-8", "replace")
+    assert r.returncode == 2 and "not valid UTF-8" in err and "internal error" not in err, err
+
+
+@pytest.mark.parametrize("module", ["argparse", "printerd.client"])
+def test_ctrl_c_while_loading_exits_130_without_a_traceback(module, tmp_path):
+    """A SIGINT delivered while printerctl's imports load (the module's own, then the
+    client's inside main) ends it with 130 and one line, never a KeyboardInterrupt traceback.
+    The interrupt is sent from an import hook, so the moment is exact whatever the load."""
+    code = (
+        "import importlib.abc, os, signal, sys\n"
+        f"TARGET = {module!r}\n"
+        "class Interrupt(importlib.abc.MetaPathFinder):\n"
+        "    def find_spec(self, name, path, target=None):\n"
+        "        if name == TARGET:\n"
+        "            os.kill(os.getpid(), signal.SIGINT)\n"
+        "        return None\n"
+        "sys.modules.pop(TARGET, None)\n"
+        "sys.meta_path.insert(0, Interrupt())\n"
+        "from printerd.cli import main\n"
+        f"sys.exit(main(['status', '--socket', {str(tmp_path / 'none.sock')!r}]))\n")
+    r = subprocess.run([sys.executable, "-c", code], env=dict(os.environ, PYTHONPATH=str(SOURCE_ROOT)),
+                       capture_output=True, timeout=120)
+    err = r.stderr.decode()
+    assert r.returncode == 130 and "Traceback" not in err and "interrupted" in err, (r.returncode, err)

@@ -46,7 +46,7 @@ def submit_until_stopped(daemon, document, reason: str) -> tuple[int, dict]:
     job_id = json.loads(r.stdout)["id"]
 
     def stopped():
-        jobs = json.loads(printerctl(daemon.socket, "jobs", "--json").stdout)
+        jobs = json.loads(printerctl(daemon.socket, "jobs", "--json").stdout)["jobs"]
         job = next(j for j in jobs if j["id"] == job_id)
         return job if job["state"] == "processing-stopped" and reason in job["state_reasons"] else None
 
