@@ -144,11 +144,51 @@ def plan(root: Path, command: list[str] | None = None, source: Path | None = Non
     return items
 
 
-def _hidden_paths(command: list[str]) -> list[str]:
-    """Paths the service needs that its sandbox hides (the program, the package)."""
+def _shebang_interpreter(program: str) -> str | None:
+    """The interpreter a script's ``#!`` line names (a console script's Python), else None."""
+    try:
+        with open(program, "rb") as f:
+            first = f.readline(4096)
+    except OSError:
+        return None
+    if not first.startswith(b"#!"):
+        return None
+    words = first[2:].decode("utf-8", "replace").split()
+    if not words:
+        return None
+    if Path(words[0]).name == "env" and len(words) > 1:  # #!/usr/bin/env python3
+        return shutil.which(words[1])
+    return words[0]
+
+
+def service_paths(command: list[str]) -> list[str]:
+    """Every path the service must reach to start ``command``, symlinks resolved.
+
+    The program, the interpreter its ``#!`` names and the one running now, each as given and
+    as its symlinks resolve (a venv's ``bin/python`` links to the Python it was made from,
+    often under a home folder: pyenv, a user's build), the standard library and the printerd
+    package itself (an editable install runs from its checkout).
+    """
+    import sysconfig
+
     import printerd
 
-    needed = [command[0], str(Path(printerd.__file__).resolve().parent)]
+    candidates = [command[0]]
+    interpreter = _shebang_interpreter(command[0])
+    if interpreter:
+        candidates.append(interpreter)
+    candidates += [sys.executable, sysconfig.get_paths()["stdlib"], str(Path(printerd.__file__).parent)]
+    found: list[str] = []
+    for c in candidates:
+        for p in (str(Path(c).absolute()), os.path.realpath(c)):
+            if p not in found:
+                found.append(p)
+    return found
+
+
+def _hidden_paths(command: list[str], paths: list[str] | None = None) -> list[str]:
+    """Paths the service needs that its sandbox hides (ProtectHome=, PrivateTmp=)."""
+    needed = service_paths(command) if paths is None else paths
     return [p for p in needed if any(p == h or p.startswith(h + "/") for h in _HIDDEN_FROM_SERVICE)]
 
 
@@ -160,10 +200,16 @@ def _install_units(args: argparse.Namespace) -> int:
         print(f"printerd install-units: {exc}", file=sys.stderr)
         return 1
     command = printerd_command()
-    for p in _hidden_paths(command):
-        print(f"printerd install-units: warning: the service cannot see {p} (ProtectHome=yes, PrivateTmp=yes); "
-              "install printerd outside home and temporary folders, e.g. a venv in /opt/printerd",
+    hidden = _hidden_paths(command)
+    for p in hidden:
+        print(f"printerd install-units: {'warning: ' if args.allow_hidden else ''}the service cannot see {p} "
+              "(ProtectHome=yes, PrivateTmp=yes): install printerd with a Python outside home and temporary "
+              "folders, e.g. python3 -m venv --copies /opt/printerd with the system's /usr/bin/python3",
               file=sys.stderr)
+    if hidden and not args.allow_hidden:
+        print("printerd install-units: refused: the installed unit would not start (--allow-hidden writes it "
+              "anyway, for a staging root)", file=sys.stderr)
+        return 1
     for item in items:
         old = item.destination.read_text(encoding="utf-8") if item.destination.is_file() else None
         if old is not None and old != item.text and item.source.name in KEEP_IF_PRESENT:
@@ -204,4 +250,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--prefix", metavar="DIR", default="/",
                    help="the root to install under (default /; a staging folder for packaging)")
     p.add_argument("--dry-run", action="store_true", help="show what would be written, write nothing")
+    p.add_argument("--allow-hidden", action="store_true",
+                   help="write the units even when the service's sandbox hides this printerd or its Python "
+                        "(a staging root whose ExecStart= a package fixes)")
     p.set_defaults(func=_install_units)

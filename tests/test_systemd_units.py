@@ -25,10 +25,14 @@ needs_analyze = pytest.mark.skipif(shutil.which("systemd-analyze") is None,
                                    reason="systemd-analyze not installed (Debian package systemd)")
 
 
-def run_install_units(*argv: str) -> subprocess.CompletedProcess:
-    """``python -m printerd install-units ARGV`` (this interpreter, so ExecStart names its printerd)."""
+def run_install_units(*argv: str, allow_hidden: bool = True) -> subprocess.CompletedProcess:
+    """``python -m printerd install-units ARGV`` (this interpreter, so ExecStart names its printerd).
+
+    ``--allow-hidden`` by default: a checkout or a Python under a home folder (this one may be)
+    is refused otherwise, which the tests of that refusal check."""
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]))
-    return subprocess.run([sys.executable, "-m", "printerd", "install-units", *argv], capture_output=True,
+    extra = ["--allow-hidden"] if allow_hidden else []
+    return subprocess.run([sys.executable, "-m", "printerd", "install-units", *argv, *extra], capture_output=True,
                           text=True, env=env, timeout=120)
 
 
@@ -115,11 +119,42 @@ def test_exec_start_is_quoted_for_systemd():
         install.exec_start_line("ExecStart=/bin/true serve", ["/x"])
 
 
+def test_install_units_sees_the_python_behind_a_venvs_symlink(tmp_path):
+    """A venv in /opt whose python links to a Python under /root: the service cannot start."""
+    hidden_python = tmp_path / "root-python"  # stands for /root/.pyenv/.../python3.11
+    hidden_python.write_text("")
+    venv = tmp_path / "opt-venv" / "bin"
+    venv.mkdir(parents=True)
+    (venv / "python").symlink_to(hidden_python)
+    script = venv / "printerd"
+    script.write_text(f"#!{venv / 'python'}\nimport sys\n")
+    paths = install.service_paths([str(script)])
+    assert str(venv / "python") in paths and str(hidden_python) in paths
+    # under the sandbox's rules, with tmp_path standing for a hidden folder
+    hidden = [p for p in paths if p.startswith(str(tmp_path / "root-python"))]
+    assert hidden == [str(hidden_python)]
+
+
+def test_install_units_refuses_a_printerd_the_unit_cannot_reach(tmp_path):
+    """Without --allow-hidden, a hidden program or Python is refused (exit 1), nothing written."""
+    hidden = install._hidden_paths([sys.executable])
+    done = run_install_units("--prefix", str(tmp_path / "r"), allow_hidden=False)
+    if hidden:
+        assert done.returncode == 1 and "refused" in done.stderr and hidden[0] in done.stderr, done.stderr
+        assert not (tmp_path / "r").exists()
+    else:  # this Python and checkout are outside the hidden folders: installed as usual
+        assert done.returncode == 0, done.stderr
+
+
 def test_install_units_warns_when_the_sandbox_would_hide_printerd():
-    assert install._hidden_paths(["/home/alice/venv/bin/printerd"])[0] == "/home/alice/venv/bin/printerd"
-    assert install._hidden_paths(["/tmp/venv/bin/printerd"])[0] == "/tmp/venv/bin/printerd"
-    assert "/opt/printerd/bin/printerd" not in install._hidden_paths(["/opt/printerd/bin/printerd"])
-    assert "/homestead/bin/printerd" not in install._hidden_paths(["/homestead/bin/printerd"])
+    def hidden(path: str) -> list[str]:
+        return install._hidden_paths([path], paths=[path])
+
+    assert hidden("/home/alice/venv/bin/printerd") == ["/home/alice/venv/bin/printerd"]
+    assert hidden("/tmp/venv/bin/printerd") == ["/tmp/venv/bin/printerd"]
+    assert hidden("/root/.pyenv/versions/3.11.7/bin/python3.11") == ["/root/.pyenv/versions/3.11.7/bin/python3.11"]
+    assert hidden("/opt/printerd/bin/printerd") == []
+    assert hidden("/homestead/bin/printerd") == []
 
 
 # -- systemd-analyze ---------------------------------------------------------------------------
