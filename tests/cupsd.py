@@ -346,19 +346,24 @@ class PrinterdDaemon(DaemonProcess):
     mapping : str
         The mapping method (``clip`` keeps a tiny document's job well under a second).
 
-    The socket is ``0660`` with group ``lp``, the way an installation lets the CUPS backend
-    in; the daemon, like cupsd, runs as root.
+    The socket's group and mode are the shipped config's (``systemd/printerd.toml``, which
+    docs/deploy.md installs), so these tests print through the deployment as documented,
+    with cupsd running the backend as ``lp`` and no supplementary group; the daemon, like
+    cupsd, runs as root.
     """
 
     def __init__(self, root: Path, printers: dict[str, Sequence[str]], mapping: str = "clip") -> None:
+        from printerd.daemon.config import load_config
+
         root = Path(root)
         root.mkdir(mode=0o755, parents=True, exist_ok=True)
         tables = "".join(
             f'[printers.{name}]\ndevice = "sim"\n'
             f'sim-options = {json.dumps(["--record", str(root / f"printed-{name}"), *options])}\n\n'
             for name, options in printers.items())
-        super().__init__(root, extra=f'socket-mode = "0660"\n\n[mapping]\nmethod = "{mapping}"\n',
-                         printers=tables, socket_group="lp")
+        shipped = load_config(Path(__file__).resolve().parent.parent / "systemd" / "printerd.toml")
+        super().__init__(root, extra=f'socket-mode = "{shipped.socket_mode:04o}"\n\n[mapping]\nmethod = "{mapping}"\n',
+                         printers=tables, socket_group=shipped.socket_group or "")
 
     def record(self, printer: str) -> Path:
         """Where printer ``printer``'s simulator records what it printed."""

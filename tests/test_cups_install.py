@@ -275,3 +275,23 @@ def test_the_backend_runs_as_nobody_without_reading_the_sources(tmp_path):
         for entry in folder.iterdir():
             entry.unlink()
         folder.rmdir()
+
+
+def test_install_refuses_when_lp_cannot_reach_a_running_daemon(cupsd, tmp_path_factory):
+    """A daemon whose socket lp may not open (its group is root's, not lp): install exits 1
+    naming the fix, and creates no queue whose jobs would sit held, retrying."""
+    from printerd.testing import DaemonProcess
+
+    root = Path(tempfile.mkdtemp(prefix="printerd-noaccess-"))
+    root.chmod(0o755)
+    try:
+        with DaemonProcess(root, extra='socket-mode = "0660"\n', socket_group="") as d:
+            args = install_args(cupsd, "--printer", "sim")
+            args[args.index("--socket") + 1] = str(d.socket)
+            r = printerd(cupsd, *args)
+        assert r.returncode == 1, (r.stdout, r.stderr)
+        assert "permission denied" in r.stderr and 'socket-group = "lp"' in r.stderr, r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
+        assert queues(cupsd) == {}
+    finally:
+        subprocess.run(["rm", "-rf", str(root)])

@@ -230,7 +230,17 @@ def test_sysusers_creates_the_user_and_the_memberships(tmp_path, installed):
     assert int(user[2]) < 1000 and user[5] == "/var/lib/printerd" and user[6].endswith("nologin")
     assert user[3] == groups["printerd"][2]
     assert "printerd" in groups["dialout"][3].split(",") and "printerd" in groups["lp"][3].split(",")
-    assert "lp" in groups["printerd"][3].split(",")
+
+
+def test_the_api_socket_lets_cupsds_lp_in_without_supplementary_groups():
+    """cupsd runs backends with its Group only: the socket's own group must be lp, in the
+    socket unit and in the shipped config (a daemon started by hand), and the default."""
+    from printerd.daemon.config import load_config
+
+    socket_unit = (UNITS / "printerd.socket").read_text()
+    assert re.search(r"^SocketGroup=lp$", socket_unit, re.M) and re.search(r"^SocketMode=0660$", socket_unit, re.M)
+    shipped = load_config(UNITS / "printerd.toml")
+    assert shipped.socket_group == "lp" and shipped.socket_mode == 0o660
 
 
 def test_udev_rule_matches_what_the_unit_allows():

@@ -271,7 +271,14 @@ def install(queue: str | None = None, printer: str | None = None, *, serverbin: 
     if _write_file(backend, backend_script(python, socket), 0o755):
         done.append(f"installed the backend {backend}")
     user, group = _cups_user(serverroot)
-    done.append(f"backend as {user}: {_check_as(user, group, backend)}")
+    report = _check_as(user, group, backend)
+    if "permission denied" in report.lower():
+        # The daemon runs but refuses cupsd's user: every job would sit held, retrying.
+        raise InstallError(f"{user} cannot connect to the daemon's socket {socket}: permission denied; "
+                           f"cupsd runs backends as {user} with no other group, so the socket's own group "
+                           f"must be {group or user}: set socket-group = \"{group or user}\" in the daemon's "
+                           f"config (SocketGroup={group or user} in printerd.socket) and restart it")
+    done.append(f"backend as {user}: {report}")
 
     mime_changed = False
     for name in MIME_FILES:

@@ -185,7 +185,8 @@ def default_config() -> Config:
     """The embedded default: one simulated printer, spool and socket under :func:`runtime_dir`."""
     base = runtime_dir()
     return Config(printers=(PrinterConfig("sim"),), spool=base / "spool", socket=base / "printerd.sock",
-                  socket_group=_group_if_exists("printerd"), operator_group=_group_if_exists("lpadmin"))
+                  socket_group=_group_if_exists("lp") or _group_if_exists("printerd"),
+                  operator_group=_group_if_exists("lpadmin"))
 
 
 class _Table:
