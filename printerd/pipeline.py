@@ -109,6 +109,23 @@ class MapSettings:
         return {"method": self.method, "metric": self.metric, "n_clusters": self.n_clusters,
                 "seed": self.seed, "params": dict(self.params)}
 
+    def check(self) -> None:
+        """Raise ``ValueError`` ``(field, problem)`` for settings a mapping would refuse: an
+        unknown method or metric, a keyword the method does not take, a negative seed. The
+        daemon checks them when it reads its config, not when a job first uses them."""
+        from gamut.metric import METRICS
+        from gamut.svbrdf import MAPPING_METHODS, check_mapping_params
+
+        for name, check in (("method", lambda: MAPPING_METHODS.lookup(self.method)),
+                            ("metric", lambda: METRICS.lookup(self.metric)),
+                            ("params", lambda: check_mapping_params(self.method, dict(self.params)))):
+            try:
+                check()
+            except ValueError as exc:
+                raise ValueError(name, str(exc)) from None
+        if not 0 <= self.seed < 1 << 63:
+            raise ValueError("seed", f"must be an integer in 0..2**63-1, got {self.seed}")
+
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> "MapSettings":
         return cls(d.get("method", "cluster"), d.get("metric", "1/f"), int(d.get("n_clusters", 16)),
@@ -139,6 +156,25 @@ class HalftoneSettings:
     def as_dict(self) -> dict[str, Any]:
         return {"method": self.method, "band_rows": self.band_rows, "resample": self.resample,
                 "limits": dict(self.limits)}
+
+    def check(self, inkset: "InkSet | None" = None) -> None:
+        """Raise ``ValueError`` ``(field, problem)`` for an unknown method or resampling, or
+        (with the printer's ``inkset``) a limit on an ink that is not one of its physical inks."""
+        from halftone import DIFFUSION_METHODS
+        from halftone.resample import RESAMPLE_METHODS
+
+        for name, registry, value in (("method", DIFFUSION_METHODS, self.method),
+                                      ("resample", RESAMPLE_METHODS, self.resample)):
+            try:
+                registry.lookup(value)
+            except ValueError as exc:
+                raise ValueError(name, str(exc)) from None
+        if inkset is not None:
+            physical = list(inkset.physical)
+            for ink, _cap in self.limits:
+                if ink not in physical:
+                    raise ValueError(f"limits.{ink}", f"not a physical ink of the ink set {inkset.name!r} "
+                                                      f"({', '.join(physical)})")
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> "HalftoneSettings":

@@ -1,8 +1,11 @@
 """The daemon's TOML config (``printerd serve --config FILE``) and its embedded default.
 
 Every key, its type and its default is listed in ``docs/daemon.md``; :func:`load_config`
-refuses unknown keys and wrong types with one line naming the file and the key, so a typo
-never silently falls back to a default. Without a file, :func:`default_config` runs one
+refuses unknown keys, wrong types and values no job could use (an unknown mapping or
+halftone method, metric or resampling, a keyword the method does not take, a missing ink
+set, a limit on an ink the printer does not have, a group the system does not have) with
+one line naming the file and the key, so a typo never silently falls back to a default nor
+fails the jobs later. The file is read bounded (:data:`MAX_CONFIG_BYTES`). Without a file, :func:`default_config` runs one
 simulated printer with the spool and socket under ``$XDG_RUNTIME_DIR/printerd`` (or a
 per-user folder in the temporary directory when that is unset).
 """
@@ -10,7 +13,9 @@ per-user folder in the temporary directory when that is unset).
 from __future__ import annotations
 
 import grp
+import math
 import os
+import stat
 import re
 import tempfile
 import tomllib
@@ -18,10 +23,14 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from printerd.pipeline import HalftoneSettings, MapSettings
+from printerd.pipeline import HalftoneSettings, MapSettings, load_inkset
 
 __all__ = ["Config", "PrinterConfig", "ConfigError", "load_config", "default_config", "parse_config",
-           "runtime_dir"]
+           "runtime_dir", "MAX_CONFIG_BYTES"]
+
+#: The largest config file read (a config is a few kilobytes; this bounds a wrong path such
+#: as a symlink to ``/dev/zero``).
+MAX_CONFIG_BYTES = 1 << 20
 
 #: Printer names: what fits an URL path segment and an IPP printer-name.
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
@@ -259,8 +268,22 @@ def _mode(t: _Table, name: str, default: int) -> int:
 
 
 def _group(t: _Table, name: str, default: str | None) -> str | None:
-    value = t.get(name, str, default)
-    return value or None
+    value = t.get(name, str, default) or None
+    if value is not None and name in t.data:
+        try:
+            grp.getgrnam(value)
+        except KeyError:
+            raise t.error(name, f"no group {value!r} on this system") from None
+    return value
+
+
+def _settings_check(t: _Table, check: Any, *args: Any) -> None:
+    """Run a settings ``check`` (raising ``ValueError(field, problem)``) as a ConfigError."""
+    try:
+        check(*args)
+    except ValueError as exc:
+        field, problem = exc.args if len(exc.args) == 2 else ("", str(exc))
+        raise t.error(field, problem) from None
 
 
 def _mapping(t: _Table, base: MapSettings) -> MapSettings:
@@ -272,7 +295,9 @@ def _mapping(t: _Table, base: MapSettings) -> MapSettings:
     if clusters < 1:
         raise t.error("clusters", "must be a positive integer")
     t.finish()
-    return MapSettings(method, metric, clusters, seed, tuple(sorted(params.items())))
+    settings = MapSettings(method, metric, clusters, seed, tuple(sorted(params.items())))
+    _settings_check(t, settings.check)
+    return settings
 
 
 def _halftone(t: _Table, base: HalftoneSettings) -> HalftoneSettings:
@@ -286,7 +311,9 @@ def _halftone(t: _Table, base: HalftoneSettings) -> HalftoneSettings:
         if isinstance(cap, bool) or not isinstance(cap, (int, float)) or not 0 < cap <= 1:
             raise t.error(f"limits.{ink}", f"must be a coverage in (0, 1], got {cap!r}")
     t.finish()
-    return HalftoneSettings(method, band_rows, resample, tuple(sorted((k, float(v)) for k, v in limits.items())))
+    settings = HalftoneSettings(method, band_rows, resample, tuple(sorted((k, float(v)) for k, v in limits.items())))
+    _settings_check(t, settings.check)
+    return settings
 
 
 def _listen(t: _Table, name: str) -> tuple[tuple[str, int], ...]:
@@ -337,6 +364,19 @@ def _workers(top: _Table) -> tuple[int, str | None, str, int]:
     return processes, dask, fallback, swath_rows
 
 
+def _check_inkset(pc: PrinterConfig, halftone: HalftoneSettings, source: str) -> None:
+    """Printer ``pc``'s ink set loads, and its halftone limits name inks of it."""
+    t = _Table({}, f"printers.{pc.name}", source)
+    try:
+        inks = load_inkset(pc.inkset)
+    except KeyError as exc:
+        raise t.error("inkset", str(exc.args[0]) if exc.args else repr(pc.inkset)) from None
+    except (OSError, ValueError) as exc:
+        raise t.error("inkset", " ".join(str(exc).split())) from None
+    where = _Table({}, f"printers.{pc.name}.halftone" if pc.halftone is not None else "halftone", source)
+    _settings_check(where, (pc.halftone or halftone).check, inks)
+
+
 def parse_config(data: dict[str, Any], source: str = "<config>", base_dir: Path | None = None) -> Config:
     """Build a :class:`Config` from parsed TOML ``data``; relative paths are taken from ``base_dir``."""
     default = default_config()
@@ -375,6 +415,8 @@ def parse_config(data: dict[str, Any], source: str = "<config>", base_dir: Path 
         if options and device != "sim":
             raise t.error("sim-options", f"only for device = \"sim\" (device is {device!r})")
         reconnect = t.get("reconnect-timeout", (int, float), 15.0)
+        if not math.isfinite(reconnect) or reconnect < 0:
+            raise t.error("reconnect-timeout", f"must be a finite number of seconds >= 0, got {reconnect!r}")
         auto_resume = t.get("auto-resume", bool, False)
         pm = ph = None
         if "mapping" in t.data:
@@ -390,6 +432,8 @@ def parse_config(data: dict[str, Any], source: str = "<config>", base_dir: Path 
                                       auto_resume, pm, ph))
     if not printers:
         printers = list(default.printers)
+    for pc in printers:  # each printer's ink set, and the ink limits its jobs get against its inks
+        _check_inkset(pc, halftone, source)
     workers, dask, fallback, swath_rows = _workers(top)
     cfg = Config(
         printers=tuple(printers), spool=spool, socket=socket,
@@ -422,7 +466,15 @@ def load_config(path: str | os.PathLike | None) -> Config:
         return default_config()
     p = Path(path)
     try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
+        mode = os.stat(p).st_mode
+        if not (stat.S_ISREG(mode) or stat.S_ISFIFO(mode)):  # a pipe: --config <(...)
+            target = f" ({os.path.realpath(p)})" if p.is_symlink() else ""
+            raise ConfigError(f"{p}{target}: not a regular file")
+        with open(p, "rb") as f:
+            raw = f.read(MAX_CONFIG_BYTES + 1)
+        if len(raw) > MAX_CONFIG_BYTES:
+            raise ConfigError(f"{p}: larger than {MAX_CONFIG_BYTES} bytes, the most a config file may be")
+        data = tomllib.loads(raw.decode("utf-8"))
     except OSError as exc:
         raise ConfigError(f"{p}: {exc.strerror or exc}") from None
     except UnicodeDecodeError as exc:

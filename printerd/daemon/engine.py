@@ -86,8 +86,14 @@ class Engine:
 
     def __init__(self, config: Config) -> None:
         self.config = config
+        # The spool's lock first: a second daemon on this spool stops here, before it
+        # reads or changes the journal.
         self.spool = Spool(config.spool)
-        self.journal = Journal(config.journal)
+        try:
+            self.journal = Journal(config.journal)
+        except BaseException:
+            self.spool.close()
+            raise
         # Two locks, so that reads never wait for a journal commit (fsync): _wlock orders
         # every state change (journal write, then cache, then event); _rlock guards the
         # in-memory cache (_jobs) and is held only for dict operations.
@@ -119,7 +125,14 @@ class Engine:
     def start(self) -> None:
         """Recover the journal, start the workers, the printers and the scheduler."""
         with self._wlock:
-            rows = self.journal.all()
+            rows, damaged = self.journal.load()
+            for damage in damaged:  # set aside: the other jobs run, this one's document is kept
+                document = self.spool.document(damage.job_id)
+                kept = self.spool.set_aside(document, f"{damage}") if document.exists() else None
+                message = f"{damage}" + (f"; its document is kept as {kept}" if kept else "")
+                log.warning("job %d set aside: %s", damage.job_id, message)
+                rows.append(self.journal.repair(damage, _one_line(message), time.time()))
+            rows.sort(key=lambda row: row["id"])
             with self._rlock:
                 self._jobs.update((row["id"], row) for row in rows)
             for job_id, row in list(self._jobs.items()):
@@ -144,7 +157,10 @@ class Engine:
                     self._set(job_id, state="pending", state_reasons=["job-queued"], stage="queued",
                               stage_detail="", progress=0.0, prepared=0, message="")
             active = {i for i, r in self._jobs.items() if r["state"] not in TERMINAL_STATES}
-            self.spool.clean(active, set(self._jobs))
+            orphans = self.spool.clean(active, set(self._jobs))
+            if orphans:
+                log.warning("%d document%s that no job of the journal owns kept in %s", len(orphans),
+                            "" if len(orphans) == 1 else "s", self.spool.orphans)
         self.executor = make_executor(self.config, self._worker_progress)
         self.executor.start()
         for pc in self.config.printers:
@@ -200,6 +216,7 @@ class Engine:
         for r in runners:
             r.close_child()
         self.journal.close()
+        self.spool.close()
         log.info("engine stopped")
 
     def reload(self, new_config: Config) -> None:

@@ -13,6 +13,11 @@ Progress within a stage (band counts) is not journalled: it changes many times a
 and is recomputed when a job restarts its stage. The columns follow the API's Job object
 (``docs/api.md``); ``settings`` holds the mapping and halftone settings the job was accepted
 with, so a restarted job prints the same dots even after a config reload.
+
+Damage is reported, never a traceback: a file SQLite cannot read raises :class:`JournalError`
+naming it; a row that cannot be read (a JSON column that is not JSON of its type, a state
+that is no job state) is listed by :meth:`Journal.load` with what is wrong, for the engine
+to set aside (:meth:`Journal.repair`), so the other jobs still run.
 """
 
 from __future__ import annotations
@@ -25,7 +30,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-__all__ = ["Journal", "MIGRATIONS", "SCHEMA_VERSION", "JOB_FIELDS", "TERMINAL_STATES"]
+__all__ = ["Journal", "JournalError", "DamagedRow", "MIGRATIONS", "SCHEMA_VERSION", "JOB_FIELDS",
+           "JOB_STATES", "TERMINAL_STATES"]
 
 #: Schema migrations: MIGRATIONS[k] takes the schema from version k to k + 1.
 MIGRATIONS: tuple[str, ...] = (
@@ -62,8 +68,38 @@ JOB_FIELDS = ("id", "printer", "title", "owner_uid", "owner", "requesting_user",
               "state_reasons", "message", "stage", "stage_detail", "progress", "size", "created",
               "started", "completed", "printed_job_id")
 TERMINAL_STATES = frozenset({"canceled", "aborted", "completed"})
+#: Every state a job row may hold (IPP job states, RFC 8011).
+JOB_STATES = frozenset({"pending", "pending-held", "processing", "processing-stopped"}) | TERMINAL_STATES
 _INTERNAL = ("prepared", "settings")
 _JSON = ("state_reasons", "settings")
+#: What each JSON column holds once decoded, and the value a repair puts in a damaged one.
+_JSON_TYPES = {"state_reasons": (list, ["none"]), "settings": (dict, {})}
+
+
+def _decode(key: str, text: Any) -> Any:
+    """The value of JSON column ``key`` (``ValueError`` saying what is wrong with ``text``)."""
+    kind, _ = _JSON_TYPES[key]
+    try:
+        value = json.loads(text)
+    except (TypeError, ValueError):
+        raise ValueError("is not JSON") from None
+    if kind is list and not (isinstance(value, list) and all(isinstance(r, str) for r in value)):
+        raise ValueError("is not a JSON array of strings")
+    if kind is dict and not isinstance(value, dict):
+        raise ValueError("is not a JSON object")
+    return value
+
+
+class JournalError(RuntimeError):
+    """A journal file the daemon cannot use; the message (one line) names the file."""
+
+
+class DamagedRow(ValueError):
+    """Row ``job_id`` cannot be read: ``problem`` says which column and why."""
+
+    def __init__(self, job_id: int, problem: str) -> None:
+        super().__init__(f"journal row {job_id}: {problem}")
+        self.job_id, self.problem = job_id, problem
 
 
 class Journal:
@@ -78,14 +114,29 @@ class Journal:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._lock = threading.RLock()
-        self._db = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False, timeout=30.0)
+        try:
+            self._db = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False, timeout=30.0)
+        except sqlite3.Error as exc:
+            raise JournalError(f"{self.path}: cannot open the journal: {exc}") from None
         self._db.row_factory = sqlite3.Row
-        mode = self._db.execute("PRAGMA journal_mode=WAL").fetchone()[0]
-        if mode.lower() != "wal":
-            raise RuntimeError(f"{self.path}: SQLite refused WAL mode (got {mode})")
-        self._db.execute("PRAGMA synchronous=FULL")
-        self._db.execute("PRAGMA foreign_keys=ON")
-        self._migrate()
+        try:
+            mode = self._db.execute("PRAGMA journal_mode=WAL").fetchone()[0]
+            if mode.lower() != "wal":
+                raise RuntimeError(f"{self.path}: SQLite refused WAL mode (got {mode})")
+            self._db.execute("PRAGMA synchronous=FULL")
+            self._db.execute("PRAGMA foreign_keys=ON")
+            self._migrate()
+        except sqlite3.DatabaseError as exc:
+            self._db.close()
+            raise self._damaged(exc) from None
+        except BaseException:
+            self._db.close()
+            raise
+
+    def _damaged(self, exc: sqlite3.DatabaseError) -> JournalError:
+        return JournalError(f"{self.path}: {exc}: not a printerd journal, or damaged; move it aside to "
+                            f"start with an empty queue (the documents of its jobs are then kept in "
+                            f"the spool's orphans/ folder)")
 
     def _migrate(self) -> None:
         with self._lock:
@@ -120,9 +171,15 @@ class Journal:
 
     @staticmethod
     def _row(row: sqlite3.Row) -> dict[str, Any]:
+        """The row as a dict (:class:`DamagedRow` if a column cannot be read)."""
         d = dict(row)
         for key in _JSON:
-            d[key] = json.loads(d[key])
+            try:
+                d[key] = _decode(key, d[key])
+            except ValueError as exc:
+                raise DamagedRow(d["id"], f"{key} {exc}: {str(d[key])[:60]!r}") from None
+        if d["state"] not in JOB_STATES:
+            raise DamagedRow(d["id"], f"unknown state {str(d['state'])[:60]!r}")
         d["prepared"] = bool(d["prepared"])
         return d
 
@@ -166,6 +223,46 @@ class Journal:
         with self._lock:
             rows = self._db.execute(query + " ORDER BY id").fetchall()
         return [self._row(r) for r in rows]
+
+    def load(self) -> tuple[list[dict[str, Any]], list[DamagedRow]]:
+        """At start: every readable job, in id order, and the rows that cannot be read.
+
+        Raises
+        ------
+        JournalError
+            SQLite cannot read the file (naming it).
+        """
+        try:
+            with self._lock:
+                rows = self._db.execute("SELECT * FROM jobs ORDER BY id").fetchall()
+        except sqlite3.DatabaseError as exc:
+            raise self._damaged(exc) from None
+        good, damaged = [], []
+        for r in rows:
+            try:
+                good.append(self._row(r))
+            except DamagedRow as exc:
+                damaged.append(exc)
+        return good, damaged
+
+    def repair(self, damage: DamagedRow, message: str, when: float) -> dict[str, Any]:
+        """Make a damaged row readable: its damaged JSON columns get neutral values, and a job
+        not finished (or of an unknown state) is ``aborted [aborted-by-system]`` with
+        ``message``; a finished one keeps its state. Returns the row."""
+        with self.transaction() as c:
+            raw = dict(c.execute("SELECT * FROM jobs WHERE id = ?", (damage.job_id,)).fetchone())
+            fields: dict[str, Any] = {}
+            for key, (_kind, neutral) in _JSON_TYPES.items():
+                try:
+                    _decode(key, raw[key])
+                except ValueError:
+                    fields[key] = json.dumps(neutral)
+            if raw["state"] not in TERMINAL_STATES:
+                fields.update(state="aborted", state_reasons=json.dumps(["aborted-by-system"]), completed=when)
+            fields["message"] = message
+            c.execute(f"UPDATE jobs SET {', '.join(f'{k} = ?' for k in fields)} WHERE id = ?",
+                      (*fields.values(), damage.job_id))
+            return self._row(c.execute("SELECT * FROM jobs WHERE id = ?", (damage.job_id,)).fetchone())
 
     def delete_finished_before(self, when: float) -> list[int]:
         """Delete terminal jobs completed before ``when``; return their ids."""

@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import logging
+import math
 import signal
 import sys
 from collections.abc import Callable
@@ -24,6 +25,8 @@ from pathlib import Path
 from typing import Any
 
 from .config import Config, ConfigError, load_config
+from .journal import JournalError
+from .spool import SpoolError
 
 __all__ = ["add_parser", "serve", "run", "ServiceManager", "status_line"]
 
@@ -68,6 +71,17 @@ class ServiceManager:
         """Stop pinging."""
 
 
+def _seconds(text: str) -> float:
+    """A finite number of seconds >= 0 (argparse type)."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not math.isfinite(value) or value < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds >= 0")
+    return value
+
+
 def add_parser(sub: argparse._SubParsersAction) -> None:
     """Register ``printerd serve``."""
     p = sub.add_parser("serve", help="run the daemon: job journal, printers, local API",
@@ -75,7 +89,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                                    "worker processes and print them. Without --config the embedded "
                                    "default runs one simulated printer (see docs/daemon.md).")
     p.add_argument("--config", type=Path, help="the TOML config file (default: the embedded default)")
-    p.add_argument("--drain-timeout", type=float, default=60.0, metavar="SECONDS",
+    p.add_argument("--drain-timeout", type=_seconds, default=60.0, metavar="SECONDS",
                    help="on SIGTERM, wait this long for the jobs printing now (default 60)")
     p.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
     p.set_defaults(func=_main)
@@ -89,7 +103,11 @@ def _main(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         print(f"printerd serve: error: {exc}", file=sys.stderr)
         return 2
-    return asyncio.run(serve(config, config_path=args.config, drain_timeout=args.drain_timeout))
+    try:
+        return asyncio.run(serve(config, config_path=args.config, drain_timeout=args.drain_timeout))
+    except (SpoolError, JournalError) as exc:  # a spool or journal the daemon must not use: one line
+        print(f"printerd serve: error: {exc}", file=sys.stderr)
+        return 1
 
 
 def status_line(status: dict) -> str:

@@ -1,20 +1,34 @@
-"""The spool folder: documents, separation folders, cancel flags, the journal.
+"""The spool folder: documents, separations and cancel flags of the daemon's jobs, its journal.
 
 Layout (all under the configured ``spool``)::
 
+    .printerd-spool         marks the folder as a spool (written when the daemon first takes it)
+    printerd.lock           locked (``flock``) by the one daemon using the spool; holds its pid
     journal.sqlite          the job journal (printerd.daemon.journal)
     documents/<id>.svbrdf   each accepted job's document, exactly the bytes submitted
     separations/<id>/       its separation folder: growing while its worker halftones it
                             (growing.json, rows/), complete once job.json is there
     cancel/<id>             exists while job <id> is asked to stop (read by worker processes)
+    orphans/                documents no job of the journal owns, kept for the administrator
     tmp/                    uploads and partial work; emptied at every start
 
 A document is durable before its job is accepted: written under ``tmp/``, fsynced, renamed
 into ``documents/`` and the directory fsynced (:meth:`Spool.accept`).
+
+The daemon deletes only in a folder that is its own: a new or empty folder, one with the
+marker, or one laid out as a spool made before the marker existed (``journal.sqlite`` and
+``documents/``). Any other folder is refused (:class:`SpoolError`), neither emptied nor
+made private. Two daemons never share a spool: the lock is taken before the journal is
+opened and held for the daemon's life; the kernel drops it when the daemon exits, however
+it exits (``kill -9`` too), and socket activation changes nothing to it. A document the
+journal does not know (the journal lost, emptied or replaced) is never deleted: it is moved
+to ``orphans/`` and logged with the command that submits it again.
 """
 
 from __future__ import annotations
 
+import fcntl
+import logging
 import os
 import shutil
 import tempfile
@@ -22,7 +36,24 @@ from pathlib import Path
 
 from halftone.folder import fsync_dir
 
-__all__ = ["Spool"]
+__all__ = ["Spool", "SpoolError", "SpoolBusy", "MARKER", "LOCK_FILE"]
+
+log = logging.getLogger("printerd.spool")
+
+#: The file that makes a folder recognisably a spool.
+MARKER = ".printerd-spool"
+#: The lock file (``flock``) of the daemon using the spool.
+LOCK_FILE = "printerd.lock"
+_MARKER_TEXT = ("This folder is a printerd spool: the documents, separations and job journal of "
+                "`printerd serve`.\nThe daemon deletes files here; keep nothing else in it.\n")
+
+
+class SpoolError(RuntimeError):
+    """A spool folder the daemon must not use; the message (one line) names it."""
+
+
+class SpoolBusy(SpoolError):
+    """Another daemon holds the spool's lock."""
 
 
 class Spool:
@@ -33,10 +64,75 @@ class Spool:
         self.documents = self.root / "documents"
         self.separations = self.root / "separations"
         self.cancels = self.root / "cancel"
+        self.orphans = self.root / "orphans"
         self.tmp = self.root / "tmp"
-        for d in (self.root, self.documents, self.separations, self.cancels, self.tmp):
-            d.mkdir(parents=True, exist_ok=True)
-        os.chmod(self.root, 0o700)  # documents are private to the daemon
+        self._lock_fd: int | None = None
+        self._claim()
+        self._lock()
+        try:
+            for d in (self.documents, self.separations, self.cancels, self.tmp):
+                d.mkdir(exist_ok=True)
+            marker = self.root / MARKER
+            if not marker.is_file():
+                marker.write_text(_MARKER_TEXT)
+            os.chmod(self.root, 0o700)  # documents are private to the daemon (the folder is ours)
+        except BaseException:
+            self.close()
+            raise
+
+    def _claim(self) -> None:
+        """Make the folder (and its parents) if missing; refuse one that is not a spool."""
+        root = self.root
+        try:
+            root.mkdir(parents=True, mode=0o700)
+            return
+        except FileExistsError:
+            pass
+        except OSError as exc:
+            raise SpoolError(f"{root}: cannot make the spool folder: {exc.strerror or exc}") from None
+        if not root.is_dir():
+            raise SpoolError(f"{root}: the spool is not a folder")
+        if (root / MARKER).is_file():
+            return
+        try:
+            entries = sorted(os.listdir(root))
+        except OSError as exc:
+            raise SpoolError(f"{root}: cannot read the spool folder: {exc.strerror or exc}") from None
+        if not entries:
+            return  # an empty folder becomes the spool
+        if (root / "journal.sqlite").is_file() and (root / "documents").is_dir():
+            return  # a spool made before the marker
+        raise SpoolError(f"{root}: not a printerd spool (no {MARKER}) and not empty ({len(entries)} "
+                         f"entries, e.g. {entries[0]!r}): the daemon would delete files in it; set "
+                         f"`spool` to a new or empty folder")
+
+    def _lock(self) -> None:
+        """Take the spool's lock (:class:`SpoolBusy` naming the holder's pid if another has it)."""
+        path = self.root / LOCK_FILE
+        try:
+            fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o600)
+        except OSError as exc:
+            raise SpoolError(f"{path}: cannot open the spool's lock: {exc.strerror or exc}") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 32, 0).decode("ascii", "replace").strip()
+            os.close(fd)
+            who = f"pid {holder}" if holder.isdigit() else "pid unknown"
+            raise SpoolBusy(f"{self.root}: the spool is in use by another printerd serve ({who}); "
+                            f"one daemon per spool") from None
+        except OSError as exc:
+            os.close(fd)
+            raise SpoolError(f"{path}: cannot lock the spool: {exc.strerror or exc}") from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        self._lock_fd = fd
+
+    def close(self) -> None:
+        """Release the spool's lock (the daemon stops using the spool)."""
+        if self._lock_fd is not None:
+            os.close(self._lock_fd)
+            self._lock_fd = None
 
     def document(self, job_id: int) -> Path:
         return self.documents / f"{job_id}.svbrdf"
@@ -91,18 +187,42 @@ class Spool:
     def drop_separations(self, job_id: int) -> None:
         shutil.rmtree(self.separation(job_id), ignore_errors=True)
 
-    def clean(self, active: set[int], known: set[int]) -> None:
-        """At start: empty ``tmp/``; drop files of jobs not in the journal (``known``) and the
-        separations and cancel flags of jobs no longer active."""
+    def set_aside(self, path: Path, why: str) -> Path:
+        """Move a document out of ``documents/`` into ``orphans/`` (never overwriting one kept
+        before) and log where it is and how to submit it again; return its new path."""
+        self.orphans.mkdir(exist_ok=True)
+        stem, dot, suffix = path.name.partition(".")
+        dest, n = self.orphans / path.name, 1
+        while dest.exists():
+            dest, n = self.orphans / f"{stem}-{n}{dot}{suffix}", n + 1
+        os.replace(path, dest)
+        fsync_dir(self.orphans)
+        fsync_dir(path.parent)
+        log.warning("%s: %s; kept as %s (submit it again with `printerctl submit %s`, or delete it)",
+                    path, why, dest, dest)
+        return dest
+
+    def clean(self, active: set[int], known: set[int]) -> list[Path]:
+        """At start: empty ``tmp/``; drop the documents of finished jobs and the separations
+        and cancel flags of jobs no longer active; set aside (:meth:`set_aside`) every document
+        no job of the journal (``known``) owns, and return their new paths."""
         shutil.rmtree(self.tmp, ignore_errors=True)
         self.tmp.mkdir(parents=True, exist_ok=True)
-        for path in self.documents.iterdir():
+        kept = []
+        for path in sorted(self.documents.iterdir()):
             stem = path.name.split(".", 1)[0]
-            if not stem.isdigit() or int(stem) not in known or int(stem) not in active:
+            job_id = int(stem) if stem.isdigit() else None
+            if job_id in active:
+                continue
+            if job_id in known:  # its job finished; only a crash left the file behind
                 path.unlink(missing_ok=True)
+            else:
+                kept.append(self.set_aside(path, "no job of the journal owns this document "
+                                                 "(journal.sqlite lost, emptied or replaced?)"))
         for path in list(self.separations.iterdir()):
             if not path.name.isdigit() or int(path.name) not in active:
                 shutil.rmtree(path, ignore_errors=True) if path.is_dir() else path.unlink(missing_ok=True)
         for path in self.cancels.iterdir():
             if not path.name.isdigit() or int(path.name) not in active:
                 path.unlink(missing_ok=True)
+        return kept
