@@ -19,7 +19,10 @@ share of the target's contrast kept; the gamut is stated under the grid):
 ``figure12.png``
     the dove clipped onto the progressively restricted gamuts of
     :func:`gamut.testcases.restricted_gamuts` (the paper's progression, which shows clipping
-    only), and the cluster method on the restricted stages (:data:`FIGURE12_CLUSTER_GAMUTS`).
+    only).
+``figure12-beyond-the-paper.png``
+    the cluster method on the restricted stages (:data:`FIGURE12_CLUSTER_GAMUTS`), which the
+    paper does not show.
 
 References
 ----------
@@ -48,7 +51,7 @@ from gamut.testcases import (SvbrdfCase, figure9_cases, figure10_case, figure11_
                              figure13_case, restricted_gamuts)
 
 __all__ = ["FIGURE_ORDER", "FIGURE9_PARAMS", "CLUSTER_PARAMS", "RESTRICTED", "FigureSheet", "region_contrast", "region_delta_e",
-           "restricted_case", "MERL_FIGURES", "merl_sheets", "figure9_sheet", "restricted_sheet", "FIGURE12_CLUSTER_GAMUTS", "figure12_sheet", "PAIR_CLIP_KEEPS_UNDER", "PAIR_COUPLED_KEEP", "pair_geometry",
+           "restricted_case", "MERL_FIGURES", "merl_sheets", "figure9_sheet", "restricted_sheet", "FIGURE12_CLUSTER_GAMUTS", "figure12_sheet", "figure12_beyond_sheet", "figure_sheets", "PAIR_CLIP_KEEPS_UNDER", "PAIR_COUPLED_KEEP", "pair_geometry",
            "figure9_pair_rows", "build_figure", "main"]
 
 #: Methods top to bottom, as in the paper's figure 9.
@@ -310,58 +313,89 @@ def _highlight_caption(curves: np.ndarray, inside: np.ndarray) -> str:
     return f"peak {peak:.2f}/sr, half width {width:.1f}\u00b0" if width > 0 else "no peak"
 
 
-#: Figure 12's gamuts the cluster method is run on: the progression's restricted stages.
+#: Figure 12's gamuts the cluster method is run on, on the sheet beyond the paper (the paper
+#: shows clipping only): the progression's restricted stages.
 FIGURE12_CLUSTER_GAMUTS = ("no-foil", "diffuse-only")
 
 
+def _figure12_base(size: int):
+    base = figure12_case(size, size)
+    return base, base.curves(), base.weights[..., 0] > 0.5
+
+
+def _figure12_column(base, target, inside, inks, method, ct, metric, seed, **params):
+    mapped = map_svbrdf(target, inks, method=method, seed=seed, **params).mapped_curves()
+    c, de = region_contrast(base, mapped, (0, 1), metric), _mean_de(target, mapped, metric)
+    col = _tiles(mapped, f"\u0394E {de:.1f}, contrast {100 * c / ct:.0f} %")
+    col[1].caption = _highlight_caption(mapped, inside)
+    return col, {"contrast": c, "delta_e": de, "highlight": C.highlight(mapped[inside].mean(axis=0))}
+
+
+def _figure12_target(base, target, inside, metric):
+    ct = region_contrast(base, target, (0, 1), metric)
+    col = _tiles(target, f"contrast {ct:.1f}")
+    col[1].caption = _highlight_caption(target, inside)
+    return ct, col
+
+
 def figure12_sheet(size: int = 32, seed: int = 0) -> FigureSheet:
-    """Figure 12: the dove clipped onto each gamut of the progression (the paper's figure),
-    then the cluster method on the restricted stages (:data:`FIGURE12_CLUSTER_GAMUTS`).
+    """Figure 12: the dove clipped onto each gamut of the progression, as the paper shows it
+    ("using the clipping method"); the cluster method is on :func:`figure12_beyond_sheet`.
 
     Gamuts with the same composites (in ``alps-reference`` no-foil-no-finish is
     diffuse-only) share one column. Captions: mean Delta E and the dove/ground contrast kept
     (1/f environment row), the dove's highlight (:func:`gamut.svbrdf.contrast.highlight`:
     height over the matte floor and half width; point-light row)."""
     metric = get_metric("1/f")
-    full = load_inkset("alps-reference")
-    base = figure12_case(size, size)
-    target = base.curves()
-    inside = base.weights[..., 0] > 0.5
-    ct = region_contrast(base, target, (0, 1), metric)
-    cols = [_tiles(target, f"contrast {ct:.1f}")]
-    cols[0][1].caption = _highlight_caption(target, inside)
-    names = ["target"]
+    base, target, inside = _figure12_base(size)
+    ct, first = _figure12_target(base, target, inside, metric)
+    cols, names = [first], ["target"]
     measures: dict = {"target_contrast": ct, "target_highlight": C.highlight(target[inside].mean(axis=0))}
-    gamuts = restricted_gamuts(full)
-
-    def column(method: str, gname: str, label: str, **params) -> None:
-        mapped = map_svbrdf(target, gamuts[gname], method=method, seed=seed, **params).mapped_curves()
-        c, de = region_contrast(base, mapped, (0, 1), metric), _mean_de(target, mapped, metric)
-        measures[(method, gname)] = {"contrast": c, "delta_e": de,
-                                     "highlight": C.highlight(mapped[inside].mean(axis=0))}
-        cols.append(_tiles(mapped, f"\u0394E {de:.1f}, contrast {100 * c / ct:.0f} %"))
-        cols[-1][1].caption = _highlight_caption(mapped, inside)
-        names.append(label)
-
+    gamuts = restricted_gamuts(load_inkset("alps-reference"))
     previous = None
     for gname, inks in gamuts.items():
         if previous is not None and inks.names == gamuts[previous].names:
             names[-1] = names[-1].replace(f"{previous} (", f"{previous} = {gname} (")
             measures[("clip", gname)] = measures[("clip", previous)]
             continue
-        column("clip", gname, f"clip: {gname} ({len(inks)})")
+        col, measures[("clip", gname)] = _figure12_column(base, target, inside, inks, "clip", ct, metric, seed)
+        cols.append(col)
+        names.append(f"clip: {gname} ({len(inks)})")
         previous = gname
-    for gname in FIGURE12_CLUSTER_GAMUTS:
-        column("cluster", gname, f"cluster: {gname}", **CLUSTER_PARAMS[12])
     tiles = [[col[li] for col in cols] for li in range(len(_LIGHTS))]
-    notes = ["Gamuts (composites): full alps-reference; no-foil = without silver and gold; "
-             "no-foil-no-finish = also without the gloss finish, here the same composites as diffuse-only.",
+    notes = ["Clipping only, as the paper's figure 12. Gamuts (composites): full alps-reference; no-foil = without "
+             "silver and gold (the finish composites carry the highlight); no-foil-no-finish = also without the "
+             "gloss finish, here the same composites as diffuse-only.",
              "Contrast = 1/f distance between the dove's and the ground's mean; peak = the dove's mean curve "
-             f"over its matte floor at theta_h 0 (luminance), half width where it halves; {_cluster_note(12)}.",
-             "The cluster method cannot recover the lost contrast here: it is a highlight, and no difference "
-             "the restricted gamuts can make has its shape (docs/svbrdf-mapping.md, figure 12)."]
+             "over its matte floor at theta_h 0 (luminance), half width where it halves.",
+             "The paper's third column (no metallic inks, the foils used) has no counterpart: the foils are this "
+             "ink set's only metallics. Its diffuse inks keep some specularity; the modelled matte composites "
+             "have no surface reflection (docs/svbrdf-mapping.md, figure 12)."]
     return FigureSheet("figure12", tiles, [LIGHT_LABELS[light] for light in _LIGHTS], names, _TITLES[12], notes,
                        measures)
+
+
+def figure12_beyond_sheet(size: int = 32, seed: int = 0) -> FigureSheet:
+    """Beyond the paper: the cluster method (the daemon's default) on figure 12's restricted
+    stages (:data:`FIGURE12_CLUSTER_GAMUTS`), beside clipping there."""
+    metric = get_metric("1/f")
+    base, target, inside = _figure12_base(size)
+    ct, first = _figure12_target(base, target, inside, metric)
+    cols, names, measures = [first], ["target"], {"target_contrast": ct}
+    gamuts = restricted_gamuts(load_inkset("alps-reference"))
+    for gname in FIGURE12_CLUSTER_GAMUTS:
+        for method in ("clip", "cluster"):
+            col, measures[(method, gname)] = _figure12_column(base, target, inside, gamuts[gname], method, ct,
+                                                              metric, seed)
+            cols.append(col)
+            names.append(f"{method}: {gname}")
+    tiles = [[col[li] for col in cols] for li in range(len(_LIGHTS))]
+    notes = ["Beyond the paper, which shows clipping only on figure 12: the cluster method with the daemon's "
+             "default parameters on the restricted gamuts.",
+             "It cannot recover the lost contrast here: it is a highlight, and no difference the restricted "
+             "gamuts can make has its shape (docs/svbrdf-mapping.md, figure 12)."]
+    return FigureSheet("figure12-beyond-the-paper", tiles, [LIGHT_LABELS[light] for light in _LIGHTS], names,
+                       "Figure 12, beyond the paper: the cluster method on the restricted gamuts", notes, measures)
 
 
 #: Figures 4-7: (MERL material, gamut subset, metrics, environment map or None) per sheet.
@@ -407,6 +441,15 @@ def build_figure(number: int, size: int = 32, seed: int = 0) -> FigureSheet:
     if number in RESTRICTED:
         return restricted_sheet(number, size, seed)
     raise KeyError(f"figure {number}: not one of 9, 10, 11, 12, 13")
+
+
+def figure_sheets(number: int, size: int = 32, seed: int = 0) -> list[FigureSheet]:
+    """Every sheet of figure ``number`` (9-13): the paper's, then any beyond it (figure 12's
+    cluster columns)."""
+    sheets = [build_figure(number, size, seed)]
+    if number == 12:
+        sheets.append(figure12_beyond_sheet(size, seed))
+    return sheets
 
 
 #: Bytes per case pixel (``--size`` squared) a figure needs at most: the peak RSS of figures 9
@@ -459,7 +502,7 @@ def _build(args: argparse.Namespace, numbers: list[int]) -> int:
                 continue
             paths = [sheet.write(args.out) for sheet in merl_sheets(n, data)]
         else:
-            paths = [build_figure(n, args.size).write(args.out)]
+            paths = [sheet.write(args.out) for sheet in figure_sheets(n, args.size)]
         print(f"{', '.join(map(str, paths))} ({time.perf_counter() - t0:.1f} s)")
     return 0
 

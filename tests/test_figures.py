@@ -41,14 +41,7 @@ GROUND_DELTA_E_OVER_CLIP = 2.0
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("number", [
-    10, 11,
-    pytest.param(12, marks=pytest.mark.xfail(strict=True, reason=(
-        "not met, and not reachable by the paper's objective: the dove's lost contrast is a "
-        "highlight no difference of the restricted gamuts resembles (cluster recovers 2 %; "
-        "test_figure12_the_lost_contrast_is_a_highlight_the_restricted_gamuts_cannot_express, "
-        "docs/svbrdf-mapping.md, figure 12)"))),
-    13])
+@pytest.mark.parametrize("number", [10, 11, 13])
 def test_clipping_loses_the_contrast_and_cluster_recovers_it(metric, number):
     ct, clip, cluster, (clip_regions, cluster_regions) = _measure(number, metric)
     assert clip <= CLIP_KEEPS_AT_MOST * ct, f"clipping keeps {clip / ct:.0%} of the contrast"
@@ -59,14 +52,20 @@ def test_clipping_loses_the_contrast_and_cluster_recovers_it(metric, number):
             f"the black ground: Delta E {cluster_regions['black']:.1f} against clipping's {clip_regions['black']:.1f}"
 
 
+#: Figure 12's diffuse-only stage: the paper's diffuse inks keep "some specularity"; a residual
+#: highlight is a peak above 0 narrower than this half width (the colour filters' path-length
+#: fall-off is 42-47 degrees wide) and at most a quarter of the target's.
+RESIDUAL_HIGHLIGHT_WIDTH, RESIDUAL_HIGHLIGHT_SHARE = 20.0, 0.25
+
+
 def test_figure12_clipping_progression_as_the_paper_shows(metric):
-    """The paper's figure 12 (clipping only): the full gamut reproduces the dove; without the
-    foils a very narrow highlight remains from the finish layer; on the diffuse inks no
-    highlight is left (the paper's diffuse inks keep "some specularity"; ours are matte up to
-    the colour filters' broad fall-off). Measured on the clipped maps: the dove region's mean
-    curve (:func:`gamut.svbrdf.contrast.highlight`), its contrast to the ground and Delta E.
-    The paper's third column (no metallic inks, so the foils are used) has no counterpart: the
-    foils are this ink set's only metallics."""
+    """The paper's figure 12, "using the clipping method", measured on the clipped maps (the
+    dove region's mean curve, :func:`gamut.svbrdf.contrast.highlight`; its contrast to the
+    ground; Delta E): the full gamut reproduces the dove (within 1 Delta E, 95 % kept);
+    without the foils the finish composites carry the highlight, narrower and dimmer than the
+    target's; the 1/f distance never falls as the gamut shrinks (per pixel). The paper's
+    third column (no metallic inks, the foils used) has no counterpart: the foils are this ink
+    set's only metallics. Diffuse-only: :func:`test_figure12_diffuse_inks_have_no_residual_highlight`."""
     from gamut.svbrdf.contrast import highlight
     from gamut.testcases import figure12_case, restricted_gamuts
 
@@ -76,21 +75,53 @@ def test_figure12_clipping_progression_as_the_paper_shows(metric):
     ct = region_contrast(case, target, (0, 1), metric)
     peak_t, width_t = highlight(target[inside].mean(axis=0))
     assert peak_t > 1 and width_t > 2  # a highlight, 3.4 degrees wide
-    out = {}
+    out, previous = {}, None
     for name, inks in restricted_gamuts(case.inkset).items():
-        mapped = map_svbrdf(target, inks, method="clip").mapped_curves()
-        out[name] = (region_contrast(case, mapped, (0, 1), metric) / ct,
-                     float(np.mean(metric.distance(target, mapped))), *highlight(mapped[inside].mean(axis=0)))
-    kept, de, _, _ = out["full"]
+        result = map_svbrdf(target, inks, method="clip")
+        mapped = result.mapped_curves()
+        d = metric.distance(target, mapped)
+        if previous is not None:  # a smaller gamut never maps a pixel nearer
+            assert np.all(d >= previous - 1e-6), name
+        previous = d
+        out[name] = (region_contrast(case, mapped, (0, 1), metric) / ct, float(np.mean(d)),
+                     *highlight(mapped[inside].mean(axis=0)), result.weights[inside].mean(axis=0), inks)
+    kept, de, *_ = out["full"]
     assert kept > 0.95 and de < 1.0  # measured 99 %, 0.4
-    kept, _, peak, width = out["no-foil"]
-    assert kept < 0.5 and 0 < peak < 0.5 * peak_t and 0 < width < 0.75 * width_t  # 37 %, 1.78/sr, 1.7 deg
-    kept, _, peak, width = out["diffuse-only"]
-    assert kept < 0.5 and (width == 0 or width > 20) and peak < 0.01 * peak_t  # 41 %, 0.003/sr over 46 deg
+    kept, _, peak, width, w, inks = out["no-foil"]
+    assert kept < 0.5 and 0 < peak < peak_t and 0 < width < width_t  # 37 %, 1.78/sr, 1.7 deg
+    finish = np.array(["finish" in stack for stack in inks.stacks])
+    carried = (w[finish] @ inks.curves[finish].reshape(finish.sum(), -1)).reshape(inks.curves.shape[1:])
+    assert highlight(carried)[0] >= 0.95 * peak  # the finish composites' share of the highlight: 100 %
+
+
+def test_figure12_diffuse_inks_have_no_residual_highlight(metric):
+    """Where ours differs from the paper's figure 12: clipped onto the diffuse inks the dove
+    keeps no highlight, and no map onto that gamut can, because the ink model's matte
+    composites have none (Lambertian bases under non-scattering filters, no surface
+    reflection: gamut.inks.model). Every diffuse composite's peak is at most 0.5 % of the
+    dove's and 42 degrees wide or more (the filters' path-length fall-off), so every mix's is
+    (the peak is linear in the weights). If the ink model gains a surface reflection for
+    unfinished inks, the clipped map's residual highlight must be above 0, narrower than 20
+    degrees and at most a quarter of the target's."""
+    from gamut.svbrdf.contrast import highlight
+    from gamut.testcases import figure12_case, restricted_gamuts
+
+    case = figure12_case(8, 8)
+    target = case.curves()
+    inside = case.weights[..., 0] > 0.5
+    peak_t, _ = highlight(target[inside].mean(axis=0))
+    inks = restricted_gamuts(case.inkset)["diffuse-only"]
+    peak, width = highlight(map_svbrdf(target, inks, method="clip").mapped_curves()[inside].mean(axis=0))
+    composite = [highlight(c) for c in inks.curves]
+    if all(w == 0 or w > RESIDUAL_HIGHLIGHT_WIDTH for _, w in composite):  # the model: no surface reflection
+        assert max(p for p, _ in composite) < 0.005 * peak_t  # measured 0.021/sr against 4.77
+        assert width == 0 or width > RESIDUAL_HIGHLIGHT_WIDTH  # 0.003/sr over 46 degrees
+    else:
+        assert 0 < peak <= RESIDUAL_HIGHLIGHT_SHARE * peak_t and 0 < width < RESIDUAL_HIGHLIGHT_WIDTH
 
 
 def test_figure12_the_lost_contrast_is_a_highlight_the_restricted_gamuts_cannot_express(metric):
-    """Why the cluster method recovers nothing on figure 12 (its expected failure above).
+    """Why the cluster method recovers nothing on figure 12 (the sheet beyond the paper).
     The dove and the ground are uniform, so the cluster method's problem is two vertices and
     one edge; its difference term compares the difference *vectors* of the two sphere images,
     ring by ring. The target's difference is the highlight (nearly all of d^4 within 15
@@ -221,3 +252,14 @@ def test_pair_geometry_on_figure9s_own_gamut(metric):
     target = case.curves()
     mapped = map_svbrdf(target, case.inkset, method="gradient", **FIGURE9_PARAMS["gradient"]).mapped_curves()
     assert C.contrast_ratio(target, mapped, metric, step=2) >= PAIR_COUPLED_KEEP
+
+
+def test_figure12_sheets_clipping_only_then_beyond_the_paper():
+    from gamut.figures import figure_sheets
+
+    paper, beyond = figure_sheets(12, 8)
+    assert paper.name == "figure12" and all(c == "target" or c.startswith("clip:") for c in paper.cols)
+    assert beyond.name == "figure12-beyond-the-paper" and "beyond the paper" in beyond.title
+    assert any(c.startswith("cluster:") for c in beyond.cols)
+    # the beyond sheet's clip columns are the paper sheet's maps
+    assert beyond.measures[("clip", "no-foil")]["delta_e"] == pytest.approx(paper.measures[("clip", "no-foil")]["delta_e"])
