@@ -9,9 +9,11 @@ share of the target's contrast kept; the gamut is stated under the grid):
 ``figure9.png``
     the three figure-9 cylinders on the paper's two-ink gamut (diffuse + specular), mapped by
     compression, clipping, the gradient method and the cluster method (:data:`FIGURE9_PARAMS`).
-``figure10.png`` ... ``figure13.png``
-    target, clipping and the cluster method on a restricted gamut chosen so that clipping
-    visibly loses the contrast (:data:`RESTRICTED`, stated in the sheet).
+``figure10.png``, ``figure11.png``, ``figure13.png``
+    target, clipping and the cluster method (the daemon's default, and the paper's parameters)
+    on the figure's gamut (:data:`RESTRICTED`, stated in the sheet): figure 10 one that keeps
+    both foils, figure 11 the paper's (every ink at 90 %) with a stand-in case where clipping
+    loses half the contrast there, figure 13 the foil-less one.
 ``figure4-<material>.png`` ... ``figure7.png``
     the MERL comparisons of :mod:`gamut.compare` (figures 4-7: metrics, natural lighting, the
     diffuse-only gamut, aluminium without foils), when the reference data folder is there
@@ -50,7 +52,7 @@ from gamut.svbrdf import contrast as C
 from gamut.testcases import (SvbrdfCase, figure9_cases, figure10_case, figure11_case, figure12_case,
                              figure13_case, restricted_gamuts)
 
-__all__ = ["FIGURE_ORDER", "FIGURE9_PARAMS", "CLUSTER_PARAMS", "RESTRICTED", "FigureSheet", "region_contrast", "region_delta_e",
+__all__ = ["FIGURE_ORDER", "FIGURE9_PARAMS", "CLUSTER_PARAMS", "PAPER_CLUSTER_PARAMS", "RESTRICTED", "FigureSheet", "region_contrast", "region_delta_e",
            "restricted_case", "MERL_FIGURES", "merl_sheets", "figure9_sheet", "restricted_sheet", "FIGURE12_CLUSTER_GAMUTS", "figure12_sheet", "figure12_beyond_sheet", "figure_sheets", "PAIR_CLIP_KEEPS_UNDER", "PAIR_COUPLED_KEEP", "pair_geometry",
            "figure9_pair_rows", "build_figure", "main"]
 
@@ -58,60 +60,56 @@ __all__ = ["FIGURE_ORDER", "FIGURE9_PARAMS", "CLUSTER_PARAMS", "RESTRICTED", "Fi
 FIGURE_ORDER = ("compress", "clip", "gradient", "cluster")
 #: Parameters of the coupled methods on figure 9 (docs/svbrdf-mapping.md: what alpha means).
 FIGURE9_PARAMS = {"gradient": {"alpha": 3000.0}, "cluster": {"alpha": 64.0}}
-#: Parameters of the cluster method on figures 10-13 (the paper, too, sets alpha per figure).
-#: Figures 10 and 13 use the paper's difference term, the metric of the BRDF differences
-#: (``difference="reflectance"``): with the CIELAB-image differences clipping's loss is
-#: barely recovered there (6-12 % on figure 13 at alpha 1-256, docs/svbrdf-mapping.md).
-#: Figure 11 uses the perceptual term: the same at 16 and 32 px (66 % recovered at alpha 16),
-#: where the reflectance term's recovery doubles from 16 to 32 px (72 / 162 % at alpha 4)
-#: and overshoots the target's contrast at 32 px at every alpha from 0.5 (105-136 % kept).
-#: Chosen from a scan under the sums of distances (alpha 0.25-256, 10/16/25 clusters, at the
-#: test's 16 px and the sheet's 32 px; the table in docs/svbrdf-mapping.md) by one rule: the
-#: lowest Delta E at 32 px among the settings recovering at least 60 % of what clipping loses
-#: at both sizes (a margin over the test's 50 %) with no region the target keeps changing
-#: colour: on figure 13 alpha 16 and above turns the black ground blue (Delta E 52-86 there,
-#: against clipping's 6), alpha 4 and below keeps it (within 0.6 of clipping's).
-#: Figure 12 keeps the perceptual term; neither recovers its contrast (the dove differs from its ground
-#: by a highlight, which no difference the restricted gamuts can make resembles: the
-#: perceptual term's optimum at any alpha keeps what clipping keeps, the reflectance term
-#: keeps less than clipping; docs/svbrdf-mapping.md, figure 12).
+#: Parameters of the cluster method the tests of figure 13 use, chosen from a scan under the
+#: sums of distances (docs/svbrdf-mapping.md): the paper's difference term, the metric of the
+#: BRDF differences (``difference="reflectance"``), alpha 2, 16 clusters; with the CIELAB-image
+#: differences clipping's loss is barely recovered there (6-12 % at alpha 1-256). Figures 10
+#: and 11 use the daemon's default. The sheets show the default and the paper's parameters
+#: (:data:`PAPER_CLUSTER_PARAMS`).
 CLUSTER_PARAMS: dict[int, dict] = {
-    10: {"alpha": 1.0, "n_clusters": 25, "difference": "reflectance"},
-    11: {"alpha": 16.0, "n_clusters": 16},
-    12: {"alpha": 1024.0},
     13: {"alpha": 2.0, "n_clusters": 16, "difference": "reflectance"},
 }
 
+#: The paper's stated cluster parameters (figure captions: alpha and cluster count) with its
+#: difference term, for a second cluster column on the sheets; its alphas are for its own
+#: cluster sizes and gamuts, not calibrated to ours.
+PAPER_CLUSTER_PARAMS: dict[int, dict] = {
+    10: {"alpha": 50.0, "n_clusters": 25, "difference": "reflectance"},
+    11: {"alpha": 250.0, "n_clusters": 10, "difference": "reflectance"},
+    13: {"alpha": 1.25, "n_clusters": 25, "difference": "reflectance"},
+}
 
-def _cluster_note(number: int) -> str:
-    params = CLUSTER_PARAMS[number]
+
+def _params_note(params: dict) -> str:
     term = ("the paper's difference term d(Wx_u - Wx_v, y_u - y_v)" if params.get("difference") == "reflectance"
             else "difference term on the CIELAB images")
-    return f"cluster alpha {params['alpha']:g}, {term}, {params.get('n_clusters', 16)} clusters"
+    return f"alpha {params['alpha']:g}, {term}, {params.get('n_clusters', 16)} clusters"
+
+
 _LIGHTS = ("1/f", "point")
 
 
-#: Figures 10-13: the restricted gamut of each (a function of the reference ink set) and what
-#: it is, in words for the sheet.
+#: Figures 10-13: the gamut of each (a function of the reference ink set) and what it is, in
+#: words for the sheet.
 RESTRICTED: dict[int, tuple] = {
-    10: (lambda inks: inks.without("silver", "magenta", "yellow"),
-         "alps-reference without silver, magenta and yellow (gold foil, cyan, black, white, finish)"),
-    11: (lambda inks: inks.without("cyan", "magenta"),
-         "alps-reference without cyan and magenta, every ink at 90 %"),
+    10: (lambda inks: inks.without("magenta"),
+         "alps-reference without magenta (silver and gold foil, cyan, yellow, black, white, finish)"),
+    11: (lambda inks: inks, "all of alps-reference, every ink at 90 % (the paper's)"),
     12: (lambda inks: inks.subset(predicate="diffuse-only"), "alps-reference, diffuse inks only"),
     13: (lambda inks: inks.subset(predicate="no-foil"), "alps-reference without foils (silver, gold)"),
 }
 
 
-def restricted_case(number: int, size: int = 32) -> tuple[SvbrdfCase, tuple[int, ...], str]:
-    """Figure ``number`` (10-13)'s case on its restricted gamut, the bases whose regions'
-    contrast is measured, and the gamut's description."""
+def restricted_case(number: int, size: int = 32, materials: str = "metals") -> tuple[SvbrdfCase, tuple[int, ...], str]:
+    """Figure ``number`` (10-13)'s case on its gamut, the bases whose regions' contrast is
+    measured, and the gamut's description. Figure 11: ``materials`` of
+    :func:`gamut.testcases.figure11_case` (default the stand-in where clipping loses half)."""
     make, text = RESTRICTED[number]
     inks = make(load_inkset("alps-reference"))
     if number == 10:
         return figure10_case(size, size, inkset=inks), (0, 1), text
     if number == 11:
-        return figure11_case(size, size, inkset=inks), (0, 1, 2), text
+        return figure11_case(size, size, inkset=inks, materials=materials), (0, 1, 2), text
     if number == 12:
         case = figure12_case(size, size)
         return SvbrdfCase(case.name, case.basis_curves, case.weights, inks, case.basis_names,
@@ -274,37 +272,54 @@ def figure9_pair_rows(inkset: str | InkSet = "alps-reference", width: int = 16, 
 def _restricted_columns(number: int, case: SvbrdfCase, bases, metric, seed: int) -> tuple[list, dict]:
     target = case.curves()
     ct = region_contrast(case, target, bases, metric)
-    clip = map_svbrdf(target, case.inkset, method="clip", seed=seed).mapped_curves()
-    cluster = map_svbrdf(target, case.inkset, method="cluster", seed=seed, **CLUSTER_PARAMS[number]).mapped_curves()
-    cols, measures = [], {"target_contrast": ct}
-    cols.append(_tiles(target, f"contrast {ct:.1f}"))
-    for name, mapped in (("clip", clip), ("cluster", cluster)):
+    maps = {"clip": map_svbrdf(target, case.inkset, method="clip", seed=seed),
+            "cluster": map_svbrdf(target, case.inkset, method="cluster", seed=seed)}
+    if number in PAPER_CLUSTER_PARAMS:
+        maps["cluster-paper"] = map_svbrdf(target, case.inkset, method="cluster", seed=seed,
+                                           **PAPER_CLUSTER_PARAMS[number])
+    cols, measures = [_tiles(target, f"contrast {ct:.1f}")], {"target_contrast": ct}
+    for name, result in maps.items():
+        mapped = result.mapped_curves()
         c = region_contrast(case, mapped, bases, metric)
         de = _mean_de(target, mapped, metric)
-        measures[name] = {"contrast": c, "delta_e": de, "region_delta_e": region_delta_e(case, target, mapped, metric)}
+        measures[name] = {"contrast": c, "delta_e": de, "region_delta_e": region_delta_e(case, target, mapped, metric),
+                          "weights": result.weights}
         cols.append(_tiles(mapped, f"\u0394E {de:.1f}, contrast {100 * c / ct:.0f} %"))
     return cols, measures
 
 
 _TITLES = {10: "Figure 10: copper and brass", 11: "Figure 11: darker inks, 25 % white mixed in",
            12: "Figure 12: a glossy dove on restricted gamuts", 13: "Figure 13: brass, mapped brass and black"}
+_COLUMNS = {"clip": "clip", "cluster": "cluster (default)", "cluster-paper": "cluster (paper's alpha)"}
 
 
 def restricted_sheet(number: int, size: int = 32, seed: int = 0) -> FigureSheet:
-    """Figures 10, 11, 13: target, clipping and the cluster method on the restricted gamut."""
+    """Figures 10, 11, 13: target, clipping, the cluster method with the daemon's default and
+    with the paper's parameters (:data:`PAPER_CLUSTER_PARAMS`) on the figure's gamut; figure
+    11 with both its materials (rows), the paper's stripes and the stand-in."""
     metric = get_metric("1/f")
-    case, bases, text = restricted_case(number, size)
-    cols, measures = _restricted_columns(number, case, bases, metric, seed)
-    tiles = [[c[li] for c in cols] for li in range(len(_LIGHTS))]
-    rows = [LIGHT_LABELS[light] for light in _LIGHTS]
+    variants = [("paper", "paper's stripes"), ("metals", "stand-in: sharp metals")] if number == 11 else [(None, "")]
+    tiles, rows, measures = [], [], {}
+    for materials, label in variants:
+        case, bases, text = (restricted_case(number, size, materials) if materials else restricted_case(number, size))
+        cols, measures[materials] = _restricted_columns(number, case, bases, metric, seed)
+        for li, light in enumerate(_LIGHTS):
+            tiles.append([c[li] for c in cols])
+            rows.append(f"{label} \u00b7 {LIGHT_LABELS[light]}" if label else LIGHT_LABELS[light])
+    if number != 11:
+        measures = measures[None]
     notes = [f"Gamut: {text} ({len(case.inkset)} composites).",
              f"Contrast = mean 1/f distance between the regions of {', '.join(case.basis_names[b] for b in bases)}; "
-             f"{_cluster_note(number)}."]
+             f"cluster (default) = the daemon's default parameters; cluster (paper's alpha) = "
+             f"{_params_note(PAPER_CLUSTER_PARAMS[number])}."]
+    if number == 11:
+        notes.append("On the paper's gamut clipping keeps most of the paper's stripes' contrast; the stand-in's "
+                     "sharp metals (GGX 0.15, F0 1.0 / 0.7 / 0.4) clip towards one darkened silver.")
     if number == 13:  # the ground the target keeps black: does the mapping keep it?
-        notes.append("\u0394E on the black ground: clip {:.1f}, cluster {:.1f}.".format(
-            *(measures[m]["region_delta_e"]["black"] for m in ("clip", "cluster"))))
-    return FigureSheet(f"figure{number}", tiles, rows, ["target", "clip", "cluster"], _TITLES[number], notes,
-                       measures)
+        notes.append("\u0394E on the black ground: clip {:.1f}, cluster {:.1f}, paper's {:.1f}.".format(
+            *(measures[m]["region_delta_e"]["black"] for m in ("clip", "cluster", "cluster-paper"))))
+    cols = ["target"] + [_COLUMNS[k] for k in ("clip", "cluster", "cluster-paper")]
+    return FigureSheet(f"figure{number}", tiles, rows, cols, _TITLES[number], notes, measures)
 
 
 def _highlight_caption(curves: np.ndarray, inside: np.ndarray) -> str:

@@ -62,7 +62,7 @@ from gamut.inks import InkSet, PhysicalInk, load_inkset
 from gamut.reflectance import N_THETA, cook_torrance_ggx, lambert, ward
 
 __all__ = ["SvbrdfCase", "figure9_materials", "figure9_inkset", "figure9_cases", "figure9_ink_pairs",
-           "figure9_pair_case", "scaled_inkset",
+           "figure9_pair_case", "scaled_inkset", "FIGURE11_MATERIALS",
            "figure10_case", "figure11_case", "figure12_case", "figure13_case", "restricted_gamuts",
            "all_cases"]
 
@@ -245,13 +245,29 @@ def figure10_case(width: int = 64, height: int = 64, seed: int = 0, n_theta: int
                       "copper and brass blobs, both out of gamut (figure 10)")
 
 
+#: Figure 11's stripe materials: ``"paper"``, red, blue and gloss plastics (on the paper's gamut
+#: clipping keeps 97 % of their contrast); ``"metals"``, the stand-in where clipping loses
+#: half there: three grey metals sharper than the foils (GGX roughness 0.15 against silver's
+#: 0.25) at F0 1.0, 0.7 and 0.4, which clip towards the same darkened silver.
+FIGURE11_MATERIALS = ("paper", "metals")
+
+
 def figure11_case(width: int = 64, height: int = 64, n_theta: int = N_THETA,
-                  inkset: InkSet | None = None) -> SvbrdfCase:
-    """Stripes of three materials + 25 % diffuse white, on inks darkened to 90 % (figure 11)."""
+                  inkset: InkSet | None = None, materials: str = "paper") -> SvbrdfCase:
+    """Stripes of three materials + 25 % diffuse white, on inks darkened to 90 % (figure 11:
+    "all inks were scaled by 90 % and we also mixed 25 % diffuse white into all pixels");
+    ``materials`` one of :data:`FIGURE11_MATERIALS`."""
     inks = scaled_inkset(inkset if inkset is not None else load_inkset("alps-reference", n_theta=n_theta), 0.9)
-    red = ward([0.5, 0.08, 0.06], [0.08, 0.08, 0.08], 0.08, n_theta=n_theta)
-    blue = ward([0.06, 0.12, 0.5], [0.08, 0.08, 0.08], 0.08, n_theta=n_theta)
-    gloss = ward([0.3, 0.3, 0.3], [0.3, 0.3, 0.3], 0.05, n_theta=n_theta)
+    if materials == "paper":
+        names = ("red", "blue", "gloss")
+        bases = (ward([0.5, 0.08, 0.06], [0.08, 0.08, 0.08], 0.08, n_theta=n_theta),
+                 ward([0.06, 0.12, 0.5], [0.08, 0.08, 0.08], 0.08, n_theta=n_theta),
+                 ward([0.3, 0.3, 0.3], [0.3, 0.3, 0.3], 0.05, n_theta=n_theta))
+    elif materials == "metals":
+        names = ("bright-metal", "metal", "dark-metal")
+        bases = tuple(cook_torrance_ggx([0.02] * 3, [f0] * 3, 0.15, n_theta=n_theta) for f0 in (1.0, 0.7, 0.4))
+    else:
+        raise ValueError(f"figure 11 materials {materials!r}: not one of {', '.join(FIGURE11_MATERIALS)}")
     white = lambert([1.0, 1.0, 1.0], n_theta=n_theta)
     stripe = (np.arange(width) * 3 // width)[None, :] + (np.arange(height) * 4 // height)[:, None]
     idx = np.asarray(stripe % 3)
@@ -259,9 +275,8 @@ def figure11_case(width: int = 64, height: int = 64, n_theta: int = N_THETA,
     for k in range(3):
         w[..., k] = 0.75 * (idx == k)
     w[..., 3] = 0.25
-    return SvbrdfCase("darkened-white", np.stack([red, blue, gloss, white]), w, inks,
-                      ("red", "blue", "gloss", "white"),
-                      "stripes of three materials with 25 % diffuse white mixed in, inks at 90 % (figure 11)")
+    return SvbrdfCase("darkened-white", np.stack([*bases, white]), w, inks, (*names, "white"),
+                      f"stripes of {', '.join(names)} with 25 % diffuse white mixed in, inks at 90 % (figure 11)")
 
 
 def figure12_case(width: int = 48, height: int = 48, n_theta: int = N_THETA) -> SvbrdfCase:
