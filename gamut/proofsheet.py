@@ -691,7 +691,8 @@ _BAR_W, _BAR_GAP = 18, 18
 
 
 def layout_sheet(tiles: list[list[Tile | None]], rows: list[str], cols: list[str], title: str = "",
-                 notes: list[str] = (), colour_bar: tuple[float, float] | None = None) -> SheetLayout:
+                 notes: list[str] = (), colour_bar: tuple[float, float] | None = None,
+                 bar_label: str = "\u0394E (1/f)") -> SheetLayout:
     """Lay out a grid: title; column labels; each row's label at its left; each tile centred
     in its cell with its caption under it; notes under the grid; the colour bar at the right."""
     n_r, n_c = len(tiles), max((len(r) for r in tiles), default=0)
@@ -754,7 +755,7 @@ def layout_sheet(tiles: list[list[Tile | None]], rows: list[str], cols: list[str
             ty = int(bar_top + (hi - v) / (hi - lo) * (bar_h - 1) - th / 2)
             lay.texts.append(("tick", label, (bx + _BAR_W + 4, ty, tw, th)))
             tick_w = max(tick_w, tw)
-        name = "\u0394E (1/f)"
+        name = bar_label
         tw, th = _text_size(name, "tick")
         lay.texts.append(("tick", name, (bx, bar_top - th - th // 2 - 4, tw, th)))
         right = bx + max(_BAR_W + 4 + tick_w, tw)
@@ -814,7 +815,8 @@ _TEXT_KIND = {"title": "title", "column": "label", "row": "label", "caption": "c
 
 def compose_sheet(tiles: list[list[Tile | None]], rows: list[str], cols: list[str], title: str = "",
                   notes: list[str] = (), tone: ToneCurve | None = None,
-                  delta_e_max: float | None = None) -> tuple[NDArray[np.uint8], SheetLayout, ToneCurve]:
+                  delta_e_max: float | None = None, bar_label: str = "\u0394E (1/f)"
+                  ) -> tuple[NDArray[np.uint8], SheetLayout, ToneCurve]:
     """The sheet as an 8-bit sRGB image (H, W, 3), its layout and the tone curve used.
 
     Parameters
@@ -830,6 +832,8 @@ def compose_sheet(tiles: list[list[Tile | None]], rows: list[str], cols: list[st
     delta_e_max : float, optional
         Top of the scalar tiles' colour scale (default: their maximum, rounded up to 1, 2,
         2.5 or 5 times a power of ten).
+    bar_label : str
+        The colour bar's title (what the scalar tiles measure).
     """
     flat = [t for row in tiles for t in row if t is not None]
     tone = tone if tone is not None else choose_tone(flat)
@@ -839,7 +843,7 @@ def compose_sheet(tiles: list[list[Tile | None]], rows: list[str], cols: list[st
         vmax = delta_e_max or _nice_max(max(float(np.nanmax(t.image)) if np.isfinite(t.image).any() else 0.0
                                             for t in scalars))
         bar = (0.0, float(vmax))
-    lay = layout_sheet(tiles, rows, cols, title, list(notes), bar)
+    lay = layout_sheet(tiles, rows, cols, title, list(notes), bar, bar_label)
     canvas = np.full((lay.height, lay.width, 3), _BACKGROUND, np.uint8)
     for (i, j), (x, y, w, h) in lay.tiles.items():
         t = tiles[i][j]
@@ -858,11 +862,11 @@ def compose_sheet(tiles: list[list[Tile | None]], rows: list[str], cols: list[st
 
 def write_sheet(path: str | Path, tiles: list[list[Tile | None]], rows: list[str], cols: list[str],
                 title: str = "", notes: list[str] = (), tone: ToneCurve | None = None,
-                delta_e_max: float | None = None) -> SheetLayout:
+                delta_e_max: float | None = None, bar_label: str = "\u0394E (1/f)") -> SheetLayout:
     """Compose a sheet (:func:`compose_sheet`) and write it as PNG atomically (a temporary
     file beside ``path``, then renamed over it)."""
     path = Path(path)
-    img, lay, _ = compose_sheet(tiles, rows, cols, title, notes, tone, delta_e_max)
+    img, lay, _ = compose_sheet(tiles, rows, cols, title, notes, tone, delta_e_max, bar_label)
     tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
     try:
         write_png(tmp, img)

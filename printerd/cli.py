@@ -540,6 +540,7 @@ SUBCOMMANDS: dict[str, Callable[[argparse._SubParsersAction], None]] = {
     "resume": _add_printer_action("resume", "let a paused or stopped printer go on"),
     "inks": _add_inks,
     "proof": lambda sub: __import__("printerd.proof", fromlist=["add_parser"]).add_parser(sub),
+    "render": lambda sub: __import__("printerd.appearance", fromlist=["add_parser"]).add_parser(sub),
 }
 
 

@@ -9,11 +9,17 @@ the daemon maps, halftones and prints them makes their proofs here (``printerctl
 :func:`printerd.proof.make_proof`, same settings). It leaves in ``DIR``:
 
 ``<document>/proof.png``, ``<document>/delta-e.png``, ``<document>/separations/``
-    Target vs mapped under the 1/f environment and a point light, side by side and
-    labelled; the Delta E (1/f) map; the separations the proof made.
-``<document>/printed.png``, ``<document>/printed/``
-    The simulated printer's picture of the page it printed, and its recording of the
-    separations it received (compared bit for bit with the proof's).
+    Target | mapped | printed under the 1/f environment and a point light, with clipping
+    beside the default, labelled with Delta E; the Delta E (1/f) map; the separations the
+    proof made.
+``<document>/printed.png``, ``<document>/printed-sweep.png``, ``<document>/printed.json``
+    The page the simulated printer recorded, rendered as it looks
+    (:func:`printerd.appearance.render_folder`: under a point light at three angles and
+    the 1/f environment, and an animated PNG of the light sweeping across it).
+``<document>/ink-placement.png``, ``<document>/printed/``
+    The simulator's own picture (where each ink landed, in nominal colours: not a colour
+    prediction) and its recording of the separations it received (compared bit for bit
+    with the proof's).
 ``documents/``
     The documents submitted.
 ``report.md``, ``report.json``
@@ -335,9 +341,18 @@ def _collect(out: Path, tmp: Path, paths: dict[str, Path], watches: dict[str, _J
                 shutil.rmtree(dest)
             (out / name).mkdir(parents=True, exist_ok=True)
             shutil.copytree(recorded, dest)
-            if (dest / "page.png").is_file():
-                shutil.copy2(dest / "page.png", out / name / "printed.png")
-                entry["printed_picture"] = f"{name}/printed.png"
+            if (dest / "page.png").is_file():  # the simulator's picture: where each ink landed
+                shutil.copy2(dest / "page.png", out / name / "ink-placement.png")
+                entry["ink_placement"] = f"{name}/ink-placement.png"
+            try:  # how the printed page looks: rendered here, from the recorded dots
+                from printerd import appearance, pipeline
+
+                render = appearance.render_folder(dest, out / name, pipeline.load_inkset("alps-reference"),
+                                                  title=f"{name} as printed", prefix="printed")
+                entry["printed_picture"] = f"{name}/{render['files']['sheet']}"
+                entry["printed_animation"] = f"{name}/{render['files']['animation']}"
+            except (ValueError, OSError) as exc:  # a stack the ink set lacks, an unreadable plane
+                entry["printed_picture_error"] = f"{type(exc).__name__}: {exc}"
             entry["recording"] = f"{name}/printed"
             if proof is not None:
                 same = _same_separations(out / name / "separations", dest)
@@ -372,7 +387,8 @@ def _markdown(report: dict[str, Any]) -> str:
             lines.append(f"- printed: {s['width_dots']} x {s['height_dots']} dots, {len(s['print_order'])} passes "
                          f"({', '.join(s['print_order'])})")
         lines.append(f"- printed separations equal the proof's: {d['printed_equals_proof']}")
-        pics = [d[k] for k in ("proof", "delta_e_map", "printed_picture") if d.get(k)]
+        pics = [d[k] for k in ("proof", "delta_e_map", "printed_picture", "printed_animation", "ink_placement")
+                if d.get(k)]
         if pics:
             lines.append("- pictures: " + ", ".join(f"`{p}`" for p in pics))
         t = d.get("daemon_timings_s", {})

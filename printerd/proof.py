@@ -122,7 +122,7 @@ def make_proof(document: str | os.PathLike, out: str | os.PathLike, settings: Pr
 
     from gamut import proofsheet as ps
     from gamut.document import load
-    from printerd import pipeline
+    from printerd import appearance, pipeline
 
     report_cb = progress or (lambda stage, fraction, detail: None)
     mapping = settings.mapping or pipeline.MapSettings()
@@ -158,29 +158,69 @@ def make_proof(document: str | os.PathLike, out: str | os.PathLike, settings: Pr
                     "coverage": {ink: round(float(np.mean(job.planes[ink])), 6) for ink in job.print_order}}
         files["separations"] = folder
 
+    clip = None
+    if mapping.method != "clip":  # the default beside per-pixel clipping, what it is measured against
+        from dataclasses import replace
+
+        t0 = time.perf_counter()
+        report_cb("mapping", 0.0, "clipping, for comparison")
+        clip = pipeline.map_document(src, inks, replace(mapping, method="clip", params=()))
+        timings["map_clip"] = time.perf_counter() - t0
+
     t0 = time.perf_counter()
     report_cb("rendering", 0.0, "reducing the document")
     height, width = mapped.shape
     factor = max(1, -(-width // int(settings.proof_width)))
     with load(src) as doc:
         target = reduced_curves(doc, factor)
-    weights = ps.area_average(mapped.weights, factor)
-    mapped_curves = np.tensordot(weights, inks.curves, axes=(-1, 0))
+        labels = region_labels(doc, factor, target)
+    columns = {mapping.method: _curves_of(ps.area_average(mapped.weights, factor), inks)}
+    printed = None
+    if settings.separations:
+        from halftone.reconstruct import hvs_kernel
+
+        report_cb("rendering", 0.15, "the printed page from its dots")
+        dots = appearance.read_dots(folder, inks)
+        cov = appearance.filtered_coverage(dots.indices, len(inks.names),
+                                           hvs_kernel(settings.dpi, appearance.VIEWING_DISTANCE), factor,
+                                           pixels=(height, width))
+        printed = appearance.appearance_curves(cov, inks)
+    if clip is not None:
+        columns["clip"] = _curves_of(ps.area_average(clip.weights, factor), inks)
     report_cb("rendering", 0.3, "rendering the proof sheet")
     name = title or src.name
-    label = f"mapped: {mapping.method}"
-    tiles, rows, cols, de = ps.document_sheet(target, mapped_curves, label)
+    comparison = compare(target, columns, printed, mapping.method, labels)
+    tiles, rows, cols = proof_tiles(target, columns, printed, mapping.method, comparison)
+    de = comparison["mapped"][mapping.method]["1/f"]["map"]
     notes = [f"gamut: {inks.name} ({len(inks.names)} composites of {len(inks.physical)} inks); "
-             f"mapping: {mapping.method}, metric {mapping.metric}, seed {mapping.seed}",
+             f"mapping: {mapping.method}, metric {mapping.metric}, seed {mapping.seed}"
+             + ("; clipping beside it" if clip is not None else ""),
              f"pictures and \u0394E on {target.shape[1]} x {target.shape[0]} px "
-             f"(each the mean of {factor} x {factor} document pixels)"]
-    ps.write_sheet(out / "proof.png", tiles, rows, cols, title=f"{name}: target vs printed", notes=notes)
+             f"(each the mean of {factor} x {factor} document pixels); \u0394E under the light of its row",
+             "mapped: the continuous-tone weights; printed: the separations' dots seen from "
+             f"{appearance.VIEWING_DISTANCE:g} in (N\u00e4s\u00e4nen HVS filter) at {settings.dpi:g} dpi"
+             if printed is not None else "printed: not made (--no-separations)"]
+    if labels is not None:
+        notes.append(f"contrast kept: mean 1/f distance between the {int(labels.max()) + 1} regions' mean "
+                     f"curves ({comparison['regions']}), against the target's")
+    # one colour scale for both lights' maps, topped at the larger 95th percentile (the point
+    # light's highlights reach hundreds and would flatten the 1/f map); above it shows as the top
+    scale = max([float(np.percentile(e[light]["map"], 95)) for e in comparison["printed"].values()
+                 for light in PROOF_LIGHTS] + [1e-9])
+    if printed is not None:
+        notes.append(f"\u0394E maps: one colour scale to the larger 95th percentile ({ps._nice_max(scale):g}); "
+                     "larger values show as its top")
+    ps.write_sheet(out / "proof.png", tiles, rows, cols, delta_e_max=ps._nice_max(scale),
+                   title=f"{name}: target | mapped | printed" if printed is not None else f"{name}: target | mapped",
+                   notes=notes, bar_label="\u0394E (its row's light)")
     files["proof"] = out / "proof.png"
     report_cb("rendering", 0.8, "the Delta E map")
+    label = f"mapped: {mapping.method}"
     big = ps.scalar_tile(de, caption=f"mean {float(de.mean()):.2f}, 95th percentile "
                                      f"{float(np.percentile(de, 95)):.2f}, max {float(de.max()):.2f}",
                          min_size=max(ps.MIN_TILE, 2 * min(de.shape)))
-    ps.write_sheet(out / "delta-e.png", [[big]], ["\u0394E (1/f)"], [label], title=f"{name}: \u0394E under the 1/f metric")
+    ps.write_sheet(out / "delta-e.png", [[big]], ["\u0394E (1/f)"], [label],
+                   title=f"{name}: \u0394E of the mapping under the 1/f metric")
     files["delta_e"] = out / "delta-e.png"
     timings["render"] = time.perf_counter() - t0
     report_cb("rendering", 1.0, "done")
@@ -194,6 +234,7 @@ def make_proof(document: str | os.PathLike, out: str | os.PathLike, settings: Pr
         "separations": sep_info,
         "delta_e": {"metric": "1/f", "grid": [int(de.shape[1]), int(de.shape[0])], "block": factor,
                     "mean": float(de.mean()), "p95": float(np.percentile(de, 95)), "max": float(de.max())},
+        "comparison": _comparison_numbers(comparison),
         "timings_s": {k: round(v, 3) for k, v in timings.items()},
         "files": {k: os.path.relpath(v, out) for k, v in files.items()},
     }
@@ -203,6 +244,144 @@ def make_proof(document: str | os.PathLike, out: str | os.PathLike, settings: Pr
     _atomic_write_text(out / "report.json", json.dumps(report, indent=2) + "\n")
     _atomic_write_text(out / "report.md", report_markdown(report, title=name))
     return ProofResult(out, report, files)
+
+
+#: The lights of the proof's rows: metric name -> row label.
+PROOF_LIGHTS = {"1/f": "1/f environment", "point": "point light"}
+
+
+def _curves_of(weights, inks):
+    import numpy as np
+
+    return np.tensordot(weights, inks.curves, axes=(-1, 0))
+
+
+def region_labels(doc, factor: int, target, max_regions: int = 4):
+    """Regions of the page (labels (h, w) on the reduced grid), for the contrast kept.
+
+    A basis-form document's regions are where each basis material dominates its weights; any
+    other is split into at most ``max_regions`` by k-means (seed 0) on the target's 1/f
+    images. Regions under 5 % of the page are left out (label -1); ``None`` when fewer than
+    two are left.
+    """
+    import numpy as np
+
+    from gamut.metric import OneOverFMetric
+    from gamut.proofsheet import area_average
+
+    if doc.form == "basis":
+        weights = np.concatenate([area_average(band, factor) for _, band in
+                                  doc.iter_weight_bands(rows=factor * max(1, 16 // factor))], axis=0)
+        labels = np.argmax(weights, axis=-1)
+        kind = "dominant basis material"
+    else:
+        from scipy.cluster.vq import kmeans2
+
+        images = OneOverFMetric(target.shape[-2]).image(target).reshape(-1, target.shape[-2] * 3)
+        k = min(max_regions, len(np.unique(images.round(6), axis=0)))
+        if k < 2:
+            return None
+        _, flat = kmeans2(images, k, minit="++", seed=0)
+        labels = flat.reshape(target.shape[:2])
+        kind = "k-means of the 1/f images"
+    keep = [r for r in np.unique(labels) if (labels == r).mean() >= 0.05]
+    if len(keep) < 2:
+        return None
+    out = np.full(labels.shape, -1)
+    for i, r in enumerate(keep):
+        out[labels == r] = i
+    region_labels.kind = kind  # type: ignore[attr-defined]
+    return out
+
+
+def region_contrast(curves, labels, metric) -> float:
+    """Mean distance between the regions' mean curves (regions: ``labels`` >= 0)."""
+    import itertools
+
+    import numpy as np
+
+    means = [curves[labels == r].mean(axis=0) for r in range(int(labels.max()) + 1)]
+    return float(np.mean([metric.distance(a, b) for a, b in itertools.combinations(means, 2)]))
+
+
+def compare(target, columns, printed, default: str, labels) -> dict:
+    """Delta E maps under each light of :data:`PROOF_LIGHTS` of every mapped column and of the
+    printed page against the target, and the contrast each keeps."""
+    from gamut.metric import get_metric
+    from gamut.proofsheet import delta_e_map
+
+    n_theta = target.shape[-2]
+    metrics = {light: get_metric(light, n_theta=n_theta) for light in PROOF_LIGHTS}
+    one_f = metrics["1/f"]
+    base = region_contrast(target, labels, one_f) if labels is not None else None
+
+    def entry(curves):
+        d = {light: {"map": delta_e_map(target, curves, m)} for light, m in metrics.items()}
+        d["contrast_kept"] = (region_contrast(curves, labels, one_f) / base) if base else None
+        return d
+
+    out = {"mapped": {name: entry(c) for name, c in columns.items()},
+           "printed": {default: entry(printed)} if printed is not None else {},
+           "regions": getattr(region_labels, "kind", "") if labels is not None else None}
+    return out
+
+
+def _caption(entry, light: str) -> str:
+    de = entry[light]["map"]
+    text = f"\u0394E {light}: mean {float(de.mean()):.2f}, max {float(de.max()):.1f}"
+    if light == "1/f" and entry.get("contrast_kept") is not None:
+        text += f"; contrast {100 * entry['contrast_kept']:.0f} %"
+    return text
+
+
+def proof_tiles(target, columns, printed, default: str, comparison):
+    """The proof sheet's grid: a row per light; target | mapped (continuous) | printed (from
+    the dots) | Delta E of printed against target | each other mapping (continuous)."""
+    import numpy as np
+
+    from gamut import proofsheet as ps
+
+    height = max(ps.MIN_TILE, round(target.shape[0] * 2 / np.pi))
+    scale = max(1, -(-ps.MIN_TILE // target.shape[1]))
+
+    def wide(c):  # narrow documents: repeat columns so the tile is wide enough
+        return np.repeat(c, scale, axis=1) if scale > 1 else c
+
+    cols = ["target", f"mapped: {default} (continuous)"]
+    if printed is not None:
+        cols += [f"printed: {default} (from the dots)", "\u0394E printed vs target"]
+    others = [name for name in columns if name != default]
+    cols += [f"mapped: {name} (continuous)" for name in others]
+    rows = []
+    for light in PROOF_LIGHTS:
+        row = [ps.render_cylinder_tile(wide(target), light, height)]
+        row.append(ps.render_cylinder_tile(wide(columns[default]), light, height,
+                                           caption=_caption(comparison["mapped"][default], light)))
+        if printed is not None:
+            entry = comparison["printed"][default]
+            row.append(ps.render_cylinder_tile(wide(printed), light, height, caption=_caption(entry, light)))
+            row.append(ps.scalar_tile(entry[light]["map"], caption=f"printed vs target, {light}"))
+        for name in others:
+            row.append(ps.render_cylinder_tile(wide(columns[name]), light, height,
+                                               caption=_caption(comparison["mapped"][name], light)))
+        rows.append(row)
+    return rows, list(PROOF_LIGHTS.values()), cols
+
+
+def _comparison_numbers(comparison) -> dict:
+    """The report's numbers of :func:`compare` (statistics, not maps)."""
+    import numpy as np
+
+    def numbers(entry):
+        out = {light: {"mean": round(float(entry[light]["map"].mean()), 4),
+                       "p95": round(float(np.percentile(entry[light]["map"], 95)), 4),
+                       "max": round(float(entry[light]["map"].max()), 4)} for light in PROOF_LIGHTS}
+        out["contrast_kept"] = None if entry["contrast_kept"] is None else round(float(entry["contrast_kept"]), 4)
+        return out
+
+    return {"mapped": {k: numbers(v) for k, v in comparison["mapped"].items()},
+            "printed": {k: numbers(v) for k, v in comparison["printed"].items()},
+            "regions": comparison["regions"]}
 
 
 def report_markdown(report: dict[str, Any], title: str) -> str:

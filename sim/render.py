@@ -16,7 +16,11 @@ from pathlib import Path
 import numpy as np
 import OpenImageIO as oiio
 
-__all__ = ["InkLook", "NOMINAL_INKS", "ink_look", "composite", "write_png"]
+__all__ = ["InkLook", "NOMINAL_INKS", "DESCRIPTION", "ink_look", "composite", "write_png"]
+
+#: What the picture is, in its PNG description: the simulator knows where ink lands, not
+#: how it reflects (``printerctl render`` shows that, from the same recording).
+DESCRIPTION = "ink placement: each ink in a nominal colour on white paper; not a colour prediction"
 
 
 @dataclass(frozen=True)
@@ -112,6 +116,7 @@ def write_png(path: str | Path, planes: Mapping[str, np.ndarray],
     if out is None:
         raise OSError(f"{path}: OpenImageIO cannot write this format: {oiio.geterror()}")
     spec = oiio.ImageSpec(pixels.shape[1], pixels.shape[0], 3, "uint8")
+    spec.attribute("ImageDescription", DESCRIPTION)
     try:
         if not out.open(str(path), spec) or not out.write_image(pixels):
             raise OSError(f"{path}: {out.geterror()}")
