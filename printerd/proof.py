@@ -5,16 +5,21 @@ process, with the settings of a configured printer (``--config FILE [--printer N
 of the embedded default printer, and writes into ``DIR``:
 
 ``proof.png``
-    The proof sheet (:mod:`gamut.proofsheet`): the target and the mapped document on a
-    cylinder under the 1/f environment and under a point light at the camera, side by
-    side and labelled, with the Delta E (1/f) map and its colour bar.
+    The proof sheet (:mod:`gamut.proofsheet`): a row per light (the 1/f environment, a
+    point light at the camera), the document on a cylinder: target | mapped with the
+    default method (continuous tone) | printed (the separations' dots through the HVS
+    filter, :mod:`printerd.appearance`) | the Delta E map of printed against target under
+    the row's light | per-pixel clipping (continuous) beside the default; captions give
+    Delta E against the target and the region contrast kept (:func:`compare`).
 ``delta-e.png``
-    The Delta E map alone, larger.
+    The Delta E (1/f) map of the default mapping against the target, larger.
 ``separations/``
     The separation folder (one 1-bit plane per physical ink), exactly what a printer is
     sent; the same settings and seed give the same dots as the daemon's job.
 ``report.md``, ``report.json``
-    The document, ink set, settings, per-stage timings, Delta E statistics and the files.
+    The document, ink set, settings, per-stage timings, Delta E statistics, the
+    comparison's numbers (mapped and printed against the target per light, contrast kept)
+    and the files.
 
 Pictures are made from the document reduced to at most ``--proof-width`` pixels across by
 area averaging (rendering is linear in the curves, so this is the exact box filter), and
@@ -173,23 +178,25 @@ def make_proof(document: str | os.PathLike, out: str | os.PathLike, settings: Pr
     factor = max(1, -(-width // int(settings.proof_width)))
     with load(src) as doc:
         target = reduced_curves(doc, factor)
-        labels = region_labels(doc, factor, target)
+        regions = region_labels(doc, factor, target)
     columns = {mapping.method: _curves_of(ps.area_average(mapped.weights, factor), inks)}
     printed = None
     if settings.separations:
         from halftone.reconstruct import hvs_kernel
 
         report_cb("rendering", 0.15, "the printed page from its dots")
+        t_printed = time.perf_counter()
         dots = appearance.read_dots(folder, inks)
         cov = appearance.filtered_coverage(dots.indices, len(inks.names),
                                            hvs_kernel(settings.dpi, appearance.VIEWING_DISTANCE), factor,
                                            pixels=(height, width))
         printed = appearance.appearance_curves(cov, inks)
+        timings["printed"] = time.perf_counter() - t_printed  # within "render"
     if clip is not None:
         columns["clip"] = _curves_of(ps.area_average(clip.weights, factor), inks)
     report_cb("rendering", 0.3, "rendering the proof sheet")
     name = title or src.name
-    comparison = compare(target, columns, printed, mapping.method, labels)
+    comparison = compare(target, columns, printed, mapping.method, regions)
     tiles, rows, cols = proof_tiles(target, columns, printed, mapping.method, comparison)
     de = comparison["mapped"][mapping.method]["1/f"]["map"]
     notes = [f"gamut: {inks.name} ({len(inks.names)} composites of {len(inks.physical)} inks); "
@@ -200,8 +207,8 @@ def make_proof(document: str | os.PathLike, out: str | os.PathLike, settings: Pr
              "mapped: the continuous-tone weights; printed: the separations' dots seen from "
              f"{appearance.VIEWING_DISTANCE:g} in (N\u00e4s\u00e4nen HVS filter) at {settings.dpi:g} dpi"
              if printed is not None else "printed: not made (--no-separations)"]
-    if labels is not None:
-        notes.append(f"contrast kept: mean 1/f distance between the {int(labels.max()) + 1} regions' mean "
+    if regions is not None:
+        notes.append(f"contrast kept: mean 1/f distance between the {int(regions[0].max()) + 1} regions' mean "
                      f"curves ({comparison['regions']}), against the target's")
     # one colour scale for both lights' maps, topped at the larger 95th percentile (the point
     # light's highlights reach hundreds and would flatten the 1/f map); above it shows as the top
@@ -260,8 +267,8 @@ def region_labels(doc, factor: int, target, max_regions: int = 4):
     """Regions of the page (labels (h, w) on the reduced grid), for the contrast kept.
 
     A basis-form document's regions are where each basis material dominates its weights; any
-    other is split into at most ``max_regions`` by k-means (seed 0) on the target's 1/f
-    images. Regions under 5 % of the page are left out (label -1); ``None`` when fewer than
+    other is split into at most ``max_regions`` by k-means (seed 0; centres from 4096 evenly
+    spaced pixels) on the target's 1/f images. Regions under 5 % of the page are left out (label -1); ``None`` when fewer than
     two are left.
     """
     import numpy as np
@@ -275,13 +282,14 @@ def region_labels(doc, factor: int, target, max_regions: int = 4):
         labels = np.argmax(weights, axis=-1)
         kind = "dominant basis material"
     else:
-        from scipy.cluster.vq import kmeans2
+        from scipy.cluster.vq import kmeans2, vq
 
         images = OneOverFMetric(target.shape[-2]).image(target).reshape(-1, target.shape[-2] * 3)
-        k = min(max_regions, len(np.unique(images.round(6), axis=0)))
-        if k < 2:
-            return None
-        _, flat = kmeans2(images, k, minit="++", seed=0)
+        # centres from an evenly spaced sample (a letter proof has ~190,000 pixels), then
+        # every pixel to its nearest
+        sample = images[np.linspace(0, len(images) - 1, min(len(images), 4096)).astype(int)]
+        centres, _ = kmeans2(sample, max_regions, minit="++", seed=0)
+        flat, _ = vq(images, centres)
         labels = flat.reshape(target.shape[:2])
         kind = "k-means of the 1/f images"
     keep = [r for r in np.unique(labels) if (labels == r).mean() >= 0.05]
@@ -290,8 +298,7 @@ def region_labels(doc, factor: int, target, max_regions: int = 4):
     out = np.full(labels.shape, -1)
     for i, r in enumerate(keep):
         out[labels == r] = i
-    region_labels.kind = kind  # type: ignore[attr-defined]
-    return out
+    return out, kind
 
 
 def region_contrast(curves, labels, metric) -> float:
@@ -304,15 +311,17 @@ def region_contrast(curves, labels, metric) -> float:
     return float(np.mean([metric.distance(a, b) for a, b in itertools.combinations(means, 2)]))
 
 
-def compare(target, columns, printed, default: str, labels) -> dict:
+def compare(target, columns, printed, default: str, regions) -> dict:
     """Delta E maps under each light of :data:`PROOF_LIGHTS` of every mapped column and of the
-    printed page against the target, and the contrast each keeps."""
+    printed page against the target, and the contrast each keeps (``regions``: what
+    :func:`region_labels` returns)."""
     from gamut.metric import get_metric
     from gamut.proofsheet import delta_e_map
 
     n_theta = target.shape[-2]
     metrics = {light: get_metric(light, n_theta=n_theta) for light in PROOF_LIGHTS}
     one_f = metrics["1/f"]
+    labels = regions[0] if regions is not None else None
     base = region_contrast(target, labels, one_f) if labels is not None else None
 
     def entry(curves):
@@ -322,7 +331,7 @@ def compare(target, columns, printed, default: str, labels) -> dict:
 
     out = {"mapped": {name: entry(c) for name, c in columns.items()},
            "printed": {default: entry(printed)} if printed is not None else {},
-           "regions": getattr(region_labels, "kind", "") if labels is not None else None}
+           "regions": regions[1] if regions is not None else None}
     return out
 
 
@@ -395,6 +404,16 @@ def report_markdown(report: dict[str, Any], title: str) -> str:
              + (f", {m['n_clusters']} clusters" if m["method"] == "cluster" else ""),
              f"- Delta E (1/f) on a {de['grid'][0]} x {de['grid'][1]} grid: mean {de['mean']:.2f}, "
              f"95th percentile {de['p95']:.2f}, max {de['max']:.2f}"]
+    c = report.get("comparison")
+    if c:
+        lines += ["", "| against the target | \u0394E 1/f mean | max | \u0394E point mean | max | contrast kept |",
+                  "| --- | --- | --- | --- | --- | --- |"]
+        for kind, entries in (("mapped", c["mapped"]), ("printed", c["printed"])):
+            for method, e in entries.items():
+                kept = "" if e["contrast_kept"] is None else f"{100 * e['contrast_kept']:.0f} %"
+                lines.append(f"| {kind}: {method} | {e['1/f']['mean']:.2f} | {e['1/f']['max']:.1f} | "
+                             f"{e['point']['mean']:.2f} | {e['point']['max']:.1f} | {kept} |")
+        lines.append("")
     s = report.get("separations")
     if s:
         lines.append(f"- separations: {s['width_dots']} x {s['height_dots']} dots at {s['dpi']:g} dpi, "

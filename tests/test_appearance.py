@@ -62,7 +62,7 @@ def page(tmp_path_factory, inks):
 
 
 def test_the_render_agrees_with_the_weights_it_came_from(page, inks):
-    tmp, weights, folder = page
+    _, weights, folder = page
     dots = appearance.read_dots(folder, inks)
     assert dots.shape == (144, 216) and dots.rows_available == 144
     # independent: every cell's dots looked up by their stack and their curves averaged in a loop
@@ -110,7 +110,7 @@ def _without(folder: Path, dest: Path, inks_to_drop: tuple[str, ...]) -> Path:
 
 
 def test_white_ink_and_the_finish_change_the_render_where_they_are_printed(page, inks):
-    tmp, weights, folder = page
+    tmp, _, folder = page
     kernel = hvs_kernel(DPI, appearance.VIEWING_DISTANCE)
     full = appearance.read_dots(folder, inks)
     bare = appearance.read_dots(_without(folder, tmp / "bare", ("white", "finish")), inks)
@@ -159,7 +159,7 @@ def test_a_growing_folder_renders_the_rows_published_so_far(page, inks, tmp_path
     assert dots.rows_available == 64
     full = appearance.read_dots(folder, inks)
     assert np.array_equal(dots.indices[:64], full.indices[:64])
-    paper = [i for i, s in enumerate(inks.stacks) if not s][0]
+    paper = next(i for i, s in enumerate(inks.stacks) if not s)
     assert np.all(dots.indices[64:] == paper)
     writer.write_band({k: v[64:] for k, v in job.planes.items()})
     writer.close()

@@ -59,11 +59,17 @@ def test_demo_prints_the_examples_and_leaves_proofs_pictures_and_report(tmp_path
         assert sheet.shape[0] > 2 * 192 and sheet.shape[1] > 3 * 192 and sheet.std() > 20
         de = _read_png(out / name / "delta-e.png")
         assert min(de.shape[:2]) >= 192
-        # the printer's picture: the page in dots, with ink on it (not all paper, not all one colour)
+        # the simulator's picture: where ink landed, in dots (not all paper, not all one colour)
         sep = d["separations"]
-        page = _read_png(out / name / "printed.png")
+        page = _read_png(out / name / "ink-placement.png")
         assert page.shape[:2] == (sep["height_dots"], sep["width_dots"])
         assert page.std() > 10 and (page < 200).any(axis=-1).mean() > 0.02
+        # the printed page's appearance, rendered by printerd from the recording
+        looks = _read_png(out / name / "printed.png")
+        assert looks.shape[0] > 2 * 192 and looks.shape[1] > 3 * 192 and looks.std() > 20
+        rendered = json.loads((out / name / "printed.json").read_text())
+        assert rendered["dots"] == [sep["width_dots"], sep["height_dots"]]
+        assert d["printed_picture"] == f"{name}/printed.png" and (out / d["printed_animation"]).is_file()
         # and once more, independently of the demo's own comparison
         printed = halftone.read_separations(out / name / "printed")
         proof = halftone.read_separations(out / name / "separations")
