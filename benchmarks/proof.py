@@ -3,9 +3,9 @@
 A letter page (8.5 x 11 in) of the PBR gold-and-plastic example at 150 ppi (1275 x 1650
 pixels) proofed on the embedded default printer (the reference ink set at 150 dpi, the
 default cluster mapping) by :func:`printerd.proof.make_proof`, in this process, one run.
-Rows: the proof's own stage timings (``validate``, ``map`` with the default, ``map_clip``
-for the clipping shown beside it, ``halftone`` to the separation folder, ``render`` of the
-pictures, of which ``printed`` is the page read back from its dots and HVS-filtered) and
+Rows: the proof's own stage timings (``validate``, ``map`` with the default, ``halftone``
+to the separation folder, ``render`` of the pictures, of which ``printed`` is the page read
+back from its dots and HVS-filtered and ``clip`` the clipping shown beside the default) and
 the total. Jobs without a proof pay none of it: the daemon's pipeline makes no proof
 (``python -m benchmarks pipeline``). ``--quick``: a 1 x 1.3 in page at 50 ppi.
 """

@@ -229,10 +229,11 @@ def filtered_coverage(indices: NDArray, n_composites: int, kernel: NDArray | Non
     (height, width) of ``factor``-blocks of document pixels, as the proof's pictures of the
     document are made). One plane at a time, so memory is one page of floats, not N.
     """
-    from halftone.reconstruct import lowpass
+    from halftone.reconstruct import PlaneFilter
 
     idx = np.asarray(indices)
     h, w = idx.shape
+    lowpass = PlaneFilter(kernel, (h, w)) if kernel is not None else None
     ph, pw = pixels if pixels is not None else (h, w)
     ry, rx = dot_cells(h, ph, factor), dot_cells(w, pw, factor)
     ch, cw = int(ry[-1]) + 1, int(rx[-1]) + 1
@@ -240,9 +241,9 @@ def filtered_coverage(indices: NDArray, n_composites: int, kernel: NDArray | Non
     counts = np.bincount(cells, minlength=ch * cw).astype(np.float64)
     out = np.zeros((ch, cw, int(n_composites)))
     for k in np.unique(idx):
-        plane = (idx == k).astype(np.float64)
-        if kernel is not None:
-            plane = lowpass(plane[:, :, None], kernel)[:, :, 0]
+        plane = (idx == k).astype(np.float32)
+        if lowpass is not None:
+            plane = lowpass(plane)
         out[:, :, int(k)] = (np.bincount(cells, weights=plane.ravel(), minlength=ch * cw) / counts).reshape(ch, cw)
     return out
 
@@ -269,11 +270,12 @@ def agreement(dots: Dots, weights: NDArray, inkset, kernel: NDArray, *, resample
     """
     from gamut.metric import OneOverFMetric
     from halftone import resample_bands
-    from halftone.reconstruct import lowpass
+    from halftone.reconstruct import PlaneFilter
 
     curves = np.asarray(inkset.curves, dtype=np.float64)
     idx = dots.indices
     shape = idx.shape
+    lowpass = PlaneFilter(kernel, shape)
     n = curves.shape[0]
     printed = np.zeros(shape + (n,), dtype=np.float32)
     mapped = np.zeros(shape + (n,), dtype=np.float32)
@@ -283,8 +285,7 @@ def agreement(dots: Dots, weights: NDArray, inkset, kernel: NDArray, *, resample
         if not dots_k.any() and not column.any():
             continue
         wk = np.concatenate(list(resample_bands(column, shape, method=resample, band_rows=band_rows)), axis=0)
-        f = lowpass(np.concatenate([dots_k[:, :, None].astype(np.float64), wk], axis=2), kernel)
-        printed[:, :, k], mapped[:, :, k] = f[:, :, 0], f[:, :, 1]
+        printed[:, :, k], mapped[:, :, k] = lowpass(dots_k), lowpass(wk[:, :, 0])
     metric = OneOverFMetric(curves.shape[1])
     de = np.empty(shape)
     for y0 in range(0, shape[0], 64):

@@ -163,15 +163,6 @@ def make_proof(document: str | os.PathLike, out: str | os.PathLike, settings: Pr
                     "coverage": {ink: round(float(np.mean(job.planes[ink])), 6) for ink in job.print_order}}
         files["separations"] = folder
 
-    clip = None
-    if mapping.method != "clip":  # the default beside per-pixel clipping, what it is measured against
-        from dataclasses import replace
-
-        t0 = time.perf_counter()
-        report_cb("mapping", 0.0, "clipping, for comparison")
-        clip = pipeline.map_document(src, inks, replace(mapping, method="clip", params=()))
-        timings["map_clip"] = time.perf_counter() - t0
-
     t0 = time.perf_counter()
     report_cb("rendering", 0.0, "reducing the document")
     height, width = mapped.shape
@@ -192,8 +183,16 @@ def make_proof(document: str | os.PathLike, out: str | os.PathLike, settings: Pr
                                            pixels=(height, width))
         printed = appearance.appearance_curves(cov, inks)
         timings["printed"] = time.perf_counter() - t_printed  # within "render"
-    if clip is not None:
-        columns["clip"] = _curves_of(ps.area_average(clip.weights, factor), inks)
+    if mapping.method != "clip":  # the default beside per-pixel clipping, what it is measured against
+        from gamut.project import project
+
+        t_clip = time.perf_counter()
+        report_cb("rendering", 0.2, "clipping, for comparison")
+        flat = target.reshape(target.shape[0] * target.shape[1], -1)
+        distinct, inverse = np.unique(flat, axis=0, return_inverse=True)  # each distinct curve once
+        clipped = project(distinct.reshape((-1,) + target.shape[-2:]), inks, mapping.metric, method="batched")
+        columns["clip"] = _curves_of(clipped.weights[inverse.ravel()].reshape(target.shape[:2] + (-1,)), inks)
+        timings["clip"] = time.perf_counter() - t_clip  # within "render"
     report_cb("rendering", 0.3, "rendering the proof sheet")
     name = title or src.name
     comparison = compare(target, columns, printed, mapping.method, regions)
@@ -201,7 +200,7 @@ def make_proof(document: str | os.PathLike, out: str | os.PathLike, settings: Pr
     de = comparison["mapped"][mapping.method]["1/f"]["map"]
     notes = [f"gamut: {inks.name} ({len(inks.names)} composites of {len(inks.physical)} inks); "
              f"mapping: {mapping.method}, metric {mapping.metric}, seed {mapping.seed}"
-             + ("; clipping beside it" if clip is not None else ""),
+             + ("; clipping beside it (each picture pixel's target clipped)" if "clip" in columns else ""),
              f"pictures and \u0394E on {target.shape[1]} x {target.shape[0]} px "
              f"(each the mean of {factor} x {factor} document pixels); \u0394E under the light of its row",
              "mapped: the continuous-tone weights; printed: the separations' dots seen from "

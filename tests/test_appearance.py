@@ -128,7 +128,7 @@ def test_white_ink_and_the_finish_change_the_render_where_they_are_printed(page,
     assert untouched.mean() > 0.05 and r > 0
     for pa, pb, view in zip(a, b, views):
         diff = np.abs(pa - pb).sum(axis=-1)
-        assert np.all(diff[untouched] < 1e-9), view  # nowhere else
+        assert diff[untouched].max() < 1e-5 * pa.max(), view  # nowhere else (single-precision filter)
     # white ink over paper lightens the 1/f view; the finish's gloss brightens the mirror view
     white_only = job.planes["white"] & ~job.planes["finish"]
     assert (a[1].sum(-1)[white_only] - b[1].sum(-1)[white_only]).mean() > 0.02

@@ -67,7 +67,9 @@ def test_proof_writes_the_pictures_separations_and_report(card_proof):
     doc = report["document"]
     assert (doc["width"], doc["height"], doc["form"]) == (101, 64, "basis")
     assert report["mapping"]["method"] == "clip" and report["mapping"]["seed"] == 4
-    assert set(report["timings_s"]) == {"validate", "map", "halftone", "render"}
+    assert set(report["timings_s"]) == {"validate", "map", "halftone", "render", "printed"}
+    # the method is clipping itself: nothing beside it
+    assert set(report["comparison"]["mapped"]) == set(report["comparison"]["printed"]) == {"clip"}
     sheet = _read_png(out / "proof.png")
     # two rows of cylinders >= 192 px plus labels; three columns (target, mapped, Delta E)
     assert sheet.shape[0] > 2 * 192 and sheet.shape[1] > 3 * 192
@@ -95,6 +97,52 @@ def test_proof_delta_e_and_separations_match_an_independent_run(card_proof):
     for ink in inks.physical:
         np.testing.assert_array_equal(a.planes[ink], b.planes[ink], err_msg=ink)
         assert report["separations"]["coverage"][ink] == pytest.approx(float(a.planes[ink].mean()), abs=1e-6)
+
+
+def test_proof_shows_the_printed_page_and_clipping_beside_the_default(tmp_path):
+    """The printed column is the dots, not the weights: recomputed here from the separations
+    (each composite's one-hot plane through halftone.reconstruct's own filter, each document
+    pixel the mean of the dots whose centres it holds); clipping beside it is a fresh clip."""
+    from gamut.metric import PointLightMetric
+    from halftone.reconstruct import hvs_kernel, render_halftone
+    from printerd.proof import ProofSettings, make_proof
+
+    save(card(ppi=20.0), tmp_path / "card.svbrdf")
+    res = make_proof(tmp_path / "card.svbrdf", tmp_path / "out",
+                     ProofSettings(mapping=pipeline.MapSettings(method="compress"), dpi=100.0))
+    c = res.report["comparison"]
+    assert set(c["mapped"]) == {"compress", "clip"} and set(c["printed"]) == {"compress"}
+    assert c["regions"] == "dominant basis material"
+    inks = pipeline.load_inkset("alps-reference")
+    with load(tmp_path / "card.svbrdf") as doc:
+        target = doc.curves()
+    job = halftone.read_separations(tmp_path / "out" / "separations")
+    stacks = {s: i for i, s in reversed(list(enumerate(inks.stacks)))}
+    idx = np.array([[stacks[tuple(ink for ink in inks.physical if job.planes[ink][y, x])]
+                     for x in range(job.width)] for y in range(job.height)])
+    seen = render_halftone(idx, len(inks.names), hvs_kernel(100.0, 12.0))
+    h, w = target.shape[:2]
+    ys, xs = ((np.arange(n) + 0.5) * m // n for n, m in ((job.height, h), (job.width, w)))
+    cov = np.zeros((h, w, len(inks.names)))
+    count = np.zeros((h, w))
+    np.add.at(cov, (ys.astype(int)[:, None], xs.astype(int)[None, :]), seen)
+    np.add.at(count, (ys.astype(int)[:, None], xs.astype(int)[None, :]), 1)
+    printed = np.tensordot(cov / count[..., None], inks.curves, axes=(-1, 0))
+    for light, metric in (("1/f", OneOverFMetric(inks.n_theta)), ("point", PointLightMetric(inks.n_theta))):
+        de = metric.distance(target, printed)
+        assert c["printed"]["compress"][light]["mean"] == pytest.approx(float(de.mean()), rel=1e-3)
+    clip = pipeline.map_document(tmp_path / "card.svbrdf", inks, pipeline.MapSettings(method="clip"))
+    de_clip = OneOverFMetric(inks.n_theta).distance(target, np.tensordot(clip.weights, inks.curves, axes=(-1, 0)))
+    assert c["mapped"]["clip"]["1/f"]["mean"] == pytest.approx(float(de_clip.mean()), rel=1e-3)
+    # the dots are not the weights: the printed page differs from the continuous mapping
+    assert c["printed"]["compress"]["1/f"]["mean"] != pytest.approx(c["mapped"]["compress"]["1/f"]["mean"], rel=0.05)
+    for kind in ("mapped", "printed"):
+        kept = c[kind]["compress"]["contrast_kept"]
+        assert 0 < kept < 1.5
+    sheet = _read_png(tmp_path / "out" / "proof.png")
+    assert sheet.shape[1] > 5 * 192 and sheet.shape[0] > 2 * 192  # target, mapped, printed, Delta E, clip
+    md = (tmp_path / "out" / "report.md").read_text()
+    assert "| printed: compress |" in md and "| mapped: clip |" in md
 
 
 def test_proof_reduces_wide_documents_by_area_averaging(tmp_path):
