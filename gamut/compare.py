@@ -87,14 +87,20 @@ def _gamut(inks: InkSet, subset: str) -> InkSet:
 
 
 def compare_material(rho: np.ndarray, inks: InkSet, metrics: tuple[str, ...], env: EnvironmentView | EnvMap | EnvironmentMetric | None,
-                     size: int = MIN_TILE) -> tuple[list[list[Tile]], list[str], list[str], dict[str, dict[str, float]]]:
-    """Render target and projections; returns (tiles[row][col], row labels, column labels, distances).
+                     size: int = MIN_TILE) -> tuple[list[list[Tile]], list[str], list[str], dict[str, dict[str, float]],
+                                                    dict[str, dict[str, float]]]:
+    """Render target and projections; returns (tiles[row][col], row labels, column labels,
+    distances, distances under each row's light).
 
     Tiles are :class:`gamut.proofsheet.Tile` s (antialiased spheres; the environment row
-    through a prefiltered :class:`gamut.proofsheet.EnvironmentView`), the first row's captioned
-    with the projection's distance from the target under the 1/f metric.
+    through a prefiltered :class:`gamut.proofsheet.EnvironmentView`); every projection's tile
+    is captioned with its Delta E from the target under the light of its row: the 1/f metric,
+    the point-light metric, and for the environment row an
+    :class:`gamut.metric.EnvironmentMetric` of the same map (a 48 px sphere, the map at
+    :data:`_ENV_WIDTH` texels wide), so each row says which projection is nearer there.
     ``distances[metric_used][metric_measured]`` is the distance of the projection made with
-    ``metric_used`` from the target, measured with ``metric_measured``.
+    ``metric_used`` from the target, measured with ``metric_measured``;
+    ``under_light[row label][metric_used]`` the captions' values.
     """
     # on the ink set's theta_h grid (a measured or resampled set need not have 90 bins)
     metric_objs = {name: get_metric(name, n_theta=inks.n_theta) for name in metrics}
@@ -106,16 +112,23 @@ def compare_material(rho: np.ndarray, inks: InkSet, metrics: tuple[str, ...], en
         curves.append((name, mixed))
         distances[name] = {k: float(mm.distance(mixed, rho)) for k, mm in metric_objs.items()}
     views: list[tuple[str, object]] = [(LIGHT_LABELS["1/f"], "1/f"), (LIGHT_LABELS["point"], "point")]
+    row_metrics = [get_metric("1/f", n_theta=inks.n_theta), get_metric("point", n_theta=inks.n_theta)]
     if env is not None:
+        envmap = getattr(env, "envmap", env)
         if not isinstance(env, EnvironmentView):  # an EnvironmentMetric or the map itself
-            env = EnvironmentView(getattr(env, "envmap", env), size=size, n_theta=inks.n_theta, env_width=_ENV_WIDTH)
+            env = EnvironmentView(envmap, size=size, n_theta=inks.n_theta, env_width=_ENV_WIDTH)
         views.append((Path(str(env.name)).stem, env))
-    one_over_f = get_metric("1/f", n_theta=inks.n_theta)
+        row_metrics.append(EnvironmentMetric(envmap, n_theta=inks.n_theta, env_width=_ENV_WIDTH))
     tiles = [[render_sphere(c, view, size) for _, c in curves] for _, view in views]
-    for j, (name, c) in enumerate(curves):
-        if name != "target":
-            tiles[0][j].caption = f"\u0394E 1/f {float(one_over_f.distance(c, rho)):.2f}"
-    return tiles, [v for v, _ in views], [f"{n}" if n == "target" else f"mapped: {n}" for n, _ in curves], distances
+    under_light: dict[str, dict[str, float]] = {}
+    for (label, _), short, metric, row in zip(views, ("1/f", "point", views[-1][0]), row_metrics, tiles):
+        under_light[label] = {}
+        for (name, c), tile in zip(curves, row):
+            if name != "target":
+                under_light[label][name] = float(metric.distance(c, rho))
+                tile.caption = f"\u0394E {short} {under_light[label][name]:.2f}"
+    return (tiles, [v for v, _ in views], [f"{n}" if n == "target" else f"mapped: {n}" for n, _ in curves], distances,
+            under_light)
 
 
 def _figure(path: Path, title: str, tiles, rows, cols, notes=()) -> None:
@@ -140,12 +153,12 @@ def run_jobs(jobs: list[ComparisonJob], data: Path, out: Path, inkset: str = "al
     for job in jobs:
         rho = read_merl_slice(data / "merl" / f"{job.material}.slice", inks.n_theta)
         gamut = _gamut(inks, job.subset)
-        tiles, rows, cols, dist = compare_material(rho, gamut, job.metrics, env, size)
+        tiles, rows, cols, dist, _ = compare_material(rho, gamut, job.metrics, env, size)
         suffix = "" if job.subset == "all" else f"-{job.subset}"
         path = out / f"{job.material}{suffix}.png"
         _figure(path, f"{job.material} on {gamut.name} ({len(gamut)} composites)", tiles, rows, cols,
                 [f"Columns: the MERL target and its projections onto the gamut under each metric; "
-                 f"\u0394E = distance under the 1/f metric."])
+                 f"\u0394E = distance from the target under the row's light."])
         written.append(path)
         for used, row in dist.items():
             for measured, value in row.items():

@@ -439,11 +439,13 @@ def merl_sheets(number: int, data: Path, inkset: str = "alps-reference") -> list
         rho = read_merl_slice(Path(data) / "merl" / f"{material}.slice", inks.n_theta)
         gamut = _gamut(inks, subset)
         env = read_envmap(Path(data) / "envmaps" / env_name) if env_name else None
-        tiles, rows, cols, _ = compare_material(rho, gamut, metrics, env)
+        tiles, rows, cols, _, under_light = compare_material(rho, gamut, metrics, env)
         name = f"figure{number}" if len(jobs) == 1 else f"figure{number}-{material}"
         notes = [f"Gamut: {gamut.name} ({len(gamut)} composites); columns: the MERL target and its projection "
-                 f"under each metric; \u0394E = distance under the 1/f metric."]
-        sheets.append(FigureSheet(name, tiles, rows, cols, f"Figure {number}: {material}", notes))
+                 f"under each metric; \u0394E = distance from the target under the row's light (the 1/f "
+                 f"metric, the point-light metric, the environment map's metric)."]
+        sheets.append(FigureSheet(name, tiles, rows, cols, f"Figure {number}: {material}", notes,
+                                  {"under_light": under_light}))
     return sheets
 
 
