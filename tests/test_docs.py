@@ -218,3 +218,14 @@ def test_bibliography_keys_are_defined_once_and_cited_keys_exist():
         cited |= set(re.findall(r"^\s*\.\. \[([^\]]+)\]", path.read_text(), re.M))
     assert not any(k.isdigit() for k in cited), "numbered references: use the bibliography's keys"
     assert sorted(cited - set(keys)) == []
+
+
+def test_tests_import_their_helpers_one_way():
+    """``from tests.cupsd import ...`` everywhere: ``from cupsd import`` too would load the same
+    file as a second module, with its own globals (two free-port registries, two cupsd pools)."""
+    import re
+
+    helpers = {p.stem for p in Path(__file__).parent.glob("*.py") if not p.name.startswith(("test_", "conftest"))}
+    bare = re.compile(r"^\s*(?:from|import)\s+(" + "|".join(sorted(helpers)) + r")\b", re.M)
+    offenders = [p.name for p in Path(__file__).parent.glob("*.py") if bare.search(p.read_text(encoding="utf-8"))]
+    assert offenders == []

@@ -13,8 +13,8 @@ from gamut.document import save
 from gamut.document.examples import card
 from printerd.testing import wait_until
 
-from cupsd import Cupsd, PrinterdDaemon, cupsd_missing_reason
-from ipp_util import free_port, write_jpeg
+from tests.cupsd import Cupsd, PrinterdDaemon, cupsd_missing_reason
+from tests.ipp_util import free_port, write_jpeg
 
 pytestmark = [pytest.mark.slow,
               pytest.mark.skipif(cupsd_missing_reason() is not None, reason=str(cupsd_missing_reason()))]

@@ -14,7 +14,7 @@ from printerd.ipp.encoding import Tag, decode, encode
 from printerd.ipp.operations import Status
 from printerd.testing import QUICK_MAPPING, DaemonProcess, printer_table, wait_until
 
-from ipp_util import HAVE_GS, HAVE_IPPTOOL, attrs, call, free_port, ipptool_folder, post, request, write_jpeg
+from tests.ipp_util import HAVE_GS, HAVE_IPPTOOL, attrs, call, free_port, ipptool_folder, post, request, write_jpeg
 
 pytestmark = pytest.mark.skipif(not HAVE_IPPTOOL, reason="ipptool (cups-ipp-utils) is not installed")
 

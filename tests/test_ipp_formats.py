@@ -14,7 +14,7 @@ import pytest
 from gamut.document import load
 from printerd.ipp.formats import PWG_HEADER_BYTES, FormatError, decompress, detect, read_pwg_raster, to_svbrdf
 
-from ipp_util import HAVE_GS, _gs, _page_ps, pwg_raster, write_jpeg
+from tests.ipp_util import HAVE_GS, _gs, _page_ps, pwg_raster, write_jpeg
 
 
 @pytest.mark.skipif(not HAVE_GS, reason="Ghostscript renders the reference pages")

@@ -14,7 +14,7 @@ from printerd.ipp.encoding import IppError, Tag, decode, encode
 from printerd.ipp.operations import Status
 from printerd.testing import QUICK_MAPPING, DaemonProcess, printer_table
 
-from ipp_util import attrs, call, free_port, request, write_jpeg
+from tests.ipp_util import attrs, call, free_port, request, write_jpeg
 
 
 @pytest.fixture(scope="module")
@@ -109,7 +109,7 @@ def test_mutated_requests_are_answered_or_closed_and_the_daemon_keeps_serving(da
 
 
 def test_a_request_over_the_size_limit_is_refused_and_closed(daemon):
-    from ipp_util import post
+    from tests.ipp_util import post
 
     body = encode(request(0x0002, daemon.uri, data=b"\xff\xd8\xff" + b"\0" * (3 << 20)))
     try:

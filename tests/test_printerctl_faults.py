@@ -20,7 +20,7 @@ from printerd.ipp.encoding import Tag
 from printerd.testing import QUICK_MAPPING, SOURCE_ROOT, DaemonProcess, printer_table, small_document, wait_until
 from sim.testing import SimProcess
 
-from ipp_util import attrs, call, free_port, request
+from tests.ipp_util import attrs, call, free_port, request
 
 
 def printerctl(socket, *args: str) -> subprocess.CompletedProcess:

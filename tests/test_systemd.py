@@ -25,7 +25,7 @@ import pytest
 
 from printerd import systemd
 from printerd.systemd import Notifier, Watchdog, activated_unix_socket, listen_fds, notify, watchdog_interval
-from sdnotify import Manager
+from tests.sdnotify import Manager
 
 REPO = Path(__file__).resolve().parent.parent
 

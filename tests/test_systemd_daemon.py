@@ -23,7 +23,7 @@ import printerd
 from gamut.document import save
 from gamut.document.examples import card
 from printerd.client import Client
-from sdnotify import Manager
+from tests.sdnotify import Manager
 
 CODE = Path(printerd.__file__).resolve().parent.parent  # the printerd under test
 
