@@ -76,6 +76,9 @@ class LossRateEstimator:
     ``b`` more bytes are sent, the prior's pseudo-counts with them, so a clean line forgets
     the prior and a line that changes is followed.
 
+    Threads: not locked. It belongs to one :class:`devices.driver.Printer` and is used only
+    by the thread running that printer's job, under the printer's request lock.
+
     Parameters
     ----------
     prior_rate : float
@@ -142,6 +145,10 @@ class BandSizer:
     (at least ``min_in_flight`` frames, at most ``max_in_flight``; ``min_in_flight`` until the
     rate is known), so that band data queued in the operating system's buffers, which
     nothing can overtake (neither a repeat nor a control message), stays short.
+
+    Threads: not locked, confined to one thread. The driver makes one per job in the thread
+    that sends the job's bands (and that alone reads it, in its waits on the link) and feeds
+    it :meth:`devices.link.Link.stats_snapshot` counters, which agree with each other.
 
     Parameters
     ----------
