@@ -286,7 +286,9 @@ def map_document(document: "str | os.PathLike | Any", inkset: "InkSet | str", se
     """
     from gamut.document import load
     from gamut.svbrdf import map_svbrdf
+    from gamut.threads import one_blas_thread
 
+    one_blas_thread()  # from the document's reading on: the same sums in every process
     report, check = _reporter(progress), _checker(cancel)
     inks = load_inkset(inkset)
     check()

@@ -32,6 +32,7 @@ import numpy as np
 
 from gamut.metric import resolve_metric
 from gamut.registry import Registry
+from gamut.threads import one_blas_thread
 
 from .base import DEFAULT_BAND_ROWS, MappingContext, MappingStream, Progress, SvbrdfMapping
 from .clip import map_clip
@@ -141,6 +142,7 @@ def mapping_context(curves: Any, inkset: Any, metric: Any = None, seed: int = 0,
     ValueError
         A metric whose grid differs from the ink set's; bad curves (see :func:`as_source`).
     """
+    one_blas_thread()  # the same sums in every process (gamut.threads)
     metric = resolve_metric(metric, n_theta=inkset.n_theta)
     if metric.n_theta != inkset.n_theta:
         raise ValueError(f"metric has {metric.n_theta} theta_h bins, ink set {inkset.n_theta}")

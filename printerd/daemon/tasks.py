@@ -215,8 +215,10 @@ def _context(document: bytes, title: str, inkset: str, mapping: dict) -> Iterato
     worker, and the mapping's inputs as :func:`gamut.svbrdf.stream_svbrdf` builds them."""
     from gamut.document import DocumentError, load
     from gamut.svbrdf import mapping_context
+    from gamut.threads import one_blas_thread
     from printerd.pipeline import MapSettings
 
+    one_blas_thread()  # the products of the local path's (gamut.threads), on any worker
     settings = MapSettings.from_dict(mapping)
     fd, path = tempfile.mkstemp(suffix=".svbrdf", prefix="printerd-")
     try:
