@@ -337,11 +337,11 @@ def test_ack_requested_is_answered_with_credit(scripted):
 
 def test_host_retransmits_on_nak_and_on_timeout(links):
     a, b = loopback_pair()
-    host = links(a, "host", initial_rto=0.05, min_rto=0.05, max_rto=0.2)
+    host = links(a, "host", initial_rto=0.05, min_rto=0.05, max_rto=0.2, dead_after=3600.0, keepalive=None)
     parser = FrameParser()
     wire_in = []
 
-    def device_read(timeout=1.0):
+    def device_read(timeout=60.0):  # returns at the first frames: the timeout only bounds a failure
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             frames = parser.feed(b.read(1 << 16, timeout=0.02) or b"")
@@ -351,12 +351,12 @@ def test_host_retransmits_on_nak_and_on_timeout(links):
             host.poll(timeout=0.01)
         return []
 
-    connecting = threading.Thread(target=lambda: host.connect(timeout=5))
+    connecting = threading.Thread(target=lambda: host.connect(timeout=60))
     connecting.start()
-    (connect,) = device_read()
+    connect = device_read()[0]  # (a loaded machine may let the host resend it: same nonce)
     _, nonce, *_ = struct.unpack("<HIHHH", connect.payload)
     b.write(encode_frame(FrameKind.CONNECT_ACK, payload=struct.pack("<HIHHH", 1, nonce, 8, 4096, 0)))
-    connecting.join(timeout=5)
+    connecting.join(timeout=60)
     assert host.connected
     host.send(StatusQuery(), timeout=5)
     host.send(StatusQuery(), timeout=5)
@@ -364,19 +364,20 @@ def test_host_retransmits_on_nak_and_on_timeout(links):
         pass
     assert [f.seq for f in wire_in if f.kind == FrameKind.DATA] == [0, 1]
     b.write(encode_frame(FrameKind.NAK, ack=0, window=8))
-    (again,) = device_read()
+    again = device_read()[0]
     assert (again.kind, again.seq) == (FrameKind.DATA, 0)
     start = time.monotonic()
-    frames = device_read(timeout=2.0)
+    frames = device_read()
+    while len(frames) < 2 and (more := device_read()):
+        frames += more
     timed_out = frames[0]
     assert (timed_out.kind, timed_out.seq) == (FrameKind.DATA, 0)
     # Beside the retransmission, a small probe asks the peer to prove it is alive.
-    frames += device_read(timeout=0.5) if len(frames) == 1 else []
     assert any(f.kind == FrameKind.ACK and f.flags & FLAG_ACK_REQUESTED for f in frames[1:])
     assert time.monotonic() - start >= 0.04  # not before the RTO
     assert host.stats.naks_received == 1 and host.stats.timeouts >= 1
     b.write(encode_frame(FrameKind.ACK, ack=2, window=8))
-    host.flush(timeout=2)
+    host.flush(timeout=60)
 
 
 # --- dead peers, resets, reconnects --------------------------------------------------------
@@ -539,11 +540,14 @@ def test_waiting_from_a_callback_is_an_error_not_a_hang(links):
 def test_messages_sent_on_connect_follow_the_connect_ack(links):
     a, b = loopback_pair()
     device = links(b, "device", on_connect=lambda: device.send(StatusEvent(job_id=99), timeout=5),
-                   initial_rto=5.0, max_rto=5.0)  # a retransmission would take 5 s
+                   initial_rto=5.0, max_rto=5.0)
     device.start()
     host = links(a, "host").start()
-    host.connect(timeout=5)
-    assert host.receive(timeout=2).job_id == 99
+    host.connect(timeout=60)
+    assert host.receive(timeout=60).job_id == 99
+    # the first copy arrived: had the host dropped it as DATA before the session, the
+    # device would have sent it again (counted, whatever the time it took)
+    assert device.stats.retransmissions == 0
 
 
 # --- property: the receiver delivers each sequence number once, in order -------------------

@@ -164,26 +164,42 @@ def test_control_lane_frames_have_their_own_sequence_space(scripted):
 # --- the sender: selective repeat, duplicate acks, timeouts ---------------------------------
 
 
+#: Timers that never fire within a test: where a test asserts that a loss was repaired
+#: without a timeout, the retransmission timer and the dead-peer limit must not be what a
+#: slow, loaded machine can reach between two of the test's steps.
+NEVER = dict(initial_rto=3600.0, min_rto=3600.0, max_rto=3600.0, dead_after=3600.0, keepalive=None)
+
+
 class ScriptedDevice:
-    """Reads the host's frames raw and answers with frames written by the test."""
+    """Reads the host's frames raw and answers with frames written by the test.
+
+    The host link has no thread: it polls only inside :meth:`read`, so between two reads its
+    timers do not run, and every frame it wrote is on the wire when a read returns.
+    """
 
     def __init__(self, host: Link, wire: Transport, version: int) -> None:
         self.host, self.wire, self.parser = host, wire, FrameParser()
         self.frames: list[Frame] = []
-        connecting = threading.Thread(target=lambda: host.connect(timeout=5))
+        connecting = threading.Thread(target=lambda: host.connect(timeout=60))
         connecting.start()
-        (connect,) = self.read(1)
+        connect = self.read(1)[0]  # (a loaded machine may let the host resend it: same nonce)
         _, nonce, *_ = CONNECT.unpack(connect.payload)
         wire.write(encode_frame(FrameKind.CONNECT_ACK, payload=CONNECT.pack(version, nonce, 32, 4096, 4 if version > 1 else 0)))
-        connecting.join(timeout=5)
+        connecting.join(timeout=60)
         assert host.connected and host.peer_version == version
 
-    def read(self, count: int, timeout: float = 2.0) -> list[Frame]:
+    def read(self, count: int, timeout: float = 60.0) -> list[Frame]:
+        """Frames the host sends, polling it, until ``count`` came or ``timeout`` passed.
+
+        The timeout bounds a failing test, it is not a measure: a read that expects frames
+        returns as soon as they are there. A short one asserts that nothing comes.
+        """
         got: list[Frame] = []
         deadline = time.monotonic() + timeout
         while len(got) < count and time.monotonic() < deadline:
             got += self.parser.feed(self.wire.read(1 << 16, timeout=0.01) or b"")
             self.host.poll(timeout=0.005)
+        got += self.parser.feed(self.wire.read(1 << 16, timeout=0.001) or b"")  # what that last poll wrote
         self.frames += got
         return got
 
@@ -191,46 +207,50 @@ class ScriptedDevice:
         self.wire.write(encode_frame(kind, ack=ack, window=32, payload=payload))
 
 
+def _data(frames: list[Frame]) -> list[int]:
+    return [f.seq for f in frames if f.kind == FrameKind.DATA]
+
+
 def test_sack_repeats_exactly_the_lost_frames_without_waiting_for_a_timeout(links):
     a, b = loopback_pair()
-    host = links(a, "host", initial_rto=5.0, min_rto=5.0, max_rto=10.0, keepalive=None)
+    host = links(a, "host", **NEVER)
     dev = ScriptedDevice(host, b, version=2)
     for i in range(8):
         host.send(band(i), timeout=5)
-    assert [f.seq for f in dev.read(8)] == list(range(8))
+    assert _data(dev.read(8)) == list(range(8))
     # 0, 2 and 5 lost; the device holds 1, 3, 4, 6, 7 (bits 0, 2, 3, 5, 6 beyond ACK 0).
     dev.answer(FrameKind.NAK, 0, bytes([0b01101101]))
-    repeats = dev.read(3, timeout=1.0)
-    assert sorted(f.seq for f in repeats if f.kind == FrameKind.DATA) == [0, 2, 5]
+    repeats = dev.read(3)
+    assert sorted(_data(repeats)) == [0, 2, 5]
     assert host.stats.fast_retransmissions == 3 and host.stats.timeouts == 0
     # The same report again (a duplicate) repeats nothing: those copies are newer than
     # any frame known delivered.
     dev.answer(FrameKind.NAK, 0, bytes([0b01101101]))
     assert dev.read(1, timeout=0.2) == [] and host.stats.dup_acks == 1
     dev.answer(FrameKind.ACK, 8)
-    host.flush(timeout=2)
+    host.flush(timeout=60)
     assert host.in_flight == 0
 
 
 def test_a_lost_repeat_is_repeated_again_once_a_later_frame_arrives(links):
     a, b = loopback_pair()
-    host = links(a, "host", initial_rto=5.0, min_rto=5.0, max_rto=10.0, keepalive=None)
+    host = links(a, "host", **NEVER)
     dev = ScriptedDevice(host, b, version=2)
     for i in range(3):
         host.send(band(i), timeout=5)
     dev.read(3)
     dev.answer(FrameKind.NAK, 0, bytes([0b11]))        # 0 lost
-    assert [f.seq for f in dev.read(1)] == [0]
+    assert _data(dev.read(1)) == [0]
     host.send(band(3), timeout=5)                      # sent after the repeat of 0
-    assert [f.seq for f in dev.read(1)] == [3]
+    assert _data(dev.read(1)) == [3]
     dev.answer(FrameKind.NAK, 0, bytes([0b111]))       # 3 arrived, the repeat of 0 did not
-    assert [f.seq for f in dev.read(1)] == [0]
+    assert _data(dev.read(1)) == [0]
     assert host.stats.timeouts == 0
 
 
 def test_three_duplicate_acks_from_a_version_1_peer_repeat_the_oldest(links):
     a, b = loopback_pair()
-    host = links(a, "host", initial_rto=5.0, min_rto=5.0, max_rto=10.0, keepalive=None)
+    host = links(a, "host", **NEVER)
     dev = ScriptedDevice(host, b, version=1)
     for i in range(4):
         host.send(band(i), timeout=5)
@@ -248,19 +268,21 @@ def test_three_duplicate_acks_from_a_version_1_peer_repeat_the_oldest(links):
 
 def test_a_timeout_repeats_one_frame_and_keeps_the_window(links):
     a, b = loopback_pair()
-    host = links(a, "host", initial_rto=0.05, min_rto=0.05, max_rto=0.2, keepalive=None)
+    host = links(a, "host", initial_rto=0.05, min_rto=0.05, max_rto=0.2, keepalive=None, dead_after=3600.0)
     dev = ScriptedDevice(host, b, version=2)
     for i in range(4):
         host.send(band(i), timeout=5)
-    dev.read(4)
-    frames = dev.read(2, timeout=1.0)       # nothing acknowledged: the RTO fires
-    data = [f for f in frames if f.kind == FrameKind.DATA]
-    assert [f.seq for f in data] == [0] and host.stats.timeouts == 1
-    assert any(f.flags & FLAG_ACK_REQUESTED for f in frames)   # the probe beside it
+    assert _data(dev.read(4))[:4] == [0, 1, 2, 3]
+    dev.read(2)   # nothing acknowledged: the RTO fires (on a slow machine it may fire again)
+    repeats = _data(dev.frames)[4:]
+    # every timeout repeats the oldest frame alone, never the window; the host polls only
+    # in dev.read, so every repeat it counted is among the frames read
+    assert repeats and set(repeats) == {0} and host.stats.timeouts == len(repeats)
+    assert any(f.flags & FLAG_ACK_REQUESTED for f in dev.frames)   # the probe beside it
     dev.answer(FrameKind.ACK, 1, bytes([0b111]))                # the probe's answer: 1..3 held
     for i in range(4, 4 + 28):   # the window is still 32 frames: 28 new ones go at once
-        host.send(band(i), timeout=0.5)
-    assert [f.seq for f in dev.read(28) if f.kind == FrameKind.DATA] == list(range(4, 32))
+        host.send(band(i), timeout=60)
+    assert _data(dev.read(28))[:28] == list(range(4, 32))
 
 
 # --- the control lane end to end -----------------------------------------------------------
