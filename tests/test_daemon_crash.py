@@ -131,3 +131,39 @@ def test_the_printer_restarting_mid_job_prints_every_job_once(tmp_path, queue_do
     assert [f["state"] for f in finals] == ["completed"] * 3, (
         [(f["state"], f["message"]) for f in finals], daemon.log_text()[-3000:])
     _check_printed_once(record, finals, [e for _, e in docs])
+
+
+@pytest.mark.slow
+def test_a_device_job_the_daemon_gave_up_is_dropped_as_its_own_not_another_hosts(tmp_path, queue_documents):
+    """The daemon dies while printing; its journal then has the job ended (as after the daemon
+    gave it up). At the next start the device is busy with that job: the daemon aborts it,
+    and the log says it was this daemon's job, not another host's."""
+    import sqlite3
+
+    record = tmp_path / "printed"
+    link = tmp_path / "printer-tty"
+    (first, _), (second, expected) = queue_documents[:2]
+    with SimProcess("--record", str(record), "--dpi", str(DPI), str(DPI), "--link", str(link),
+                    "--row-time", "0.002"):
+        daemon = DaemonProcess(tmp_path / "d", extra=QUICK_MAPPING, printers=printer_table("p", str(link), dpi=DPI),
+                               verbose=True).start()
+        try:
+            client = daemon.client()
+            job = client.submit(first)["id"]
+            printing = wait_until(lambda: (lambda j: j if j["stage"] == "printing" and j["printed_job_id"] else None)(
+                client.job(job)), timeout=300, every=0.01, message="the job printing")
+            daemon.kill()  # the device keeps the job
+            with sqlite3.connect(daemon.spool / "journal.sqlite") as db:
+                db.execute("UPDATE jobs SET state = 'aborted', state_reasons = '[\"aborted-by-system\"]' WHERE id = ?",
+                           (job,))
+            daemon.start()
+            client = daemon.client()
+            final = client.wait(client.submit(second)["id"])
+        finally:
+            daemon.stop()
+    assert final["state"] == "completed", (final, daemon.log_text()[-3000:])
+    log = daemon.log_text()
+    device_id = printing["printed_job_id"]
+    assert f"aborting device job {device_id} of job {job} (aborted), which this daemon abandoned" in log, log[-3000:]
+    assert "another host" not in log
+    _check_printed_once(record, [final], [expected])

@@ -366,6 +366,19 @@ class Engine:
             return any(r["printed_job_id"] == device_id and r["state"] not in TERMINAL_STATES
                        for r in self._jobs.values())
 
+    def _device_job_of(self, job_id: int) -> int | None:
+        """The device job id the journal has for ``job_id`` (None: none, or no such job)."""
+        with self._rlock:
+            row = self._jobs.get(job_id)
+            return None if row is None else row["printed_job_id"]
+
+    def _device_job_owner(self, device_id: int) -> dict[str, Any] | None:
+        """The journal's job (in any state, the latest) whose device job id is ``device_id``;
+        None if the journal knows no such job (another host's, or an earlier journal's)."""
+        with self._rlock:
+            rows = [r for r in self._jobs.values() if r["printed_job_id"] == device_id]
+            return dict(max(rows, key=lambda r: r["id"])) if rows else None
+
     def _printing(self, job_id: int, device_id: int) -> dict[str, Any] | None:
         """The printer thread starts (or restarts) printing the job; None if it has ended."""
         with self._wlock:

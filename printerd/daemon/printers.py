@@ -282,6 +282,7 @@ class PrinterRunner:
                 log.exception("%s: job %d", self.name, job["id"])
                 self.engine._finish(job["id"], "aborted", ["aborted-by-system"],
                                     f"internal error: {type(exc).__name__}: {exc}")
+                self._drop_abandoned(job["id"])
         self._drop()
 
     def _wait_resume(self) -> bool:
@@ -429,15 +430,42 @@ class PrinterRunner:
                 and not eng.spool.separations_complete(job_id):
             raise _Stopping("the daemon is stopping")
 
+    def _drop_abandoned(self, job_id: int) -> None:
+        """After the daemon gave up on ``job_id`` (an internal error): abort its device job,
+        which the driver left on the printer (``abort_on_give_up=False``), saying whose it is.
+        If the printer is unreachable, :meth:`_drop_left_behind` drops it later."""
+        from devices.driver import PrinterError
+
+        device_id = self.engine._device_job_of(job_id)
+        if device_id is None or self.device is None:
+            return
+        try:
+            current = self.device.current_job()
+            if current is not None and current.job_id == device_id:
+                log.warning("%s: aborting device job %d of job %d, which this daemon abandoned", self.name,
+                            device_id, job_id)
+                self.device.abort_job(device_id)
+        except (PrinterError, OSError) as exc:
+            log.info("%s: cannot abort device job %d of abandoned job %d now: %s", self.name, device_id, job_id, exc)
+
     def _drop_left_behind(self) -> bool:
-        """Abort the device's current job if no active job of the journal is it; True if dropped."""
+        """Abort the device's current job if no active job of the journal is it; True if dropped.
+
+        The log names whose it was: a job of the journal that has ended (this daemon gave it
+        up), or, when the journal knows no job of that device id, another host's.
+        """
         from devices.driver import PrinterError
 
         try:
             current = self.device.current_job()
             if current is None or self.engine._device_job_known(current.job_id):
                 return False
-            log.warning("%s: aborting device job %d, left behind by another host", self.name, current.job_id)
+            owner = self.engine._device_job_owner(current.job_id)
+            if owner is not None:
+                log.warning("%s: aborting device job %d of job %d (%s), which this daemon abandoned", self.name,
+                            current.job_id, owner["id"], owner["state"])
+            else:
+                log.warning("%s: aborting device job %d, left behind by another host", self.name, current.job_id)
             self.device.abort_job(current.job_id)
             return True
         except (PrinterError, OSError) as exc:
