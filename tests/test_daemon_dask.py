@@ -108,12 +108,22 @@ def big_document(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def cluster():
-    """One LocalCluster for the module: two worker processes, one thread each, loopback TCP."""
+    """One LocalCluster for the module: two worker processes, one thread each, loopback TCP.
+
+    Each nanny sets its workers' environment (``OPENBLAS_NUM_THREADS=1``, ...) in this
+    process too, before every start of a worker: it is put back after the module, so that
+    the daemons later tests start do not inherit it.
+    """
     from distributed import LocalCluster
 
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", protocol="tcp",
-                      dashboard_address=None) as c:
-        yield c
+    environ = dict(os.environ)
+    try:
+        with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", protocol="tcp",
+                          dashboard_address=None) as c:
+            yield c
+    finally:
+        os.environ.clear()
+        os.environ.update(environ)
 
 
 # --- the swath chain (no cluster) ------------------------------------------------------------
@@ -315,12 +325,24 @@ def test_a_worker_killed_after_its_band_tasks_leaves_the_large_page_to_complete_
     seen: list[tuple[str, str]] = []  # (key, state entered) of every task of a job, as the scheduler moves it
     killed: dict = {}
 
+    plugin_errors: list[BaseException] = []
+
     class KillAtSecondBand(SchedulerPlugin):
         """In the scheduler's own transition (before it tells anyone): the first worker to
         hold two bands' partial sums is killed. The other worker holds at most one then, so
-        the solve, which needs all six, has not run."""
+        the solve, which needs all six, has not run (on a loaded machine the daemon may not
+        even have submitted it yet: the band tasks go first, each its own message).
 
-        def transition(self, key, start, finish, *args, **kwargs):
+        The scheduler logs and ignores a plugin's exception: one here would let the kill
+        come a band later, so each is kept for the test to report."""
+
+        def transition(self, key, *args, **kwargs):
+            try:
+                self._transition(key, *args, **kwargs)
+            except BaseException as exc:  # noqa: BLE001 - reported by the test below
+                plugin_errors.append(exc)
+
+        def _transition(self, key, start, finish, *args, **kwargs):
             if str(key).startswith("printerd-job"):
                 seen.append((str(key), finish))
             m = sums.match(str(key))
@@ -333,7 +355,8 @@ def test_a_worker_killed_after_its_band_tasks_leaves_the_large_page_to_complete_
             if sum(address in on for k, on in held.items() if sums.match(k)) < 2:
                 return
             killed.update(tag=tag, address=address, name=scheduler.workers[address].name, lost=held,
-                          sums_made=sum(1 for k in held if sums.match(k)), solve=scheduler.tasks[tag + "-solve"].state)
+                          sums_made=sum(1 for k in held if sums.match(k)),
+                          solve=getattr(scheduler.tasks.get(tag + "-solve"), "state", "not submitted"))
             killed["pid"] = cluster.workers[killed["name"]].process.pid
             os.kill(killed["pid"], signal.SIGKILL)
 
@@ -344,8 +367,9 @@ def test_a_worker_killed_after_its_band_tasks_leaves_the_large_page_to_complete_
         final = _final(client, job["id"])
     finally:
         scheduler.remove_plugin(name="printerd-test-kill")
+    assert not plugin_errors, plugin_errors
     assert killed, "no worker held two bands' sums"
-    assert killed["tag"].startswith(f"printerd-job{job['id']}-") and killed["solve"] == "waiting", killed
+    assert killed["tag"].startswith(f"printerd-job{job['id']}-") and killed["solve"] in ("waiting", "not submitted"), killed
     assert killed["sums_made"] < BIG_SIZE[1] // PASS_ROWS, killed  # the solve's inputs were not all there
     assert final["state"] == "completed" and final["message"] == "", final
     (got,) = _printed_once(dask_daemon.root / "printed-big", [final], earlier)
