@@ -167,3 +167,106 @@ def test_band_sizers_in_several_threads_share_nothing(switch_often):
         th.join(timeout=120)
     assert not errors, errors
     assert len(results) == 80 and all(got == expected for got in results)
+
+
+# --- printerd.daemon.engine.Engine and its printer runners ---------------------------------
+
+
+def test_the_engine_answers_submit_hold_release_cancel_and_reads_from_several_threads(tmp_path, switch_often):
+    """Two threads submit, one holds, releases and cancels at random (seeded), two read the
+    queue, the jobs and the printers, while the engine's scheduler and printer thread move
+    the jobs: every call answers or refuses with the engine's own Conflict, every job ends,
+    canceled when a cancel of it was accepted (or completed, when the device finished the
+    sheet before it could drop it), and no job is aborted."""
+    import random
+
+    from printerd.daemon.config import load_config
+    from printerd.daemon.engine import Engine
+    from printerd.daemon.errors import Conflict
+    from printerd.testing import QUICK_MAPPING, DaemonProcess, printer_table, small_document, wait_until
+    from sim.testing import SimProcess
+
+    documents = [small_document(seed, (8, 6)) for seed in range(3)]
+    terminal = ("completed", "aborted", "canceled")
+    with SimProcess("--dpi", "100", "100") as sim:
+        config = DaemonProcess(tmp_path / "d", extra=QUICK_MAPPING, printers=printer_table("p", sim.path, dpi=100)).config
+        engine = Engine(load_config(config))
+        engine.start()
+        try:
+            submitted: list[int] = []
+            canceled: set[int] = set()
+            stopping: set[int] = set()
+            lock = threading.Lock()
+            errors: list[BaseException] = []
+            bad: list[str] = []
+
+            def submit(offset: int) -> None:
+                try:
+                    for k in range(6):
+                        job = engine.submit(documents[(offset + k) % 3], owner_uid=1000, owner="alice",
+                                            title=f"t{offset}-{k}", hold=k % 3 == 2)
+                        with lock:
+                            submitted.append(job["id"])
+                except BaseException as exc:  # noqa: BLE001
+                    errors.append(exc)
+
+            def control() -> None:
+                rng = random.Random(5)
+                try:
+                    for _ in range(60):
+                        with lock:
+                            ids = list(submitted)
+                        if not ids:
+                            time.sleep(0.01)
+                            continue
+                        job_id = rng.choice(ids)
+                        action = rng.choice(("hold", "release", "release", "cancel"))
+                        try:
+                            answer = getattr(engine, action)(job_id)
+                            if action == "cancel":
+                                # canceled at once, or (printing) once the device dropped it;
+                                # a sheet the device finished first is completed
+                                (canceled if answer["state"] == "canceled" else stopping).add(job_id)
+                        except Conflict:
+                            pass  # finished, or not in a state the action applies to
+                        time.sleep(rng.uniform(0.0, 0.02))
+                except BaseException as exc:  # noqa: BLE001
+                    errors.append(exc)
+
+            def read() -> None:
+                jobs = engine.jobs(all=True)
+                for j in jobs:
+                    if j["state"] not in terminal + ("pending", "pending-held", "processing", "processing-stopped"):
+                        bad.append(f"job {j['id']} in state {j['state']!r}")
+                status = engine.status()
+                if status["queue_length"] < 0:
+                    bad.append(f"queue length {status['queue_length']}")
+                for p in engine.printers():
+                    if p["state"] not in ("idle", "processing", "stopped"):
+                        bad.append(f"printer {p['name']} in state {p['state']!r}")
+
+            readers = Hammer()
+            readers.start(read, threads=2)
+            actors = [threading.Thread(target=submit, args=(i,)) for i in range(2)] + [threading.Thread(target=control)]
+            for t in actors:
+                t.start()
+            for t in actors:
+                t.join(timeout=300)
+            for job_id in submitted:  # what is still held goes on
+                try:
+                    engine.release(job_id)
+                except Conflict:
+                    pass
+            wait_until(lambda: all(engine.job(i)["state"] in terminal for i in submitted), timeout=300,
+                       message="every job ended")
+            readers.stop()
+        finally:
+            engine.stop()
+    assert not errors and not readers.errors, (errors, readers.errors)
+    assert not bad, bad[:5]
+    assert readers.calls > 20 and len(submitted) == 12
+    finals = {i: engine.job(i)["state"] for i in submitted}
+    ended_canceled = {i for i, state in finals.items() if state == "canceled"}
+    assert canceled <= ended_canceled <= canceled | stopping, (finals, canceled, stopping)
+    assert all(state == "completed" for i, state in finals.items() if i not in ended_canceled), finals
+    assert ended_canceled and len(ended_canceled) < len(finals), finals  # both outcomes were met
