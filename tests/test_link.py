@@ -596,7 +596,7 @@ def test_device_whose_host_vanished_drops_the_session(scripted):
     device.max_retries = 2
     host.connect()
     device.send(StatusEvent(job_id=1), timeout=5)  # the scripted host never acknowledges it
-    deadline = time.monotonic() + 5
+    deadline = time.monotonic() + 60  # bounds a failure; the loop ends when the session drops
     while device.connected and time.monotonic() < deadline:
         device.poll(timeout=0.01)
     assert device.state == LinkState.UNCONNECTED
@@ -607,28 +607,31 @@ def test_device_whose_host_vanished_drops_the_session(scripted):
     assert [f.seq for f in frames if f.kind == FrameKind.DATA] == [0, 0, 0]  # sent 1 + 2 retries
 
 
-def _scripted_device_answer(links, version: int, echo_nonce: bool):
+def _scripted_device_answer(links, version: int, echo_nonce: bool, attempts: int = 1200):
+    """The host connects; the test answers its first CONNECT. ``attempts`` CONNECTs 0.05 s
+    apart bound the wait: by default a minute, so that a slow machine's late answer is still
+    the one the host judges."""
     a, b = loopback_pair()
-    host = links(a, "host", connect_interval=0.05, connect_attempts=3)
+    host = links(a, "host", connect_interval=0.05, connect_attempts=attempts)
     parser = FrameParser()
     errors: list = []
 
     def run_host():
         try:
-            host.connect(timeout=5)
+            host.connect(timeout=120)
         except Exception as exc:
             errors.append(exc)
 
     t = threading.Thread(target=run_host)
     t.start()
     frames: list[Frame] = []
-    deadline = time.monotonic() + 2
+    deadline = time.monotonic() + 60
     while not frames and time.monotonic() < deadline:
         frames = parser.feed(b.read(1 << 16, timeout=0.05) or b"")
     _, nonce, *_ = struct.unpack("<HIHHH", frames[0].payload)
     reply_nonce = nonce if echo_nonce else nonce ^ 1
     b.write(encode_frame(FrameKind.CONNECT_ACK, payload=struct.pack("<HIHHH", version, reply_nonce, 8, 4096, 0)))
-    t.join(timeout=5)
+    t.join(timeout=120)
     assert not t.is_alive()
     return host, errors
 
@@ -642,7 +645,7 @@ def test_host_rejects_another_link_version(links):
 
 
 def test_host_ignores_a_connect_ack_for_another_session(links):
-    host, errors = _scripted_device_answer(links, version=1, echo_nonce=False)
+    host, errors = _scripted_device_answer(links, version=1, echo_nonce=False, attempts=3)
     assert len(errors) == 1 and "no CONNECT_ACK after 3 CONNECTs" in str(errors[0])
 
 
