@@ -7,8 +7,8 @@ folder and shown when it fails to start. Leaving the ``with`` block stops it (SI
 then SIGKILL after a grace period); :meth:`DaemonProcess.kill` is a crash instead.
 :func:`printer_table` writes a printer of the config (a simulator the daemon starts, or a
 device path such as a simulator's pty or ``--link``), :func:`small_document` makes a small
-valid document, and :func:`wait_until` polls a condition (a test waits on what the daemon
-says, never on the clock alone).
+valid document, :func:`descendants` lists the processes under a pid, and :func:`wait_until`
+polls a condition (a test waits on what the daemon says, never on the clock alone).
 """
 
 from __future__ import annotations
@@ -31,7 +31,8 @@ from printerd.client import Client, ClientError
 #: The source tree this module was imported from: the daemon's child runs the same code.
 SOURCE_ROOT = Path(__file__).resolve().parent.parent
 
-__all__ = ["DaemonProcess", "printer_table", "small_document", "wait_until", "SOURCE_ROOT", "QUICK_MAPPING"]
+__all__ = ["DaemonProcess", "printer_table", "small_document", "wait_until", "descendants", "SOURCE_ROOT",
+           "QUICK_MAPPING"]
 
 #: Config lines for tests of the daemon rather than of the mapping: the ``clip`` method maps a
 #: small document in milliseconds (the paper's ``cluster`` takes seconds whatever the size).
@@ -77,6 +78,28 @@ def wait_until(what: Callable[[], object], timeout: float = 60.0, every: float =
             return last
         time.sleep(every)
     raise AssertionError(f"timed out after {timeout} s: {message} (last: {last!r})")
+
+
+def descendants(pid: int) -> list[int]:
+    """The pids of every process under ``pid`` (children first found, then theirs), from ``/proc``.
+
+    A daemon killed with SIGKILL leaves its simulators and its worker pool running; a caller
+    lists them before the kill to end them after it.
+    """
+    children: dict[int, list[int]] = {}
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                ppid = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            except (OSError, IndexError, ValueError):
+                continue
+            children.setdefault(ppid, []).append(int(entry.name))
+    found, todo = [], [pid]
+    while todo:
+        for child in children.get(todo.pop(), []):
+            found.append(child)
+            todo.append(child)
+    return found
 
 
 def small_document(seed: int = 0, size: tuple[int, int] = (8, 6)) -> bytes:
