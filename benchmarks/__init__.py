@@ -6,7 +6,10 @@ Each benchmark is a module ``benchmarks/NAME.py`` exposing
     Measure and return table rows (dicts with the same keys; values str, int or float).
     ``quick`` shrinks the problem so a smoke test can exercise the code path.
 
-and optionally a module docstring, shown by ``python -m benchmarks --list``. Timings are
+and optionally a module docstring, shown by ``python -m benchmarks --list``. A benchmark with
+options of its own (``soak``) also has ``add_arguments(parser)`` (``run`` takes them as keyword
+arguments), and may return any JSON-able object with ``format_result(result) -> str`` for the
+table and ``exit_status(result) -> int`` (non-zero: the benchmark found something wrong). Timings are
 medians of repeats: the machine is shared and noisy, so compare ratios within one run.
 """
 
