@@ -29,8 +29,8 @@ and every job has ended, the invariants (:func:`check`):
   equals the separations :func:`printerd.pipeline` makes from its document with its printer's
   settings, bit for bit, and every complete recording belongs to exactly one completed job;
 - each CUPS job ended, in the state of its daemon job;
-- the daemon's memory and descriptors are flat: over the longest daemon lifetime (samples once
-  it has run 10 s), the last quarter's median RSS is within 20 % of the second quarter's and
+- the daemon's memory and descriptors are flat: over the longest daemon lifetime (one process;
+  samples once it has run 10 s), the last quarter's median RSS is within 20 % of the second quarter's and
   its median descriptor count at most 8 above it;
 - the journal passes ``PRAGMA integrity_check``.
 
@@ -507,6 +507,26 @@ class _Harness:
         except ClientError:
             self.state.actions[f"{what} refused"] += 1
 
+    def cancel_newest(self) -> None:
+        """Cancel the newest unfinished job (most often still pending)."""
+        from printerd.client import ClientError
+
+        try:
+            jobs = self.client().jobs()
+        except ClientError:
+            return
+        subs = {s.title: s for s in self.state.submissions.values()}
+        for job in reversed(jobs):
+            sub = subs.get(job["title"])
+            if sub is not None and not sub.canceled:
+                try:
+                    self.client().cancel(job["id"])
+                    sub.canceled, sub.job_id = True, job["id"]
+                    self.state.actions["cancel"] += 1
+                except ClientError:
+                    self.state.actions["cancel refused"] += 1
+                return
+
     def fault(self, kind: str) -> None:
         name = self.rng.choice(self.printers[:2] if kind != "sim-kill" else self.printers)
         self.state.faults_injected[kind] += 1
@@ -589,6 +609,8 @@ class _Harness:
                 for event in (events.get(step, []) if deadline is None else self.random_events()):
                     if event in FAULT_KINDS:
                         self.fault(event)
+                    elif event == "cancel":
+                        self.cancel_newest()
                     else:
                         self.restart_daemon(kill=event == "kill")
                 time.sleep(rng.uniform(0, 0.2))
@@ -615,6 +637,7 @@ class _Harness:
         counts = {kind: s.faults_each if s.faults_each is not None else max(1, n // 40) for kind in FAULT_KINDS}
         counts["restart"] = s.restarts if s.restarts is not None else max(1, n // 100)
         counts["kill"] = s.kills if s.kills is not None else max(1, n // 100)
+        counts["cancel"] = max(1, n // 20)
         events: dict[int, list[str]] = {}
         for kind, count in counts.items():
             for k in range(count):
@@ -684,7 +707,7 @@ def flat(samples: list[dict]) -> tuple[bool, str]:
     by_life: dict[int, list[dict]] = {}
     for x in samples:
         if x["age"] >= 10:
-            by_life.setdefault(x["lifetime"], []).append(x)
+            by_life.setdefault(x["pid"], []).append(x)
     if not by_life:
         return True, "no samples after 10 s of a daemon's life"
     longest = max(by_life.values(), key=len)

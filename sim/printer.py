@@ -330,6 +330,7 @@ class SimPrinter:
         if not first_row <= at.row < end_row:
             return False
         self._fired.add(name)
+        log.info("fault: %s at pass %d row %d", name.replace("_", "-"), pass_index, at.row)
         return True
 
     def _timers(self) -> None:
@@ -615,7 +616,6 @@ class SimPrinter:
         self.buffered += len(data)
         for name, at in (("disconnect", self.faults.disconnect), ("restart", self.faults.restart)):
             if self._due(name, at, m.pass_index, before, sp.rows):
-                log.info("fault: %s at pass %d row %d", name, m.pass_index, sp.rows)
                 if name == "restart":
                     self._restart()
                 raise _Disconnect()
