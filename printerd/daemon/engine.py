@@ -16,6 +16,7 @@ A job's life (IPP job states, RFC 8011; ``state_reasons`` in brackets)::
     device condition --> processing-stopped [media-empty | marker-supply-empty | media-jam
                                              | door-open | printer-stopped]  --resume--> processing
     bad document --> aborted [document-format-error], message = the validator's one line
+    spool full while preparing --> pending [spool-full]  prepared again once space is freed
     cancel --> canceled [job-canceled-by-user]
 
 Streaming: a job's printer may claim it while its worker still halftones it, once the
@@ -33,17 +34,20 @@ Memory stays bounded however many jobs are queued: documents wait in the spool, 
 
 from __future__ import annotations
 
+import errno
 import logging
 import os
+import sqlite3
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from concurrent.futures import Future
+from contextlib import contextmanager
 from dataclasses import replace
 from typing import Any
 
 from .config import Config, PrinterConfig
-from .errors import BadRequest, Conflict, NotFound, TooLarge, Unavailable
+from .errors import BadRequest, Conflict, NotFound, SpoolFull, TooLarge, Unavailable
 from .journal import JOB_FIELDS, TERMINAL_STATES, Journal
 from .printers import OPERATOR_REASONS, PrinterRunner
 from .spool import Spool
@@ -60,6 +64,21 @@ STAGE_SPANS = {"queued": (0.0, 0.0), "validating": (0.0, 0.05), "mapping": (0.05
 _PROGRESS_EVERY = 0.1   # seconds between progress events of one job
 _RETENTION_EVERY = 30.0  # seconds between retention sweeps
 _MAX_WORKER_DEATHS = 2  # a document that kills its worker this often is aborted
+_SPOOL_FREED = 1 << 20  # free bytes gained since the spool was found full that end the wait
+_SPOOL_FULL_RETRY = 30.0  # seconds after which a full spool is tried again anyway
+_FULL = ("No space left on device", "Disk quota exceeded", "database or disk is full")
+
+
+def _is_full(exc: BaseException | None) -> bool:
+    """Whether ``exc`` (or what caused it) says a filesystem is full: ENOSPC, EDQUOT or SQLite's
+    SQLITE_FULL, also from a worker process whose exception kept only the text."""
+    while exc is not None:
+        if isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT):
+            return True
+        if any(text in str(exc) for text in _FULL):
+            return True
+        exc = exc.__cause__ or exc.__context__
+    return False
 
 
 def _version() -> str:
@@ -94,6 +113,7 @@ class Engine:
         except BaseException:
             self.spool.close()
             raise
+        self.journal.on_full = self._journal_full
         # Two locks, so that reads never wait for a journal commit (fsync): _wlock orders
         # every state change (journal write, then cache, then event); _rlock guards the
         # in-memory cache (_jobs) and is held only for dict operations.
@@ -112,6 +132,8 @@ class Engine:
         # streamed jobs (their printer follows the folder) waiting for the executor to take
         # their preparation again (a Dask scheduler gone with fallback = "wait")
         self._stream_waiting: set[int] = set()
+        # (when, free bytes) the spool was found full; no preparation starts meanwhile
+        self._full: tuple[float, int] | None = None
         self._wake = threading.Condition()
         self._scheduler: threading.Thread | None = None
         self._stopping = threading.Event()
@@ -500,6 +522,9 @@ class Engine:
         with self._wlock:
             if self._stopping.is_set() or self.executor is None:
                 return
+            if not self._spool_has_room():
+                self._wait_for_space()
+                return
             for job_id in sorted(self._stream_waiting):  # their sheets are in the printers: first
                 row = self._jobs.get(job_id)
                 if row is None or row["state"] in TERMINAL_STATES or row["prepared"] or job_id in self._preparing:
@@ -525,6 +550,57 @@ class Engine:
                     elif row["state"] == "processing-stopped" and set(row["state_reasons"]) & OPERATOR_REASONS:
                         self._prepare(row, printing=True)  # see start(): keeps waiting for resume
                         room -= 1
+
+    def _spool_full(self, exc: BaseException | None = None) -> str:
+        """Note that the spool is full: its reserve is released (the journal keeps working) and
+        no preparation starts until space is freed. Returns the one line saying so."""
+        if self._full is None:
+            log.warning("the spool %s is full: jobs wait until space is freed", self.spool.root)
+        self.spool.release_reserve()
+        try:
+            free = self.spool.free_bytes()
+        except OSError:
+            free = 0
+        self._full = (time.monotonic(), free)
+        why = next((text for text in _FULL if text in str(exc)), "No space left on device")
+        return f"the spool {self.spool.root} is full ({why})"
+
+    def _journal_full(self) -> bool:
+        """The journal found the disk full: release the reserve; True if that freed space."""
+        freed = self.spool.release_reserve()
+        self._spool_full()
+        return freed
+
+    def _spool_has_room(self) -> bool:
+        """False while the spool is full: until its free space grew by :data:`_SPOOL_FREED`
+        (or :data:`_SPOOL_FULL_RETRY` seconds passed) and the reserve is taken again."""
+        if self._full is None:
+            return True
+        since, free = self._full
+        try:
+            grown = self.spool.free_bytes() >= free + _SPOOL_FREED
+        except OSError:
+            grown = False
+        if not grown and time.monotonic() - since < _SPOOL_FULL_RETRY or not self.spool.keep_reserve():
+            if not grown and time.monotonic() - since >= _SPOOL_FULL_RETRY:
+                self._full = (time.monotonic(), free)
+            return False
+        self._full = None
+        log.warning("the spool %s has room again: preparing the jobs that waited", self.spool.root)
+        return True
+
+    def _wait_for_space(self) -> None:
+        """While the spool is full: pending jobs say why they wait."""
+        message = f"waiting for space: the spool {self.spool.root} is full; prepared once space is freed"
+        for job_id, row in sorted(self._jobs.items()):
+            if row["state"] == "pending" and row["state_reasons"] != ["spool-full"]:
+                self._set(job_id, state_reasons=["spool-full"], message=message)
+
+    def _refused_if_full(self, exc: BaseException) -> None:
+        """Raise :class:`SpoolFull` for a submission the full spool could not take."""
+        if _is_full(exc):
+            raise SpoolFull(f"{self._spool_full(exc)}: the job was not accepted; submit it again once "
+                            f"space is freed") from None
 
     def _prepare(self, row: dict[str, Any], *, printing: bool = False) -> None:
         """Start preparing a job in a worker; ``printing``: again, for a job its printer is
@@ -621,6 +697,17 @@ class Engine:
                     self._prepare(row, printing=True)
                 elif isinstance(exc, Cancelled):
                     self._set(job_id, state="pending", state_reasons=["job-queued"], stage="queued", progress=0.0)
+                elif _is_full(exc):  # a condition to wait out: prepared again once space is freed
+                    self.spool.drop_separations(job_id)  # first: the space it frees is not "freed"
+                    message = f"waiting for space: {self._spool_full(exc)}; prepared again once space is freed"
+                    log.warning("job %d: %s", job_id, message)
+                    if streaming:  # its print goes on, waiting for the rows (as for a lost executor)
+                        self._halftoning[job_id] = "waiting for space in the spool"
+                        self._stream_waiting.add(job_id)
+                        self._set(job_id, message=_one_line(message))
+                    else:
+                        self._set(job_id, state="pending", state_reasons=["spool-full"], stage="queued",
+                                  stage_detail="", progress=0.0, message=_one_line(message))
                 else:
                     log.warning("job %d: preparation failed: %s: %s", job_id, type(exc).__name__, exc)
                     message = f"{type(exc).__name__}: {exc}"
@@ -719,9 +806,16 @@ class Engine:
         """
         size = len(document)
         name, title, runner, settings = self._admit(printer, title, size=size)
-        upload = self.spool.write_upload(document)
+        if not self._spool_has_room():  # the reserve is the journal's, not a new document's
+            raise SpoolFull(f"the spool {self.spool.root} is full: the job was not accepted; submit it again "
+                            f"once space is freed")
         try:
-            with self._wlock:
+            upload = self.spool.write_upload(document)
+        except OSError as exc:
+            self._refused_if_full(exc)
+            raise
+        try:
+            with self._wlock, self._full_refused():
                 with self.journal.transaction() as db:
                     row = self.journal.insert(dict(
                         printer=name, title=title, owner_uid=int(owner_uid), owner=str(owner),
@@ -740,6 +834,15 @@ class Engine:
             self._printer_changed(name)
         self._kick()
         return public
+
+    @contextmanager
+    def _full_refused(self) -> Iterator[None]:
+        """Turn a full spool's error (an fsync, a rename, SQLite's commit) into :class:`SpoolFull`."""
+        try:
+            yield
+        except (OSError, sqlite3.OperationalError) as exc:
+            self._refused_if_full(exc)
+            raise
 
     def create(self, *, printer: str | None = None, title: str = "", owner_uid: int, owner: str,
                requesting_user: str | None = None, origin: str = "ipp") -> dict:
@@ -769,9 +872,16 @@ class Engine:
             row = self._row(job_id)
             if row["state"] != "pending-held" or "job-incoming" not in row["state_reasons"]:
                 raise Conflict(f"job {row['id']} is {row['state']}; it is not waiting for a document")
-        upload = self.spool.write_upload(document)
+        if not self._spool_has_room():
+            raise SpoolFull(f"the spool {self.spool.root} is full: the document was not accepted; send it again "
+                            f"once space is freed")
         try:
-            with self._wlock:
+            upload = self.spool.write_upload(document)
+        except OSError as exc:
+            self._refused_if_full(exc)
+            raise
+        try:
+            with self._wlock, self._full_refused():
                 row = self._row(job_id)
                 if row["state"] != "pending-held" or "job-incoming" not in row["state_reasons"]:
                     raise Conflict(f"job {row['id']} is {row['state']}; it is not waiting for a document")

@@ -7,7 +7,8 @@ shown to the client).
 
 from __future__ import annotations
 
-__all__ = ["EngineError", "BadRequest", "Forbidden", "NotFound", "Conflict", "TooLarge", "Unavailable"]
+__all__ = ["EngineError", "BadRequest", "Forbidden", "NotFound", "Conflict", "TooLarge", "Unavailable",
+           "SpoolFull"]
 
 
 class EngineError(Exception):
@@ -47,3 +48,10 @@ class Unavailable(EngineError):
     """Shutting down, or not accepting jobs."""
 
     code, status = "unavailable", 503
+
+
+class SpoolFull(Unavailable):
+    """The spool's filesystem is full: nothing can be accepted until space is freed (HTTP 507,
+    Insufficient Storage; IPP sees it as the service unavailable)."""
+
+    code, status = "spool-full", 507

@@ -25,12 +25,12 @@ from __future__ import annotations
 import json
 import sqlite3
 import threading
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-__all__ = ["Journal", "JournalError", "DamagedRow", "MIGRATIONS", "SCHEMA_VERSION", "JOB_FIELDS",
+__all__ = ["Journal", "JournalError", "DamagedRow", "is_disk_full", "MIGRATIONS", "SCHEMA_VERSION", "JOB_FIELDS",
            "JOB_STATES", "TERMINAL_STATES"]
 
 #: Schema migrations: MIGRATIONS[k] takes the schema from version k to k + 1.
@@ -76,6 +76,11 @@ _JSON = ("state_reasons", "settings")
 _JSON_TYPES = {"state_reasons": (list, ["none"]), "settings": (dict, {})}
 
 
+def is_disk_full(exc: sqlite3.Error) -> bool:
+    """Whether SQLite failed for want of disk space (``SQLITE_FULL``)."""
+    return getattr(exc, "sqlite_errorcode", None) == sqlite3.SQLITE_FULL or "disk is full" in str(exc)
+
+
 def _decode(key: str, text: Any) -> Any:
     """The value of JSON column ``key`` (``ValueError`` saying what is wrong with ``text``)."""
     kind, _ = _JSON_TYPES[key]
@@ -114,6 +119,9 @@ class Journal:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._lock = threading.RLock()
+        #: Called when a write finds the disk full; returns True if it freed space, and the
+        #: write (:meth:`update`) is tried once more (the engine frees the spool's reserve).
+        self.on_full: Callable[[], bool] | None = None
         try:
             self._db = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False, timeout=30.0)
         except sqlite3.Error as exc:
@@ -202,10 +210,16 @@ class Journal:
         """Change fields of job ``job_id`` in one committed transaction; return the new row."""
         values = {k: (json.dumps(v) if k in _JSON else v) for k, v in fields.items()}
         sets = ", ".join(f"{k} = ?" for k in values)
-        with self.transaction() as c:
-            if values:
-                c.execute(f"UPDATE jobs SET {sets} WHERE id = ?", (*values.values(), job_id))
-            row = c.execute("SELECT * FROM jobs WHERE id = ?", (job_id,)).fetchone()
+        for attempt in (1, 2):
+            try:
+                with self.transaction() as c:
+                    if values:
+                        c.execute(f"UPDATE jobs SET {sets} WHERE id = ?", (*values.values(), job_id))
+                    row = c.execute("SELECT * FROM jobs WHERE id = ?", (job_id,)).fetchone()
+                break
+            except sqlite3.OperationalError as exc:
+                if attempt == 2 or not is_disk_full(exc) or self.on_full is None or not self.on_full():
+                    raise
         if row is None:
             raise KeyError(job_id)
         return self._row(row)

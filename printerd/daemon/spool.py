@@ -10,6 +10,7 @@ Layout (all under the configured ``spool``)::
                             (growing.json, rows/), complete once job.json is there
     cancel/<id>             exists while job <id> is asked to stop (read by worker processes)
     orphans/                documents no job of the journal owns, kept for the administrator
+    reserve                 space kept free for the journal: released when the disk is full
     tmp/                    uploads and partial work; emptied at every start
 
 A document is durable before its job is accepted: written under ``tmp/``, fsynced, renamed
@@ -23,6 +24,11 @@ opened and held for the daemon's life; the kernel drops it when the daemon exits
 it exits (``kill -9`` too), and socket activation changes nothing to it. A document the
 journal does not know (the journal lost, emptied or replaced) is never deleted: it is moved
 to ``orphans/`` and logged with the command that submits it again.
+
+A full disk is waited out, not a loss: the spool keeps :data:`RESERVE_BYTES` allocated in
+``reserve``; when a write finds the disk full the engine releases it, so the journal can
+still record what happens (a job waiting for space, a cancel), and takes it again once
+space is freed.
 """
 
 from __future__ import annotations
@@ -36,7 +42,7 @@ from pathlib import Path
 
 from halftone.folder import fsync_dir
 
-__all__ = ["Spool", "SpoolError", "SpoolBusy", "MARKER", "LOCK_FILE"]
+__all__ = ["Spool", "SpoolError", "SpoolBusy", "MARKER", "LOCK_FILE", "RESERVE_BYTES"]
 
 log = logging.getLogger("printerd.spool")
 
@@ -44,6 +50,9 @@ log = logging.getLogger("printerd.spool")
 MARKER = ".printerd-spool"
 #: The lock file (``flock``) of the daemon using the spool.
 LOCK_FILE = "printerd.lock"
+#: Space kept allocated for the journal's writes while the disk is full (a WAL of 1000
+#: pages, SQLite's checkpoint threshold, is 4 MiB).
+RESERVE_BYTES = 4 << 20
 _MARKER_TEXT = ("This folder is a printerd spool: the documents, separations and job journal of "
                 "`printerd serve`.\nThe daemon deletes files here; keep nothing else in it.\n")
 
@@ -76,6 +85,8 @@ class Spool:
             if not marker.is_file():
                 marker.write_text(_MARKER_TEXT)
             os.chmod(self.root, 0o700)  # documents are private to the daemon (the folder is ours)
+            if not self.keep_reserve():
+                log.warning("%s: less than %d bytes free: the spool is full", self.root, RESERVE_BYTES)
         except BaseException:
             self.close()
             raise
@@ -133,6 +144,35 @@ class Spool:
         if self._lock_fd is not None:
             os.close(self._lock_fd)
             self._lock_fd = None
+
+    def keep_reserve(self) -> bool:
+        """Allocate the ``reserve`` file if it is missing; False if the disk has no room for it."""
+        path = self.root / "reserve"
+        if path.is_file() and path.stat().st_size >= RESERVE_BYTES:
+            return True
+        try:
+            fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_CLOEXEC, 0o600)
+            try:
+                os.posix_fallocate(fd, 0, RESERVE_BYTES)  # blocks really allocated, not a sparse file
+            finally:
+                os.close(fd)
+        except OSError:
+            path.unlink(missing_ok=True)
+            return False
+        return True
+
+    def release_reserve(self) -> bool:
+        """Delete the ``reserve`` file (the disk is full); True if there was one."""
+        try:
+            (self.root / "reserve").unlink()
+        except FileNotFoundError:
+            return False
+        return True
+
+    def free_bytes(self) -> int:
+        """Bytes free for the daemon on the spool's filesystem."""
+        st = os.statvfs(self.root)
+        return st.f_bavail * st.f_frsize
 
     def document(self, job_id: int) -> Path:
         return self.documents / f"{job_id}.svbrdf"
