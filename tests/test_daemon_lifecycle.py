@@ -11,6 +11,7 @@ import pytest
 
 from gamut.document import save
 from gamut.document.examples import card
+from printerd.client import ApiError
 from printerd.daemon.config import load_config
 from printerd.daemon.engine import Engine
 from printerd.testing import QUICK_MAPPING, DaemonProcess, printer_table, wait_until
@@ -226,3 +227,34 @@ def test_a_worker_process_killed_mid_job_is_replaced_and_the_job_prepared_again(
             assert engine.executor.processes() and not set(engine.executor.processes()) & set(workers)
         finally:
             engine.stop()
+
+
+def test_sighup_removing_a_printer_holds_its_jobs_until_it_is_back(tmp_path, data):
+    with SimProcess("--dpi", str(DPI), str(DPI)) as sim_p, SimProcess("--dpi", str(DPI), str(DPI)) as sim_q:
+        table_q = printer_table("q", sim_q.path, dpi=DPI)
+        daemon = DaemonProcess(tmp_path / "d", extra="prepare-ahead = 1\n" + QUICK_MAPPING, verbose=True,
+                               printers=printer_table("p", sim_p.path, dpi=DPI) + table_q)
+        config = daemon.config
+        with daemon:
+            client = daemon.client()
+            client.pause("q")
+            queued = [client.submit(data, printer="q")["id"] for _ in range(3)]  # 2 prepared, 1 pending
+            held = client.submit(data, printer="q", hold=True)["id"]
+            wait_until(lambda: sum("job-queued-for-marker" in client.job(j)["state_reasons"] for j in queued) == 2,
+                       message="two jobs prepared for q")
+            config.write_text(config.read_text().replace(table_q, ""))
+            daemon.process.send_signal(signal.SIGHUP)
+            # none stranded (processing or pending forever): held, saying why
+            for j in queued:
+                job = wait_until(lambda j=j: (lambda job: job if job["state_reasons"] == ["printer-removed"] else None)(
+                    client.job(j)), message=f"job {j} held")
+                assert job["state"] == "pending-held" and "'q'" in job["message"], job
+            assert client.job(held)["state_reasons"] == ["job-hold-until-specified"]  # the owner's hold stays
+            with pytest.raises(ApiError) as refused:
+                client.release(queued[0])
+            assert refused.value.status == 409 and "'q'" in refused.value.message
+            config.write_text(config.read_text() + table_q)  # q is back: its jobs print
+            daemon.process.send_signal(signal.SIGHUP)
+            wait_until(lambda: [p["name"] for p in client.printers()] == ["p", "q"], message="q back")
+            client.release(held)
+            assert [client.wait(j)["state"] for j in [*queued, held]] == ["completed"] * 4

@@ -122,7 +122,8 @@ class Engine:
         self._jobs: dict[int, dict[str, Any]] = {}
         self._subscribers: list[Callable[[dict], None]] = []
         self._runners: dict[str, PrinterRunner] = {}
-        self._replacing: set[str] = set()   # printers whose old thread finishes its job first
+        # printers whose old thread finishes its job first (removed or changed by a reload)
+        self._replacing: dict[str, PrinterRunner] = {}
         self._preparing: dict[int, Future] = {}
         self._deaths: dict[int, int] = {}
         self._last_progress: dict[int, float] = {}
@@ -246,8 +247,9 @@ class Engine:
 
         New jobs get the new mapping and halftone defaults (accepted jobs keep theirs).
         Added printers start; removed or changed printers stop after the job they print, and
-        changed ones start again with their new settings. Jobs of a removed printer stay
-        pending until it comes back. The spool and the socket are kept (they need a restart).
+        changed ones start again with their new settings. Jobs of a removed printer are held
+        (``pending-held [printer-removed]``, :meth:`_hold_removed`) until it comes back. The
+        spool and the socket are kept (they need a restart).
         """
         with self._wlock:
             old = self.config
@@ -257,7 +259,7 @@ class Engine:
                 if new.get(name) != runner.config:
                     runner.stop()
                     del self._runners[name]
-                    self._replacing.add(name)
+                    self._replacing[name] = runner
                     threading.Thread(target=self._replace_runner, args=(runner,), daemon=True,
                                      name=f"printerd-reload-{name}").start()
             for name, pc in new.items():
@@ -269,7 +271,7 @@ class Engine:
         runner.join(None)
         runner.close_child()
         with self._wlock:
-            self._replacing.discard(runner.name)
+            self._replacing.pop(runner.name, None)
             pc = next((p for p in self.config.printers if p.name == runner.name), None)
             if pc is not None and not self._stopping.is_set() and runner.name not in self._runners:
                 self._start_runner(pc)
@@ -517,9 +519,38 @@ class Engine:
             for i in ids:
                 self._jobs.pop(i, None)
 
+    def _hold_removed(self) -> None:
+        """Hold the jobs of printers no longer in the config, and queue them again when it has
+        them back (a reload, or a restart with another config).
+
+        A job of a removed printer is ``pending-held [printer-removed]`` once nothing works on
+        it (its worker finished, the printer's old thread finished or left its print); its
+        separations are dropped (the printer may come back with other settings) and
+        ``release`` refuses it while the printer is missing. A job its owner held stays as it is.
+        """
+        names = {p.name for p in self.config.printers}
+        for job_id, row in sorted(self._jobs.items()):
+            if row["state"] in TERMINAL_STATES or job_id in self._preparing:
+                continue
+            printer, reasons = row["printer"], row["state_reasons"]
+            if printer not in names and row["state"] != "pending-held":
+                retiring = self._replacing.get(printer)
+                if retiring is not None and retiring.current_job == job_id:
+                    continue  # its old thread finishes (or leaves) its print first
+                self.spool.drop_separations(job_id)
+                log.warning("job %d held: its printer %r is no longer in the config", job_id, printer)
+                self._set(job_id, state="pending-held", state_reasons=["printer-removed"], stage="queued",
+                          stage_detail="", progress=0.0, prepared=0,
+                          message=f"its printer {printer!r} is no longer in the config; it prints once the "
+                                  f"printer is back (or cancel it)")
+            elif printer in names and row["state"] == "pending-held" and reasons == ["printer-removed"]:
+                self._set(job_id, state="pending", state_reasons=["job-queued"], message="")
+
     def _dispatch(self) -> None:
         """Start preparing the next jobs, within the workers and the per-printer lookahead."""
         with self._wlock:
+            if not self._stopping.is_set():
+                self._hold_removed()
             if self._stopping.is_set() or self.executor is None:
                 return
             if not self._spool_has_room():
@@ -941,6 +972,9 @@ class Engine:
                 raise Conflict(f"job {row['id']} is {row['state']}, not held")
             if "job-incoming" in row["state_reasons"]:
                 raise Conflict(f"job {row['id']} has no document yet")
+            if row["printer"] not in {p.name for p in self.config.printers}:
+                raise Conflict(f"job {row['id']}'s printer {row['printer']!r} is not in the config; it is "
+                               f"released when the printer is back")
             self._set(row["id"], state="pending", state_reasons=["job-queued"], message="")
             public = self._public(self._jobs[row["id"]])
         self._kick()
