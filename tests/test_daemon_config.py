@@ -155,3 +155,13 @@ def test_the_daemon_refuses_a_bad_value_at_start_and_keeps_its_config_on_sighup(
         # still the old config: a job maps with clip and prints
         job = client.submit(small_document())
         assert client.wait(job["id"])["state"] == "completed"
+
+
+@pytest.mark.parametrize("value", ["nan", "inf", "-1", "soon"])
+def test_drain_timeout_must_be_finite_seconds(value, capsys):
+    from printerd.daemon.serve import run
+
+    with pytest.raises(SystemExit) as info:
+        run(["--drain-timeout", value])
+    assert info.value.code == 2
+    assert f"--drain-timeout: {value!r} is not a number of seconds >= 0" in capsys.readouterr().err
