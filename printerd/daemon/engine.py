@@ -603,22 +603,25 @@ class Engine:
         return freed
 
     def _spool_has_room(self) -> bool:
-        """False while the spool is full: until its free space grew by :data:`_SPOOL_FREED`
-        (or :data:`_SPOOL_FULL_RETRY` seconds passed) and the reserve is taken again."""
-        if self._full is None:
+        """False while the spool is full: until its free space grew by :data:`_SPOOL_FREED` and
+        the reserve is taken again, or :data:`_SPOOL_FULL_RETRY` seconds passed (a job that
+        finds it full again marks it full again)."""
+        with self._wlock:
+            if self._full is None:
+                return True
+            since, free = self._full
+            try:
+                grown = self.spool.free_bytes() >= free + _SPOOL_FREED
+            except OSError:
+                grown = False
+            if not (grown and self.spool.keep_reserve()) and time.monotonic() - since < _SPOOL_FULL_RETRY:
+                return False
+            self._full = None
+            log.warning("the spool %s has room again: preparing the jobs that waited", self.spool.root)
+            for job_id, row in sorted(self._jobs.items()):  # they wait for their turn, no longer for space
+                if row["state"] == "pending" and row["state_reasons"] == ["spool-full"]:
+                    self._set(job_id, state_reasons=["job-queued"], message="")
             return True
-        since, free = self._full
-        try:
-            grown = self.spool.free_bytes() >= free + _SPOOL_FREED
-        except OSError:
-            grown = False
-        if not grown and time.monotonic() - since < _SPOOL_FULL_RETRY or not self.spool.keep_reserve():
-            if not grown and time.monotonic() - since >= _SPOOL_FULL_RETRY:
-                self._full = (time.monotonic(), free)
-            return False
-        self._full = None
-        log.warning("the spool %s has room again: preparing the jobs that waited", self.spool.root)
-        return True
 
     def _wait_for_space(self) -> None:
         """While the spool is full: pending jobs say why they wait."""
