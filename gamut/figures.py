@@ -56,8 +56,9 @@ __all__ = ["FIGURE_ORDER", "FIGURE9_PARAMS", "CLUSTER_PARAMS", "PAPER_CLUSTER_PA
            "restricted_case", "MERL_FIGURES", "merl_sheets", "figure9_sheet", "restricted_sheet", "FIGURE12_CLUSTER_GAMUTS", "figure12_sheet", "figure12_beyond_sheet", "figure_sheets", "PAIR_CLIP_KEEPS_UNDER", "PAIR_COUPLED_KEEP", "pair_geometry",
            "figure9_pair_rows", "build_figure", "main"]
 
-#: Methods top to bottom, as in the paper's figure 9.
-FIGURE_ORDER = ("compress", "clip", "gradient", "cluster")
+#: Methods top to bottom, as in the paper's figure 9, then the cluster method at the figure's
+#: own alpha (:data:`FIGURE9_PARAMS`) below the daemon's default.
+FIGURE_ORDER = ("compress", "clip", "gradient", "cluster", "cluster-figure9")
 #: Parameters of the coupled methods on figure 9 (docs/svbrdf-mapping.md: what alpha means).
 FIGURE9_PARAMS = {"gradient": {"alpha": 3000.0}, "cluster": {"alpha": 64.0}}
 #: Parameters of the cluster method the tests of figure 13 use, chosen from a scan under the
@@ -182,9 +183,10 @@ def figure9_sheet(width: int = 32, height: int = 8, seed: int = 0) -> FigureShee
     for cname, case in cases.items():
         target = case.curves()
         rows_by.setdefault("target", []).append(_tiles(target, "target"))
-        for method in FIGURE_ORDER:
-            mapped = map_svbrdf(target, case.inkset, method=method, seed=seed,
-                                **FIGURE9_PARAMS.get(method, {})).mapped_curves()
+        for row in FIGURE_ORDER:
+            method = "cluster" if row.startswith("cluster") else row
+            params = FIGURE9_PARAMS[method] if row in ("gradient", "cluster-figure9") else {}
+            mapped = map_svbrdf(target, case.inkset, method=method, seed=seed, **params).mapped_curves()
             if cname == "edge":
                 e = case.edge_column
                 kept = C.edge_contrast(mapped, metric, e) / C.edge_contrast(target, metric, e)
@@ -197,19 +199,21 @@ def figure9_sheet(width: int = 32, height: int = 8, seed: int = 0) -> FigureShee
                 noise_kept = C.detail(mapped, metric, right) / C.detail(target, metric, right)
                 extra += f", right-half noise {100 * noise_kept:.0f} %"
             de = _mean_de(target, mapped, metric)
-            measures[(cname, method)] = {"delta_e": de, "kept": kept}
+            measures[(cname, row)] = {"delta_e": de, "kept": kept}
             if cname == "noise":
-                measures[(cname, method)]["right_half_noise_kept"] = noise_kept
-            rows_by.setdefault(method, []).append(_tiles(mapped, f"\u0394E {de:.1f}{extra}"))
+                measures[(cname, row)]["right_half_noise_kept"] = noise_kept
+            rows_by.setdefault(row, []).append(_tiles(mapped, f"\u0394E {de:.1f}{extra}"))
     tiles, rows = [], []
     for key in ("target",) + FIGURE_ORDER:
         for li, light in enumerate(_LIGHTS):
             tiles.append([pair[li] for pair in rows_by[key]])
-            rows.append(f"{key} \u00b7 {LIGHT_LABELS[light]}")
+            label = {"cluster": "cluster (default)",
+                     "cluster-figure9": f"cluster (alpha {FIGURE9_PARAMS['cluster']['alpha']:g})"}.get(key, key)
+            rows.append(f"{label} \u00b7 {LIGHT_LABELS[light]}")
     notes = ["Gamut: convex combinations of a diffuse ink (Lambert 0.55) and a specular ink (Ward 0.04/0.25/0.06); "
              "the metals are out of it.",
-             f"gradient alpha {FIGURE9_PARAMS['gradient']['alpha']:g} (quadratic difference term, grid-scaled), "
-             f"cluster alpha {FIGURE9_PARAMS['cluster']['alpha']:g}, 16 clusters; "
+             f"gradient alpha {FIGURE9_PARAMS['gradient']['alpha']:g} (quadratic difference term, grid-scaled); "
+             f"cluster: the daemon's default, then alpha {FIGURE9_PARAMS['cluster']['alpha']:g}, 16 clusters; "
              "\u0394E = mean per pixel under the 1/f metric."]
     cols = ["specular \u2192 metallic", "noisy diffuse \u2192 specular \u2192 metallic", "bright | satin metal"]
     return FigureSheet("figure9", tiles, rows, cols, "Figure 9: four svBRDF mappings on the two-ink gamut",
@@ -309,7 +313,8 @@ def restricted_sheet(number: int, size: int = 32, seed: int = 0) -> FigureSheet:
     if number != 11:
         measures = measures[None]
     notes = [f"Gamut: {text} ({len(case.inkset)} composites).",
-             f"Contrast = mean 1/f distance between the regions of {', '.join(case.basis_names[b] for b in bases)}; "
+             f"Contrast = mean 1/f distance between the regions of "
+             f"{'the three stripe materials' if number == 11 else ', '.join(case.basis_names[b] for b in bases)}; "
              f"cluster (default) = the daemon's default parameters; cluster (paper's alpha) = "
              f"{_params_note(PAPER_CLUSTER_PARAMS[number])}."]
     if number == 11:
