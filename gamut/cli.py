@@ -1,8 +1,8 @@
-"""What every command line of the project shares: atomic outputs and one error boundary.
+"""What every command line of the project shares: one error boundary and argument checks.
 
-Outputs are written under a temporary name beside their destination and renamed into place
-only when complete (:func:`atomic_output`), so a failed or interrupted run leaves the previous
-file as it was, never a truncated one. :func:`run_command` is the boundary every
+Outputs are written with :mod:`common.atomic` (under a temporary name, renamed into place
+when complete, never over a device or a folder that is not the writer's); its
+:class:`~common.atomic.OutputError` is exit 1 here. :func:`run_command` is the boundary every
 ``python -m ...`` entry point of gamut, halftone and benchmarks runs its body in:
 
 - 0: done;
@@ -21,22 +21,19 @@ import contextlib
 import os
 import signal
 import sys
-import tempfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
+from common.atomic import OutputError
+
 __all__ = ["ArgumentParser", "EXIT_OK", "EXIT_FAILED", "EXIT_BAD_INPUT", "EXIT_INTERRUPTED", "BadInput",
-           "OutputError", "atomic_output", "check_memory", "finite_positive", "memory_available", "positive_int", "install_startup_guard", "interrupt_after", "check_distinct_output", "run_command", "one_line"]
+           "OutputError", "check_memory", "finite_positive", "memory_available", "positive_int", "install_startup_guard", "interrupt_after", "check_distinct_output", "run_command", "one_line"]
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 
 
 class BadInput(ValueError):
     """A file, a field or an option the command refuses (exit 2)."""
-
-
-class OutputError(OSError):
-    """An output that cannot be written: a missing or unwritable folder, a full disk (exit 1)."""
 
 
 class ArgumentParser(argparse.ArgumentParser):
@@ -49,41 +46,6 @@ class ArgumentParser(argparse.ArgumentParser):
 def one_line(text: object) -> str:
     """``text`` on one line (an exception's message may hold newlines)."""
     return " ".join(str(text).split()) or "(no message)"
-
-
-@contextlib.contextmanager
-def atomic_output(path: str | os.PathLike) -> Iterator[Path]:
-    """Yield a temporary path beside ``path``; rename it to ``path`` when the block succeeds.
-
-    The temporary name keeps ``path``'s suffix (writers such as OpenImageIO and matplotlib
-    choose the format from it). On any exception, ``KeyboardInterrupt`` included, the
-    temporary file is removed and ``path`` is untouched.
-
-    Examples
-    --------
-    >>> with atomic_output("figure.png") as tmp:  # doctest: +SKIP
-    ...     fig.savefig(tmp)
-    """
-    path = Path(path)
-    if not path.name:
-        raise BadInput("output: an empty file name")
-    try:
-        fd, name = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".part{path.suffix}", dir=path.parent)
-    except OSError as exc:
-        raise OutputError(exc.errno, f"cannot write: {exc.strerror}", str(path)) from None
-    os.close(fd)
-    tmp = Path(name)
-    try:
-        yield tmp
-        try:
-            with open(tmp, "rb+") as fh:  # durable before the rename
-                os.fsync(fh.fileno())
-            os.replace(tmp, path)
-        except OSError as exc:
-            raise OutputError(exc.errno, f"cannot write: {exc.strerror}", str(path)) from None
-    finally:
-        with contextlib.suppress(FileNotFoundError):
-            tmp.unlink()
 
 
 def memory_available() -> int:

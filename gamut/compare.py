@@ -29,7 +29,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .cli import ArgumentParser, atomic_output, check_memory, run_command
+from common.atomic import atomic_file, check_file_target
+
+from .cli import ArgumentParser, check_memory, run_command
 from .inks import InkSet, InkSetError, load_inkset
 from .metric import EnvironmentMetric, get_metric
 from .project import ProjectionError, project
@@ -135,6 +137,10 @@ def _figure(path: Path, title: str, tiles, rows, cols, notes=()) -> None:
     write_sheet(path, tiles, rows, cols, title, list(notes))
 
 
+def _suffix(job: ComparisonJob) -> str:
+    return "" if job.subset == "all" else f"-{job.subset}"
+
+
 def run_jobs(jobs: list[ComparisonJob], data: Path, out: Path, inkset: str = "alps-reference",
              env_path: Path | None = None, size: int = MIN_TILE) -> list[Path]:
     """Render every job into ``out``; returns the PNGs written (and writes ``summary.csv``)."""
@@ -144,6 +150,8 @@ def run_jobs(jobs: list[ComparisonJob], data: Path, out: Path, inkset: str = "al
         slice_path = data / "merl" / f"{job.material}.slice"
         if not slice_path.is_file():
             raise FileNotFoundError(f"{job.material}: no MERL slice {slice_path.name} in {data / 'merl'}")
+        check_file_target(out / f"{job.material}{_suffix(job)}.png")
+    check_file_target(out / "summary.csv")
     out.mkdir(parents=True, exist_ok=True)
     inks = load_inkset(inkset)
     # built once (size^2 x n_theta operator), reused by every job
@@ -154,8 +162,7 @@ def run_jobs(jobs: list[ComparisonJob], data: Path, out: Path, inkset: str = "al
         rho = read_merl_slice(data / "merl" / f"{job.material}.slice", inks.n_theta)
         gamut = _gamut(inks, job.subset)
         tiles, rows, cols, dist, _ = compare_material(rho, gamut, job.metrics, env, size)
-        suffix = "" if job.subset == "all" else f"-{job.subset}"
-        path = out / f"{job.material}{suffix}.png"
+        path = out / f"{job.material}{_suffix(job)}.png"
         _figure(path, f"{job.material} on {gamut.name} ({len(gamut)} composites)", tiles, rows, cols,
                 [f"Columns: the MERL target and its projections onto the gamut under each metric; "
                  f"\u0394E = distance from the target under the row's light."])
@@ -163,7 +170,7 @@ def run_jobs(jobs: list[ComparisonJob], data: Path, out: Path, inkset: str = "al
         for used, row in dist.items():
             for measured, value in row.items():
                 summary.append([job.material, job.subset, used, measured, f"{value:.6g}"])
-    with atomic_output(out / "summary.csv") as tmp, tmp.open("w", newline="") as fh:
+    with atomic_file(out / "summary.csv") as tmp, tmp.open("w", newline="") as fh:
         w = csv.writer(fh, lineterminator="\n")
         w.writerow(["material", "subset", "projected_with", "measured_with", "distance"])
         w.writerows(summary)

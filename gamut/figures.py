@@ -43,6 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
+from common.atomic import check_file_target
 from gamut.cli import ArgumentParser, check_memory, run_command
 from gamut.inks import InkSet, load_inkset
 from gamut.metric import get_metric
@@ -516,6 +517,9 @@ def _build(args: argparse.Namespace, numbers: list[int]) -> int:
     from gamut.compare import data_folder
 
     data = data_folder(args.data)
+    for n in numbers:  # the sheets of figures 9-13 are named by their number: refused before any work
+        if n not in MERL_FIGURES:
+            check_file_target(args.out / f"figure{n}.png")
     for n in numbers:
         t0 = time.perf_counter()
         if n in MERL_FIGURES:

@@ -47,7 +47,6 @@ from __future__ import annotations
 
 import functools
 import math
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -55,6 +54,7 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from common.atomic import check_file_target
 from gamut.colour import SRGB_TO_XYZ_D65, linear_srgb_to_lab
 from gamut.envmap import EnvMap, downsample, read_envmap
 from gamut.metric import OneOverFMetric
@@ -863,17 +863,12 @@ def compose_sheet(tiles: list[list[Tile | None]], rows: list[str], cols: list[st
 def write_sheet(path: str | Path, tiles: list[list[Tile | None]], rows: list[str], cols: list[str],
                 title: str = "", notes: list[str] = (), tone: ToneCurve | None = None,
                 delta_e_max: float | None = None, bar_label: str = "\u0394E (1/f)") -> SheetLayout:
-    """Compose a sheet (:func:`compose_sheet`) and write it as PNG atomically (a temporary
-    file beside ``path``, then renamed over it)."""
+    """Compose a sheet (:func:`compose_sheet`) and write it as PNG atomically
+    (:func:`gamut.render.write_png`: never over a device or a folder, mode ``0644``)."""
     path = Path(path)
+    check_file_target(path)  # before the composing
     img, lay, _ = compose_sheet(tiles, rows, cols, title, notes, tone, delta_e_max, bar_label)
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
-    try:
-        write_png(tmp, img)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    write_png(path, img)
     return lay
 
 

@@ -102,9 +102,9 @@ def write_png(path: str | Path, linear_or_uint8: ArrayLike, exposure: float = 1.
         img = encode_srgb8(img, exposure)
     img = np.ascontiguousarray(img)
     h, w, c = img.shape
-    from .cli import atomic_output
+    from common.atomic import atomic_file
 
-    with atomic_output(path) as tmp:  # a failure or Ctrl-C leaves no truncated PNG at path
+    with atomic_file(path) as tmp:  # a failure or Ctrl-C leaves no truncated PNG at path
         out = oiio.ImageOutput.create(str(tmp))
         if out is None:
             raise ValueError(f"{path}: cannot create an image writer: {oiio.geterror()}")

@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from common.atomic import atomic_file, check_file_target, write_text
 from gamut.merl import read_merl_slice
 from gamut.metric import EnvironmentMetric, LinearImageMetric, get_metric
 from gamut.reflectance import N_THETA
@@ -149,6 +150,8 @@ def run_validation(
             "(pass --data DIR or set PRINTERD_DATA)"
         )
     out = Path(out_dir) if out_dir is not None else REPO / "docs"
+    for path in (out / "validation.md", out / "figures" / "validation-scatter.png"):
+        check_file_target(path)  # before the long computation
     names, rho = _load_materials(data / "merl", max_materials, n_theta)
     if len(names) < 3:
         raise ValueError(f"need at least 3 materials for correlations, got {len(names)}")
@@ -186,7 +189,7 @@ def run_validation(
     _scatter(result, fig)
     md = out / "validation.md"
     result.seconds = time.perf_counter() - t0
-    md.write_text(_report(result, size=size, env_width=env_width, n_theta=n_theta, refine=refine, radius=refine_radius))
+    write_text(md, _report(result, size=size, env_width=env_width, n_theta=n_theta, refine=refine, radius=refine_radius))
     result.files = [md, fig]
     log(f"wrote {md} and {fig} in {result.seconds:.1f} s")
     return result
@@ -264,7 +267,8 @@ def _scatter(res: ValidationResult, path: Path) -> None:
                  fontsize=7)
     fig.tight_layout(pad=0.3)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
+    with atomic_file(path) as tmp:
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
 
 

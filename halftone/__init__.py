@@ -30,8 +30,8 @@ import sys
 import types
 
 from .folder import (PHYSICAL_INKS, GrowingReader, GrowingWriter, SeparationFolder,
-                     SeparationFolderError, SeparationWriter, iter_bands, read_job, read_separations, replacing_folder,
-                     write_separations)
+                     SeparationFolderError, SeparationWriter, is_separation_folder, iter_bands, read_job,
+                     read_separations, replacing_folder, write_separations)
 from .inkstacks import InkStacks, check_inkset, empty_composite, stack_membership
 
 # Name -> submodule, for the names whose modules import numba (PEP 562 lazy attributes).
@@ -86,6 +86,7 @@ __all__ = [
     "iter_bands",
     "read_job",
     "read_separations",
+    "is_separation_folder",
     "replacing_folder",
     "write_separations",
 ]

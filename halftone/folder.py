@@ -38,8 +38,6 @@ import contextlib
 import json
 import os
 import re
-import shutil
-import tempfile
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -48,6 +46,8 @@ from typing import Any
 import numpy as np
 import OpenImageIO as oiio
 
+from common import atomic
+
 __all__ = [
     "PHYSICAL_INKS",
     "FORMAT",
@@ -55,7 +55,7 @@ __all__ = [
     "SeparationFolderError",
     "SeparationFolder",
     "SeparationWriter",
-    "fsync_dir",
+    "is_separation_folder",
     "write_separations",
     "read_separations",
     "read_job",
@@ -219,6 +219,7 @@ class SeparationWriter:
         self.dpi = _check_dpi(dpi)
         self.metadata = dict(metadata or {})
         self.rows_written = 0
+        atomic.check_folder_target(self.folder, is_separation_folder, "a separation folder")
         self.folder.mkdir(parents=True, exist_ok=True)
         manifest_path = self.folder / MANIFEST
         if manifest_path.exists():  # the folder is incomplete until the new manifest lands
@@ -327,16 +328,10 @@ GROWING_ROWS = "rows"
 
 
 def _write_json(path: Path, data: Any, *, durable: bool = False) -> None:
-    """Write ``data`` to ``path`` under a temporary name and rename it into place."""
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w") as fh:
-        fh.write(json.dumps(data, indent=2) + "\n")
-        if durable:
-            fh.flush()
-            os.fsync(fh.fileno())
-    os.replace(tmp, path)
-    if durable:
-        fsync_dir(path.parent)
+    """Write ``data`` to ``path`` atomically (:func:`common.atomic.write_text`).
+
+    ``durable=False`` for a folder synced and published as a whole (the module's rule)."""
+    atomic.write_text(path, json.dumps(data, indent=2) + "\n", durable=durable)
 
 
 def _band_name(y0: int) -> str:
@@ -418,11 +413,9 @@ class GrowingWriter(SeparationWriter):
         rows = self._check_band(band)
         band = {name: np.array(band[name], dtype=bool) for name in self.print_order}  # the thread's copy
         packed = np.stack([np.packbits(band[name], axis=1) for name in self.print_order])
-        path = self._rows / _band_name(y0)
-        tmp = path.with_name(path.name + ".tmp")
-        with open(tmp, "wb") as fh:
-            fh.write(memoryview(np.ascontiguousarray(packed)).cast("B"))
-        os.replace(tmp, path)
+        # Published for the reader at once; synced with the folder before job.json.
+        atomic.write_bytes(self._rows / _band_name(y0), memoryview(np.ascontiguousarray(packed)).cast("B"),
+                           durable=False)
         self._planes.put((band, y0, rows))
         self.rows_written += rows
 
@@ -442,8 +435,7 @@ class GrowingWriter(SeparationWriter):
     def _before_manifest(self) -> None:
         # The bands too: a complete growing folder is sent from them (no TIFF decoding), so
         # they must be as durable as the planes when job.json says complete.
-        _fsync_tree(self._rows)
-        _fsync_tree(self.folder)
+        atomic.fsync_tree(self.folder)
 
 
 class GrowingReader:
@@ -728,16 +720,31 @@ def iter_bands(source: SeparationFolder | Mapping[str, np.ndarray] | str | os.Pa
         yield y0, {name: plane[y0:y0 + rows] for name, plane in planes.items()}
 
 
+def is_separation_folder(folder: str | os.PathLike) -> bool:
+    """Whether ``folder`` is a separation folder this package wrote: complete (``job.json``)
+    or growing (``growing.json``), by its manifest's ``format``.
+
+    What :func:`replacing_folder` and :class:`SeparationWriter` may replace or write into;
+    a folder it does not recognise (a user's) is refused.
+    """
+    folder = Path(folder)
+    for name, fmt in ((MANIFEST, FORMAT), (GROWING_HEADER, GROWING_FORMAT)):
+        head = atomic.read_manifest(folder / name)
+        if isinstance(head, dict) and head.get("format") == fmt:
+            return True
+    return False
+
+
 @contextlib.contextmanager
 def replacing_folder(folder: str | os.PathLike, *, overwrite: bool = True) -> Iterator[Path]:
     """Yield a temporary folder beside ``folder``; move it to ``folder`` when the block succeeds.
 
-    Write a separation folder into the yielded path (it does not exist yet: a
-    :class:`SeparationWriter` creates it). When the block completes, every file and the
-    folder are fsynced, an existing ``folder`` is replaced and the parent directory is
-    fsynced, so a failure, an interrupt or a crash leaves either the previous folder,
-    untouched, or the whole new one, never a mix. On any exception the temporary folder is
-    removed.
+    :func:`common.atomic.replacing_folder` for separation folders: write one into the
+    yielded path (it does not exist yet: a :class:`SeparationWriter` creates it). A failure,
+    an interrupt or a crash leaves either the previous folder, untouched, or the whole new
+    one. An existing ``folder`` is replaced only if it is empty or a separation folder
+    (:func:`is_separation_folder`); anything else (a user's folder, a file, a device) is
+    refused with :class:`common.atomic.OutputError` naming it, before any work.
 
     Parameters
     ----------
@@ -746,63 +753,6 @@ def replacing_folder(folder: str | os.PathLike, *, overwrite: bool = True) -> It
     overwrite
         Replace an existing ``folder`` (else ``FileExistsError``, checked before any work).
     """
-    out = Path(folder)
-    if out.exists() and not overwrite:
-        raise FileExistsError(17, "already exists", str(out))
-    if out.exists() and not out.is_dir():
-        raise NotADirectoryError(20, "exists and is not a folder", str(out))
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".part", dir=out.parent))
-    try:
-        new = tmp / "job"
+    with atomic.replacing_folder(folder, ours=is_separation_folder, what="a separation folder",
+                                 overwrite=overwrite) as new:
         yield new
-        _fsync_tree(new)
-        old = tmp / "old"
-        if out.exists():  # two renames: the old folder is moved aside, never half-deleted in place
-            os.rename(out, old)
-        try:
-            os.rename(new, out)
-        except BaseException:
-            if old.exists() and not out.exists():
-                os.rename(old, out)
-            raise
-        fsync_dir(out.parent)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-
-
-def fsync_dir(path: str | os.PathLike) -> None:
-    """fsync a directory, making the renames, creations and deletions of its entries durable.
-
-    ``os.replace`` makes a rename atomic, not durable: until the directory itself is synced
-    a power cut may bring back the old entry (Linux ``fsync(2)``: "an explicit fsync() on a
-    file descriptor for the directory is also needed"). Used by :func:`replacing_folder`
-    and by whatever else renames complete files into place (the daemon's spool).
-
-    Parameters
-    ----------
-    path
-        The directory.
-
-    Raises
-    ------
-    OSError
-        ``path`` cannot be opened as a directory, or the sync failed (an I/O error).
-    """
-    fd = os.open(path, os.O_RDONLY | os.O_DIRECTORY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def _fsync_tree(folder: Path) -> None:
-    """fsync every file of ``folder`` and the folder itself (durable before the rename)."""
-    for entry in folder.iterdir():
-        if entry.is_file():
-            fd = os.open(entry, os.O_RDONLY)
-            try:
-                os.fsync(fd)
-            finally:
-                os.close(fd)
-    fsync_dir(folder)

@@ -58,6 +58,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from common import atomic
+
 __all__ = [
     "VIEWING_DISTANCE",
     "StackError",
@@ -78,6 +80,8 @@ __all__ = [
     "render_sheet",
     "write_animation",
     "render_folder",
+    "render_files",
+    "is_render_folder",
     "add_parser",
 ]
 
@@ -470,15 +474,9 @@ def write_animation(path: str | os.PathLike, coverage: NDArray, inkset, *, title
         frames.append(Image.fromarray(img))
     size = (max(f.width for f in frames), max(f.height for f in frames))
     frames = [f if f.size == size else _pad(f, size) for f in frames]
-    path = Path(path)
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
-    try:
+    with atomic.atomic_file(path) as tmp:
         frames[0].save(tmp, format="PNG", save_all=True, append_images=frames[1:],
                        duration=int(round(1000.0 / fps)), loop=0, optimize=True)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
     return len(frames)
 
 
@@ -520,6 +518,8 @@ def render_folder(folder: str | os.PathLike, out: str | os.PathLike, inkset, *, 
     from halftone.reconstruct import hvs_kernel
 
     folder, out = Path(folder), Path(out)
+    for name in render_files(prefix):  # before any work: never over a device, a FIFO, a folder
+        atomic.check_file_target(out / name)
     dots = read_dots(folder, inkset)
     h, w = dots.shape
     factor = max(1, -(-w // int(width)))
@@ -548,11 +548,22 @@ def render_folder(folder: str | os.PathLike, out: str | os.PathLike, inkset, *, 
               "composites": {inkset.names[int(k)]: round(float(c) / total, 6)
                              for k, c in zip(used, counts)},
               "files": files}
-    from printerd.proof import _atomic_write_text
-
     files["report"] = f"{prefix}.json"
-    _atomic_write_text(out / f"{prefix}.json", json.dumps(report, indent=2) + "\n")
+    atomic.write_text(out / f"{prefix}.json", json.dumps(report, indent=2) + "\n")
     return report
+
+
+def render_files(prefix: str = "render") -> tuple[str, str, str]:
+    """The files :func:`render_folder` writes: the sheet, the animation, the report."""
+    return f"{prefix}.png", f"{prefix}-sweep.png", f"{prefix}.json"
+
+
+def is_render_folder(folder: str | os.PathLike) -> bool:
+    """Whether ``folder`` holds a previous ``printerctl render``: its ``render.json`` lists
+    itself among the files. What ``--out`` may name when it is not empty."""
+    report = atomic.read_manifest(Path(folder) / "render.json")
+    return isinstance(report, dict) and isinstance(report.get("files"), dict) \
+        and report["files"].get("report") == "render.json"
 
 
 # ------------------------------------------------------------------------------ CLI
@@ -586,6 +597,9 @@ def _run(args: argparse.Namespace) -> int:
     if (folder / "printed").is_dir() and not (folder / "job.json").is_file():
         folder = folder / "printed"  # a demo document folder: its recording
     try:
+        # --out: missing, empty or a previous render; its files of their kind (before any work).
+        atomic.check_output_folder(args.out, is_render_folder, "a render folder (printerctl render's render.json)",
+                                   files=render_files())
         inkset = _inkset_for(folder, args.inkset)
         env = resolve_env(args.env) if args.env else None
         report = render_folder(folder, args.out, inkset, env=env, env_name=Path(args.env).stem if args.env else "",
@@ -593,6 +607,9 @@ def _run(args: argparse.Namespace) -> int:
     except (SeparationFolderError, StackError, InkSetError, EnvMapError, KeyError) as exc:
         print(f"printerctl render: error: {str(exc).strip(chr(39))}", file=sys.stderr)
         return 2
+    except atomic.OutputError as exc:  # an output not ours to replace: a failure, not bad input
+        print(f"printerctl render: error: {exc.filename}: {exc.strerror}", file=sys.stderr)
+        return 1
     except OSError as exc:
         print(f"printerctl render: error: {exc.filename or args.out}: {exc.strerror or exc}", file=sys.stderr)
         return 2

@@ -47,7 +47,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-__all__ = ["DEMO_DOCUMENTS", "run_demo", "add_parser"]
+from common import atomic
+
+__all__ = ["DEMO_DOCUMENTS", "run_demo", "add_parser", "check_demo_target", "is_demo_folder"]
 
 #: Documents of the demo: name -> (example function, keyword arguments). Resolutions are
 #: chosen so the whole run stays within three minutes on two cores.
@@ -202,27 +204,62 @@ def _stop(proc: subprocess.Popen, timeout: float = 30.0) -> None:
             proc.wait(10.0)
 
 
+def is_demo_folder(folder: str | os.PathLike) -> bool:
+    """Whether ``folder`` holds a previous demo: its ``report.json`` has the demo's
+    ``printer`` and ``documents``. What ``--out`` may name when it is not empty."""
+    report = atomic.read_manifest(Path(folder) / "report.json")
+    return isinstance(report, dict) and isinstance(report.get("printer"), dict) \
+        and isinstance(report.get("documents"), list)
+
+
+def check_demo_target(out: str | os.PathLike, documents: dict | None = None) -> None:
+    """Refuse, before the daemon starts, a ``--out`` that is not ours to write into.
+
+    ``out`` must be missing, empty or a previous demo (:func:`is_demo_folder`); the files
+    and folders it would replace (the reports, the documents, each document's proof,
+    recording and picture) must be absent or of their kind.
+
+    Raises
+    ------
+    common.atomic.OutputError
+        Naming the folder or file refused.
+    """
+    from halftone.folder import is_separation_folder
+    from printerd.proof import check_proof_target
+
+    from printerd.appearance import render_files
+
+    names = list(documents or DEMO_DOCUMENTS)
+    per_document = ["ink-placement.png", *render_files("printed")]
+    atomic.check_output_folder(
+        out, is_demo_folder, "a demo folder (printerd demo's report.json)",
+        files=["report.json", "report.md", *(f"documents/{n}.svbrdf" for n in names),
+               *(f"{n}/{f}" for n in names for f in per_document)],
+        folders=[(f"{n}/printed", is_separation_folder, "a separation folder") for n in names])
+    for name in names:
+        check_proof_target(Path(out) / name)
+
+
 def run_demo(out: str | os.PathLike, *, tty: bool = False, documents: dict | None = None) -> dict[str, Any]:
     """Run the demo into ``out`` (created); return the report (also ``out/report.json``)."""
     from gamut.document import examples, save
     from printerd.client import Client
-    from printerd.proof import ProofSettings, _atomic_write_text, make_proof
+    from printerd.proof import ProofSettings, make_proof
 
     t_start = time.monotonic()
     out = Path(out)
+    documents = documents or DEMO_DOCUMENTS
+    check_demo_target(out, documents)
     out.mkdir(parents=True, exist_ok=True)
     docs_dir = out / "documents"
     docs_dir.mkdir(exist_ok=True)
-    documents = documents or DEMO_DOCUMENTS
     timings: dict[str, float] = {}
 
     t0 = time.monotonic()
     paths: dict[str, Path] = {}
     for name, (fn, kw) in documents.items():
         paths[name] = docs_dir / f"{name}.svbrdf"
-        tmp_doc = docs_dir / f".{name}.{os.getpid()}.tmp.svbrdf"
-        save(getattr(examples, fn)(**kw), tmp_doc)
-        os.replace(tmp_doc, paths[name])
+        save(getattr(examples, fn)(**kw), paths[name])  # atomic (common.atomic)
     timings["write_documents"] = time.monotonic() - t0
 
     tmp = Path(tempfile.mkdtemp(prefix="printerd-demo-"))
@@ -293,8 +330,8 @@ def run_demo(out: str | os.PathLike, *, tty: bool = False, documents: dict | Non
         timings["total"] = time.monotonic() - t_start
 
     report = _collect(out, tmp, paths, watches, proofs, proof_errors, timings)
-    _atomic_write_text(out / "report.json", json.dumps(report, indent=2) + "\n")
-    _atomic_write_text(out / "report.md", _markdown(report))
+    atomic.write_text(out / "report.json", json.dumps(report, indent=2) + "\n")
+    atomic.write_text(out / "report.md", _markdown(report))
     if report["ok"]:
         shutil.rmtree(tmp, ignore_errors=True)
     else:
@@ -336,13 +373,15 @@ def _collect(out: Path, tmp: Path, paths: dict[str, Path], watches: dict[str, _J
         recorded = tmp / "printed" / f"job-{final.get('printed_job_id')}"
         same = None
         if final.get("state") == "completed" and recorded.is_dir():
+            from halftone.folder import is_separation_folder
+
             dest = out / name / "printed"
-            if dest.exists():
-                shutil.rmtree(dest)
             (out / name).mkdir(parents=True, exist_ok=True)
-            shutil.copytree(recorded, dest)
+            with atomic.replacing_folder(dest, ours=is_separation_folder, what="a separation folder") as new:
+                shutil.copytree(recorded, new)
             if (dest / "page.png").is_file():  # the simulator's picture: where each ink landed
-                shutil.copy2(dest / "page.png", out / name / "ink-placement.png")
+                with atomic.atomic_file(out / name / "ink-placement.png") as picture:
+                    shutil.copyfile(dest / "page.png", picture)
                 entry["ink_placement"] = f"{name}/ink-placement.png"
             try:  # how the printed page looks: rendered here, from the recorded dots
                 from printerd import appearance, pipeline
@@ -400,13 +439,21 @@ def _markdown(report: dict[str, Any]) -> str:
 
 
 def _main(args: argparse.Namespace) -> int:
-    out = args.out.resolve()
     try:
+        check_demo_target(args.out)  # the path as given, so the message names it
+        out = args.out.resolve()
         out.mkdir(parents=True, exist_ok=True)
+    except atomic.OutputError as exc:  # refused before the daemon started: nothing written
+        print(f"printerd demo: error: {exc.filename}: {exc.strerror}", file=sys.stderr)
+        return 1
     except OSError as exc:
         print(f"printerd demo: error: --out {args.out}: {exc.strerror or exc}", file=sys.stderr)
         return 2
-    report = run_demo(out, tty=sys.stdout.isatty())
+    try:
+        report = run_demo(out, tty=sys.stdout.isatty())
+    except atomic.OutputError as exc:
+        print(f"printerd demo: error: {exc.filename}: {exc.strerror}", file=sys.stderr)
+        return 1
     for d in report["documents"]:
         if d["state"] != "completed" or d.get("printed_equals_proof") is not True:
             print(f"printerd demo: {d['name']}: job {d['state']}: {d.get('message') or d.get('proof_error') or ''}"

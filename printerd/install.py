@@ -29,6 +29,8 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+from common import atomic
+
 __all__ = ["UNIT_FILES", "KEEP_IF_PRESENT", "InstallItem", "units_dir", "printerd_command", "exec_start_line", "plan", "add_parser"]
 
 #: source file in ``systemd/`` -> destination relative to the target root
@@ -211,6 +213,11 @@ def _install_units(args: argparse.Namespace) -> int:
               "anyway, for a staging root)", file=sys.stderr)
         return 1
     for item in items:
+        try:  # a device, a FIFO or a folder where a unit goes is never read or replaced
+            atomic.check_file_target(item.destination)
+        except atomic.OutputError as exc:
+            print(f"printerd install-units: {exc.filename}: {exc.strerror}", file=sys.stderr)
+            return 1
         old = item.destination.read_text(encoding="utf-8") if item.destination.is_file() else None
         if old is not None and old != item.text and item.source.name in KEEP_IF_PRESENT:
             print(f"kept {item.destination} (yours; the shipped one is {item.source})")
@@ -219,10 +226,9 @@ def _install_units(args: argparse.Namespace) -> int:
         if not args.dry_run and old != item.text:
             try:
                 item.destination.parent.mkdir(parents=True, exist_ok=True, mode=0o755)
-                tmp = item.destination.with_name(item.destination.name + ".tmp")
-                tmp.write_text(item.text, encoding="utf-8")
-                tmp.chmod(0o644)
-                tmp.replace(item.destination)
+                with atomic.atomic_file(item.destination) as tmp:
+                    tmp.write_text(item.text, encoding="utf-8")
+                    tmp.chmod(0o644)  # read by systemd whatever the installing shell's umask
             except OSError as exc:
                 print(f"printerd install-units: cannot write {item.destination}: {exc.strerror or exc}"
                       + (" (run as root, or pass --prefix DIR)" if isinstance(exc, PermissionError) else ""),

@@ -46,6 +46,8 @@ from typing import TYPE_CHECKING, Any, Protocol, Union
 
 import numpy as np
 
+from common.atomic import check_folder_target
+
 if TYPE_CHECKING:  # the heavy imports happen when a stage runs, not on import
     from devices.driver import JobResult, Printer
     from gamut.inks import InkSet
@@ -404,7 +406,8 @@ def halftone_to_folder(mapped: Mapped, inkset: "InkSet | str", out_dir: str | os
     progress, cancel
         See the module docstring; checked after each band.
     overwrite : bool
-        Replace an existing ``out_dir`` (default: ``FileExistsError``).
+        Replace an existing ``out_dir`` (default: ``FileExistsError``); only an empty folder
+        or a separation folder is ever replaced (else :class:`common.atomic.OutputError`).
     growing : bool
         Write a growing folder in place (see above).
 
@@ -424,6 +427,8 @@ def halftone_to_folder(mapped: Mapped, inkset: "InkSet | str", out_dir: str | os
     out = Path(out_dir)
     if out.exists() and not overwrite:
         raise FileExistsError(f"{out}: already exists")
+    # Only a previous separation folder (or an empty one) is replaced, never a user's.
+    check_folder_target(out, halftone.is_separation_folder, "a separation folder")
     shape = halftone.printer_shape(mapped.shape, mapped.ppi, float(dpi))
     n_bands = -(-shape[0] // settings.band_rows)
     meta = {"inkset": getattr(inks, "name", ""), "mapping": mapped.settings.as_dict(),

@@ -24,8 +24,10 @@ of the embedded default printer, and writes into ``DIR``:
 Pictures are made from the document reduced to at most ``--proof-width`` pixels across by
 area averaging (rendering is linear in the curves, so this is the exact box filter), and
 the Delta E map is measured on that reduced grid. Every file is written under a temporary
-name and renamed into place, so ``DIR`` never holds a half-written file. A progress bar is
-shown when stdout is a terminal.
+name and renamed into place (:mod:`common.atomic`), so ``DIR`` never holds a half-written
+file; ``DIR`` must be missing, empty or a previous proof, and is checked with every file it
+would replace before any work (:func:`check_proof_target`). A progress bar is shown when
+stdout is a terminal.
 """
 
 from __future__ import annotations
@@ -40,7 +42,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-__all__ = ["ProofSettings", "ProofResult", "make_proof", "add_parser", "DEFAULT_DPI", "DEFAULT_INKSET"]
+from common import atomic
+
+__all__ = ["ProofSettings", "ProofResult", "make_proof", "add_parser", "check_proof_target", "is_proof_folder",
+           "PROOF_FILES", "DEFAULT_DPI", "DEFAULT_INKSET"]
 
 #: The embedded default printer's ink set and resolution (``printerd serve`` without a config).
 DEFAULT_INKSET = "alps-reference"
@@ -72,17 +77,35 @@ class ProofResult:
     files: dict[str, Path] = field(default_factory=dict)
 
 
-def _atomic_write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with open(tmp, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+#: The files :func:`make_proof` writes into its folder (``separations/`` besides).
+PROOF_FILES = ("proof.png", "delta-e.png", "report.json", "report.md")
+
+
+def is_proof_folder(folder: str | os.PathLike) -> bool:
+    """Whether ``folder`` holds a proof :func:`make_proof` wrote: its ``report.json`` lists
+    itself among the proof's files. What ``--out`` may name when it is not empty."""
+    report = atomic.read_manifest(Path(folder) / "report.json")
+    return isinstance(report, dict) and isinstance(report.get("files"), dict) \
+        and report["files"].get("report_json") == "report.json"
+
+
+def check_proof_target(out: str | os.PathLike) -> None:
+    """Refuse, before any work, a ``--out`` that is not ours to write into.
+
+    ``out`` must be missing, empty or a previous proof (:func:`is_proof_folder`); each file
+    the proof replaces must be a regular file or absent, and ``separations/`` a separation
+    folder or absent (:func:`common.atomic.check_output_folder`).
+
+    Raises
+    ------
+    common.atomic.OutputError
+        Naming the folder or file refused.
+    """
+    from halftone.folder import is_separation_folder
+
+    atomic.check_output_folder(out, is_proof_folder, "a proof folder (printerctl proof's report.json)",
+                               files=PROOF_FILES,
+                               folders=[("separations", is_separation_folder, "a separation folder")])
 
 
 def reduced_curves(doc, factor: int):
@@ -120,6 +143,8 @@ def make_proof(document: str | os.PathLike, out: str | os.PathLike, settings: Pr
     ------
     gamut.document.DocumentError
         A bad document (one line naming the file and the problem).
+    common.atomic.OutputError
+        ``out`` is not ours to write into (:func:`check_proof_target`), before any work.
     OSError
         ``out`` cannot be created or written.
     """
@@ -140,6 +165,7 @@ def make_proof(document: str | os.PathLike, out: str | os.PathLike, settings: Pr
     t0 = time.perf_counter()
     info = pipeline.check_document(src)  # a bad document fails before anything is written
     timings["validate"] = time.perf_counter() - t0
+    check_proof_target(out)  # so does an output that is not ours
     out.mkdir(parents=True, exist_ok=True)
     report_cb("validating", 1.0, f"{info.get('width')}x{info.get('height')} pixels")
 
@@ -253,8 +279,8 @@ def make_proof(document: str | os.PathLike, out: str | os.PathLike, settings: Pr
     files["report_json"] = out / "report.json"
     files["report_md"] = out / "report.md"
     report["files"].update(report_json="report.json", report_md="report.md")
-    _atomic_write_text(out / "report.json", json.dumps(report, indent=2) + "\n")
-    _atomic_write_text(out / "report.md", report_markdown(report, title=name))
+    atomic.write_text(out / "report.json", json.dumps(report, indent=2) + "\n")
+    atomic.write_text(out / "report.md", report_markdown(report, title=name))
     return ProofResult(out, report, files)
 
 
@@ -492,6 +518,9 @@ def _proof(args: argparse.Namespace) -> int:
         raise _BadInput(f"--inkset {args.inkset}: {exc}") from None
     except ValueError as exc:  # settings the mapping refuses (more clusters than pixels, ...)
         raise _BadInput(str(exc)) from None
+    except atomic.OutputError as exc:  # an output not ours to replace: a failure, not bad input
+        print(f"printerctl proof: error: {exc.filename}: {exc.strerror}", file=sys.stderr)
+        return 1
     except OSError as exc:
         raise _BadInput(f"{exc.filename or args.out}: {exc.strerror or exc}") from None
     if args.json:

@@ -31,7 +31,7 @@ from devices.messages import (
     StatusEvent, StatusQuery, StatusReply,
 )
 from devices.transport import Transport
-from halftone.folder import PHYSICAL_INKS, write_separations
+from halftone.folder import PHYSICAL_INKS, replacing_folder, write_separations
 
 from .faults import DelayedTransport, FaultAt, Faults, LineFaultTransport
 from .render import write_png
@@ -467,12 +467,17 @@ class SimPrinter:
         if not complete:
             metadata["error"] = job.error.name
             metadata["rows_printed"] = {p.ink: p.printed for p in job.passes}
+        out = Path(folder) / name
         try:
-            out = write_separations(planes, Path(folder) / name, dpi=(b.dpi_x, b.dpi_y),
-                                    print_order=[p.ink for p in job.passes], metadata=metadata)
-            write_png(out / "page.png", planes, [p.ink for p in job.passes])
+            # Whole or not at all; a previous recording of that name is replaced, a folder
+            # of someone else's is refused (OutputError) and left as it was.
+            with replacing_folder(out) as new:
+                write_separations(planes, new, dpi=(b.dpi_x, b.dpi_y),
+                                  print_order=[p.ink for p in job.passes], metadata=metadata)
+                write_png(new / "page.png", planes, [p.ink for p in job.passes])
         except (OSError, ValueError) as exc:
-            log.error("recording job %d failed: %s", b.job_id, exc)
+            detail = f"{exc.filename}: {exc.strerror}" if isinstance(exc, OSError) and exc.filename else exc
+            log.error("recording job %d failed: %s", b.job_id, detail)
             return
         self.recorded.append(out)
 

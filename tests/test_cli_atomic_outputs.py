@@ -128,18 +128,18 @@ def test_inks_import_of_a_bad_table_leaves_the_previous_manifest(tmp_path):
     assert _leftovers(tmp_path, {"printer.json", "bad.csv"}) == []
 
 
-def test_atomic_output_keeps_the_old_file_when_the_writer_fails(tmp_path):
-    from gamut.cli import atomic_output
+def test_atomic_file_keeps_the_old_file_when_the_writer_fails(tmp_path):
+    from common.atomic import atomic_file
 
     target = tmp_path / "figure.png"
     target.write_bytes(b"old figure")
     with pytest.raises(KeyboardInterrupt):
-        with atomic_output(target) as tmp:
+        with atomic_file(target) as tmp:
             assert tmp.suffix == ".png" and tmp.parent == tmp_path
             tmp.write_bytes(b"half a fig")
             raise KeyboardInterrupt
     assert target.read_bytes() == b"old figure"
     assert _leftovers(tmp_path, {"figure.png"}) == []
-    with atomic_output(target) as tmp:
+    with atomic_file(target) as tmp:
         tmp.write_bytes(b"new figure")
     assert target.read_bytes() == b"new figure"

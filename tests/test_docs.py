@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-PACKAGES = ("gamut", "halftone", "devices", "sim", "printerd", "benchmarks")
+PACKAGES = ("common", "gamut", "halftone", "devices", "sim", "printerd", "benchmarks")
 DOCS = sorted([ROOT / "README.md", *(ROOT / "docs").glob("*.md")])
 
 _LINK = re.compile(r"(?<!!)\[[^\]]*\]\(([^)\s]+)\)")

@@ -23,11 +23,12 @@ import os
 import shutil
 import stat
 import struct
-import tempfile
 import zipfile
 import zlib
 from collections.abc import Iterable
 from pathlib import Path
+
+from common.atomic import atomic_file
 
 from .errors import DocumentError
 from .schema import MANIFEST_MEMBER, MAX_MANIFEST_BYTES, check_member_name
@@ -239,35 +240,19 @@ def write_archive(path: str | os.PathLike, members: Iterable[tuple[str, bytes | 
         On an unsafe or duplicate member name.
     """
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=".svbrdf-", dir=path.parent if str(path.parent) else ".")
-    os.close(fd)
     seen: set[str] = set()
-    try:
-        with zipfile.ZipFile(tmp, "w", allowZip64=True) as zf:
-            for name, content in members:
-                check_member_name(name)
-                if name.casefold() in seen:
-                    raise ValueError(f"duplicate archive member {name!r}")
-                seen.add(name.casefold())
-                stored = name.lower().endswith((".exr", ".png", ".tif", ".tiff"))
-                method = zipfile.ZIP_STORED if stored else zipfile.ZIP_DEFLATED
-                if isinstance(content, Path):
-                    info = zipfile.ZipInfo(name, date_time=(1980, 1, 1, 0, 0, 0))
-                    info.compress_type = method
-                    info.external_attr = 0o644 << 16
-                    with open(content, "rb") as src, zf.open(info, "w", force_zip64=True) as dst:
-                        shutil.copyfileobj(src, dst, _CHUNK)
-                else:
-                    info = zipfile.ZipInfo(name, date_time=(1980, 1, 1, 0, 0, 0))
-                    info.compress_type = method
-                    info.external_attr = 0o644 << 16
-                    zf.writestr(info, content)
-        # mkstemp makes the file private (0600); a document is an ordinary file: honour umask.
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_file(path) as tmp, zipfile.ZipFile(tmp, "w", allowZip64=True) as zf:
+        for name, content in members:
+            check_member_name(name)
+            if name.casefold() in seen:
+                raise ValueError(f"duplicate archive member {name!r}")
+            seen.add(name.casefold())
+            stored = name.lower().endswith((".exr", ".png", ".tif", ".tiff"))
+            info = zipfile.ZipInfo(name, date_time=(1980, 1, 1, 0, 0, 0))
+            info.compress_type = zipfile.ZIP_STORED if stored else zipfile.ZIP_DEFLATED
+            info.external_attr = 0o644 << 16
+            if isinstance(content, Path):
+                with open(content, "rb") as src, zf.open(info, "w", force_zip64=True) as dst:
+                    shutil.copyfileobj(src, dst, _CHUNK)
+            else:
+                zf.writestr(info, content)

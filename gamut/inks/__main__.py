@@ -17,6 +17,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from common.atomic import check_file_target
+
 from ..cli import ArgumentParser, check_distinct_output, run_command
 from . import SHIPPED_DIR, InkSetError, available_inksets, load_inkset, read_measured_csv, save_inkset
 from .model import REFERENCE_NAME, build_reference_inkset
@@ -45,6 +47,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     if args.command == "regenerate":
+        check_file_target(args.out)  # before the model runs
         out = save_inkset(build_reference_inkset(), args.out)
         print(f"wrote {out.name} ({len(build_reference_inkset())} composites)")
     elif args.command == "list":
@@ -65,6 +68,7 @@ def _run(args: argparse.Namespace) -> int:
         # The output replaces nothing until it is complete; and it must not be the measured
         # input itself (the resampled manifest would overwrite the measurements).
         check_distinct_output([args.csv], args.out)
+        check_file_target(args.out)
         out = save_inkset(read_measured_csv(args.csv), args.out)
         print(f"wrote {out.name}")
     return 0

@@ -52,7 +52,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..cli import atomic_output
+from common.atomic import atomic_file, check_file_target
 from ..reflectance import N_THETA, _check_n_theta, theta_h_midpoints
 
 __all__ = [
@@ -606,6 +606,9 @@ def write_inkset(inkset: InkSet, path: str | Path, curves: str = "inline") -> Pa
     path = Path(path)
     if curves not in ("inline", "npz"):
         raise ValueError(f"curves must be 'inline' or 'npz', got {curves!r}")
+    check_file_target(path)  # before the companion: both are written or neither
+    if curves == "npz":
+        check_file_target(path.with_suffix(".npz"))
     head = {
         "format": FORMAT_NAME,
         "version": FORMAT_VERSION,
@@ -619,7 +622,7 @@ def write_inkset(inkset: InkSet, path: str | Path, curves: str = "inline") -> Pa
         lines.append(f"  {json.dumps(k)}: {json.dumps(v)},")
     if curves == "npz":
         npz = path.with_suffix(".npz")
-        with atomic_output(npz) as tmp:  # the name keeps .npz: savez adds none
+        with atomic_file(npz) as tmp:  # the name keeps .npz: savez adds none
             np.savez_compressed(tmp, curves=inkset.curves)
         lines.append(f'  "curves": {json.dumps({"file": npz.name, "array": "curves"})},')
     lines.append('  "physical_inks": [')
@@ -637,6 +640,6 @@ def write_inkset(inkset: InkSet, path: str | Path, curves: str = "inline") -> Pa
     lines.append(",\n".join(entries))
     lines.append("  ]")
     lines.append("}")
-    with atomic_output(path) as tmp:  # a failure leaves a previous manifest as it was
+    with atomic_file(path) as tmp:  # a failure leaves a previous manifest as it was
         tmp.write_text("\n".join(lines) + "\n", encoding="utf-8")
     return path

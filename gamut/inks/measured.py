@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..cli import atomic_output
+from common.atomic import atomic_file
 from ..reflectance import N_THETA
 from .format import InkSet, InkSetError, PhysicalInk, read_inkset_text, resample_samples
 from .model import PHYSICAL_INKS
@@ -142,7 +142,7 @@ def write_measured_csv(inkset: InkSet, path: str | Path, theta_h_deg: Sequence[f
     path = Path(path)
     mids = np.degrees(theta_h_midpoints(inkset.n_theta))
     angles = mids if theta_h_deg is None else np.asarray(theta_h_deg, dtype=np.float64)
-    with atomic_output(path) as tmp, tmp.open("w", newline="", encoding="utf-8") as fh:
+    with atomic_file(path) as tmp, tmp.open("w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh, lineterminator="\n")
         w.writerow(CSV_COLUMNS)
         for name, stack, curve in zip(inkset.names, inkset.stacks, inkset.curves):

@@ -3,21 +3,22 @@
 Directory: ``$PRINTERD_CACHE``, else ``$XDG_CACHE_HOME/printerd``, else ``~/.cache/printerd``.
 Each entry is an ``.npz`` holding the array and the SHA-256 of its bytes; a file that cannot
 be read, has the wrong shape, or whose checksum does not match is treated as absent (and then
-rebuilt and replaced by the caller), never trusted. Writes go to a temporary file in the same
-directory followed by :func:`os.replace`, so a reader never sees a half-written file.
+rebuilt and replaced by the caller), never trusted. Entries are written with
+:func:`common.atomic.atomic_file`, so a reader never sees a half-written file.
 """
 
 from __future__ import annotations
 
 import hashlib
 import os
-import tempfile
 import warnings
 import zipfile
 from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
+
+from common.atomic import atomic_file
 
 __all__ = ["cache_dir", "load_array", "save_array"]
 
@@ -59,19 +60,8 @@ def save_array(path: Path, arr: NDArray[np.float64]) -> bool:
     arr = np.ascontiguousarray(arr, dtype=np.float64)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-        try:
-            with os.fdopen(fd, "wb") as fh:
-                np.savez(fh, array=arr, sha256=np.array(_digest(arr)))
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            try:
-                os.unlink(tmp)
-            except OSError:
-                pass
-            raise
+        with atomic_file(path) as tmp, open(tmp, "wb") as fh:
+            np.savez(fh, array=arr, sha256=np.array(_digest(arr)))
     except OSError as exc:
         warnings.warn(f"could not write cache file {path.name}: {exc}", RuntimeWarning, stacklevel=3)
         return False

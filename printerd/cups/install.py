@@ -23,10 +23,10 @@ import os
 import shutil
 import subprocess
 import sys
-import tempfile
 import zipfile
 from pathlib import Path
 
+from common import atomic
 from printerd.cups.backend import SCHEME, device_uri
 
 __all__ = ["BACKEND_MODULES", "InstallError", "MIME_FILES", "backend_script", "default_serverbin", "default_serverroot",
@@ -121,7 +121,14 @@ def backend_script(python: str, socket: str | None) -> bytes:
 
 
 def _write_file(path: Path, data: bytes, mode: int) -> bool:
-    """Write ``path`` atomically with ``mode`` (owned by root when we are); False if unchanged."""
+    """Write ``path`` atomically with ``mode`` (owned by root when we are); False if unchanged.
+
+    A destination that is not a regular file (a device, a FIFO, a folder) is refused, never
+    read or replaced (:func:`common.atomic.check_file_target`)."""
+    try:
+        atomic.check_file_target(path)
+    except atomic.OutputError as exc:
+        raise InstallError(f"{exc.filename}: {exc.strerror}") from None
     try:
         if path.read_bytes() == data and (path.stat().st_mode & 0o7777) == mode:
             return False
@@ -130,20 +137,13 @@ def _write_file(path: Path, data: bytes, mode: int) -> bool:
     if not path.parent.is_dir():
         raise InstallError(f"{path.parent} is not a folder: is CUPS installed there? (see --serverbin, --serverroot)")
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}-", dir=path.parent)
-    except OSError as exc:
+        with atomic.atomic_file(path) as tmp:
+            tmp.write_bytes(data)
+            os.chmod(tmp, mode)  # the file's own mode (a backend is 0700 or 0755), not the umask's
+            if os.geteuid() == 0:
+                os.chown(tmp, 0, 0)
+    except atomic.OutputError as exc:
         raise InstallError(f"cannot write in {path.parent}: {exc.strerror} (run as root)") from None
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.chmod(tmp, mode)
-        if os.geteuid() == 0:
-            os.chown(tmp, 0, 0)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
     return True
 
 

@@ -40,7 +40,7 @@ import shutil
 import tempfile
 from pathlib import Path
 
-from halftone.folder import fsync_dir
+from common.atomic import fsync_dir
 
 __all__ = ["Spool", "SpoolError", "SpoolBusy", "MARKER", "LOCK_FILE", "RESERVE_BYTES"]
 
