@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from printerd.daemon.config import ConfigError, default_config, load_config, parse_config
+from printerd.daemon.config import ConfigError, check_settings, default_config, load_config, parse_config
 
 EXAMPLE = '''
 spool = "/var/spool/printerd"
@@ -90,7 +90,7 @@ def test_bad_config_is_one_line_naming_file_and_key(tmp_path, text, needle):
     path = tmp_path / "printerd.toml"
     path.write_text(text)
     with pytest.raises(ConfigError) as info:
-        load_config(path)
+        check_settings(load_config(path))  # the daemon runs both before it accepts a config
     message = str(info.value)
     assert "\n" not in message and str(path) in message and needle in message
 

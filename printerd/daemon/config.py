@@ -1,11 +1,14 @@
 """The daemon's TOML config (``printerd serve --config FILE``) and its embedded default.
 
 Every key, its type and its default is listed in ``docs/daemon.md``; :func:`load_config`
-refuses unknown keys, wrong types and values no job could use (an unknown mapping or
-halftone method, metric or resampling, a keyword the method does not take, a missing ink
-set, a limit on an ink the printer does not have, a group the system does not have) with
-one line naming the file and the key, so a typo never silently falls back to a default nor
-fails the jobs later. The file is read bounded (:data:`MAX_CONFIG_BYTES`). Without a file, :func:`default_config` runs one
+refuses unknown keys, wrong types and values out of range with one line naming the file and
+the key, so a typo never silently falls back to a default. :func:`check_settings` is the
+second half, the checks that need the pipeline's libraries (numba, CasADi): an unknown
+mapping or halftone method, metric or resampling, a keyword the method does not take, a
+negative seed, a missing ink set, a limit on an ink the printer does not have. The daemon
+runs it in a worker process at start (they load those libraries anyway; its own process
+stays without them) and in its reload thread on SIGHUP, so no value that would fail every
+job is accepted. The file is read bounded (:data:`MAX_CONFIG_BYTES`). Without a file, :func:`default_config` runs one
 simulated printer with the spool and socket under ``$XDG_RUNTIME_DIR/printerd`` (or a
 per-user folder in the temporary directory when that is unset).
 """
@@ -26,7 +29,7 @@ from typing import Any
 from printerd.pipeline import HalftoneSettings, MapSettings, load_inkset
 
 __all__ = ["Config", "PrinterConfig", "ConfigError", "load_config", "default_config", "parse_config",
-           "runtime_dir", "MAX_CONFIG_BYTES"]
+           "runtime_dir", "check_settings", "MAX_CONFIG_BYTES"]
 
 #: The largest config file read (a config is a few kilobytes; this bounds a wrong path such
 #: as a symlink to ``/dev/zero``).
@@ -295,9 +298,7 @@ def _mapping(t: _Table, base: MapSettings) -> MapSettings:
     if clusters < 1:
         raise t.error("clusters", "must be a positive integer")
     t.finish()
-    settings = MapSettings(method, metric, clusters, seed, tuple(sorted(params.items())))
-    _settings_check(t, settings.check)
-    return settings
+    return MapSettings(method, metric, clusters, seed, tuple(sorted(params.items())))
 
 
 def _halftone(t: _Table, base: HalftoneSettings) -> HalftoneSettings:
@@ -311,9 +312,7 @@ def _halftone(t: _Table, base: HalftoneSettings) -> HalftoneSettings:
         if isinstance(cap, bool) or not isinstance(cap, (int, float)) or not 0 < cap <= 1:
             raise t.error(f"limits.{ink}", f"must be a coverage in (0, 1], got {cap!r}")
     t.finish()
-    settings = HalftoneSettings(method, band_rows, resample, tuple(sorted((k, float(v)) for k, v in limits.items())))
-    _settings_check(t, settings.check)
-    return settings
+    return HalftoneSettings(method, band_rows, resample, tuple(sorted((k, float(v)) for k, v in limits.items())))
 
 
 def _listen(t: _Table, name: str) -> tuple[tuple[str, int], ...]:
@@ -364,17 +363,31 @@ def _workers(top: _Table) -> tuple[int, str | None, str, int]:
     return processes, dask, fallback, swath_rows
 
 
-def _check_inkset(pc: PrinterConfig, halftone: HalftoneSettings, source: str) -> None:
-    """Printer ``pc``'s ink set loads, and its halftone limits name inks of it."""
-    t = _Table({}, f"printers.{pc.name}", source)
-    try:
-        inks = load_inkset(pc.inkset)
-    except KeyError as exc:
-        raise t.error("inkset", str(exc.args[0]) if exc.args else repr(pc.inkset)) from None
-    except (OSError, ValueError) as exc:
-        raise t.error("inkset", " ".join(str(exc).split())) from None
-    where = _Table({}, f"printers.{pc.name}.halftone" if pc.halftone is not None else "halftone", source)
-    _settings_check(where, (pc.halftone or halftone).check, inks)
+def check_settings(config: Config) -> None:
+    """The checks of a config that need the pipeline's libraries (see the module docstring).
+
+    Raises
+    ------
+    ConfigError
+        One line naming the file and the key (``mapping.method``,
+        ``printers.NAME.halftone.limits.INK``, ``printers.NAME.inkset``, ...).
+    """
+    source = config.source
+    _settings_check(_Table({}, "mapping", source), config.mapping.check)
+    _settings_check(_Table({}, "halftone", source), config.halftone.check)
+    for pc in config.printers:
+        if pc.mapping is not None:
+            _settings_check(_Table({}, f"printers.{pc.name}.mapping", source), pc.mapping.check)
+        t = _Table({}, f"printers.{pc.name}", source)
+        try:
+            inks = load_inkset(pc.inkset)
+        except KeyError as exc:
+            raise t.error("inkset", str(exc.args[0]) if exc.args else repr(pc.inkset)) from None
+        except (OSError, ValueError) as exc:
+            raise t.error("inkset", " ".join(str(exc).split())) from None
+        # the limits apply to this printer's inks
+        where = _Table({}, f"printers.{pc.name}.halftone" if pc.halftone is not None else "halftone", source)
+        _settings_check(where, config.halftone_for(pc).check, inks)
 
 
 def parse_config(data: dict[str, Any], source: str = "<config>", base_dir: Path | None = None) -> Config:
@@ -432,8 +445,6 @@ def parse_config(data: dict[str, Any], source: str = "<config>", base_dir: Path 
                                       auto_resume, pm, ph))
     if not printers:
         printers = list(default.printers)
-    for pc in printers:  # each printer's ink set, and the ink limits its jobs get against its inks
-        _check_inkset(pc, halftone, source)
     workers, dask, fallback, swath_rows = _workers(top)
     cfg = Config(
         printers=tuple(printers), spool=spool, socket=socket,

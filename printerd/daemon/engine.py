@@ -188,6 +188,9 @@ class Engine:
         self.executor.start()
         for pc in self.config.printers:
             self._start_runner(pc)
+        # The settings' checks that need the pipeline's libraries, in a worker that has them
+        # loaded, while the printers connect (ConfigError: serve stops and exits 2).
+        self.executor.check_settings(self.config)
         self._scheduler = threading.Thread(target=self._schedule, name="printerd-scheduler", daemon=True)
         self._scheduler.start()
         self._accepting = True

@@ -126,6 +126,13 @@ class Executor(abc.ABC):
             Nothing can run now (the job stays pending, with the reason).
         """
 
+    def check_settings(self, config: Any) -> None:
+        """Check ``config``'s settings (:func:`printerd.daemon.config.check_settings`, raising
+        its ConfigError) where the pipeline's libraries are loaded; by default here."""
+        from .config import check_settings
+
+        check_settings(config)
+
     @abc.abstractmethod
     def describe(self) -> dict[str, Any]:
         """``{"kind", "state", "workers": [...], "message", ...}`` for ``GET /v1/status``."""
@@ -184,6 +191,16 @@ class LocalExecutor(Executor):
         except (BrokenProcessPool, RuntimeError) as exc:
             raise ExecutorUnavailable(f"no worker process: {exc}") from None
         return _relay(inner, self.pool.reset)
+
+    def check_settings(self, config: Any) -> None:
+        """In a worker process (it has imported the pipeline already; the daemon has not)."""
+        from .config import check_settings
+
+        try:
+            future = self.pool.submit(check_settings, config)
+            future.result(timeout=600)
+        except (BrokenProcessPool, CancelledError, RuntimeError, TimeoutError):
+            super().check_settings(config)  # no worker to ask: here
 
     def processes(self) -> list[Any]:
         """The live worker processes (``multiprocessing.Process``)."""

@@ -24,7 +24,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from .config import Config, ConfigError, load_config
+from .config import Config, ConfigError, check_settings, load_config
 from .journal import JournalError
 from .spool import SpoolError
 
@@ -108,6 +108,9 @@ def _main(args: argparse.Namespace) -> int:
     except (SpoolError, JournalError) as exc:  # a spool or journal the daemon must not use: one line
         print(f"printerd serve: error: {exc}", file=sys.stderr)
         return 1
+    except ConfigError as exc:  # a setting no job could use (check_settings, at the engine's start)
+        print(f"printerd serve: error: {exc}", file=sys.stderr)
+        return 2
 
 
 def status_line(status: dict) -> str:
@@ -144,7 +147,13 @@ async def serve(config: Config, *, config_path: Path | None = None, drain_timeou
     activated = manager.listen_socket(config)
     loop = asyncio.get_running_loop()
     engine = Engine(config)
-    await asyncio.to_thread(engine.start)
+    try:
+        await asyncio.to_thread(engine.start)
+    except BaseException:
+        # a setting refused (or any failure) once the printer threads run: they finish
+        # starting their simulators before those are stopped
+        await asyncio.to_thread(engine.stop, True, 30.0)
+        raise
     server = ipp = None
     try:
         try:
@@ -174,6 +183,7 @@ async def serve(config: Config, *, config_path: Path | None = None, drain_timeou
                 return
             try:
                 new = await asyncio.to_thread(load_config, config_path)
+                await asyncio.to_thread(check_settings, new)  # here: a worker may be busy for minutes
                 await asyncio.to_thread(engine.reload, new)
             except (ConfigError, OSError, ValueError) as exc:
                 log.error("reload failed, keeping the running config: %s", exc)
