@@ -131,9 +131,7 @@ def test_figure5_crossover_on_the_merl_metals(merl_dir, envmap_dir):
     for material in FIGURE5_METALS:
         rho = read_merl_slice(merl_dir / f"{material}.slice")
         by_f, by_point = (np.tensordot(_weights(rho, inks, m), inks.curves, axes=1) for m in (one_over_f, point))
-
-        def nearer(metric):
-            return "1/f" if metric.distance(by_f, rho) < metric.distance(by_point, rho) else "point"
-        seen = {name: nearer(m) for name, m in (("1/f", one_over_f), ("uffizi", env["uffizi"]),
-                                                 ("point", point), ("grace", env["grace"]))}
+        lights = {"1/f": one_over_f, "uffizi": env["uffizi"], "point": point, "grace": env["grace"]}
+        seen = {name: "1/f" if m.distance(by_f, rho) < m.distance(by_point, rho) else "point"
+                for name, m in lights.items()}
         assert seen == {"1/f": "1/f", "uffizi": "1/f", "point": "point", "grace": "point"}, (material, seen)
