@@ -320,7 +320,7 @@ def restricted_sheet(number: int, size: int = 32, seed: int = 0) -> FigureSheet:
              f"{_params_note(PAPER_CLUSTER_PARAMS[number])}."]
     if number == 11:
         notes.append("On the paper's gamut clipping keeps most of the paper's stripes' contrast; the stand-in's "
-                     "sharp metals (GGX 0.15, F0 1.0 / 0.7 / 0.4) clip towards one darkened silver.")
+                     "sharp metals (GGX 0.15, F0 1.0 / 0.7 / 0.4) clip to nearly one mix of silver foil and white.")
     if number == 13:  # the ground the target keeps black: does the mapping keep it?
         notes.append("\u0394E on the black ground: clip {:.1f}, cluster {:.1f}, paper's {:.1f}.".format(
             *(measures[m]["region_delta_e"]["black"] for m in ("clip", "cluster", "cluster-paper"))))

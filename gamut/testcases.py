@@ -248,7 +248,8 @@ def figure10_case(width: int = 64, height: int = 64, seed: int = 0, n_theta: int
 #: Figure 11's stripe materials: ``"paper"``, red, blue and gloss plastics (on the paper's gamut
 #: clipping keeps 97 % of their contrast); ``"metals"``, the stand-in where clipping loses
 #: half there: three grey metals sharper than the foils (GGX roughness 0.15 against silver's
-#: 0.25) at F0 1.0, 0.7 and 0.4, which clip towards the same darkened silver.
+#: 0.25) at F0 1.0, 0.7 and 0.4: the brighter two clip to the same mix of silver foil (0.8) and
+#: white, the darkest to silver and white under the finish (clipping keeps 47 %).
 FIGURE11_MATERIALS = ("paper", "metals")
 
 
