@@ -62,13 +62,16 @@ __all__ = ["FIGURE_ORDER", "FIGURE9_PARAMS", "CLUSTER_PARAMS", "PAPER_CLUSTER_PA
 FIGURE_ORDER = ("compress", "clip", "gradient", "cluster", "cluster-figure9")
 #: Parameters of the coupled methods on figure 9 (docs/svbrdf-mapping.md: what alpha means).
 FIGURE9_PARAMS = {"gradient": {"alpha": 3000.0}, "cluster": {"alpha": 64.0}}
-#: Parameters of the cluster method the tests of figure 13 use, chosen from a scan under the
-#: sums of distances (docs/svbrdf-mapping.md): the paper's difference term, the metric of the
-#: BRDF differences (``difference="reflectance"``), alpha 2, 16 clusters; with the CIELAB-image
-#: differences clipping's loss is barely recovered there (6-12 % at alpha 1-256). Figures 10
-#: and 11 use the daemon's default. The sheets show the default and the paper's parameters
-#: (:data:`PAPER_CLUSTER_PARAMS`).
+#: Parameters of the cluster method the figure tests use (the paper's objective): figures 10
+#: and 11 the method's parameter defaults (alpha 4, 16 clusters, the CIELAB-image difference
+#: term); figure 13 the paper's difference term, the metric of the BRDF differences
+#: (``difference="reflectance"``), alpha 2, 16 clusters, chosen from a scan under the sums of
+#: distances (docs/svbrdf-mapping.md; with the CIELAB-image differences clipping's loss is
+#: barely recovered there, 6-12 % at alpha 1-256). The sheets show the daemon's default and
+#: the paper's parameters (:data:`PAPER_CLUSTER_PARAMS`).
 CLUSTER_PARAMS: dict[int, dict] = {
+    10: {},
+    11: {},
     13: {"alpha": 2.0, "n_clusters": 16, "difference": "reflectance"},
 }
 

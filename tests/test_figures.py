@@ -31,7 +31,7 @@ def _measure(number, metric):
     target = case.curves()
     ct = region_contrast(case, target, bases, metric)
     clip_map = map_svbrdf(target, case.inkset, method="clip").mapped_curves()
-    cluster_result = map_svbrdf(target, case.inkset, method="cluster", **CLUSTER_PARAMS.get(number, {}))
+    cluster_result = map_svbrdf(target, case.inkset, method="cluster", **CLUSTER_PARAMS[number])
     cluster_map = cluster_result.mapped_curves()
     clip, cluster = (region_contrast(case, m, bases, metric) for m in (clip_map, cluster_map))
     assert ct > 5
