@@ -196,8 +196,7 @@ def make_proof(document: str | os.PathLike, out: str | os.PathLike, settings: Pr
     with load(src) as doc:
         target = reduced_curves(doc, factor)
         regions = region_labels(doc, factor, target)
-    mapped_weights = ps.area_average(mapped.weights, factor)
-    columns = {mapping.method: _curves_of(mapped_weights, inks)}
+    columns = {mapping.method: _curves_of(ps.area_average(mapped.weights, factor), inks)}
     printed = None
     if settings.separations:
         from halftone.reconstruct import hvs_kernel
@@ -216,13 +215,8 @@ def make_proof(document: str | os.PathLike, out: str | os.PathLike, settings: Pr
         t_clip = time.perf_counter()
         report_cb("rendering", 0.2, "clipping, for comparison")
         flat = target.reshape(target.shape[0] * target.shape[1], -1)
-        distinct, first, inverse = np.unique(flat, axis=0, return_index=True, return_inverse=True)
-        # each distinct curve once, started from the default's weights there: the same
-        # projection in a third of the iterations (31 -> 9 on a letter PBR page)
-        start = mapped_weights.reshape(flat.shape[0], -1)[first]
-        start = np.maximum(start, 0.0) / np.maximum(start, 0.0).sum(axis=1, keepdims=True)
-        clipped = project(distinct.reshape((-1,) + target.shape[-2:]), inks, mapping.metric, method="batched",
-                          x0=start)
+        distinct, inverse = np.unique(flat, axis=0, return_inverse=True)  # each distinct curve once
+        clipped = project(distinct.reshape((-1,) + target.shape[-2:]), inks, mapping.metric, method="batched")
         columns["clip"] = _curves_of(clipped.weights[inverse.ravel()].reshape(target.shape[:2] + (-1,)), inks)
         timings["clip"] = time.perf_counter() - t_clip  # within "render"
     report_cb("rendering", 0.3, "rendering the proof sheet")
