@@ -270,3 +270,60 @@ def test_the_engine_answers_submit_hold_release_cancel_and_reads_from_several_th
     assert canceled <= ended_canceled <= canceled | stopping, (finals, canceled, stopping)
     assert all(state == "completed" for i, state in finals.items() if i not in ended_canceled), finals
     assert ended_canceled and len(ended_canceled) < len(finals), finals  # both outcomes were met
+
+
+# --- printerd.daemon.workers.WorkerPool (the local executor's processes) ---------------------
+
+
+def test_the_worker_pool_takes_submissions_from_several_threads_while_it_is_replaced(switch_often):
+    """Three threads submit while a fourth replaces the pool (as after a worker died): each
+    call returns a future that gives the right answer, or one the replacement cancelled or
+    broke; none is lost or answered wrong, and the pool serves afterwards."""
+    from concurrent.futures import CancelledError
+    from concurrent.futures.process import BrokenProcessPool
+
+    from printerd.daemon.workers import WorkerPool
+
+    pool = WorkerPool(2, on_progress=lambda *report: None)
+    try:
+        assert pool.submit(pow, 3, 4).result(timeout=300) == 81  # started (the workers import once)
+        futures: list[tuple[int, object]] = []
+        errors: list[BaseException] = []
+        lock = threading.Lock()
+
+        def submit(offset: int) -> None:
+            try:
+                for k in range(40):
+                    n = offset * 1000 + k
+                    f = pool.submit(pow, n, 2)
+                    with lock:
+                        futures.append((n, f))
+            except BaseException as exc:  # noqa: BLE001
+                errors.append(exc)
+
+        def replace() -> None:
+            try:
+                wait_for_some = time.monotonic() + 60
+                while len(futures) < 30 and time.monotonic() < wait_for_some:
+                    time.sleep(0.001)
+                pool.reset()
+            except BaseException as exc:  # noqa: BLE001
+                errors.append(exc)
+
+        threads = [threading.Thread(target=submit, args=(i,)) for i in range(3)] + [threading.Thread(target=replace)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(timeout=300)
+        assert not errors, errors
+        answered = 0
+        for n, f in futures:
+            try:
+                assert f.result(timeout=300) == n * n
+                answered += 1
+            except (CancelledError, BrokenProcessPool):
+                pass  # dropped with the replaced pool: the engine submits such a job again
+        assert len(futures) == 120 and answered > 0
+        assert pool.submit(pow, 5, 2).result(timeout=300) == 25
+    finally:
+        pool.close()

@@ -191,29 +191,35 @@ class WorkerPool:
         self._reader.start()
 
     def _executor(self) -> ProcessPoolExecutor:
-        with self._lock:
-            if self._closed:
-                raise RuntimeError("worker pool closed")
-            if self._pool is None:
-                self._pool = ProcessPoolExecutor(self.workers, mp_context=self._ctx, initializer=_init_worker,
-                                                 initargs=(self._writer, os.getpid()))
-            return self._pool
+        """The current pool, started if there is none (the lock held)."""
+        if self._closed:
+            raise RuntimeError("worker pool closed")
+        if self._pool is None:
+            self._pool = ProcessPoolExecutor(self.workers, mp_context=self._ctx, initializer=_init_worker,
+                                             initargs=(self._writer, os.getpid()))
+        return self._pool
 
     def submit(self, fn: Callable[..., Any], *args: Any) -> Future:
-        """Run ``fn(*args)`` in a worker; a broken pool is replaced once and the call retried."""
+        """Run ``fn(*args)`` in a worker; a broken pool is replaced once and the call retried.
+
+        Under the lock, so that a :meth:`reset` in another thread (a worker died) cannot
+        shut the pool down between choosing it and submitting to it ("cannot schedule new
+        futures after shutdown").
+        """
         for attempt in (0, 1):
-            pool = self._executor()
-            try:
-                return pool.submit(fn, *args)
-            except BrokenProcessPool:
-                self.reset(pool)
+            with self._lock:
+                pool = self._executor()
+                try:
+                    return pool.submit(fn, *args)
+                except BrokenProcessPool:
+                    pass
+            self.reset(pool)
         raise BrokenProcessPool("worker processes keep dying")
 
     def warm(self) -> None:
         """Start the worker processes now (they import numba and friends once)."""
-        pool = self._executor()
         for _ in range(self.workers):
-            pool.submit(os.getpid)
+            self.submit(os.getpid)
 
     def reset(self, broken: ProcessPoolExecutor | None = None) -> None:
         """Drop a broken pool (the next :meth:`submit` starts a new one)."""
