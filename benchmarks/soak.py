@@ -281,6 +281,7 @@ class Soak:
     samples: list[dict] = field(default_factory=list)
     lifetimes: int = 0
     cups_skipped: str = ""
+    wrong_device: dict = field(default_factory=dict)  # printer -> the IEEE 1284 id of another device
     notes: list[str] = field(default_factory=list)
 
 
@@ -304,11 +305,16 @@ class _Harness:
     # -- set-up ---------------------------------------------------------------------------
     def sim_args(self, name: str) -> list[str]:
         dpi = {"clean": 150, "noisy": 100, "gallery": 100}[name]
-        args = ["--record", str(self.root / f"printed-{name}"), "--dpi", str(dpi), str(dpi),
+        args = ["--record", str(self.root / f"printed-{name}"), "--dpi", str(dpi), str(dpi), "--serial", self.serial(name),
                 "--link", str(self.root / f"{name}.tty"), "--sheets", "100000", "-v", "--fault", "reload=0.3"]
         if name == "noisy":
             args += ["--ber", f"{self.s.ber:g}", "--fault", f"seed={self.s.seed}"]
         return args
+
+    def serial(self, name: str) -> str:
+        """The serial number printer ``name``'s simulator reports: this run's own, so that a
+        daemon connected to some other simulator (a tty name reused) is seen."""
+        return f"SOAK{os.getpid()}{self.printers.index(name)}"
 
     def start_sim(self, name: str, *faults: str) -> None:
         from sim.testing import SimProcess
@@ -321,6 +327,12 @@ class _Harness:
     def stop_sim(self, name: str, *, kill: bool = False) -> None:
         sim = self.sims.pop(name)
         if kill:
+            # A power cut: the device goes away as a USB adapter's node does, link first. A link
+            # left pointing at the dead simulator's /dev/pts/N would let the daemon's reconnect
+            # open whatever pty the kernel hands out as N next (another test's simulator).
+            link = self.root / f"{name}.tty"
+            if link.is_symlink():
+                link.unlink()
             sim.signal(signal.SIGKILL)
         self._count_fired(sim.log())
         sim.stop()
@@ -344,7 +356,7 @@ class _Harness:
             self.daemon = DaemonProcess(
                 self.root / "daemon", socket_group="lp" if self._lp_exists() else "",
                 extra=f'socket-mode = "0660"\nretention = "30d"\n{QUICK_MAPPING}\n[ipp]\nlisten = "127.0.0.1:{self.ipp_port}"\n',
-                printers=self.config_text())
+                printers=self.config_text(), verbose=True)
         self.daemon.start(timeout=300, connected=False)
         self.daemon_started = time.monotonic()
         self.state.lifetimes += 1
@@ -405,6 +417,13 @@ class _Harness:
                                            "age": time.monotonic() - self.daemon_started,
                                            "rss": probe[0], "fds": probe[1]})
             client = Client(daemon.socket, timeout=10)
+            try:
+                for p in client.printers():
+                    serial = f"SN:{self.serial(p['name'])};" if p["name"] in self.printers else ""
+                    if p["connected"] and serial and serial not in (p.get("ieee1284_id") or ""):
+                        self.state.wrong_device.setdefault(p["name"], p.get("ieee1284_id"))
+            except ClientError:
+                pass
             try:
                 # A job stays processing-stopped after its condition cleared until the
                 # operator's resume (auto-resume is off); the printer then says "processing".
@@ -601,7 +620,10 @@ class _Harness:
                 printer = rng.choices(self.printers, (10, 10, 1))[0]
                 if self.armed:  # a good job onto the printer whose fault is armed, so that it fires
                     printer, document = self.armed.pop(0), f"good-{'x'.join(map(str, GOOD_SIZES[1]))}"
-                sub = Submission(index, rng.choice(origins), printer, document, hold=rng.random() < 0.1)
+                origin = rng.choice(origins)
+                # held at submission through the API and IPP (a CUPS job is held, if at all, by
+                # the random holds at the daemon: a hold in CUPS would keep it from the daemon)
+                sub = Submission(index, origin, printer, document, hold=rng.random() < 0.1 and origin != "cups")
                 self.submit(sub, docs[document])
                 index += 1
                 if rng.random() < 0.25:
@@ -797,6 +819,9 @@ def check(h: _Harness) -> list[str]:
                 violations.append(f"printer {printer}: recording {name} belongs to no job (printed twice?)")
             elif claimed[(printer, name)] > 1:
                 violations.append(f"printer {printer}: recording {name} claimed by {claimed[(printer, name)]} jobs")
+    for printer, ident in state.wrong_device.items():
+        violations.append(f"printer {printer}: the daemon was connected to another device ({ident}), "
+                          f"not its simulator (SN:{h.serial(printer)})")
     ok, why = flat(state.samples)
     state.flat = why
     if not ok:
