@@ -327,13 +327,7 @@ class _Harness:
     def stop_sim(self, name: str, *, kill: bool = False) -> None:
         sim = self.sims.pop(name)
         if kill:
-            # A power cut: the device goes away as a USB adapter's node does, link first. A link
-            # left pointing at the dead simulator's /dev/pts/N would let the daemon's reconnect
-            # open whatever pty the kernel hands out as N next (another test's simulator).
-            link = self.root / f"{name}.tty"
-            if link.is_symlink():
-                link.unlink()
-            sim.signal(signal.SIGKILL)
+            sim.power_cut()  # its tty link first: SimProcess.power_cut says why
         self._count_fired(sim.log())
         sim.stop()
 

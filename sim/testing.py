@@ -83,6 +83,21 @@ class SimProcess:
         if self.proc is not None and self.proc.poll() is None:
             self.proc.send_signal(signum)
 
+    def power_cut(self) -> None:
+        """SIGKILL the simulator as a power cut, its tty link removed first.
+
+        The device goes away as an unplugged adapter's node does. Killed with its link in
+        place, the link points at a /dev/pts number the kernel hands to the next pty anyone
+        opens: a host reconnecting in that moment talks to another process's simulator (on a
+        shared machine, another test's) and prints there.
+        """
+        if self.path and os.path.islink(self.path) and os.readlink(self.path).startswith("/dev/pts/"):
+            try:
+                os.unlink(self.path)
+            except OSError:
+                pass
+        self.signal(signal.SIGKILL)
+
     def stop(self, timeout: float = 10.0, *, keep_stale_link: bool = False) -> int:
         """SIGTERM, wait, SIGKILL if it does not exit; return the exit status.
 

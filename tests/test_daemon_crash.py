@@ -10,7 +10,6 @@ so it outlives the daemon; ``--row-time`` keeps each print long enough to be int
 from __future__ import annotations
 
 import random
-import signal
 import time
 from collections import Counter
 
@@ -122,7 +121,7 @@ def test_the_printer_restarting_mid_job_prints_every_job_once(tmp_path, queue_do
                 wait_until(lambda: any(j["stage"] == "printing" and 0.62 < j["progress"] < 0.95
                                        for j in client.jobs()), timeout=60, every=0.01, message="a job printing")
                 time.sleep(rng.uniform(0.0, 0.2))
-                sim.signal(signal.SIGKILL)  # power cut: the printer forgets its jobs
+                sim.power_cut()  # the printer forgets its jobs
                 sim.stop()
                 sim = SimProcess(*args).start()
             finals = [client.wait(i) for i in accepted]
