@@ -571,8 +571,10 @@ class _Harness:
         self.start_daemon()
 
     def live_count(self) -> int:
+        """Unfinished jobs that will end on their own (held ones wait for a release, which a
+        random action or the end gives them: counting them could stop the submissions for good)."""
         try:
-            return len(self.client().jobs())
+            return sum(j["state"] != "pending-held" for j in self.client().jobs())
         except Exception:  # noqa: BLE001
             return 0
 
