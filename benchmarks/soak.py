@@ -501,8 +501,10 @@ class _Harness:
         live = [s for s in self.state.submissions.values() if s.acknowledged and not s.canceled]
         if not live:
             return
-        sub = self.rng.choice(live)
         what = self.rng.choices(("cancel", "hold", "release"), (3, 2, 4))[0]
+        if what == "release":  # of a job held at submission or since (the daemon says whether it still is)
+            live = [s for s in live if s.hold or s.held > s.released] or live
+        sub = self.rng.choice(live)
         job_id = self._job_of(sub)
         if job_id is None:
             return
