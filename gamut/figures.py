@@ -53,15 +53,18 @@ from gamut.svbrdf import contrast as C
 from gamut.testcases import (SvbrdfCase, figure9_cases, figure10_case, figure11_case, figure12_case,
                              figure13_case, restricted_gamuts)
 
-__all__ = ["FIGURE_ORDER", "FIGURE9_PARAMS", "CLUSTER_PARAMS", "PAPER_CLUSTER_PARAMS", "RESTRICTED", "FigureSheet", "region_contrast", "region_delta_e",
+__all__ = ["FIGURE_ORDER", "FIGURE9_PARAMS", "CLUSTER_PARAMS", "PAPER_CLUSTER_PARAMS", "PAPER_OBJECTIVE", "RESTRICTED", "FigureSheet", "region_contrast", "region_delta_e",
            "restricted_case", "MERL_FIGURES", "merl_sheets", "figure9_sheet", "restricted_sheet", "FIGURE12_CLUSTER_GAMUTS", "figure12_sheet", "figure12_beyond_sheet", "figure_sheets", "PAIR_CLIP_KEEPS_UNDER", "PAIR_COUPLED_KEEP", "pair_geometry",
            "figure9_pair_rows", "build_figure", "main"]
 
 #: Methods top to bottom, as in the paper's figure 9, then the cluster method at the figure's
 #: own alpha (:data:`FIGURE9_PARAMS`) below the daemon's default.
 FIGURE_ORDER = ("compress", "clip", "gradient", "cluster", "cluster-figure9")
+#: The paper's objective: the cluster method without the default's per-region guard
+#: (:mod:`gamut.svbrdf.guard`).
+PAPER_OBJECTIVE = {"guard": None, "hue_guard": None}
 #: Parameters of the coupled methods on figure 9 (docs/svbrdf-mapping.md: what alpha means).
-FIGURE9_PARAMS = {"gradient": {"alpha": 3000.0}, "cluster": {"alpha": 64.0}}
+FIGURE9_PARAMS = {"gradient": {"alpha": 3000.0}, "cluster": {"alpha": 64.0, **PAPER_OBJECTIVE}}
 #: Parameters of the cluster method the figure tests use (the paper's objective): figures 10
 #: and 11 the method's parameter defaults (alpha 4, 16 clusters, the CIELAB-image difference
 #: term); figure 13 the paper's difference term, the metric of the BRDF differences
@@ -70,18 +73,18 @@ FIGURE9_PARAMS = {"gradient": {"alpha": 3000.0}, "cluster": {"alpha": 64.0}}
 #: barely recovered there, 6-12 % at alpha 1-256). The sheets show the daemon's default and
 #: the paper's parameters (:data:`PAPER_CLUSTER_PARAMS`).
 CLUSTER_PARAMS: dict[int, dict] = {
-    10: {},
-    11: {},
-    13: {"alpha": 2.0, "n_clusters": 16, "difference": "reflectance"},
+    10: {**PAPER_OBJECTIVE},
+    11: {**PAPER_OBJECTIVE},
+    13: {"alpha": 2.0, "n_clusters": 16, "difference": "reflectance", **PAPER_OBJECTIVE},
 }
 
 #: The paper's stated cluster parameters (figure captions: alpha and cluster count) with its
 #: difference term, for a second cluster column on the sheets; its alphas are for its own
 #: cluster sizes and gamuts, not calibrated to ours.
 PAPER_CLUSTER_PARAMS: dict[int, dict] = {
-    10: {"alpha": 50.0, "n_clusters": 25, "difference": "reflectance"},
-    11: {"alpha": 250.0, "n_clusters": 10, "difference": "reflectance"},
-    13: {"alpha": 1.25, "n_clusters": 25, "difference": "reflectance"},
+    10: {"alpha": 50.0, "n_clusters": 25, "difference": "reflectance", **PAPER_OBJECTIVE},
+    11: {"alpha": 250.0, "n_clusters": 10, "difference": "reflectance", **PAPER_OBJECTIVE},
+    13: {"alpha": 1.25, "n_clusters": 25, "difference": "reflectance", **PAPER_OBJECTIVE},
 }
 
 

@@ -12,7 +12,10 @@ from gamut.testcases import figure9_cases, figure9_inkset, figure9_materials
 W, H = 24, 4
 METHODS = ("clip", "compress", "gradient", "cluster")
 #: The figure-9 parameters (gamut.figures.FIGURE9_PARAMS).
-PARAMS = {"gradient": {"alpha": 3000.0}, "cluster": {"alpha": 64.0}}
+#: the paper's objective (the per-region guard off): figure 9 is the paper's case for trading
+#: accuracy for contrast (mean Delta E 9.3 against clipping's 6.3), which the default's guard
+#: does not allow
+PARAMS = {"gradient": {"alpha": 3000.0}, "cluster": {"alpha": 64.0, "guard": None, "hue_guard": None}}
 
 
 @pytest.fixture(scope="module")
@@ -100,7 +103,7 @@ def test_noise_case_keeps_detail_where_clipping_flattens_it(metric):
     target = case.curves()
     right, left = slice(8, None), slice(0, 8)
     clip = map_svbrdf(target, inks, method="clip").mapped_curves()
-    cluster = map_svbrdf(target, inks, method="cluster").mapped_curves()
+    cluster = map_svbrdf(target, inks, method="cluster", guard=None, hue_guard=None).mapped_curves()  # the paper's
     detail_target = C.detail(target, metric, right)
     assert C.detail(clip, metric, right) < 1e-6 * detail_target
     assert C.detail(cluster, metric, right) / detail_target > 0.05

@@ -110,6 +110,7 @@ from gamut.symbolic import precolour_images
 from .base import MappingContext, MappingStream, SvbrdfMapping, project_curves, weights_dtype
 from .coupled import DIFFERENCES, CoupledProblem, solve_coupled, solve_distance_sums
 from .features import FeatureBasis, assign, fit_feature_basis, kmeans, pixel_coordinates, squared_distances
+from .guard import DEFAULT_HUE, DEFAULT_RATIO, check_guard, guard_edges, guard_vertices
 from .interpolate import DEFAULT_POWER, inverse_distance_weights
 
 __all__ = ["map_cluster", "stream_cluster", "ClusterModel", "ClusterState", "cluster_edges", "merge_similar",
@@ -613,7 +614,8 @@ def stream_cluster(ctx: MappingContext, n_clusters: int = 16, alpha: float = 4.0
                    n_quantise: int = 400, n_sample: int = 16384, n_components: int = 24,
                    idw_power: float = DEFAULT_POWER, ring_step: int = 3, max_iter: int = 500,
                    difference: str = "perceptual", band_rows: int | None = None,
-                   objective: str = "distance") -> MappingStream:
+                   objective: str = "distance", guard: float | None = DEFAULT_RATIO,
+                   hue_guard: float | None = DEFAULT_HUE) -> MappingStream:
     """Cluster-based mapping (see the module docstring), its per-pixel output as a stream.
 
     The global steps (features, k-means, the pass that assigns every pixel and sums each
@@ -695,7 +697,8 @@ def stream_cluster(ctx: MappingContext, n_clusters: int = 16, alpha: float = 4.0
 
     # 3. and 4. the coupled optimisation, then each cell's displaced mean projected
     sol = solve_cluster_cells(ctx, model, sums, alpha=alpha, merge_distance=merge_distance,
-                              final_clip=final_clip, max_iter=max_iter, difference=difference, objective=objective)
+                              final_clip=final_clip, max_iter=max_iter, difference=difference, objective=objective,
+                              guard=guard, hue_guard=hue_guard)
     state = ClusterState(model, sol.cell_weights, sol.cell_vertex, pixel_cells, sol.dtype,
                          exact=(px, ctx, sol.delta) if sol.final_clip == "exact" else None)
     stream = MappingStream(
@@ -827,7 +830,8 @@ def cluster_band_weights(solution: ClusterSolution, cells: NDArray, width: int) 
 
 def solve_cluster_cells(ctx: MappingContext, model: ClusterModel, sums: CellSums, alpha: float = 4.0,
                         merge_distance: float = 1.0, final_clip: str = "auto", max_iter: int = 500,
-                        difference: str = "perceptual", objective: str = "distance") -> ClusterSolution:
+                        difference: str = "perceptual", objective: str = "distance",
+                        guard: float | None = DEFAULT_RATIO, hue_guard: float | None = DEFAULT_HUE) -> ClusterSolution:
     """Steps 3 and 4 of :func:`stream_cluster` (global): the clusters (merged) as the
     vertices of the coupled problem, its solve, and each quantisation cell's displaced mean
     curve projected (``final_clip="quantised"``). Parameters as :func:`stream_cluster`'s;
@@ -838,6 +842,7 @@ def solve_cluster_cells(ctx: MappingContext, model: ClusterModel, sums: CellSums
         raise ValueError(f"final_clip must be one of {FINAL_CLIPS}, got {final_clip!r}")
     if objective not in OBJECTIVES:
         raise ValueError(f"objective must be one of {OBJECTIVES}, got {objective!r}")
+    guard, hue_guard = check_guard(guard, hue_guard)
     src = ctx.source
     n_pix = src.n_pixels
     metric = ctx.metric
@@ -888,7 +893,12 @@ def solve_cluster_cells(ctx: MappingContext, model: ClusterModel, sums: CellSums
         else:
             sol = solve_coupled(problem, x0, max_iter=max_iter, **SOLVER_OPTIONS)
         iters["ipopt"] = sol.iterations
-        mapped_means = np.tensordot(sol.weights, ctx.inkset.curves, axes=(1, 0))
+        vertex_weights, kept_share = guard_vertices(metric, ctx.inkset.curves, means, x0, sol.weights,
+                                                    ratio=guard, hue=hue_guard)
+        if guard is not None or hue_guard is not None:
+            vertex_weights, kept_share = guard_edges(metric, ctx.inkset.curves, means, x0, sol.weights, kept_share,
+                                                     edges)
+        mapped_means = np.tensordot(vertex_weights, ctx.inkset.curves, axes=(1, 0))
         delta = (mapped_means - means).reshape(k, -1)[vertex_of_centre]  # per centre
 
     # 4. final clip: each cell's displaced mean curve projected -----------------------------
@@ -897,17 +907,26 @@ def solve_cluster_cells(ctx: MappingContext, model: ClusterModel, sums: CellSums
         nz = cell_count > 0
         cell_weights = np.zeros((q, ctx.n_composites), dtype=dtype)
         n_projected = 0
+        cell_kept = np.ones(0)
         if mode == "quantised":
             mean_src = _source_curves(px, cell_source[nz] / cell_count[nz, None])
             curves = np.maximum(mean_src + (cell_idw[nz] / cell_count[nz, None]) @ delta, 0.0)
             w, _ = project_curves(ctx, curves.reshape(-1, src.n_theta, 3))
-            cell_weights[nz] = w
             n_projected = int(nz.sum())
+            if guard is not None or hue_guard is not None:
+                # the guard again on what is printed: each cell against its own mean clipped
+                mean_src = mean_src.reshape(-1, src.n_theta, 3)
+                w_clip, _ = project_curves(ctx, mean_src)
+                w, cell_kept = guard_vertices(metric, ctx.inkset.curves, mean_src, w_clip, w, ratio=guard,
+                                              hue=hue_guard)
+                n_projected *= 2
+            cell_weights[nz] = w
     terms = {"alpha": float(alpha), "vertex": sol.vertex_term, "edge": sol.edge_term, "total": sol.objective,
              "start_vertex": sol.diagnostics["start_vertex_term"], "start_edge": sol.diagnostics["start_edge_term"],
              "objective": objective}
     diagnostics = {"n_clusters": k, "cluster_sizes": counts.astype(np.int64), "cluster_edges": edges,
-                   "cluster_means": means, "cluster_weights": sol.weights,
+                   "cluster_means": means, "cluster_weights": vertex_weights, "solved_weights": sol.weights,
+                   "guard_kept": kept_share, "cells_guarded": int(np.sum(cell_kept < 1)),
                    "displacements": (mapped_means - means), "n_centres": len(used),
                    "final_clip": mode, "n_projected": n_projected,
                    "n_cells": int(nz.sum()), "ipopt_status": sol.status,
@@ -923,13 +942,14 @@ def map_cluster(ctx: MappingContext, n_clusters: int = 16, alpha: float = 4.0,
                 n_quantise: int = 400, n_sample: int = 16384, n_components: int = 24,
                 idw_power: float = DEFAULT_POWER, ring_step: int = 3, max_iter: int = 500,
                 difference: str = "perceptual", band_rows: int | None = None,
-                objective: str = "distance") -> SvbrdfMapping:
+                objective: str = "distance", guard: float | None = DEFAULT_RATIO,
+                hue_guard: float | None = DEFAULT_HUE) -> SvbrdfMapping:
     """:func:`stream_cluster` with every band collected into one :class:`SvbrdfMapping`."""
     stream = stream_cluster(ctx, n_clusters=n_clusters, alpha=alpha, spatial_weight=spatial_weight,
                             merge_distance=merge_distance, final_clip=final_clip, n_quantise=n_quantise,
                             n_sample=n_sample, n_components=n_components, idw_power=idw_power,
                             ring_step=ring_step, max_iter=max_iter, difference=difference, band_rows=band_rows,
-                            objective=objective)
+                            objective=objective, guard=guard, hue_guard=hue_guard)
     return stream.collect()
 
 
