@@ -11,8 +11,9 @@ and scores the images with image measures that know nothing of the 1/f metric:
   over the target's, summed over region pairs and views;
 - **halo**: per region, the mean CIEDE2000 next to its boundary (within ``edge_px`` pixels)
   minus the mean in its interior (at least ``2 edge_px`` away), the largest over regions;
-- **ripple** (blends): the L* travelled *against* the blend's direction along a row, the
-  mean over rows, the largest over views (a monotone target has none).
+- **ripple** (blends): the up-and-down wiggle of a row's L*, the L* it travels against its
+  own end-to-end direction, the mean over rows, the largest over views (a monotone target has
+  none).
 
 Rendering. A flat sheet with normal +Y (the map's up), seen from a distant viewer in
 direction ``v`` (tilt from the normal, azimuth) and lit by every texel ``l`` of the upper
@@ -154,15 +155,15 @@ def halo(error: NDArray, labels: NDArray[np.int64], edge_px: int = 2) -> float:
     return worst
 
 
-def ripple(target_l: NDArray, mapped_l: NDArray) -> float:
-    """L* travelled against the blend's direction along each row of ``mapped_l`` (V, H, W),
-    averaged over the rows, the largest over views; a row's direction is the sign of the
-    target row's end-to-end change (a monotone target row has none)."""
-    t, m = np.asarray(target_l), np.asarray(mapped_l)
-    sign = np.sign(t[..., -1] - t[..., 0])[..., None]
-    sign[sign == 0] = 1.0
-    back = np.maximum(-sign * np.diff(m, axis=-1), 0.0).sum(axis=-1)  # (V, H)
-    return float(back.mean(axis=1).max())
+def ripple(lightness: NDArray) -> float:
+    """Up-and-down wiggle of the rows of ``lightness`` (V, H, W): the L* a row travels against
+    its own end-to-end direction, ``(sum |dL*| - |L*_end - L*_start|) / 2``, averaged over the
+    rows, the largest over views. A monotone row has none (a trend the wrong way is an error,
+    not a ripple: CIEDE2000 sees it)."""
+    rows = np.asarray(lightness, dtype=np.float64)
+    travel = np.abs(np.diff(rows, axis=-1)).sum(axis=-1)
+    net = np.abs(rows[..., -1] - rows[..., 0])
+    return float((0.5 * (travel - net)).mean(axis=1).max())
 
 
 @dataclass
@@ -194,5 +195,5 @@ def score_sheets(target_rgb: NDArray, mapped_rgb: NDArray, labels: NDArray[np.in
     return SheetScores(
         ssim=ssim, contrast_kept=region_contrast_kept(t_means, m_means), delta_e00=float(de.mean()),
         halo=halo(de.mean(axis=0), labels, edge_px) if len(regions) > 1 and not blend else float("nan"),
-        ripple=ripple(t_lab[..., 0], m_lab[..., 0]) if blend else float("nan"),
-        target_ripple=ripple(t_lab[..., 0], t_lab[..., 0]) if blend else float("nan"))
+        ripple=ripple(m_lab[..., 0]) if blend else float("nan"),
+        target_ripple=ripple(t_lab[..., 0]) if blend else float("nan"))

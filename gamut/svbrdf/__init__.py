@@ -76,11 +76,12 @@ def map_svbrdf(curves: Any, inkset: Any, method: str = "cluster", metric: Any = 
     progress : callable, optional
         ``progress(stage, fraction)`` with ``fraction`` in [0, 1], non-decreasing.
     **params
-        The method's parameters: ``alpha`` (cluster, default 64; gradient, in the units of
+        The method's parameters: ``alpha`` (cluster, default 4; gradient, in the units of
         the grid-scaled quadratic difference term, default 3000), ``edge_power`` (gradient,
         default 2), ``n_clusters``
         (16), ``spatial_weight`` (10), ``merge_distance`` (1), ``final_clip`` ("auto"),
-        ``n_quantise`` (400) (cluster), ``n_bases`` (compress, for plain arrays).
+        ``n_quantise`` (400), ``guard`` (1.06) and ``hue_guard`` (3; both None: the paper's
+        objective, :mod:`gamut.svbrdf.guard`) (cluster), ``n_bases`` (compress, for plain arrays).
 
     Returns
     -------

@@ -16,6 +16,9 @@ Heidrich and Mantiuk (2011), at page scale.
    clusters' mean BRDFs (clusters within ``merge_distance`` merged) and ``E`` = pairs of
    clusters that touch, warm-started from each mean's projection; by default the paper's sums
    of distances, area-weighted (see "Objective").
+   Then the per-region guard (:mod:`gamut.svbrdf.guard`, the default): no region farther
+   from its target than 1.06 times clipping's distance, nor its hue more than 3 farther, nor
+   two touching regions closer than clipping put them.
 4. **Final clip** (global, the paper's quantisation). Each cell's displaced mean curve,
    ``max(mean_c(y) + mean_c(u) @ Delta, 0)`` (``u`` the inverse-distance weights, ``Delta``
    the clusters' displacements ``W x_k - y_k``; the sums are linear, so the cell's mean of
@@ -566,7 +569,7 @@ class ClusterState:
     cell_vertex: NDArray[np.int64]  # (Q,)
     pixel_cells: NDArray[np.int32]  # (H * W,)
     dtype: Any
-    exact: Any = None  # (px, ctx, displacement rows per centre) for final_clip="exact"
+    exact: Any = None  # (px, ctx, displacement rows per centre, guard, hue_guard) for final_clip="exact"
     #: where the exact clip counts the curves it projects (the stream's diagnostics)
     counters: dict = field(default_factory=dict)
 
@@ -582,8 +585,9 @@ class ClusterState:
 
 
 def _exact_band(state: ClusterState, row0: int, row1: int) -> NDArray:
-    """Every distinct displaced pixel of the band projected (``final_clip="exact"``)."""
-    px, ctx, delta = state.exact
+    """Every distinct displaced pixel of the band projected (``final_clip="exact"``), each
+    guarded against its own clipping as the quantised clip guards each cell."""
+    px, ctx, delta, guard, hue_guard = state.exact
     model = state.model
     with ctx.timed("final clip"):
         rows, inverse = px.band_input(row0, row1)
@@ -595,11 +599,21 @@ def _exact_band(state: ClusterState, row0: int, row1: int) -> NDArray:
             uniq, inv = np.unique(coeffs, axis=0, return_inverse=True)
             stacked = np.concatenate([px.src.basis_curves.reshape(m, -1), delta])
             curves = np.maximum(uniq.astype(np.float64) @ stacked, 0.0)
+            source = uniq[:, :m].astype(np.float64) @ stacked[:m]
         else:
-            displaced = rows.reshape(len(rows), -1)[inverse] + idw.astype(np.float64) @ delta
-            curves, inv = np.unique(np.maximum(displaced, 0.0), axis=0, return_inverse=True)
-        w, _ = project_curves(ctx, curves.reshape(-1, px.src.n_theta, 3))
-        state.counters["n_projected"] = state.counters.get("n_projected", 0) + len(curves)
+            flat = rows.reshape(len(rows), -1)[inverse]
+            displaced = flat + idw.astype(np.float64) @ delta
+            curves, first, inv = np.unique(np.maximum(displaced, 0.0), axis=0, return_index=True,
+                                           return_inverse=True)
+            source = flat[first]
+        shape = (-1, px.src.n_theta, 3)
+        w, _ = project_curves(ctx, curves.reshape(shape))
+        n = len(curves)
+        if guard is not None or hue_guard is not None:
+            w_clip, _ = project_curves(ctx, source.reshape(shape))
+            w, _ = guard_vertices(ctx.metric, ctx.inkset.curves, source.reshape(shape), w_clip, w, ratio=guard,
+                                  hue=hue_guard)
+        state.counters["n_projected"] = state.counters.get("n_projected", 0) + n
         return w.astype(state.dtype)[inv.ravel()]
 
 
@@ -668,6 +682,12 @@ def stream_cluster(ctx: MappingContext, n_clusters: int = 16, alpha: float = 4.0
     objective : {"distance", "power"}
         :data:`OBJECTIVES`: the paper's area-weighted sums of distances (default), or the
         plain sums of their p-th powers (see "Objective" in the module docstring).
+    guard, hue_guard : float or None
+        The per-region guard after the solve (:mod:`gamut.svbrdf.guard`): a region's distance
+        at most ``guard`` times its clipping distance, its a*, b* under the point light and the
+        1/f environment at most ``hue_guard`` farther from the target's than clipping's, and
+        touching regions no closer than clipping put them; applied to the clusters and again
+        to the quantisation cells. None (or infinity) for both: the paper's objective alone.
 
     The staged functions (:func:`fit_cluster_model`, :func:`cluster_bands`,
     :func:`cluster_band_sums`, :func:`reduce_band_sums`, :func:`solve_cluster_cells`,
@@ -699,8 +719,8 @@ def stream_cluster(ctx: MappingContext, n_clusters: int = 16, alpha: float = 4.0
     sol = solve_cluster_cells(ctx, model, sums, alpha=alpha, merge_distance=merge_distance,
                               final_clip=final_clip, max_iter=max_iter, difference=difference, objective=objective,
                               guard=guard, hue_guard=hue_guard)
-    state = ClusterState(model, sol.cell_weights, sol.cell_vertex, pixel_cells, sol.dtype,
-                         exact=(px, ctx, sol.delta) if sol.final_clip == "exact" else None)
+    exact = (px, ctx, sol.delta, *check_guard(guard, hue_guard)) if sol.final_clip == "exact" else None
+    state = ClusterState(model, sol.cell_weights, sol.cell_vertex, pixel_cells, sol.dtype, exact=exact)
     stream = MappingStream(
         shape=(src.height, src.width), method="cluster", inkset=ctx.inkset, dtype=sol.dtype, band_fn=state.band,
         ctx=ctx, progress_start=0.9, objective=sol.objective, timings=ctx.timings,
@@ -919,7 +939,6 @@ def solve_cluster_cells(ctx: MappingContext, model: ClusterModel, sums: CellSums
                 w_clip, _ = project_curves(ctx, mean_src)
                 w, cell_kept = guard_vertices(metric, ctx.inkset.curves, mean_src, w_clip, w, ratio=guard,
                                               hue=hue_guard)
-                n_projected *= 2
             cell_weights[nz] = w
     terms = {"alpha": float(alpha), "vertex": sol.vertex_term, "edge": sol.edge_term, "total": sol.objective,
              "start_vertex": sol.diagnostics["start_vertex_term"], "start_edge": sol.diagnostics["start_edge_term"],
@@ -927,6 +946,7 @@ def solve_cluster_cells(ctx: MappingContext, model: ClusterModel, sums: CellSums
     diagnostics = {"n_clusters": k, "cluster_sizes": counts.astype(np.int64), "cluster_edges": edges,
                    "cluster_means": means, "cluster_weights": vertex_weights, "solved_weights": sol.weights,
                    "guard_kept": kept_share, "cells_guarded": int(np.sum(cell_kept < 1)),
+                   "n_guard_projected": len(cell_kept),  # the cells' own means clipped, for the guard
                    "displacements": (mapped_means - means), "n_centres": len(used),
                    "final_clip": mode, "n_projected": n_projected,
                    "n_cells": int(nz.sum()), "ipopt_status": sol.status,
