@@ -272,7 +272,9 @@ def figure9_pair_rows(inkset: str | InkSet = "alps-reference", width: int = 16, 
         target = case.curves()
         row = {"diffuse": diffuse, "glossy": glossy, **pair_geometry(case, metric, step)}
         for method in ("clip", "gradient", "cluster"):
-            params = FIGURE9_PARAMS.get(method, {}) if method == "gradient" else {}
+            # the cluster method: the paper's objective at the default alpha (the guard would keep
+            # the contrast of a region no more than 1.06x its clipping distance allows)
+            params = {"clip": {}, "gradient": FIGURE9_PARAMS["gradient"], "cluster": PAPER_OBJECTIVE}[method]
             mapped = map_svbrdf(target, case.inkset, method=method, metric=metric, seed=seed,
                                 **params).mapped_curves()
             row[method] = C.contrast_ratio(target, mapped, metric, step=step)

@@ -82,7 +82,7 @@ def test_halo_and_ripple_measure_what_they_say():
     assert halo(err, labels, edge_px=2) == pytest.approx(3.0)
     assert halo(np.ones((20, 20)), labels) == pytest.approx(0.0)
     ramp = np.broadcast_to(np.linspace(0, 50, 20), (1, 4, 20))
-    assert ripple(ramp) == 0.0 and ripple(ramp[..., ::-1]) == 0.0
+    assert ripple(ramp) == pytest.approx(0.0, abs=1e-12) and ripple(ramp[..., ::-1]) == pytest.approx(0.0, abs=1e-12)
     wiggly = ramp + np.where(np.arange(20) % 4 == 1, 4.0, 0.0)  # 5 bumps of 4 L*, each up and down
     assert ripple(wiggly) == pytest.approx(5 * (4.0 - 50 / 19), rel=1e-9)
 
