@@ -87,6 +87,7 @@ def test_halo_and_ripple_measure_what_they_say():
     assert ripple(wiggly) == pytest.approx(5 * (4.0 - 50 / 19), rel=1e-9)
 
 
+@pytest.mark.slow
 def test_fidelity_benchmark_quick(data_dir, monkeypatch):
     monkeypatch.setenv("PRINTERD_DATA", str(data_dir))
     from benchmarks import fidelity

@@ -15,6 +15,9 @@ from gamut.metric import get_metric
 from gamut.svbrdf import as_source, map_svbrdf
 from gamut.svbrdf.render import render_cylinder
 
+#: five example documents mapped twice each (clip and default; about a minute on a quiet machine)
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture(scope="module")
 def inks():
