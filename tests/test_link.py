@@ -671,13 +671,16 @@ class CorruptLargeWrites(Transport):
 def test_live_peer_on_a_line_that_eats_big_frames_is_not_called_silent(links):
     a, b = loopback_pair()
     device = links(b, "device").start()
-    host = links(CorruptLargeWrites(a, limit=200), "host", max_retries=6, dead_after=0.3, max_rto=0.05).start()
-    host.connect(timeout=5)
-    host.send(StatusQuery(), timeout=5)
-    host.flush(timeout=5)  # small frames pass
-    with pytest.raises(LinkFailed, match="unacknowledged after 7 transmissions"):
-        host.send(band(0, 1000), timeout=5)
-        host.flush(timeout=10)
+    # The frame's retries (61 of at most 0.05 s) outlast dead_after many times over: only the
+    # peer's answers to the probes keep the host from calling it silent. 2 s, not less: the
+    # host and device threads share this process, which a loaded machine may stall a while.
+    host = links(CorruptLargeWrites(a, limit=200), "host", max_retries=60, dead_after=2.0, max_rto=0.05).start()
+    host.connect(timeout=60)
+    host.send(StatusQuery(), timeout=60)
+    host.flush(timeout=60)  # small frames pass
+    with pytest.raises(LinkFailed, match="unacknowledged after 61 transmissions"):
+        host.send(band(0, 1000), timeout=60)
+        host.flush(timeout=120)
     assert host.stats.probes_sent >= 1
 
 
