@@ -49,6 +49,7 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
 from printerd import __version__
+from printerd.daemon.jobs import JobState
 
 __all__ = ["EXIT_OK", "EXIT_FAILURE", "EXIT_BAD_INPUT", "EXIT_UNAVAILABLE", "EXIT_INTERRUPTED",
            "SUBCOMMANDS", "build_parser", "main"]
@@ -455,7 +456,7 @@ def _submit(args: argparse.Namespace) -> int:
         _print_json(job)
     else:
         print(_job_line(job))
-    return EXIT_OK if job.get("state") == "completed" else EXIT_FAILURE
+    return EXIT_OK if job.get("state") == JobState.COMPLETED else EXIT_FAILURE
 
 
 def _daemon_parser(sub: argparse._SubParsersAction, name: str, help: str, description: str) -> argparse.ArgumentParser:

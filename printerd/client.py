@@ -25,11 +25,13 @@ from pathlib import Path
 from typing import IO, Any
 from urllib.parse import quote, urlencode
 
+from printerd.daemon.jobs import TERMINAL_STATES
+
 __all__ = ["Client", "ClientError", "ApiError", "DaemonUnreachable", "default_socket_path",
            "socket_path", "TERMINAL_JOB_STATES", "START_HINT"]
 
-#: RFC 8011 job states after which a job never changes again.
-TERMINAL_JOB_STATES = frozenset({"canceled", "aborted", "completed"})
+#: RFC 8011 job states after which a job never changes again (:mod:`printerd.daemon.jobs`).
+TERMINAL_JOB_STATES = TERMINAL_STATES
 
 #: How to get a daemon, for messages about not reaching one.
 START_HINT = ("start it with `printerd serve` (or `systemctl start printerd`), "

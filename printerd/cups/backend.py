@@ -63,7 +63,6 @@ SCHEME = "printerd"
 #: gives the job back to CUPS with CUPS_BACKEND_STOP (the queue stops; enabling it resumes).
 OPERATOR_TIMEOUT = 3600.0
 
-_TERMINAL = {"completed", "aborted", "canceled"}
 #: Daemon reasons that are CUPS's own business or no condition at all.
 _NOT_RELAYED = {"none", "paused", "moving-to-paused"}
 
@@ -305,6 +304,8 @@ class _Backend:
 
     def follow(self, client, job: dict, copy: int) -> int:
         """Follow the daemon's job to its end; the exit status for it."""
+        from printerd.client import TERMINAL_JOB_STATES
+
         stopped_since: float | None = None
         printer: dict | None = None
         while True:
@@ -322,7 +323,7 @@ class _Backend:
                 if printer is not None:
                     self.relay.printer(printer, stopped)
                 self.relay.job(job, copy, self.copies)
-                if state in _TERMINAL:
+                if state in TERMINAL_JOB_STATES:
                     return self.ended(job)
                 if stopped:
                     stopped_since = stopped_since or time.monotonic()
@@ -335,7 +336,7 @@ class _Backend:
             # The stream ended without a terminal state (the daemon closes it after one,
             # and may close it on its own): look once, then follow again.
             job = client.job(job["id"])
-            if job.get("state") in _TERMINAL:
+            if job.get("state") in TERMINAL_JOB_STATES:
                 self.relay.job(job, copy, self.copies)
                 return self.ended(job)
 

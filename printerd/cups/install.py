@@ -84,7 +84,9 @@ def _cups_user(serverroot: Path) -> tuple[str, str | None]:
 #: as ``lp`` with no supplementary groups, which cannot read a checkout under a private
 #: (0700) home, and a later ``git checkout`` there must not change what cupsd runs.
 BACKEND_MODULES = ("printerd/__init__.py", "printerd/client.py", "printerd/cups/__init__.py",
-                   "printerd/cups/backend.py")
+                   "printerd/cups/backend.py",
+                   # the job model's states (the client's terminal states); standard library only
+                   "printerd/daemon/__init__.py", "printerd/daemon/jobs.py")
 # A fixed timestamp for the members, so that installing the same printerd twice writes the
 # same bytes (install reports "unchanged" then).
 _MEMBER_TIME = (2024, 1, 1, 0, 0, 0)

@@ -53,6 +53,7 @@ from aiohttp import web
 from aiohttp.web_protocol import RequestHandler
 
 from printerd.daemon.errors import BadRequest, EngineError, Forbidden, NotFound, TooLarge, Unavailable
+from printerd.daemon.jobs import TERMINAL_STATES
 
 __all__ = ["Peer", "ApiServer", "make_app", "serve_unix", "bind_unix_socket", "peer_of", "is_operator",
            "TRUSTED_SUBMITTERS", "TERMINAL_JOB_STATES", "HEARTBEAT_SECONDS"]
@@ -62,8 +63,8 @@ log = logging.getLogger("printerd.api")
 #: Users whose ``user=`` on a submission is believed (besides root): the CUPS backend runs as lp.
 TRUSTED_SUBMITTERS = ("lp",)
 
-#: RFC 8011 job states after which a job never changes again.
-TERMINAL_JOB_STATES = frozenset({"canceled", "aborted", "completed"})
+#: RFC 8011 job states after which a job never changes again (:mod:`printerd.daemon.jobs`).
+TERMINAL_JOB_STATES = TERMINAL_STATES
 
 #: An event stream with nothing to say sends ``{"type": "heartbeat"}`` this often, so that
 #: both ends notice a peer that went away.

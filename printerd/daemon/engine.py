@@ -5,19 +5,8 @@ Every public method is quick (a journal transaction at most) and safe from any t
 the API calls them through ``asyncio.to_thread``. Authorization (owner or operator) is the
 API's business; the engine keeps ``owner_uid`` on every job.
 
-A job's life (IPP job states, RFC 8011; ``state_reasons`` in brackets)::
-
-    (IPP Create-Job) pending-held [job-incoming] --add_document--> pending [job-queued]
-    pending [job-queued] --hold--> pending-held [job-hold-until-specified] --release--> pending
-    pending --worker--> processing [job-transforming]   stage validating, mapping, halftoning
-            --> processing [job-queued-for-marker]      separations ready, waiting for the printer
-            --> processing [job-printing]               stage printing
-            --> completed [job-completed-successfully]
-    device condition --> processing-stopped [media-empty | marker-supply-empty | media-jam
-                                             | door-open | printer-stopped]  --resume--> processing
-    bad document --> aborted [document-format-error], message = the validator's one line
-    spool full while preparing --> pending [spool-full]  prepared again once space is freed
-    cancel --> canceled [job-canceled-by-user]
+A job's states, reasons and the moves between them are the job model's
+(:mod:`printerd.daemon.jobs`); the engine makes those moves, each one journal transaction.
 
 Streaming: a job's printer may claim it while its worker still halftones it, once the
 worker has begun its growing separation folder (``docs/daemon.md``, "Streaming"); the job
@@ -48,8 +37,10 @@ from typing import Any
 
 from .config import Config, PrinterConfig
 from .errors import BadRequest, Conflict, NotFound, SpoolFull, TooLarge, Unavailable
-from .journal import JOB_FIELDS, TERMINAL_STATES, Journal
-from .printers import OPERATOR_REASONS, PrinterRunner
+from .jobs import (PROCESSING_TO_STOP_POINT, TERMINAL_STATES, JobState, JobStatus, Next, Preparation,
+                   after_preparation, check_transition, waits_for_operator)
+from .journal import JOB_FIELDS, Journal
+from .printers import PrinterRunner
 from .spool import Spool
 from .executor import Executor, ExecutorUnavailable, PrepareRequest, WorkerLost, make_executor
 from .workers import BadDocument
@@ -63,7 +54,8 @@ STAGE_SPANS = {"queued": (0.0, 0.0), "validating": (0.0, 0.05), "mapping": (0.05
                "halftoning": (0.45, 0.6), "printing": (0.6, 1.0), "done": (1.0, 1.0)}
 _PROGRESS_EVERY = 0.1   # seconds between progress events of one job
 _RETENTION_EVERY = 30.0  # seconds between retention sweeps
-_MAX_WORKER_DEATHS = 2  # a document that kills its worker this often is aborted
+#: The states of a job a worker or printer is working on.
+_PROCESSING = frozenset({JobState.PROCESSING.value, JobState.PROCESSING_STOPPED.value})
 _SPOOL_FREED = 1 << 20  # free bytes gained since the spool was found full that end the wait
 _SPOOL_FULL_RETRY = 30.0  # seconds after which a full spool is tried again anyway
 _FULL = ("No space left on device", "Disk quota exceeded", "database or disk is full")
@@ -159,25 +151,25 @@ class Engine:
             with self._rlock:
                 self._jobs.update((row["id"], row) for row in rows)
             for job_id, row in list(self._jobs.items()):
-                if row["state"] in TERMINAL_STATES or row["state"] in ("pending", "pending-held"):
+                if row["state"] in TERMINAL_STATES or row["state"] in (JobState.PENDING, JobState.PENDING_HELD):
                     continue
                 if row["prepared"] and self.spool.separations_complete(job_id):
-                    if row["state"] == "processing-stopped" and set(row["state_reasons"]) & OPERATOR_REASONS:
+                    if waits_for_operator(row):
                         continue  # still waits for the operator's resume
                     if row["stage"] == "printing":  # its printer continues it where the device says
-                        self._set(job_id, state="processing", state_reasons=["job-printing"],
+                        self._set(job_id, JobStatus.printing(),
                                   message="continuing after a restart")
                     else:
-                        self._set(job_id, state="processing", state_reasons=["job-queued-for-marker"],
+                        self._set(job_id, JobStatus.ready(),
                                   stage="halftoning", stage_detail="separations ready; waiting for the printer",
                                   progress=STAGE_SPANS["halftoning"][1], message="")
-                elif row["state"] == "processing-stopped" and set(row["state_reasons"]) & OPERATOR_REASONS:
+                elif waits_for_operator(row):
                     # Stopped on a failed sheet while it streamed (its folder not complete at
                     # the crash): it still waits for the operator's resume, and is prepared
                     # again meanwhile (_dispatch), keeping that state.
                     self._set(job_id, prepared=0)
                 else:  # its preparation was cut short: do it again (same settings, same dots)
-                    self._set(job_id, state="pending", state_reasons=["job-queued"], stage="queued",
+                    self._set(job_id, JobStatus.queued(), stage="queued",
                               stage_detail="", progress=0.0, prepared=0, message="")
             active = {i for i, r in self._jobs.items() if r["state"] not in TERMINAL_STATES}
             orphans = self.spool.clean(active, set(self._jobs))
@@ -233,7 +225,7 @@ class Engine:
         for r in runners:
             while not r.join(0.1) and time.monotonic() < deadline:
                 job = self._jobs.get(r.current_job) if r.current_job is not None else None
-                if job is not None and job["state"] == "processing-stopped":
+                if job is not None and job["state"] == JobState.PROCESSING_STOPPED:
                     break
         with self._wlock:
             # A printer thread still running from here on changes nothing: the journal
@@ -320,10 +312,15 @@ class Engine:
 
     # --- state changes (under _wlock; each is one journal transaction) -----------------------
 
-    def _set(self, job_id: int, **fields: Any) -> dict[str, Any]:
+    def _set(self, job_id: int, status: JobStatus | None = None, **fields: Any) -> dict[str, Any]:
+        """Change job ``job_id``'s fields and, with ``status``, its state (a move of the job
+        model: :func:`~printerd.daemon.jobs.check_transition` refuses an illegal one)."""
         with self._wlock:
             if self._closed:
                 return self._jobs[job_id]
+            if status is not None:
+                check_transition(self._jobs[job_id]["state"], status.state)
+                fields.update(status.fields())
             row = self.journal.update(job_id, **fields)
             with self._rlock:
                 self._jobs[job_id] = row
@@ -334,22 +331,22 @@ class Engine:
         with self._wake:
             self._wake.notify_all()
 
-    def _finish(self, job_id: int, state: str, reasons: list[str], message: str, *, result: Any = None) -> None:
+    def _finish(self, job_id: int, status: JobStatus, message: str, *, result: Any = None) -> None:
+        """End job ``job_id`` in the terminal ``status`` (no-op if it has ended already)."""
         with self._wlock:
             row = self._jobs.get(job_id)
             if row is None or row["state"] in TERMINAL_STATES:
                 return
-            fields: dict[str, Any] = dict(state=state, state_reasons=reasons, message=_one_line(message),
-                                          completed=time.time())
-            if state == "completed":
+            fields: dict[str, Any] = dict(message=_one_line(message), completed=time.time())
+            if status.state == JobState.COMPLETED:
                 fields.update(stage="done", stage_detail="", progress=1.0)
                 if result is not None:
                     fields["printed_job_id"] = result.job_id
             if self._closed:
                 return
-            if state == "aborted":
-                log.warning("job %d aborted (%s): %s", job_id, ", ".join(reasons), _one_line(message))
-            self._set(job_id, **fields)
+            if status.state == JobState.ABORTED:
+                log.warning("job %d aborted (%s): %s", job_id, ", ".join(status.reasons), _one_line(message))
+            self._set(job_id, status, **fields)
             self.spool.forget(job_id)
             if job_id in self._preparing:
                 # Its worker is still at it (a cancel, or a streamed job's print ended): the
@@ -370,7 +367,7 @@ class Engine:
         """Whether job ``job_id`` is being prepared and its printer may follow it: its growing
         folder has begun, or it is printing already (a preparation started again)."""
         row = self._jobs.get(job_id)
-        if row is None or job_id not in self._preparing or row["state"] not in ("processing", "processing-stopped"):
+        if row is None or job_id not in self._preparing or row["state"] not in _PROCESSING:
             return False
         return row["stage"] == "printing" or (row["stage"] == "halftoning"
                                               and self.spool.separations_growing(job_id))
@@ -380,7 +377,7 @@ class Engine:
         prepared one, or one whose separations are growing (streaming)."""
         with self._rlock:
             ready = [r for i, r in sorted(self._jobs.items())
-                     if r["printer"] == printer and r["state"] in ("processing", "processing-stopped")
+                     if r["printer"] == printer and r["state"] in _PROCESSING
                      and (r["prepared"] or self._streamable(i))]
             # A job the device may hold already (it has a device job id: the daemon restarted
             # mid-print) goes first: the device refuses any other job until it is finished.
@@ -412,11 +409,10 @@ class Engine:
             row = self._jobs.get(job_id)
             if row is None or row["state"] in TERMINAL_STATES:
                 return None
-            fields: dict[str, Any] = dict(state="processing", state_reasons=["job-printing"], stage="printing",
-                                          message="", printed_job_id=device_id)
+            fields: dict[str, Any] = dict(stage="printing", message="", printed_job_id=device_id)
             if row["stage"] != "printing":
                 fields.update(progress=STAGE_SPANS["printing"][0], stage_detail="starting")
-            return dict(self._set(job_id, **fields))
+            return dict(self._set(job_id, JobStatus.printing(), **fields))
 
     def _stopped(self, job_id: int, reasons: list[str], message: str, *, clear_device_job: bool = False) -> None:
         with self._wlock:
@@ -426,22 +422,22 @@ class Engine:
             fields: dict[str, Any] = {}
             if clear_device_job:
                 fields["printed_job_id"] = None
-            if row["state"] != "processing-stopped" or row["state_reasons"] != reasons \
+            if row["state"] != JobState.PROCESSING_STOPPED or row["state_reasons"] != reasons \
                     or row["message"] != message or fields:
-                self._set(job_id, state="processing-stopped", state_reasons=reasons,
+                self._set(job_id, JobStatus.stopped(reasons),
                           message=_one_line(message), **fields)
 
     def _resumed(self, job_id: int) -> None:
         with self._wlock:
             row = self._jobs.get(job_id)
-            if row is not None and row["state"] == "processing-stopped":
-                self._set(job_id, state="processing", state_reasons=["job-printing"], message="")
+            if row is not None and row["state"] == JobState.PROCESSING_STOPPED:
+                self._set(job_id, JobStatus.printing(), message="")
 
     def _unprepared(self, job_id: int) -> None:
         """The job's separations are missing: back to the queue, to be prepared again."""
         with self._wlock:
             if self._jobs.get(job_id, {}).get("state") not in TERMINAL_STATES:
-                self._set(job_id, state="pending", state_reasons=["job-queued"], stage="queued", prepared=0,
+                self._set(job_id, JobStatus.queued(), stage="queued", prepared=0,
                           stage_detail="", progress=0.0, message="separations missing; preparing again")
         self._kick()
 
@@ -481,15 +477,14 @@ class Engine:
         overall = lo + (hi - lo) * min(max(fraction, 0.0), 1.0)
         with self._wlock:
             row = self._jobs.get(job_id)
-            if row is None or job_id not in self._preparing or row["state"] not in ("processing",
-                                                                                   "processing-stopped"):
+            if row is None or job_id not in self._preparing or row["state"] not in _PROCESSING:
                 return
             if row["stage"] == "printing":  # streaming: the stage is the printer's now; its detail says both
                 self._halftoning[job_id] = _one_line(detail, 80) if stage == "halftoning" else stage
                 base = self._print_detail.get(job_id, row["stage_detail"].split("; halftoning ")[0])
                 self._progress(job_id, "printing", row["progress"], f"{base}; halftoning {self._halftoning[job_id]}")
                 return
-            if row["state"] != "processing":
+            if row["state"] != JobState.PROCESSING:
                 return
             if row["stage"] != stage:  # a stage change is journalled
                 self._set(job_id, stage=stage, stage_detail=_one_line(detail, 200), progress=overall)
@@ -542,12 +537,12 @@ class Engine:
                     continue  # its old thread finishes (or leaves) its print first
                 self.spool.drop_separations(job_id)
                 log.warning("job %d held: its printer %r is no longer in the config", job_id, printer)
-                self._set(job_id, state="pending-held", state_reasons=["printer-removed"], stage="queued",
+                self._set(job_id, JobStatus.printer_removed(), stage="queued",
                           stage_detail="", progress=0.0, prepared=0,
                           message=f"its printer {printer!r} is no longer in the config; it prints once the "
                                   f"printer is back (or cancel it)")
             elif printer in names and row["state"] == "pending-held" and reasons == ["printer-removed"]:
-                self._set(job_id, state="pending", state_reasons=["job-queued"], message="")
+                self._set(job_id, JobStatus.queued(), message="")
 
     def _dispatch(self) -> None:
         """Start preparing the next jobs, within the workers and the per-printer lookahead."""
@@ -578,10 +573,10 @@ class Engine:
                         break
                     if row["prepared"] or row["id"] in self._preparing:
                         continue
-                    if row["state"] == "pending":
+                    if row["state"] == JobState.PENDING:
                         self._prepare(row)
                         room -= 1
-                    elif row["state"] == "processing-stopped" and set(row["state_reasons"]) & OPERATOR_REASONS:
+                    elif waits_for_operator(row):
                         self._prepare(row, printing=True)  # see start(): keeps waiting for resume
                         room -= 1
 
@@ -623,7 +618,7 @@ class Engine:
             log.warning("the spool %s has room again: preparing the jobs that waited", self.spool.root)
             for job_id, row in sorted(self._jobs.items()):  # they wait for their turn, no longer for space
                 if row["state"] == "pending" and row["state_reasons"] == ["spool-full"]:
-                    self._set(job_id, state_reasons=["job-queued"], message="")
+                    self._set(job_id, JobStatus.queued(), message="")
             return True
 
     def _wait_for_space(self) -> None:
@@ -631,7 +626,7 @@ class Engine:
         message = f"waiting for space: the spool {self.spool.root} is full; prepared once space is freed"
         for job_id, row in sorted(self._jobs.items()):
             if row["state"] == "pending" and row["state_reasons"] != ["spool-full"]:
-                self._set(job_id, state_reasons=["spool-full"], message=message)
+                self._set(job_id, JobStatus.waiting_for_space(), message=message)
 
     def _refused_if_full(self, exc: BaseException) -> None:
         """Raise :class:`SpoolFull` for a submission the full spool could not take."""
@@ -644,8 +639,7 @@ class Engine:
         streaming (it keeps its state; the new folder makes the same bits)."""
         job_id = row["id"]
         s = row["settings"]
-        fields: dict[str, Any] = dict(state="processing", state_reasons=["job-transforming"], stage="validating",
-                                      stage_detail="", progress=0.0, message="")
+        fields: dict[str, Any] = dict(stage="validating", stage_detail="", progress=0.0, message="")
         if row["started"] is None:
             fields["started"] = time.time()
         self.spool.cancel_flag(job_id).unlink(missing_ok=True)
@@ -653,7 +647,7 @@ class Engine:
         if printing:
             self._halftoning[job_id] = "starting again (the worker died)"
         else:
-            self._set(job_id, **fields)
+            self._set(job_id, JobStatus.transforming(), **fields)
         assert self.executor is not None
         request = PrepareRequest(job_id, str(self.spool.document(job_id)), row["title"], s["inkset"], s["dpi"],
                                  s["mapping"], s["halftone"], str(self.spool.separation(job_id)),
@@ -669,7 +663,7 @@ class Engine:
                     self._stream_waiting.add(job_id)
                     self._set(job_id, message=_one_line(f"waiting for a worker: {exc}"))
                 return
-            self._set(job_id, state="pending", state_reasons=["job-queued"], stage="queued",
+            self._set(job_id, JobStatus.queued(), stage="queued",
                       message=_one_line(f"waiting for a worker: {exc}"))
             return
         if job_id in self._stream_waiting:
@@ -679,15 +673,35 @@ class Engine:
         future.add_done_callback(lambda f, job_id=job_id: self._prepared(job_id, f))
 
     def _stop_streaming(self, job_id: int, message: str, reasons: tuple[str, ...] = ("aborted-by-system",)) -> None:
-        """A streamed job's preparation failed for good: abort it, on the device too."""
+        """A job's preparation failed for good: abort it, on the device too if it streams."""
         row = self._jobs.get(job_id)
         runner = self._runners.get(row["printer"]) if row is not None else None
-        self._finish(job_id, "aborted", list(reasons), message)
+        self._finish(job_id, JobStatus.aborted(reasons), message)
         if runner is not None and runner.current_job == job_id:
             runner.cancel_current()  # its thread then finds the job ended
 
+    @staticmethod
+    def _outcome(future: Future) -> tuple[Preparation, BaseException | None]:
+        """How a worker's preparation ended (the outcomes of :mod:`.executor`)."""
+        from printerd.pipeline import Cancelled
+
+        try:
+            future.result()
+        except BadDocument as exc:
+            return Preparation.BAD_DOCUMENT, exc
+        except WorkerLost as exc:
+            return Preparation.WORKER_LOST, exc
+        except ExecutorUnavailable as exc:
+            return Preparation.UNAVAILABLE, exc
+        except Cancelled as exc:
+            return Preparation.CANCELLED, exc
+        except Exception as exc:  # noqa: BLE001 - the job fails, the daemon stays up
+            return (Preparation.SPOOL_FULL if _is_full(exc) else Preparation.FAILED), exc
+        return Preparation.DONE, None
+
     def _prepared(self, job_id: int, future: Future) -> None:
-        """A worker finished (pool thread)."""
+        """A worker finished (pool thread): the job model says what becomes of the job
+        (:func:`~printerd.daemon.jobs.after_preparation`), this does it."""
         with self._wlock:
             self._preparing.pop(job_id, None)
             row = self._jobs.get(job_id)
@@ -697,74 +711,53 @@ class Engine:
                 return
             # its printer follows the growing folder, or (after a restart) it waits for the
             # operator's resume: either way the job keeps its state when prepared
-            streaming = row["stage"] == "printing" or (row["state"] == "processing-stopped"
-                                                       and bool(set(row["state_reasons"]) & OPERATOR_REASONS))
-            try:
-                future.result()
-            except BadDocument as exc:  # while streaming: a band of the document was bad
-                self._stop_streaming(job_id, str(exc), ("document-format-error",))
-            except WorkerLost as exc:
-                if self._stopping.is_set():
-                    return  # journal says processing, unprepared: prepared again at the next start
+            streaming = row["stage"] == "printing" or waits_for_operator(row)
+            outcome, exc = self._outcome(future)
+            if outcome is Preparation.WORKER_LOST and not self._stopping.is_set():
                 self._deaths[job_id] = self._deaths.get(job_id, 0) + 1
-                if self._deaths[job_id] >= _MAX_WORKER_DEATHS:
-                    message = (f"the worker process preparing the job died {self._deaths[job_id]} times "
-                               f"({exc})")
-                    if streaming:
-                        self._stop_streaming(job_id, message)
-                    else:
-                        self._finish(job_id, "aborted", ["aborted-by-system"], message)
-                elif streaming:  # the print goes on; the new folder has the same bits
-                    self._prepare(row, printing=True)
-                else:
-                    self._set(job_id, state="pending", state_reasons=["job-queued"], stage="queued",
-                              stage_detail="", progress=0.0)
-            except ExecutorUnavailable as exc:  # not the job's fault: no death counted
-                if self._stopping.is_set():
-                    return
-                if streaming:
-                    self._prepare(row, printing=True)
-                    return
-                self._set(job_id, state="pending", state_reasons=["job-queued"], stage="queued",
-                          stage_detail="", progress=0.0, message=_one_line(f"preparing again: {exc}"))
-            except Exception as exc:  # noqa: BLE001 - the job fails, the daemon stays up
-                from printerd.pipeline import Cancelled
-
-                if isinstance(exc, Cancelled) and streaming:
-                    self._prepare(row, printing=True)
-                elif isinstance(exc, Cancelled):
-                    self._set(job_id, state="pending", state_reasons=["job-queued"], stage="queued", progress=0.0)
-                elif _is_full(exc):  # a condition to wait out: prepared again once space is freed
-                    self.spool.drop_separations(job_id)  # first: the space it frees is not "freed"
-                    message = f"waiting for space: {self._spool_full(exc)}; prepared again once space is freed"
-                    log.warning("job %d: %s", job_id, message)
-                    if streaming:  # its print goes on, waiting for the rows (as for a lost executor)
-                        self._halftoning[job_id] = "waiting for space in the spool"
-                        self._stream_waiting.add(job_id)
-                        self._set(job_id, message=_one_line(message))
-                    else:
-                        self._set(job_id, state="pending", state_reasons=["spool-full"], stage="queued",
-                                  stage_detail="", progress=0.0, message=_one_line(message))
+            step = after_preparation(outcome, streaming=streaming, deaths=self._deaths.get(job_id, 0),
+                                     stopping=self._stopping.is_set())
+            if step is Next.LEAVE:
+                return  # journal says processing, unprepared: prepared again at the next start
+            if step is Next.ABORT:
+                if outcome is Preparation.BAD_DOCUMENT:
+                    self._stop_streaming(job_id, str(exc), ("document-format-error",))
+                elif outcome is Preparation.WORKER_LOST:
+                    self._stop_streaming(job_id, f"the worker process preparing the job died "
+                                                 f"{self._deaths[job_id]} times ({exc})")
                 else:
                     log.warning("job %d: preparation failed: %s: %s", job_id, type(exc).__name__, exc)
-                    message = f"{type(exc).__name__}: {exc}"
-                    if streaming:
-                        self._stop_streaming(job_id, message)
-                    else:
-                        self._finish(job_id, "aborted", ["aborted-by-system"], message)
+                    self._stop_streaming(job_id, f"{type(exc).__name__}: {exc}")
+            elif step is Next.PREPARE_AGAIN:  # the print goes on; the new folder has the same bits
+                self._prepare(row, printing=True)
+            elif step is Next.WAIT_FOR_SPACE:  # a condition to wait out: prepared again once space is freed
+                self.spool.drop_separations(job_id)  # first: the space it frees is not "freed"
+                message = f"waiting for space: {self._spool_full(exc)}; prepared again once space is freed"
+                log.warning("job %d: %s", job_id, message)
+                if streaming:  # its print goes on, waiting for the rows (as for a lost executor)
+                    self._halftoning[job_id] = "waiting for space in the spool"
+                    self._stream_waiting.add(job_id)
+                    self._set(job_id, message=_one_line(message))
+                else:
+                    self._set(job_id, JobStatus.waiting_for_space(), stage="queued", stage_detail="",
+                              progress=0.0, message=_one_line(message))
+            elif step is Next.REQUEUE:
+                fields: dict[str, Any] = dict(stage="queued", stage_detail="", progress=0.0)
+                if outcome is Preparation.UNAVAILABLE:  # not the job's fault: no death counted
+                    fields["message"] = _one_line(f"preparing again: {exc}")
+                self._set(job_id, JobStatus.queued(), **fields)
             else:
                 self._halftoning.pop(job_id, None)
                 base = self._print_detail.pop(job_id, None)
-                if streaming:  # complete now; its printer is sending it
+                if step is Next.STREAMED:  # complete now; its printer is sending it
                     self._set(job_id, prepared=1, stage_detail=base or row["stage_detail"].split("; halftoning ")[0])
-                    self._kick()
-                    return
-                self._set(job_id, prepared=1, state="processing", state_reasons=["job-queued-for-marker"],
-                          stage="halftoning", stage_detail="separations ready; waiting for the printer",
-                          progress=STAGE_SPANS["halftoning"][1])
-                runner = self._runners.get(row["printer"])
-                if runner is not None:
-                    runner.wake()
+                else:  # Next.READY
+                    self._set(job_id, JobStatus.ready(), prepared=1, stage="halftoning",
+                              stage_detail="separations ready; waiting for the printer",
+                              progress=STAGE_SPANS["halftoning"][1])
+                    runner = self._runners.get(row["printer"])
+                    if runner is not None:
+                        runner.wake()
         self._kick()
 
     # --- the public API ---------------------------------------------------------------------
@@ -857,9 +850,7 @@ class Engine:
                     row = self.journal.insert(dict(
                         printer=name, title=title, owner_uid=int(owner_uid), owner=str(owner),
                         requesting_user=str(requesting_user or owner), origin=str(origin),
-                        state="pending-held" if hold else "pending",
-                        state_reasons=["job-hold-until-specified"] if hold else ["job-queued"],
-                        stage="queued", size=size, created=time.time(), settings=settings), db)
+                        **(JobStatus.held() if hold else JobStatus.queued()).fields(), stage="queued", size=size, created=time.time(), settings=settings), db)
                     self.spool.accept(upload, row["id"])
                 with self._rlock:
                     self._jobs[row["id"]] = row
@@ -893,7 +884,7 @@ class Engine:
             row = self.journal.insert(dict(
                 printer=name, title=title, owner_uid=int(owner_uid), owner=str(owner),
                 requesting_user=str(requesting_user or owner), origin=str(origin),
-                state="pending-held", state_reasons=["job-incoming"], stage="queued", size=0,
+                **JobStatus.incoming().fields(), stage="queued", size=0,
                 created=time.time(), settings=settings))
             with self._rlock:  # readers iterate the cache under this lock
                 self._jobs[row["id"]] = row
@@ -907,7 +898,7 @@ class Engine:
         self._check_size(size)
         with self._wlock:
             row = self._row(job_id)
-            if row["state"] != "pending-held" or "job-incoming" not in row["state_reasons"]:
+            if JobStatus.of(row) != JobStatus.incoming():
                 raise Conflict(f"job {row['id']} is {row['state']}; it is not waiting for a document")
         if not self._spool_has_room():
             raise SpoolFull(f"the spool {self.spool.root} is full: the document was not accepted; send it again "
@@ -920,10 +911,10 @@ class Engine:
         try:
             with self._wlock, self._full_refused():
                 row = self._row(job_id)
-                if row["state"] != "pending-held" or "job-incoming" not in row["state_reasons"]:
+                if JobStatus.of(row) != JobStatus.incoming():
                     raise Conflict(f"job {row['id']} is {row['state']}; it is not waiting for a document")
                 self.spool.accept(upload, row["id"])
-                self._set(row["id"], size=size, state="pending", state_reasons=["job-queued"])
+                self._set(row["id"], JobStatus.queued(), size=size)
                 public = self._public(self._jobs[row["id"]])
         finally:
             upload.unlink(missing_ok=True)
@@ -953,20 +944,20 @@ class Engine:
                 self.spool.set_cancel(job_id)
             if runner is not None and runner.current_job == job_id:
                 runner.cancel_current()
-                if "processing-to-stop-point" not in row["state_reasons"]:
-                    self._set(job_id, state_reasons=row["state_reasons"] + ["processing-to-stop-point"])
+                if PROCESSING_TO_STOP_POINT not in row["state_reasons"]:
+                    self._set(job_id, state_reasons=row["state_reasons"] + [PROCESSING_TO_STOP_POINT])
             else:
-                self._finish(job_id, "canceled", ["job-canceled-by-user"], "canceled")
+                self._finish(job_id, JobStatus.canceled(), "canceled")
             return self._public(self._jobs[job_id])
 
     def hold(self, job_id: int) -> dict:
         """pending -> pending-held (Conflict from any state but pending and pending-held)."""
         with self._wlock:
             row = self._row(job_id)
-            if row["state"] == "pending":
-                self._set(row["id"], state="pending-held", state_reasons=["job-hold-until-specified"],
+            if row["state"] == JobState.PENDING:
+                self._set(row["id"], JobStatus.held(),
                           message="held")
-            elif row["state"] != "pending-held":
+            elif row["state"] != JobState.PENDING_HELD:
                 raise Conflict(f"job {row['id']} is {row['state']}; only a pending job can be held")
             return self._public(self._jobs[row["id"]])
 
@@ -974,14 +965,14 @@ class Engine:
         """pending-held -> pending (Conflict if the job is not held)."""
         with self._wlock:
             row = self._row(job_id)
-            if row["state"] != "pending-held":
+            if row["state"] != JobState.PENDING_HELD:
                 raise Conflict(f"job {row['id']} is {row['state']}, not held")
             if "job-incoming" in row["state_reasons"]:
                 raise Conflict(f"job {row['id']} has no document yet")
             if row["printer"] not in {p.name for p in self.config.printers}:
                 raise Conflict(f"job {row['id']}'s printer {row['printer']!r} is not in the config; it is "
                                f"released when the printer is back")
-            self._set(row["id"], state="pending", state_reasons=["job-queued"], message="")
+            self._set(row["id"], JobStatus.queued(), message="")
             public = self._public(self._jobs[row["id"]])
         self._kick()
         return public

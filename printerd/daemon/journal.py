@@ -30,6 +30,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+from .jobs import TERMINAL_STATES, JobState
+
 __all__ = ["Journal", "JournalError", "DamagedRow", "is_disk_full", "MIGRATIONS", "SCHEMA_VERSION", "JOB_FIELDS",
            "JOB_STATES", "TERMINAL_STATES"]
 
@@ -67,11 +69,12 @@ SCHEMA_VERSION = len(MIGRATIONS)
 JOB_FIELDS = ("id", "printer", "title", "owner_uid", "owner", "requesting_user", "origin", "state",
               "state_reasons", "message", "stage", "stage_detail", "progress", "size", "created",
               "started", "completed", "printed_job_id")
-TERMINAL_STATES = frozenset({"canceled", "aborted", "completed"})
-#: Every state a job row may hold (IPP job states, RFC 8011).
-JOB_STATES = frozenset({"pending", "pending-held", "processing", "processing-stopped"}) | TERMINAL_STATES
+#: Every state a job row may hold (IPP job states, RFC 8011; the job model's).
+JOB_STATES = frozenset(s.value for s in JobState)
 _INTERNAL = ("prepared", "settings")
 _JSON = ("state_reasons", "settings")
+#: ``TERMINAL_STATES`` as an SQL list of literals (constants, not user input).
+_TERMINAL_SQL = "(" + ", ".join(f"'{s}'" for s in sorted(TERMINAL_STATES)) + ")"
 #: What each JSON column holds once decoded, and the value a repair puts in a damaged one.
 _JSON_TYPES = {"state_reasons": (list, ["none"]), "settings": (dict, {})}
 
@@ -233,7 +236,7 @@ class Journal:
         """Every job, in id order (``active_only``: not in a terminal state)."""
         query = "SELECT * FROM jobs"
         if active_only:
-            query += " WHERE state NOT IN ('canceled', 'aborted', 'completed')"
+            query += f" WHERE state NOT IN {_TERMINAL_SQL}"
         with self._lock:
             rows = self._db.execute(query + " ORDER BY id").fetchall()
         return [self._row(r) for r in rows]
@@ -282,7 +285,7 @@ class Journal:
         """Delete terminal jobs completed before ``when``; return their ids."""
         with self.transaction() as c:
             ids = [r[0] for r in c.execute(
-                "SELECT id FROM jobs WHERE state IN ('canceled', 'aborted', 'completed') AND completed < ?",
+                f"SELECT id FROM jobs WHERE state IN {_TERMINAL_SQL} AND completed < ?",
                 (when,))]
             c.executemany("DELETE FROM jobs WHERE id = ?", [(i,) for i in ids])
         return ids

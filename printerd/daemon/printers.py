@@ -38,6 +38,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from .config import PrinterConfig
+from .jobs import OPERATOR_REASONS, JobStatus, waits_for_operator
 
 if TYPE_CHECKING:
     from .engine import Engine
@@ -66,8 +67,6 @@ ERROR_REASONS = {
 _MAX_LOST = 10
 #: Times a job the device failed for a reason of the transfer is printed again.
 _MAX_FAILED = 2
-#: Reasons of a job whose sheet the device failed: it prints again only after ``resume``.
-OPERATOR_REASONS = frozenset({"marker-supply-empty", "media-jam"})
 _STOPPING = {"media-empty", "marker-supply-empty", "media-jam", "door-open"}
 _INK_COLOURS = {"silver": "#c0c0c0", "gold": "#d4af37", "white": "#ffffff", "cyan": "#00ffff",
                 "magenta": "#ff00ff", "yellow": "#ffff00", "black": "#000000", "finish": "#f0f0f0"}
@@ -280,7 +279,7 @@ class PrinterRunner:
                 self._print(job)
             except Exception as exc:  # noqa: BLE001 - a bug must cost one job, not the printer
                 log.exception("%s: job %d", self.name, job["id"])
-                self.engine._finish(job["id"], "aborted", ["aborted-by-system"],
+                self.engine._finish(job["id"], JobStatus.aborted(),
                                     f"internal error: {type(exc).__name__}: {exc}")
                 self._drop_abandoned(job["id"])
         self._drop()
@@ -307,7 +306,7 @@ class PrinterRunner:
         folder = eng.spool.separation(job_id)
         lost = failures = 0
         try:
-            if job["state"] == "processing-stopped" and set(job["state_reasons"]) & OPERATOR_REASONS:
+            if waits_for_operator(job):
                 # Stopped on a failed sheet before a restart: the operator's resume first.
                 self.stopped_reason = sorted(set(job["state_reasons"]) & OPERATOR_REASONS)
                 self._changed()
@@ -316,7 +315,7 @@ class PrinterRunner:
                 self.stopped_reason = []
             while not self._stop.is_set():
                 if self._cancel_current.is_set():
-                    eng._finish(job_id, "canceled", ["job-canceled-by-user"], "canceled while stopped")
+                    eng._finish(job_id, JobStatus.canceled(), "canceled while stopped")
                     return
                 if not eng.spool.separations_complete(job_id):
                     if not eng._streamable(job_id):
@@ -350,12 +349,12 @@ class PrinterRunner:
                              "stopped with the daemon)", self.name, job_id)
                     return
                 except pipeline.Cancelled:
-                    eng._finish(job_id, "canceled", ["job-canceled-by-user"], "canceled; the printer dropped it")
+                    eng._finish(job_id, JobStatus.canceled(), "canceled; the printer dropped it")
                     return
                 except JobFailedError as exc:
                     code = exc.code.name
                     if self._cancel_current.is_set():
-                        eng._finish(job_id, "canceled", ["job-canceled-by-user"], "canceled")
+                        eng._finish(job_id, JobStatus.canceled(), "canceled")
                         return
                     if code in ERROR_REASONS:
                         # The sheet is lost: after the operator's resume the job prints
@@ -379,14 +378,14 @@ class PrinterRunner:
                         job["printed_job_id"] = None
                         eng._lost(job_id, str(exc))
                         continue
-                    eng._finish(job_id, "aborted", ["aborted-by-system"], str(exc))
+                    eng._finish(job_id, JobStatus.aborted(), str(exc))
                     return
                 except JobLostError as exc:
                     lost += 1
                     job["printed_job_id"] = None
                     eng._lost(job_id, str(exc))
                     if lost >= _MAX_LOST:
-                        eng._finish(job_id, "aborted", ["aborted-by-system"], str(exc))
+                        eng._finish(job_id, JobStatus.aborted(), str(exc))
                         return
                     continue
                 except JobRejectedError as exc:
@@ -399,7 +398,7 @@ class PrinterRunner:
                         self._wake.wait(2.0)
                         self._wake.clear()
                         continue
-                    eng._finish(job_id, "aborted", ["aborted-by-system"], str(exc))
+                    eng._finish(job_id, JobStatus.aborted(), str(exc))
                     return
                 except (ConnectionLostError, DeviceProtocolError, OSError) as exc:
                     self._drop()
@@ -410,12 +409,12 @@ class PrinterRunner:
                     self._wake.clear()
                     continue
                 except ValueError as exc:  # the separations do not suit this printer (ink, dpi, width)
-                    eng._finish(job_id, "aborted", ["aborted-by-system"], str(exc))
+                    eng._finish(job_id, JobStatus.aborted(), str(exc))
                     return
                 levels = result.ink_levels
                 if levels and self.identity is not None:
                     self.identity = self.device.identity
-                eng._finish(job_id, "completed", ["job-completed-successfully"], "", result=result)
+                eng._finish(job_id, JobStatus.completed(), "", result=result)
                 return
         finally:
             self.current_job = None

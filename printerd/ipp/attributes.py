@@ -11,6 +11,8 @@ import datetime as _dt
 import uuid
 from typing import Any
 
+from printerd.daemon.jobs import JobState
+
 from .encoding import Attribute, Group, Tag, collection
 
 __all__ = ["PRINTER_STATES", "JOB_STATES", "OPERATIONS", "DOCUMENT_FORMATS", "MEDIA", "PWG_RASTER_RESOLUTIONS",
@@ -18,8 +20,7 @@ __all__ = ["PRINTER_STATES", "JOB_STATES", "OPERATIONS", "DOCUMENT_FORMATS", "ME
            "JOB_TEMPLATE", "JOB_DESCRIPTION"]
 
 PRINTER_STATES = {"idle": 3, "processing": 4, "stopped": 5}
-JOB_STATES = {"pending": 3, "pending-held": 4, "processing": 5, "processing-stopped": 6, "canceled": 7,
-              "aborted": 8, "completed": 9}
+JOB_STATES = {s.value: s.ipp_enum for s in JobState}
 
 #: operation name -> operation id (RFC 8011 section 5.4.15, PWG 5100.11, 5100.13).
 OPERATIONS = {"Print-Job": 0x0002, "Validate-Job": 0x0004, "Create-Job": 0x0005, "Send-Document": 0x0006,

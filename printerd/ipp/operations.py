@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from printerd.daemon.errors import BadRequest, Conflict, EngineError, NotFound, TooLarge, Unavailable
+from printerd.daemon.jobs import TERMINAL_STATES
 
 from . import attributes as A
 from .encoding import Attribute, Group, Message, Tag
@@ -33,8 +34,6 @@ __all__ = ["Status", "IppService", "IppRefusal"]
 
 log = logging.getLogger("printerd.ipp")
 
-#: Terminal job states (RFC 8011 section 5.3.7).
-_TERMINAL = {"canceled", "aborted", "completed"}
 #: Seconds a Create-Job job waits for its document (``multiple-operation-time-out``).
 INCOMING_TIMEOUT = 300.0
 
@@ -505,7 +504,7 @@ class IppService:
             raise IppRefusal(Status.BAD_REQUEST, "last-document is required")
         fmt = self._document_format(req)
         comp = self._compression(req)
-        if job["state"] in _TERMINAL:
+        if job["state"] in TERMINAL_STATES:
             raise IppRefusal(Status.NOT_POSSIBLE, f"job {job['id']} is {job['state']}")
         if "job-incoming" not in job["state_reasons"]:
             raise IppRefusal(Status.MULTIPLE_DOCUMENTS, f"job {job['id']} has its document already "
@@ -530,7 +529,7 @@ class IppService:
     async def op_close_job(self, req: Message, printer: str, host: str, _d: bool) -> Message:
         job = await self._job(req, printer)
         self._authorize(req, job, "close")
-        if "job-incoming" in job["state_reasons"] and job["state"] not in _TERMINAL:
+        if "job-incoming" in job["state_reasons"] and job["state"] not in TERMINAL_STATES:
             await asyncio.to_thread(self.engine.cancel, job["id"])  # closed without a document
             self._created.pop(job["id"], None)
             job = await asyncio.to_thread(self.engine.job, job["id"])
@@ -540,7 +539,7 @@ class IppService:
     async def op_cancel_job(self, req: Message, printer: str, host: str, _d: bool) -> Message:
         job = await self._job(req, printer)
         self._authorize(req, job, "cancel")
-        if job["state"] in _TERMINAL:
+        if job["state"] in TERMINAL_STATES:
             raise IppRefusal(Status.NOT_POSSIBLE, f"job {job['id']} is already {job['state']}")
         await asyncio.to_thread(self.engine.cancel, job["id"])
         self._created.pop(job["id"], None)
@@ -600,7 +599,7 @@ class IppService:
         my_jobs = self._op_value(req, "my-jobs", (Tag.BOOLEAN,), False)
         jobs = await asyncio.to_thread(self.engine.jobs, which != "not-completed", printer)
         if which == "completed":
-            jobs = [j for j in jobs if j["state"] in _TERMINAL]
+            jobs = [j for j in jobs if j["state"] in TERMINAL_STATES]
             jobs.sort(key=lambda j: -j["id"])  # the most recent first
         if my_jobs:
             user = self._user(req)
