@@ -18,7 +18,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from printerd.client import ApiError
-from printerd.daemon.journal import TERMINAL_STATES
+from printerd.daemon.jobs import TERMINAL_STATES
 from printerd.testing import QUICK_MAPPING, DaemonProcess
 
 FUZZ = settings(max_examples=150, deadline=None, derandomize=True,

@@ -5,13 +5,16 @@ See ``docs/daemon.md``.
 Modules (one thing each):
 
 - :mod:`.config`: the TOML config and its embedded default.
+- :mod:`.jobs`: the job model: states, reasons, the transitions allowed, a job's settings.
 - :mod:`.journal`: the SQLite job journal (WAL, ``synchronous=FULL``, versioned schema).
 - :mod:`.spool`: the spool folder and its durable writes.
 - :mod:`.executor`: where jobs are prepared: the executor interface and the local one.
+- :mod:`.executors`: which executor the config asks for (local or Dask).
 - :mod:`.workers`: the worker processes that validate, map and halftone.
 - :mod:`.dask_executor`: jobs prepared on a Dask cluster (``docs/scale-out.md``).
 - :mod:`.tasks`: the job stages as the cluster's tasks (bytes in, packed planes out).
-- :mod:`.printers`: one thread per printer, owning its device; device conditions -> IPP reasons.
+- :mod:`.printers`: one thread per printer, owning its device, talking to the engine through
+  :class:`~.printers.PrinterHost`; device conditions -> IPP reasons.
 - :mod:`.engine`: :class:`~printerd.daemon.engine.Engine`, the jobs and printers, thread-safe.
 - :mod:`.api`: the HTTP/JSON API on a Unix socket (aiohttp), specified in ``docs/api.md``.
 - :mod:`.serve`: ``printerd serve``: wires config, engine, API, signals and systemd together.

@@ -370,20 +370,20 @@ class DaskExecutor(Executor):
         job, report, priority = request.job_id, self.on_progress, -request.job_id  # older jobs first
         # The bytes go inside the task, not scattered: the scheduler keeps them until the
         # mapping is done, so a worker lost with its inputs can be recomputed from them.
-        mapped = client.submit(map_task, document, request.title, request.inkset, request.mapping,
+        mapped = client.submit(map_task, document, request.title, request.settings.inkset, request.settings.mapping,
                                key=f"{tag}-map", priority=priority)
         futures.append(mapped)
         self.bytes_sent += len(document)
-        page_f = client.submit(page_task, mapped, request.inkset, request.dpi, request.halftone,
+        page_f = client.submit(page_task, mapped, request.settings.inkset, request.settings.dpi, request.settings.halftone,
                                {"printerd_job": job, "title": request.title}, key=f"{tag}-page", priority=priority)
         futures.append(page_f)
         report(job, "validating", 1.0, "on the cluster")
-        report(job, "mapping", 0.0, request.mapping.get("method", ""))
+        report(job, "mapping", 0.0, request.settings.mapping.get("method", ""))
         page = self._wait(page_f, request, client, futures)
         report(job, "mapping", 1.0, "done")
 
         def swath(i: int, rows: tuple[int, int], previous: Any) -> Any:
-            return client.submit(halftone_swath_task, mapped, request.inkset, request.dpi, request.halftone, rows,
+            return client.submit(halftone_swath_task, mapped, request.settings.inkset, request.settings.dpi, request.settings.halftone, rows,
                                  previous, key=f"{tag}-swath{i}", priority=priority)
 
         return page, swath
@@ -398,13 +398,13 @@ class DaskExecutor(Executor):
                             page_task, plan_task, solve_task, swath_bands)
 
         job, report, priority = request.job_id, self.on_progress, -request.job_id
-        args = (request.title, request.inkset, request.mapping)
+        args = (request.title, request.settings.inkset, request.settings.mapping)
         doc_f = client.submit(document_task, document, key=f"{tag}-document", priority=priority)
         futures.append(doc_f)
         self.bytes_sent += len(document)
         fit_f = client.submit(fit_task, doc_f, *args, key=f"{tag}-fit", priority=priority)
         plan_f = client.submit(plan_task, fit_f, key=f"{tag}-plan", priority=priority)
-        page_f = client.submit(page_task, fit_f, request.inkset, request.dpi, request.halftone,
+        page_f = client.submit(page_task, fit_f, request.settings.inkset, request.settings.dpi, request.settings.halftone,
                                {"printerd_job": job, "title": request.title}, key=f"{tag}-page", priority=priority)
         futures.extend([fit_f, plan_f, page_f])
         report(job, "validating", 1.0, "on the cluster")
@@ -440,7 +440,7 @@ class DaskExecutor(Executor):
 
         def swath(i: int, rows: tuple[int, int], previous: Any) -> Any:
             mine, span = swath_bands(bands, rows, out_height, in_height)
-            return client.submit(cells_swath_task, solve_f, fit_f, request.inkset, request.dpi, request.halftone,
+            return client.submit(cells_swath_task, solve_f, fit_f, request.settings.inkset, request.settings.dpi, request.settings.halftone,
                                  rows, previous, span, *[cells[k] for k in mine], key=f"{tag}-swath{i}",
                                  priority=priority)
 
@@ -467,13 +467,13 @@ class DaskExecutor(Executor):
         document = Path(request.document).read_bytes()
         report(job, "validating", 0.0, f"sending {len(document)} bytes to the cluster")
         try:
-            plan = self._map_by_bands if uses_band_tasks(request.mapping) else self._map_whole
+            plan = self._map_by_bands if uses_band_tasks(request.settings.mapping) else self._map_whole
             page, submit_swath = plan(request, client, futures, tag, document)
         except (OSError, CancelledError, TimeoutError) as exc:
             self._lost(client, f"{type(exc).__name__}: {exc}")
             raise ExecutorUnavailable(f"lost the Dask scheduler at {self.address}: {exc}") from None
         height, width = page["shape"]
-        band_rows = int(request.halftone.get("band_rows", 32))
+        band_rows = int(request.settings.halftone.get("band_rows", 32))
         step = max(band_rows, -(-self.swath_rows // band_rows) * band_rows)
         swaths = []
         previous = None
@@ -489,7 +489,7 @@ class DaskExecutor(Executor):
         # the stage is halftoning, the printer may follow it as the swaths arrive; job.json,
         # written last, makes it complete. Nothing half-written is left for a reader.
         try:
-            with GrowingWriter(out, page["print_order"], width, height, dpi=float(request.dpi),
+            with GrowingWriter(out, page["print_order"], width, height, dpi=float(request.settings.dpi),
                                metadata=page["metadata"]) as writer:
                 report(job, "halftoning", 0.0, f"{width}x{height} dots, {n} swaths")
                 for k, f in enumerate(swaths, 1):

@@ -37,12 +37,13 @@ from typing import Any
 
 from .config import Config, PrinterConfig
 from .errors import BadRequest, Conflict, NotFound, SpoolFull, TooLarge, Unavailable
-from .jobs import (PROCESSING_TO_STOP_POINT, TERMINAL_STATES, JobState, JobStatus, Next, Preparation,
-                   after_preparation, check_transition, waits_for_operator)
+from .jobs import (PROCESSING_TO_STOP_POINT, TERMINAL_STATES, JobSettings, JobState, JobStatus, Next,
+                   Preparation, PrepareRequest, after_preparation, check_transition, waits_for_operator)
 from .journal import JOB_FIELDS, Journal
 from .printers import PrinterRunner
 from .spool import Spool
-from .executor import Executor, ExecutorUnavailable, PrepareRequest, WorkerLost, make_executor
+from .executor import Executor, ExecutorUnavailable, WorkerLost
+from .executors import make_executor
 from .workers import BadDocument
 
 __all__ = ["Engine", "STAGE_SPANS"]
@@ -270,7 +271,7 @@ class Engine:
             pc = next((p for p in self.config.printers if p.name == runner.name), None)
             if pc is not None and not self._stopping.is_set() and runner.name not in self._runners:
                 self._start_runner(pc)
-        self._printer_changed(runner.name)
+        self.printer_changed(runner.name)
         self._kick()
 
     # --- events -----------------------------------------------------------------------------
@@ -303,7 +304,7 @@ class Engine:
             event = {"type": "job", "job": self._public(self._jobs[job_id])}
         self._emit(event)
 
-    def _printer_changed(self, name: str) -> None:
+    def printer_changed(self, name: str) -> None:
         runner = self._runners.get(name)
         if runner is not None:
             with self._rlock:
@@ -331,7 +332,7 @@ class Engine:
         with self._wake:
             self._wake.notify_all()
 
-    def _finish(self, job_id: int, status: JobStatus, message: str, *, result: Any = None) -> None:
+    def finish(self, job_id: int, status: JobStatus, message: str, *, result: Any = None) -> None:
         """End job ``job_id`` in the terminal ``status`` (no-op if it has ended already)."""
         with self._wlock:
             row = self._jobs.get(job_id)
@@ -360,10 +361,10 @@ class Engine:
             self._stream_waiting.discard(job_id)
         runner = self._runners.get(self._jobs[job_id]["printer"])
         if runner is not None:
-            self._printer_changed(runner.name)
+            self.printer_changed(runner.name)
         self._kick()
 
-    def _streamable(self, job_id: int) -> bool:
+    def streamable(self, job_id: int) -> bool:
         """Whether job ``job_id`` is being prepared and its printer may follow it: its growing
         folder has begun, or it is printing already (a preparation started again)."""
         row = self._jobs.get(job_id)
@@ -372,38 +373,43 @@ class Engine:
         return row["stage"] == "printing" or (row["stage"] == "halftoning"
                                               and self.spool.separations_growing(job_id))
 
-    def _claim(self, printer: str) -> dict[str, Any] | None:
+    def preparation_abandoned(self, job_id: int) -> bool:
+        """Whether the daemon stops with job ``job_id``'s worker gone and its folder incomplete."""
+        return (self._stopping.is_set() and job_id not in self._preparing
+                and not self.spool.separations_complete(job_id))
+
+    def claim(self, printer: str) -> dict[str, Any] | None:
         """The next job ready to print on ``printer`` (called by its thread), or None: a
         prepared one, or one whose separations are growing (streaming)."""
         with self._rlock:
             ready = [r for i, r in sorted(self._jobs.items())
                      if r["printer"] == printer and r["state"] in _PROCESSING
-                     and (r["prepared"] or self._streamable(i))]
+                     and (r["prepared"] or self.streamable(i))]
             # A job the device may hold already (it has a device job id: the daemon restarted
             # mid-print) goes first: the device refuses any other job until it is finished.
             ready.sort(key=lambda r: (r["printed_job_id"] is None, r["id"]))
             return dict(ready[0]) if ready else None
 
-    def _device_job_known(self, device_id: int) -> bool:
+    def device_job_known(self, device_id: int) -> bool:
         """Whether an active job has ``device_id`` as its device job id."""
         with self._rlock:
             return any(r["printed_job_id"] == device_id and r["state"] not in TERMINAL_STATES
                        for r in self._jobs.values())
 
-    def _device_job_of(self, job_id: int) -> int | None:
+    def device_job_of(self, job_id: int) -> int | None:
         """The device job id the journal has for ``job_id`` (None: none, or no such job)."""
         with self._rlock:
             row = self._jobs.get(job_id)
             return None if row is None else row["printed_job_id"]
 
-    def _device_job_owner(self, device_id: int) -> dict[str, Any] | None:
+    def device_job_owner(self, device_id: int) -> dict[str, Any] | None:
         """The journal's job (in any state, the latest) whose device job id is ``device_id``;
         None if the journal knows no such job (another host's, or an earlier journal's)."""
         with self._rlock:
             rows = [r for r in self._jobs.values() if r["printed_job_id"] == device_id]
             return dict(max(rows, key=lambda r: r["id"])) if rows else None
 
-    def _printing(self, job_id: int, device_id: int) -> dict[str, Any] | None:
+    def start_printing(self, job_id: int, device_id: int) -> dict[str, Any] | None:
         """The printer thread starts (or restarts) printing the job; None if it has ended."""
         with self._wlock:
             row = self._jobs.get(job_id)
@@ -414,7 +420,7 @@ class Engine:
                 fields.update(progress=STAGE_SPANS["printing"][0], stage_detail="starting")
             return dict(self._set(job_id, JobStatus.printing(), **fields))
 
-    def _stopped(self, job_id: int, reasons: list[str], message: str, *, clear_device_job: bool = False) -> None:
+    def job_stopped(self, job_id: int, reasons: list[str], message: str, *, clear_device_job: bool = False) -> None:
         with self._wlock:
             row = self._jobs.get(job_id)
             if row is None or row["state"] in TERMINAL_STATES:
@@ -427,13 +433,13 @@ class Engine:
                 self._set(job_id, JobStatus.stopped(reasons),
                           message=_one_line(message), **fields)
 
-    def _resumed(self, job_id: int) -> None:
+    def job_resumed(self, job_id: int) -> None:
         with self._wlock:
             row = self._jobs.get(job_id)
             if row is not None and row["state"] == JobState.PROCESSING_STOPPED:
                 self._set(job_id, JobStatus.printing(), message="")
 
-    def _unprepared(self, job_id: int) -> None:
+    def separations_missing(self, job_id: int) -> None:
         """The job's separations are missing: back to the queue, to be prepared again."""
         with self._wlock:
             if self._jobs.get(job_id, {}).get("state") not in TERMINAL_STATES:
@@ -441,12 +447,12 @@ class Engine:
                           stage_detail="", progress=0.0, message="separations missing; preparing again")
         self._kick()
 
-    def _lost(self, job_id: int, message: str) -> None:
+    def job_lost(self, job_id: int, message: str) -> None:
         with self._wlock:
             if self._jobs.get(job_id, {}).get("state") not in TERMINAL_STATES:
                 self._set(job_id, printed_job_id=None, message=_one_line(f"printing again from the start: {message}"))
 
-    def _print_progress(self, job_id: int, fraction: float, detail: str) -> None:
+    def print_progress(self, job_id: int, fraction: float, detail: str) -> None:
         lo, hi = STAGE_SPANS["printing"]
         halftoning = self._halftoning.get(job_id)
         if halftoning:
@@ -649,9 +655,9 @@ class Engine:
         else:
             self._set(job_id, JobStatus.transforming(), **fields)
         assert self.executor is not None
-        request = PrepareRequest(job_id, str(self.spool.document(job_id)), row["title"], s["inkset"], s["dpi"],
-                                 s["mapping"], s["halftone"], str(self.spool.separation(job_id)),
-                                 str(self.spool.cancel_flag(job_id)), printing=printing)
+        request = PrepareRequest(job_id, str(self.spool.document(job_id)), row["title"], JobSettings.from_dict(s),
+                                 str(self.spool.separation(job_id)), str(self.spool.cancel_flag(job_id)),
+                                 printing=printing)
         try:
             future = self.executor.submit(request)
         except ExecutorUnavailable as exc:
@@ -676,7 +682,7 @@ class Engine:
         """A job's preparation failed for good: abort it, on the device too if it streams."""
         row = self._jobs.get(job_id)
         runner = self._runners.get(row["printer"]) if row is not None else None
-        self._finish(job_id, JobStatus.aborted(reasons), message)
+        self.finish(job_id, JobStatus.aborted(reasons), message)
         if runner is not None and runner.current_job == job_id:
             runner.cancel_current()  # its thread then finds the job ended
 
@@ -789,7 +795,7 @@ class Engine:
             raise BadRequest("the document is empty")
 
     def _admit(self, printer: str | None, title: str, *,
-               size: int | None = None) -> tuple[str, str, PrinterRunner | None, dict[str, Any]]:
+               size: int | None = None) -> tuple[str, str, PrinterRunner | None, JobSettings]:
         """The checks a new job passes before it gets a journal row, in the order its errors
         take precedence: the daemon accepting, the document's size (``None``: the document
         comes later), the title, the printer existing and accepting.
@@ -814,8 +820,8 @@ class Engine:
         runner = self._runners.get(name)
         if runner is not None and not runner.accepting:
             raise Unavailable(f"printer {name!r} is not accepting jobs")
-        settings = {"inkset": pc.inkset, "dpi": pc.dpi, "mapping": cfg.mapping_for(pc).as_dict(),
-                    "halftone": cfg.halftone_for(pc).as_dict()}
+        settings = JobSettings(inkset=pc.inkset, dpi=pc.dpi, mapping=cfg.mapping_for(pc).as_dict(),
+                               halftone=cfg.halftone_for(pc).as_dict())
         return name, title, runner, settings
 
     def submit(self, document: bytes, *, printer: str | None = None, title: str = "", hold: bool = False,
@@ -850,7 +856,7 @@ class Engine:
                     row = self.journal.insert(dict(
                         printer=name, title=title, owner_uid=int(owner_uid), owner=str(owner),
                         requesting_user=str(requesting_user or owner), origin=str(origin),
-                        **(JobStatus.held() if hold else JobStatus.queued()).fields(), stage="queued", size=size, created=time.time(), settings=settings), db)
+                        **(JobStatus.held() if hold else JobStatus.queued()).fields(), stage="queued", size=size, created=time.time(), settings=settings.as_dict()), db)
                     self.spool.accept(upload, row["id"])
                 with self._rlock:
                     self._jobs[row["id"]] = row
@@ -859,7 +865,7 @@ class Engine:
         finally:
             upload.unlink(missing_ok=True)
         if runner is not None:
-            self._printer_changed(name)
+            self.printer_changed(name)
         self._kick()
         return public
 
@@ -885,7 +891,7 @@ class Engine:
                 printer=name, title=title, owner_uid=int(owner_uid), owner=str(owner),
                 requesting_user=str(requesting_user or owner), origin=str(origin),
                 **JobStatus.incoming().fields(), stage="queued", size=0,
-                created=time.time(), settings=settings))
+                created=time.time(), settings=settings.as_dict()))
             with self._rlock:  # readers iterate the cache under this lock
                 self._jobs[row["id"]] = row
             self._job_event(row["id"])
@@ -918,7 +924,7 @@ class Engine:
                 public = self._public(self._jobs[row["id"]])
         finally:
             upload.unlink(missing_ok=True)
-        self._printer_changed(public["printer"])
+        self.printer_changed(public["printer"])
         self._kick()
         return public
 
@@ -947,7 +953,7 @@ class Engine:
                 if PROCESSING_TO_STOP_POINT not in row["state_reasons"]:
                     self._set(job_id, state_reasons=row["state_reasons"] + [PROCESSING_TO_STOP_POINT])
             else:
-                self._finish(job_id, JobStatus.canceled(), "canceled")
+                self.finish(job_id, JobStatus.canceled(), "canceled")
             return self._public(self._jobs[job_id])
 
     def hold(self, job_id: int) -> dict:
@@ -996,7 +1002,7 @@ class Engine:
         with self._wlock:
             runner = self._runner(name)
             runner.paused = True
-        self._printer_changed(name)
+        self.printer_changed(name)
         return self.printer(name)
 
     def resume(self, name: str) -> dict:
@@ -1004,7 +1010,7 @@ class Engine:
         with self._wlock:
             runner = self._runner(name)
         runner.resume()
-        self._printer_changed(name)
+        self.printer_changed(name)
         self._kick()
         return self.printer(name)
 

@@ -18,10 +18,9 @@ result                          a :class:`~printerd.daemon.workers.PrepareResult
 any other exception             the job is aborted with its one line
 ==============================  ==========================================================
 
-Two implementations: :class:`LocalExecutor` (the default: the warm forkserver pool of
-:mod:`.workers`) and a Dask cluster (``[workers] dask``
-in the config). :func:`make_executor` picks one from the config and,
-when Dask is asked for but cannot be imported, runs local workers and says why.
+Two implementations: :class:`LocalExecutor` here (the default: the warm forkserver pool of
+:mod:`.workers`) and :class:`~printerd.daemon.dask_executor.DaskExecutor` (``[workers] dask``
+in the config); :func:`printerd.daemon.executors.make_executor` picks one from the config.
 """
 
 from __future__ import annotations
@@ -31,13 +30,12 @@ import logging
 from collections.abc import Callable
 from concurrent.futures import CancelledError, Future
 from concurrent.futures.process import BrokenProcessPool
-from dataclasses import dataclass
 from typing import Any
 
+from .jobs import PrepareRequest
 from .workers import WorkerPool, prepare_job
 
-__all__ = ["Executor", "LocalExecutor", "PrepareRequest", "WorkerLost", "ExecutorUnavailable",
-           "make_executor", "dask_unavailable_reason"]
+__all__ = ["Executor", "LocalExecutor", "PrepareRequest", "WorkerLost", "ExecutorUnavailable", "ProgressSink"]
 
 log = logging.getLogger("printerd.executor")
 
@@ -51,49 +49,6 @@ class WorkerLost(Exception):
 
 class ExecutorUnavailable(Exception):
     """The executor cannot prepare jobs now; ``str()`` says why (one line)."""
-
-
-@dataclass(frozen=True)
-class PrepareRequest:
-    """Everything a job's preparation needs, as the journal and spool have it.
-
-    Attributes
-    ----------
-    job_id : int
-    document : str
-        The document's path in the spool.
-    title : str
-        The job's title (names the document in messages).
-    inkset : str
-        Ink-set name or file.
-    dpi : int
-        The printer's resolution.
-    mapping, halftone : dict
-        ``MapSettings.as_dict()`` and ``HalftoneSettings.as_dict()`` of the job.
-    out_dir : str
-        The separation folder to make (``spool/separations/<id>``).
-    cancel_flag : str
-        The file whose existence asks the job to stop.
-    printing : bool
-        The job's printer is printing it already (it follows the growing folder): it is being
-        prepared again after its worker was lost, and must not wait for a cluster to return.
-    """
-
-    job_id: int
-    document: str
-    title: str
-    inkset: str
-    dpi: int
-    mapping: dict
-    halftone: dict
-    out_dir: str
-    cancel_flag: str
-    printing: bool = False
-
-    def args(self) -> tuple:
-        """The positional arguments of :func:`~printerd.daemon.workers.prepare_job`."""
-        return (self.job_id, self.document, self.title, self.inkset, self.dpi, self.mapping, self.halftone,
-                self.out_dir, self.cancel_flag)
 
 
 class Executor(abc.ABC):
@@ -187,7 +142,7 @@ class LocalExecutor(Executor):
 
     def submit(self, request: PrepareRequest) -> Future:
         try:
-            inner = self.pool.submit(prepare_job, *request.args())
+            inner = self.pool.submit(prepare_job, request)
         except (BrokenProcessPool, RuntimeError) as exc:
             raise ExecutorUnavailable(f"no worker process: {exc}") from None
         return _relay(inner, self.pool.reset)
@@ -215,33 +170,3 @@ class LocalExecutor(Executor):
 
     def close(self) -> None:
         self.pool.close()
-
-
-def dask_unavailable_reason() -> str | None:
-    """None if ``dask.distributed`` imports, else the one line saying why the option is off."""
-    try:
-        import distributed  # noqa: F401
-    except Exception as exc:  # noqa: BLE001 - ImportError, or a broken install
-        return (f"dask.distributed cannot be imported ({type(exc).__name__}: {exc}); "
-                "install the extra: pip install 'printerd[dask]'")
-    return None
-
-
-def make_executor(config: Any, on_progress: ProgressSink) -> Executor:
-    """The executor the config asks for (``[workers]``, ``docs/daemon.md``).
-
-    With ``[workers] dask`` set but Dask not importable, local worker processes run and the
-    reason is logged and shown in the status (``executor.message``).
-    """
-    address = getattr(config, "dask", None)
-    if address:
-        reason = dask_unavailable_reason()
-        if reason is None:
-            from .dask_executor import DaskExecutor
-
-            return DaskExecutor(config, on_progress)
-        local = LocalExecutor(config.workers, on_progress)
-        local.note = f"[workers] dask = {address!r} is unavailable: {reason}; using local worker processes"
-        log.warning("%s", local.note)
-        return local
-    return LocalExecutor(config.workers, on_progress)

@@ -40,8 +40,8 @@ from typing import Any
 
 __all__ = ["JobState", "TERMINAL_STATES", "ACTIVE_STATES", "TRANSITIONS", "IllegalTransition",
            "check_transition", "JobStatus", "OPERATOR_REASONS", "PROCESSING_TO_STOP_POINT",
-           "waits_for_operator", "is_terminal", "Preparation", "Next", "after_preparation",
-           "MAX_WORKER_DEATHS"]
+           "waits_for_operator", "is_terminal", "JobSettings", "PrepareRequest", "Preparation", "Next",
+           "after_preparation", "MAX_WORKER_DEATHS"]
 
 
 class JobState(StrEnum):
@@ -206,6 +206,70 @@ class JobStatus:
     def aborted(cls, reasons: Iterable[str] = ("aborted-by-system",)) -> JobStatus:
         """``aborted [aborted-by-system]``, or ``[document-format-error]`` for a bad document."""
         return cls(JobState.ABORTED, tuple(reasons))
+
+
+# --- a job's preparation ---------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class JobSettings:
+    """What a job is prepared with, frozen from the config when it is accepted (a reload
+    does not change a queued job; a restarted one prints the same dots).
+
+    Attributes
+    ----------
+    inkset : str
+        Ink-set name or file.
+    dpi : int
+        The printer's resolution.
+    mapping, halftone : Mapping
+        ``MapSettings.as_dict()`` and ``HalftoneSettings.as_dict()`` (``printerd.pipeline``).
+    """
+
+    inkset: str
+    dpi: int
+    mapping: Mapping[str, Any]
+    halftone: Mapping[str, Any]
+
+    def as_dict(self) -> dict[str, Any]:
+        """The journal's ``settings`` column."""
+        return {"inkset": self.inkset, "dpi": self.dpi, "mapping": dict(self.mapping),
+                "halftone": dict(self.halftone)}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> JobSettings:
+        return cls(inkset=str(d["inkset"]), dpi=int(d["dpi"]), mapping=dict(d["mapping"]),
+                   halftone=dict(d["halftone"]))
+
+
+@dataclass(frozen=True)
+class PrepareRequest:
+    """Everything a job's preparation needs, as the journal and spool have it (what the
+    engine hands an executor, ``printerd.daemon.executor``).
+
+    Attributes
+    ----------
+    job_id : int
+    document : str
+        The document's path in the spool.
+    title : str
+        The job's title (names the document in messages).
+    settings : JobSettings
+    out_dir : str
+        The separation folder to make (``spool/separations/<id>``).
+    cancel_flag : str
+        The file whose existence asks the job to stop.
+    printing : bool
+        The job's printer is printing it already (it follows the growing folder): it is being
+        prepared again after its worker was lost, and must not wait for a cluster to return.
+    """
+
+    job_id: int
+    document: str
+    title: str
+    settings: JobSettings
+    out_dir: str
+    cancel_flag: str
+    printing: bool = False
 
 
 # --- what becomes of a job when its worker returns -------------------------------------------

@@ -35,15 +35,13 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 from .config import PrinterConfig
 from .jobs import OPERATOR_REASONS, JobStatus, waits_for_operator
+from .spool import Spool
 
-if TYPE_CHECKING:
-    from .engine import Engine
-
-__all__ = ["PrinterRunner", "CONDITION_REASONS", "ERROR_REASONS", "OPERATOR_REASONS", "SimChild"]
+__all__ = ["PrinterRunner", "PrinterHost", "CONDITION_REASONS", "ERROR_REASONS", "OPERATOR_REASONS", "SimChild"]
 
 log = logging.getLogger("printerd.printers")
 
@@ -131,6 +129,61 @@ class SimChild:
             proc.stdout.close()
 
 
+class PrinterHost(Protocol):
+    """What a printer thread asks of the engine: every job move it reports, and its queue.
+
+    :class:`~printerd.daemon.engine.Engine` is one; each method is quick and safe from any
+    thread. A job is a row of the journal (a dict with the API's Job fields, ``prepared``
+    and ``settings``).
+    """
+
+    spool: Spool
+
+    def claim(self, printer: str) -> dict[str, Any] | None:
+        """The next job ready to print on ``printer``: prepared, or its separations growing."""
+
+    def streamable(self, job_id: int) -> bool:
+        """Whether the job is being prepared and its printer may follow its growing folder."""
+
+    def start_printing(self, job_id: int, device_id: int) -> dict[str, Any] | None:
+        """The job is sent (again) as device job ``device_id``; its row, or None if it ended."""
+
+    def print_progress(self, job_id: int, fraction: float, detail: str) -> None:
+        """Progress of the printing stage (``fraction`` of the job's passes)."""
+
+    def job_stopped(self, job_id: int, reasons: list[str], message: str, *,
+                    clear_device_job: bool = False) -> None:
+        """The device stopped the job (``processing-stopped [reasons]``)."""
+
+    def job_resumed(self, job_id: int) -> None:
+        """The device continues a stopped job."""
+
+    def job_lost(self, job_id: int, message: str) -> None:
+        """The device lost the job: it is printed again from the start, as a new device job."""
+
+    def separations_missing(self, job_id: int) -> None:
+        """The job's separations are gone: it goes back to the queue to be prepared again."""
+
+    def finish(self, job_id: int, status: JobStatus, message: str, *, result: Any = None) -> None:
+        """End the job in the terminal ``status`` (``result``: the driver's, when completed)."""
+
+    def device_job_known(self, device_id: int) -> bool:
+        """Whether an active job has ``device_id`` as its device job id."""
+
+    def device_job_of(self, job_id: int) -> int | None:
+        """The device job id the journal has for ``job_id`` (None: none, or no such job)."""
+
+    def device_job_owner(self, device_id: int) -> dict[str, Any] | None:
+        """The journal's latest job, in any state, whose device job id is ``device_id`` (None:
+        another host's, or an earlier journal's)."""
+
+    def preparation_abandoned(self, job_id: int) -> bool:
+        """Whether the daemon stops and the job's unfinished preparation will not go on."""
+
+    def printer_changed(self, name: str) -> None:
+        """The printer's description changed (an event for the API's subscribers)."""
+
+
 class _Stopping(Exception):
     """The daemon stops while a streamed job waits for rows its stopped worker will not write."""
 
@@ -147,7 +200,7 @@ def _pdeathsig() -> None:
 class PrinterRunner:
     """The thread owning one printer (see the module docstring)."""
 
-    def __init__(self, engine: "Engine", config: PrinterConfig) -> None:
+    def __init__(self, engine: PrinterHost, config: PrinterConfig) -> None:
         self.engine = engine
         self.config = config
         self.name = config.name
@@ -210,7 +263,7 @@ class PrinterRunner:
     # --- the thread -------------------------------------------------------------------------
 
     def _changed(self) -> None:
-        self.engine._printer_changed(self.name)
+        self.engine.printer_changed(self.name)
 
     def _connect(self) -> bool:
         from devices.driver import Printer, PrinterError
@@ -270,7 +323,7 @@ class PrinterRunner:
                 self._wake.wait(1.0)
                 self._wake.clear()
                 continue
-            job = self.engine._claim(self.name)
+            job = self.engine.claim(self.name)
             if job is None:
                 self._wake.wait(1.0)
                 self._wake.clear()
@@ -279,7 +332,7 @@ class PrinterRunner:
                 self._print(job)
             except Exception as exc:  # noqa: BLE001 - a bug must cost one job, not the printer
                 log.exception("%s: job %d", self.name, job["id"])
-                self.engine._finish(job["id"], JobStatus.aborted(),
+                self.engine.finish(job["id"], JobStatus.aborted(),
                                     f"internal error: {type(exc).__name__}: {exc}")
                 self._drop_abandoned(job["id"])
         self._drop()
@@ -315,11 +368,11 @@ class PrinterRunner:
                 self.stopped_reason = []
             while not self._stop.is_set():
                 if self._cancel_current.is_set():
-                    eng._finish(job_id, JobStatus.canceled(), "canceled while stopped")
+                    eng.finish(job_id, JobStatus.canceled(), "canceled while stopped")
                     return
                 if not eng.spool.separations_complete(job_id):
-                    if not eng._streamable(job_id):
-                        eng._unprepared(job_id)  # its separations are gone: prepare it again
+                    if not eng.streamable(job_id):
+                        eng.separations_missing(job_id)  # its separations are gone: prepare it again
                         return
                     if not eng.spool.separations_growing(job_id):  # being prepared again
                         self._wake.wait(0.2)
@@ -330,7 +383,7 @@ class PrinterRunner:
                     self._wake.clear()
                     continue
                 device_id = job.get("printed_job_id") or (secrets.randbits(32) or 1)
-                claimed = eng._printing(job_id, device_id)
+                claimed = eng.start_printing(job_id, device_id)
                 if claimed is None:  # canceled meanwhile
                     return
                 job = claimed
@@ -349,12 +402,12 @@ class PrinterRunner:
                              "stopped with the daemon)", self.name, job_id)
                     return
                 except pipeline.Cancelled:
-                    eng._finish(job_id, JobStatus.canceled(), "canceled; the printer dropped it")
+                    eng.finish(job_id, JobStatus.canceled(), "canceled; the printer dropped it")
                     return
                 except JobFailedError as exc:
                     code = exc.code.name
                     if self._cancel_current.is_set():
-                        eng._finish(job_id, JobStatus.canceled(), "canceled")
+                        eng.finish(job_id, JobStatus.canceled(), "canceled")
                         return
                     if code in ERROR_REASONS:
                         # The sheet is lost: after the operator's resume the job prints
@@ -362,7 +415,7 @@ class PrinterRunner:
                         reason = ERROR_REASONS[code]
                         self.stopped_reason = [reason]
                         self.conditions = sorted(set(self.conditions) | {reason})
-                        eng._stopped(job_id, [reason], str(exc), clear_device_job=True)
+                        eng.job_stopped(job_id, [reason], str(exc), clear_device_job=True)
                         job["printed_job_id"] = None
                         self._changed()
                         self._resume_wanted.clear()
@@ -376,16 +429,16 @@ class PrinterRunner:
                         # incomplete pass, ...): print it again as a new device job.
                         failures += 1
                         job["printed_job_id"] = None
-                        eng._lost(job_id, str(exc))
+                        eng.job_lost(job_id, str(exc))
                         continue
-                    eng._finish(job_id, JobStatus.aborted(), str(exc))
+                    eng.finish(job_id, JobStatus.aborted(), str(exc))
                     return
                 except JobLostError as exc:
                     lost += 1
                     job["printed_job_id"] = None
-                    eng._lost(job_id, str(exc))
+                    eng.job_lost(job_id, str(exc))
                     if lost >= _MAX_LOST:
-                        eng._finish(job_id, JobStatus.aborted(), str(exc))
+                        eng.finish(job_id, JobStatus.aborted(), str(exc))
                         return
                     continue
                 except JobRejectedError as exc:
@@ -394,27 +447,27 @@ class PrinterRunner:
                         # and unknown to the journal: drop it. One of ours: wait for it.
                         if self._drop_left_behind():
                             continue
-                        eng._stopped(job_id, ["printer-stopped"], str(exc))
+                        eng.job_stopped(job_id, ["printer-stopped"], str(exc))
                         self._wake.wait(2.0)
                         self._wake.clear()
                         continue
-                    eng._finish(job_id, JobStatus.aborted(), str(exc))
+                    eng.finish(job_id, JobStatus.aborted(), str(exc))
                     return
                 except (ConnectionLostError, DeviceProtocolError, OSError) as exc:
                     self._drop()
                     self.state_message = f"lost the printer: {exc}"
-                    eng._stopped(job_id, ["printer-stopped"], f"the printer is unreachable; reconnecting ({exc})")
+                    eng.job_stopped(job_id, ["printer-stopped"], f"the printer is unreachable; reconnecting ({exc})")
                     self._changed()
                     self._wake.wait(0.5)
                     self._wake.clear()
                     continue
                 except ValueError as exc:  # the separations do not suit this printer (ink, dpi, width)
-                    eng._finish(job_id, JobStatus.aborted(), str(exc))
+                    eng.finish(job_id, JobStatus.aborted(), str(exc))
                     return
                 levels = result.ink_levels
                 if levels and self.identity is not None:
                     self.identity = self.device.identity
-                eng._finish(job_id, JobStatus.completed(), "", result=result)
+                eng.finish(job_id, JobStatus.completed(), "", result=result)
                 return
         finally:
             self.current_job = None
@@ -424,9 +477,8 @@ class PrinterRunner:
     def _check_stopping(self) -> None:
         """While a streamed job waits for rows: once the daemon stopped its worker (the drain
         timed out), end the wait; the device keeps the job, continued at the next start."""
-        eng, job_id = self.engine, self.current_job
-        if eng._stopping.is_set() and job_id is not None and job_id not in eng._preparing \
-                and not eng.spool.separations_complete(job_id):
+        job_id = self.current_job
+        if job_id is not None and self.engine.preparation_abandoned(job_id):
             raise _Stopping("the daemon is stopping")
 
     def _drop_abandoned(self, job_id: int) -> None:
@@ -435,7 +487,7 @@ class PrinterRunner:
         If the printer is unreachable, :meth:`_drop_left_behind` drops it later."""
         from devices.driver import PrinterError
 
-        device_id = self.engine._device_job_of(job_id)
+        device_id = self.engine.device_job_of(job_id)
         if device_id is None or self.device is None:
             return
         try:
@@ -457,9 +509,9 @@ class PrinterRunner:
 
         try:
             current = self.device.current_job()
-            if current is None or self.engine._device_job_known(current.job_id):
+            if current is None or self.engine.device_job_known(current.job_id):
                 return False
-            owner = self.engine._device_job_owner(current.job_id)
+            owner = self.engine.device_job_owner(current.job_id)
             if owner is not None:
                 log.warning("%s: aborting device job %d of job %d (%s), which this daemon abandoned", self.name,
                             current.job_id, owner["id"], owner["state"])
@@ -472,25 +524,25 @@ class PrinterRunner:
             return False
 
     def _progress(self, job_id: int, fraction: float, detail: str) -> None:
-        self.engine._print_progress(job_id, fraction, detail)
+        self.engine.print_progress(job_id, fraction, detail)
 
     def _on_event(self, job_id: int, p: Any) -> None:
         """Device events of the running job (driver thread)."""
         if p.event == "resumed":
             self.device_paused = False
             self.conditions = [c for c in self.conditions if c not in _STOPPING]
-            self.engine._resumed(job_id)
+            self.engine.job_resumed(job_id)
             self._changed()
         elif p.event == "reconnecting":
             self.connected = False
             self.state_message = p.message
-            self.engine._stopped(job_id, ["printer-stopped"], f"the printer went away; {p.message}")
+            self.engine.job_stopped(job_id, ["printer-stopped"], f"the printer went away; {p.message}")
             self._changed()
         elif p.event == "reconnected":
             self.connected = True
             self.state_message = "reconnected"
             if not self.device_paused:
-                self.engine._resumed(job_id)
+                self.engine.job_resumed(job_id)
             self._changed()
 
     def _on_pause(self, job_id: int, status: Any) -> bool:
@@ -500,17 +552,17 @@ class PrinterRunner:
         self.conditions = reasons
         stopping = [r for r in reasons if r in _STOPPING]
         if stopping:
-            self.engine._stopped(job_id, stopping, f"the printer stopped: {', '.join(stopping)}")
+            self.engine.job_stopped(job_id, stopping, f"the printer stopped: {', '.join(stopping)}")
             self._changed()
             return False
         # The condition has cleared.
         if self.config.auto_resume or self._resume_wanted.is_set():
             self._resume_wanted.clear()
             self.device_paused = False
-            self.engine._resumed(job_id)
+            self.engine.job_resumed(job_id)
             self._changed()
             return True
-        self.engine._stopped(job_id, ["printer-stopped"], "the condition has cleared; waiting for resume")
+        self.engine.job_stopped(job_id, ["printer-stopped"], "the condition has cleared; waiting for resume")
         self._changed()
         return False
 

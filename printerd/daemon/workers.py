@@ -25,6 +25,8 @@ from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import Any
 
+from .jobs import PrepareRequest
+
 __all__ = ["WorkerPool", "PrepareResult", "BadDocument", "prepare_job"]
 
 _progress_queue: Any = None
@@ -115,9 +117,8 @@ def _inkset(name: str) -> Any:
     return load_inkset(name)
 
 
-def prepare_job(job_id: int, document: str, title: str, inkset: str, dpi: int, mapping: dict,
-                halftone: dict, out_dir: str, cancel_flag: str) -> PrepareResult:
-    """Validate, map and halftone one job into ``out_dir`` (in a worker process).
+def prepare_job(request: PrepareRequest) -> PrepareResult:
+    """Validate, map and halftone one job into ``request.out_dir`` (in a worker process).
 
     Raises
     ------
@@ -129,7 +130,9 @@ def prepare_job(job_id: int, document: str, title: str, inkset: str, dpi: int, m
     from gamut.document import DocumentError
     from printerd import pipeline
 
-    flag = Path(cancel_flag)
+    job_id, document, title = request.job_id, request.document, request.title
+    settings = request.settings
+    flag = Path(request.cancel_flag)
     last: dict[str, float] = {}
 
     def progress(stage: str, fraction: float, detail: str) -> None:
@@ -144,10 +147,10 @@ def prepare_job(job_id: int, document: str, title: str, inkset: str, dpi: int, m
         last[stage] = now
         _progress_queue.send((job_id, stage, float(fraction), detail[:200]))
 
-    ink = _inkset(inkset)
-    map_settings = pipeline.MapSettings.from_dict(mapping)
-    half = pipeline.HalftoneSettings.from_dict(halftone)
-    out = Path(out_dir)
+    ink = _inkset(settings.inkset)
+    map_settings = pipeline.MapSettings.from_dict(dict(settings.mapping))
+    half = pipeline.HalftoneSettings.from_dict(dict(settings.halftone))
+    out = Path(request.out_dir)
     try:
         # The weights are mapped band by band as the halftoner reads them, into a growing
         # folder (halftone.folder.GrowingWriter) whose first pass the job's printer may send
@@ -155,7 +158,7 @@ def prepare_job(job_id: int, document: str, title: str, inkset: str, dpi: int, m
         # attempt is replaced; the dots are the same (same settings, same seed).
         with pipeline.streamed_mapping(document, ink, map_settings, progress=progress, cancel=flag.exists,
                                        source=title or os.path.basename(document)) as mapped:
-            pipeline.halftone_to_folder(mapped, ink, out, dpi=dpi, settings=half, progress=progress,
+            pipeline.halftone_to_folder(mapped, ink, out, dpi=settings.dpi, settings=half, progress=progress,
                                         cancel=flag.exists, metadata={"printerd_job": job_id, "title": title},
                                         overwrite=True, growing=True)
     except DocumentError as exc:  # also one found reading a band while halftoning
