@@ -570,6 +570,8 @@ class Engine:
                 runner = self._runners.get(pc.name)
                 active = [r for i, r in sorted(self._jobs.items())
                           if r["printer"] == pc.name and r["state"] not in TERMINAL_STATES]
+                if runner is not None and runner.mismatch:
+                    continue  # its device does not match the config: nothing is prepared for it
                 current = runner.current_job if runner is not None else None
                 ahead = sum(1 for r in active if r["id"] != current
                             and (r["id"] in self._preparing or r["prepared"]))

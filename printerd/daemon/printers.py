@@ -38,6 +38,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from .config import PrinterConfig
+from .identity import DEVICE_MISMATCH, identity_mismatch
 from .jobs import OPERATOR_REASONS, JobStatus, waits_for_operator
 from .spool import Spool
 
@@ -66,6 +67,9 @@ _MAX_LOST = 10
 #: Times a job the device failed for a reason of the transfer is printed again.
 _MAX_FAILED = 2
 _STOPPING = {"media-empty", "marker-supply-empty", "media-jam", "door-open"}
+#: Seconds between looks at the identity of a device that does not match the config (an
+#: operator may load the missing ribbon, or connect the right device, at any time).
+_MISMATCH_RECHECK = 5.0
 _INK_COLOURS = {"silver": "#c0c0c0", "gold": "#d4af37", "white": "#ffffff", "cyan": "#00ffff",
                 "magenta": "#ff00ff", "yellow": "#ffff00", "black": "#000000", "finish": "#f0f0f0"}
 
@@ -212,6 +216,7 @@ class PrinterRunner:
         self.state_message = "starting"
         self.current_job: int | None = None
         self.stopped_reason: list[str] = []  # why the printer waits for the operator
+        self.mismatch = ""  # how the connected device differs from the config (identity.py)
         self.paused = False
         self.accepting = True
         self._resume_wanted = threading.Event()
@@ -297,8 +302,36 @@ class PrinterRunner:
         except PrinterError:
             pass
         self.state_message = f"connected to {self.identity.model} {self.identity.serial}"
+        self._check_identity()
         self._changed()
         return True
+
+    def _check_identity(self) -> bool:
+        """Compare the device's identity with the config; True if it suits it."""
+        was, self.mismatch = self.mismatch, identity_mismatch(self.config, self.identity) or ""
+        if self.mismatch and self.mismatch != was:
+            log.warning("%s: %s; no job is prepared or printed for it until it does", self.name, self.mismatch)
+        elif was and not self.mismatch:
+            log.info("%s: the device matches the config now", self.name)
+            self.state_message = f"connected to {self.identity.model} {self.identity.serial}"
+        return not self.mismatch
+
+    def _wait_for_matching_device(self) -> None:
+        """While the device does not match: ask its identity again now and then."""
+        from devices.driver import PrinterError
+
+        self._wake.wait(_MISMATCH_RECHECK)
+        self._wake.clear()
+        if self._stop.is_set() or self.device is None:
+            return
+        try:
+            self.device.ink_levels()  # IDENTIFY again: the slots and resolution as they are now
+        except (PrinterError, OSError):
+            self._drop()
+            return
+        self.identity = self.device.identity
+        if self._check_identity():
+            self._changed()
 
     def _drop(self) -> None:
         dev, self.device = self.device, None
@@ -319,6 +352,9 @@ class PrinterRunner:
                     backoff = min(backoff * 2, 5.0)
                     continue
                 backoff = 0.5
+            if self.mismatch:
+                self._wait_for_matching_device()
+                continue
             if self.paused or self.stopped_reason:
                 self._wake.wait(1.0)
                 self._wake.clear()
@@ -381,6 +417,10 @@ class PrinterRunner:
                 if self.device is None and not self._connect():
                     self._wake.wait(1.0)
                     self._wake.clear()
+                    continue
+                if self.mismatch:  # reconnected to another device: the job waits for the right one
+                    eng.job_stopped(job_id, [DEVICE_MISMATCH], self.mismatch)
+                    self._wait_for_matching_device()
                     continue
                 device_id = job.get("printed_job_id") or (secrets.randbits(32) or 1)
                 claimed = eng.start_printing(job_id, device_id)
@@ -580,9 +620,12 @@ class PrinterRunner:
             reasons.append("paused")
         if not self.connected:
             reasons.append("offline-report")
+        elif self.mismatch:
+            reasons.append(DEVICE_MISMATCH)
         reasons += [r for r in self.conditions if r not in reasons]
         reasons += [r for r in self.stopped_reason if r not in reasons]
-        if not self.connected or self.paused or self.stopped_reason or set(self.conditions) & _STOPPING:
+        if not self.connected or self.paused or self.stopped_reason or self.mismatch \
+                or set(self.conditions) & _STOPPING:
             state = "stopped"
         elif self.current_job is not None:
             state = "processing"
@@ -599,7 +642,8 @@ class PrinterRunner:
                            + (f"SN:{ident.serial};" if ident is not None and ident.serial else ""),
             "state": state,
             "state_reasons": reasons or ["none"],
-            "state_message": self.state_message if not self.paused else "paused by the operator",
+            "state_message": ("paused by the operator" if self.paused
+                              else self.mismatch if self.connected and self.mismatch else self.state_message),
             "accepting": self.accepting,
             "paused": self.paused,
             "connected": self.connected,
