@@ -165,7 +165,7 @@ def test_preparation_is_bounded_by_prepare_ahead_however_many_jobs_wait(tmp_path
             ids = [engine.submit(data, owner_uid=1000, owner="alice")["id"] for _ in range(6)]
             ready = lambda: [j["id"] for j in engine.jobs() if "job-queued-for-marker" in j["state_reasons"]]  # noqa: E731
             wait_until(lambda: len(ready()) == 2, message="two jobs prepared")
-            engine._dispatch()  # one more scheduler pass: it starts nothing
+            engine.scheduler.dispatch()  # one more scheduler pass: it starts nothing
             assert ready() == ids[:2]
             assert [j["state"] for j in engine.jobs()][2:] == ["pending"] * 4
             engine.resume("p")

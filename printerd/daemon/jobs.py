@@ -38,7 +38,7 @@ from dataclasses import dataclass
 from enum import Enum, StrEnum
 from typing import Any
 
-__all__ = ["JobState", "TERMINAL_STATES", "ACTIVE_STATES", "TRANSITIONS", "IllegalTransition",
+__all__ = ["STAGE_SPANS", "JobState", "TERMINAL_STATES", "ACTIVE_STATES", "TRANSITIONS", "IllegalTransition",
            "check_transition", "JobStatus", "OPERATOR_REASONS", "PROCESSING_TO_STOP_POINT",
            "waits_for_operator", "is_terminal", "JobSettings", "PrepareRequest", "Preparation", "Next",
            "after_preparation", "MAX_WORKER_DEATHS"]
@@ -209,6 +209,11 @@ class JobStatus:
 
 
 # --- a job's preparation ---------------------------------------------------------------------
+
+#: Share of a job's whole progress each stage spans (``stage`` of the Job object).
+STAGE_SPANS = {"queued": (0.0, 0.0), "validating": (0.0, 0.05), "mapping": (0.05, 0.45),
+               "halftoning": (0.45, 0.6), "printing": (0.6, 1.0), "done": (1.0, 1.0)}
+
 
 @dataclass(frozen=True)
 class JobSettings:
