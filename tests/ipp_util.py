@@ -18,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from printerd.ipp.attributes import PWG_RASTER_RESOLUTIONS, PWG_RASTER_TYPES
-from printerd.ipp.encoding import Message, Tag, decode, encode
+from printerd.fronts.ipp.attributes import PWG_RASTER_RESOLUTIONS, PWG_RASTER_TYPES
+from printerd.fronts.ipp.encoding import Message, Tag, decode, encode
 
 TESTS = Path("/usr/share/cups/ipptool")
 HAVE_IPPTOOL = shutil.which("ipptool") is not None and (TESTS / "ipp-everywhere.test").is_file()

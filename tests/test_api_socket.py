@@ -9,7 +9,7 @@ import stat
 
 import pytest
 
-from printerd.daemon.api import bind_unix_socket
+from printerd.fronts.http import bind_unix_socket
 
 
 def test_mode_is_set_before_anyone_can_connect_and_no_staging_is_left(tmp_path):

@@ -1,9 +1,9 @@
-"""printerd.ipp.attributes: the printer's IPP state follows the engine's Printer object."""
+"""printerd.fronts.ipp.attributes: the printer's IPP state follows the engine's Printer object."""
 
 from __future__ import annotations
 
-from printerd.ipp.attributes import job_attributes, printer_attributes, printer_uuid
-from printerd.ipp.encoding import Message, Tag, decode, encode
+from printerd.fronts.ipp.attributes import job_attributes, printer_attributes, printer_uuid
+from printerd.fronts.ipp.encoding import Message, Tag, decode, encode
 
 
 def _printer(**over):

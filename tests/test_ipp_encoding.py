@@ -1,4 +1,4 @@
-"""printerd.ipp.encoding against the byte layouts of RFC 8010 (Appendix A and section 3.1.6)."""
+"""printerd.fronts.ipp.encoding against the byte layouts of RFC 8010 (Appendix A and section 3.1.6)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import struct
 
 import pytest
 
-from printerd.ipp.encoding import Attribute, IppError, Message, Tag, collection, decode, encode
+from printerd.fronts.ipp.encoding import Attribute, IppError, Message, Tag, collection, decode, encode
 
 
 def _attr(tag: int, name: bytes, value: bytes) -> bytes:

@@ -10,8 +10,8 @@ import subprocess
 
 import pytest
 
-from printerd.ipp.encoding import Tag, decode, encode
-from printerd.ipp.operations import Status
+from printerd.fronts.ipp.encoding import Tag, decode, encode
+from printerd.fronts.ipp.operations import Status
 from printerd.testing import QUICK_MAPPING, DaemonProcess, printer_table, wait_until
 
 from tests.ipp_util import HAVE_GS, HAVE_IPPTOOL, attrs, call, free_port, ipptool_folder, post, request, write_jpeg

@@ -1,4 +1,4 @@
-"""printerd.ipp.formats: PWG raster decoded as Ghostscript rendered it (checked against the same
+"""printerd.fronts.ipp.formats: PWG raster decoded as Ghostscript rendered it (checked against the same
 page rendered to PNG and read with OpenImageIO), images as diffuse documents that load, bounded
 decompression, detection of application/octet-stream."""
 
@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from gamut.document import load
-from printerd.ipp.formats import PWG_HEADER_BYTES, FormatError, decompress, detect, read_pwg_raster, to_svbrdf
+from printerd.fronts.ipp.formats import PWG_HEADER_BYTES, FormatError, decompress, detect, read_pwg_raster, to_svbrdf
 
 from tests.ipp_util import HAVE_GS, _gs, _page_ps, pwg_raster, write_jpeg
 

@@ -10,8 +10,8 @@ import struct
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
-from printerd.ipp.encoding import IppError, Tag, decode, encode
-from printerd.ipp.operations import Status
+from printerd.fronts.ipp.encoding import IppError, Tag, decode, encode
+from printerd.fronts.ipp.operations import Status
 from printerd.testing import QUICK_MAPPING, DaemonProcess, printer_table
 
 from tests.ipp_util import attrs, call, free_port, request, write_jpeg

@@ -16,7 +16,7 @@ import signal
 import subprocess
 import sys
 
-from printerd.ipp.encoding import Tag
+from printerd.fronts.ipp.encoding import Tag
 from printerd.testing import QUICK_MAPPING, SOURCE_ROOT, DaemonProcess, printer_table, small_document, wait_until
 from sim.testing import SimProcess
 

@@ -16,7 +16,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "printerd"
 #: The fronts (what serves the engine to the outside); only serve.py, which wires them to
 #: the engine, imports them from the core.
-FRONTS = ("printerd.ipp", "printerd.daemon.api")
+FRONTS = ("printerd.fronts",)
 WIRING = {"printerd.daemon.serve"}
 
 
@@ -113,7 +113,7 @@ def test_the_graph_is_read_from_the_source(graph):
     # the parser finds the imports it must: relative, absolute, from-package-import-module
     assert "printerd.daemon.jobs" in graph["printerd.daemon.engine"]
     assert "printerd.daemon.printers" in graph["printerd.daemon.engine"]
-    assert "printerd.ipp.attributes" in graph["printerd.ipp.operations"]  # from . import attributes as A
+    assert "printerd.fronts.ipp.attributes" in graph["printerd.fronts.ipp.operations"]  # from . import attributes as A
     assert "printerd.daemon.jobs" in graph["printerd.client"]
     assert len(graph) > 30
 
@@ -177,3 +177,24 @@ def test_printers_use_only_the_declared_interface_of_the_engine():
 def test_printers_do_not_import_the_engine(graph):
     assert "printerd.daemon.engine" not in graph["printerd.daemon.printers"]
 
+
+@pytest.mark.parametrize("protocol", ["printerd.daemon.printers:PrinterHost", "printerd.daemon.service:PrintService"])
+def test_the_engine_has_each_member_of_its_interfaces_with_their_signatures(protocol):
+    """The Protocols are what the printer threads and the fronts are typed against; the
+    engine is their implementation (mypy checks the same structurally)."""
+    import importlib
+    import inspect
+
+    from printerd.daemon.engine import Engine
+
+    module, name = protocol.split(":")
+    proto = getattr(importlib.import_module(module), name)
+    members = [m for m in vars(proto) if not m.startswith("_") and callable(vars(proto)[m])]
+    assert members
+    for member in members:
+        assert hasattr(Engine, member), member
+        declared = list(inspect.signature(vars(proto)[member]).parameters)
+        assert list(inspect.signature(getattr(Engine, member)).parameters) == declared, member
+    engine_init = inspect.getsource(Engine.__init__)
+    for attribute in getattr(proto, "__annotations__", {}):
+        assert f"self.{attribute} =" in engine_init, attribute

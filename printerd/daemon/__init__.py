@@ -1,4 +1,4 @@
-"""The printerd daemon: config, job journal, spool, scheduler, worker processes, the local API.
+"""The printerd daemon's core: config, job model, journal, spool, scheduler, workers, printers.
 
 See ``docs/daemon.md``.
 
@@ -15,8 +15,13 @@ Modules (one thing each):
 - :mod:`.tasks`: the job stages as the cluster's tasks (bytes in, packed planes out).
 - :mod:`.printers`: one thread per printer, owning its device, talking to the engine through
   :class:`~.printers.PrinterHost`; device conditions -> IPP reasons.
+- :mod:`.identity`: the device's identity (dpi, inks) against the printer's config.
+- :mod:`.jobtable`: the journal's jobs cached in memory; each change one transaction, then an event.
+- :mod:`.scheduler`: which jobs are prepared when; what becomes of them when their worker returns.
+- :mod:`.space`: room in the spool: a full filesystem is waited out, not a loss.
 - :mod:`.engine`: :class:`~printerd.daemon.engine.Engine`, the jobs and printers, thread-safe.
-- :mod:`.api`: the HTTP/JSON API on a Unix socket (aiohttp), specified in ``docs/api.md``.
-- :mod:`.serve`: ``printerd serve``: wires config, engine, API, signals and systemd together.
+- :mod:`.service`: :class:`~.service.PrintService`, the engine as the fronts see it (the
+  fronts themselves, the HTTP API and IPP, are :mod:`printerd.fronts`).
+- :mod:`.serve`: ``printerd serve``: wires config, engine, the fronts, signals and systemd together.
 - :mod:`.errors`: the errors the engine raises and the HTTP status each maps to.
 """

@@ -157,14 +157,14 @@ async def serve(config: Config, *, config_path: Path | None = None, drain_timeou
     server = ipp = None
     try:
         try:
-            from .api import make_app, serve_unix
+            from printerd.fronts.http import make_app, serve_unix
         except ImportError as exc:  # pragma: no cover - the API module ships with the engine
             raise RuntimeError(f"the API module is missing: {exc}") from None
         app = make_app(engine, config)
         server = await serve_unix(app, config.socket, mode=config.socket_mode, group=config.socket_group,
                                   sock=activated)
         if config.ipp_listen:  # the IPP Everywhere front (docs/ipp.md), on this loop
-            from printerd.ipp.server import IppServer
+            from printerd.fronts.ipp.server import IppServer
 
             ipp = IppServer(engine)
             await ipp.start(config.ipp_listen)

@@ -1,8 +1,8 @@
 """The local API: HTTP/1.1 + JSON on a Unix domain socket, served with aiohttp.
 
 The contract (every endpoint, body, status code and error) is ``docs/api.md``; this module
-implements it on top of the engine (:class:`printerd.daemon.engine.Engine`), whose methods
-are thread-safe and may block (SQLite commits, fsync), so every call runs in a thread pool:
+implements it on top of the engine, seen as :class:`printerd.daemon.service.PrintService`,
+whose methods are thread-safe and may block (SQLite commits, fsync), so every call runs in a thread pool:
 one pool for document submissions, another for everything else, so that a burst of large
 uploads never delays ``GET /v1/status``.
 
@@ -52,8 +52,10 @@ from typing import Any
 from aiohttp import web
 from aiohttp.web_protocol import RequestHandler
 
+from printerd.daemon.config import Config
 from printerd.daemon.errors import BadRequest, EngineError, Forbidden, NotFound, TooLarge, Unavailable
 from printerd.daemon.jobs import TERMINAL_STATES
+from printerd.daemon.service import PrintService
 
 __all__ = ["Peer", "ApiServer", "make_app", "serve_unix", "bind_unix_socket", "peer_of", "is_operator",
            "TRUSTED_SUBMITTERS", "TERMINAL_JOB_STATES", "HEARTBEAT_SECONDS"]
@@ -304,16 +306,14 @@ async def _answer(request: web.Request, fn: Callable, *args: Any, key: str | Non
     return web.Response(text=await _call(request, work), content_type="application/json")
 
 
-def make_app(engine: Any, config: Any) -> web.Application:
+def make_app(engine: PrintService, config: Config) -> web.Application:
     """The API as an :class:`aiohttp.web.Application` serving ``engine``.
 
     Parameters
     ----------
-    engine
-        The daemon's engine (:class:`printerd.daemon.engine.Engine` or anything with its
-        methods): ``submit``, ``jobs``, ``job``, ``cancel``, ``hold``, ``release``,
-        ``printers``, ``printer``, ``pause``, ``resume``, ``status``, ``subscribe``.
-    config
+    engine : PrintService
+        The daemon's engine (:class:`printerd.daemon.engine.Engine`), as the fronts see it.
+    config : Config
         The daemon's config; read here: ``operator_group`` (str or None) and
         ``max_document_bytes`` (int).
     """

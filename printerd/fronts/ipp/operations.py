@@ -25,6 +25,7 @@ from typing import Any
 
 from printerd.daemon.errors import BadRequest, Conflict, EngineError, NotFound, TooLarge, Unavailable
 from printerd.daemon.jobs import TERMINAL_STATES
+from printerd.daemon.service import PrintService
 
 from . import attributes as A
 from .encoding import Attribute, Group, Message, Tag
@@ -107,12 +108,12 @@ class IppService:
 
     Parameters
     ----------
-    engine : Engine
+    engine : PrintService
     config : Config
         Read through ``engine.config`` at each request, so a SIGHUP reload is seen.
     """
 
-    def __init__(self, engine: Any) -> None:
+    def __init__(self, engine: PrintService) -> None:
         self.engine = engine
         self.started = time.time()
         self.config_changed = self.started

@@ -25,9 +25,10 @@ import asyncio
 import contextlib
 import logging
 import re
-from typing import Any
 
 from aiohttp import web
+
+from printerd.daemon.service import PrintService
 
 from .encoding import IppError, Message, Tag, decode, encode
 from .operations import IppService, Status
@@ -185,7 +186,7 @@ def make_app(service: IppService) -> web.Application:
 class IppServer:
     """The IPP front on TCP sites (one per configured address) on the running loop."""
 
-    def __init__(self, engine: Any) -> None:
+    def __init__(self, engine: PrintService) -> None:
         self.service = IppService(engine)
         self._runner: web.AppRunner | None = None
         self._sweeper: asyncio.Task | None = None
