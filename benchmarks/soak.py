@@ -9,7 +9,7 @@ runs itself, so that they outlive the daemon and can be faulted, killed and rest
 the service, not the mapping). Jobs come from the local API (:mod:`printerd.client`), from a
 real private cupsd (:mod:`printerd.cups.testing`) through the backend ``printerd cups install``
 writes, and from the IPP front (``[ipp] listen`` on loopback, Print-Job over HTTP encoded with
-:mod:`printerd.ipp.encoding`), in a seeded random mix of tiny good documents and hostile ones
+:mod:`printerd.fronts.ipp.encoding`), in a seeded random mix of tiny good documents and hostile ones
 (truncated, not a zip, a missing member, NaN in a curve table) plus 1x1 px documents (valid:
 they must print). Between submissions, at random: cancels, holds and releases; device faults
 (the printer's simulator restarted with ``--fault paper-out|jam|cover-open|disconnect@pass=0,row=2``,
@@ -216,7 +216,7 @@ def expected_separations(config_path: Path, docs: dict[str, bytes], folder: Path
 
 def ipp_print_job(port: int, printer: str, document: bytes, title: str, user: str = "soak") -> tuple[int | None, str]:
     """Print-Job over HTTP to the IPP front; ``(job id, "")`` or ``(None, why it was refused)``."""
-    from printerd.ipp.encoding import Message, Tag, decode, encode
+    from printerd.fronts.ipp.encoding import Message, Tag, decode, encode
 
     uri = f"ipp://127.0.0.1:{port}/ipp/print/{printer}"
     msg = Message(version=(2, 0), code=IPP_PRINT_JOB, request_id=1, data=document)
