@@ -153,3 +153,18 @@ def test_an_unknown_ink_level_is_minus_one_for_cups(capsys):
                                                         "type": "ribbon"}]}, stopped=False)
     assert capsys.readouterr().err == ("ATTR: marker-levels=-1,100 marker-names=silver,gold "
                                        "marker-colors=#c0c0c0,#d4af37 marker-types=ribbon,ribbon\n")
+
+
+def test_a_retried_job_whose_document_was_refused_is_not_submitted_again(tmp_path):
+    """A retry (the daemon went away while the backend followed the job) of a CUPS job whose
+    daemon job aborted on its document follows that job: it fails, it is not sent again (the
+    soak saw one truncated document become daemon jobs 84 and 91)."""
+    from printerd.testing import QUICK_MAPPING, DaemonProcess, wait_until
+
+    with DaemonProcess(tmp_path / "d", extra=QUICK_MAPPING) as daemon:
+        client = daemon.client()
+        first = client.submit(b"not a zip", printer="sim", title="t", origin="cups:7")
+        wait_until(lambda: client.job(first["id"])["state"] == "aborted", message="the bad document aborted")
+        r = run_backend("7", "alice", "t", "1", "", stdin=b"not a zip", socket=str(daemon.socket))
+        assert r.returncode == b.CUPS_BACKEND_FAILED, r.stderr
+        assert [j["id"] for j in client.jobs(all=True) if j["origin"] == "cups:7"] == [first["id"]]

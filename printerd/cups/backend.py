@@ -259,9 +259,9 @@ class _Backend:
             # was created is someone else's.
             if self.created is not None and float(job.get("created") or 0) < self.created - 1:
                 continue
-            if job.get("state") == "aborted":
+            if job.get("state") == "aborted" and "document-format-error" not in (job.get("state_reasons") or []):
                 return None  # it failed on an earlier attempt (the daemon went away): anew
-            return job
+            return job  # a refused document stays refused: the retry follows it to its end
         return None
 
     def run(self, document: IO[bytes], seekable: bool) -> int:
