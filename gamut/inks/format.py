@@ -183,6 +183,9 @@ class InkSet:
     description : str
     source : str
         Where it came from (a file name, or ``"InkSet"``), used in error messages.
+    provenance : dict, optional
+        For measured sets: chart, instrument, date, fit and residuals (JSON values);
+        written and read as the manifest's ``provenance`` object.
 
     Raises
     ------
@@ -197,6 +200,7 @@ class InkSet:
     curves: NDArray[np.float64]
     description: str = ""
     source: str = field(default="InkSet", compare=False)
+    provenance: Mapping[str, Any] | None = field(default=None, compare=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "physical_inks", tuple(self.physical_inks))
@@ -498,6 +502,9 @@ def read_inkset(path: str | Path, n_theta: int | None = None) -> InkSet:
         raise _fail(src, "version", f"unsupported version {version} (this reader knows {FORMAT_VERSION})")
     name = _require(doc, "name", src, "", str)
     description = doc.get("description", "")
+    provenance = doc.get("provenance")
+    if provenance is not None and not isinstance(provenance, dict):
+        raise _fail(src, "provenance", f"expected an object, got {type(provenance).__name__}")
 
     grid = _require(doc, "grid", src, "", dict)
     gkind = _require(grid, "kind", src, "grid.", str)
@@ -572,7 +579,7 @@ def read_inkset(path: str | Path, n_theta: int | None = None) -> InkSet:
     elif n_theta is not None and n_theta != rows:
         curve_arr = resample_uniform(curve_arr, n_theta)
     return InkSet(name=name, physical_inks=tuple(physical), names=tuple(names), stacks=tuple(stacks),
-                  curves=curve_arr, description=str(description), source=src)
+                  curves=curve_arr, description=str(description), source=src, provenance=provenance)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -617,6 +624,8 @@ def write_inkset(inkset: InkSet, path: str | Path, curves: str = "inline") -> Pa
         "grid": {"kind": "uniform-theta-h", "n_theta": inkset.n_theta},
         "units": "BRDF 1/sr, linear sRGB (D65), bin means on the theta_h grid",
     }
+    if inkset.provenance is not None:
+        head["provenance"] = inkset.provenance
     lines = ["{"]
     for k, v in head.items():
         lines.append(f"  {json.dumps(k)}: {json.dumps(v)},")

@@ -7,7 +7,10 @@ composite, geometry, ``theta_h``, ``theta_d``, linear sRGB BRDF values):
 - :func:`read_cxf`: CxF3 XML with multi-angle geometry (aspecular angles such as 45as15);
 - :func:`read_gonio_csv`: a plain gonioreflectometer table.
 
-:func:`read_measurements` dispatches by suffix through :data:`READERS`. Conventions (aspecular sign,
+:func:`read_measurements` dispatches by suffix through :data:`READERS`. The fit from samples
+to an ink set's curves is :mod:`.fit`; the perturbed "true" inks and the virtual instrument
+that close the loop without hardware are :mod:`.truth` and :mod:`.instrument`
+(``python -m gamut.measure``). Conventions (aspecular sign,
 units, illuminants) are in ``docs/inks.md``, "Measured inks from instrument files".
 """
 

@@ -249,6 +249,8 @@ def write_cgats(path: str | Path, patches: Sequence[tuple[str, str]], geometries
         lines = ["CGATS.17", 'KEYWORD "MEASUREMENT_GEOMETRY"', f'MEASUREMENT_GEOMETRY "{g}"',
                  'KEYWORD "ILLUMINANT"', 'ILLUMINANT "D65"', 'KEYWORD "OBSERVER"', 'OBSERVER "2"']
         for k, v in (keywords or {}).items():
+            if k not in ("ORIGINATOR", "CREATED", "DESCRIPTOR"):  # CGATS.17's own keywords
+                lines.append(f'KEYWORD "{k}"')
             lines.append(f'{k} "{v}"')
         lines += ["NUMBER_OF_FIELDS 5", "BEGIN_DATA_FORMAT", "SAMPLE_ID SAMPLE_NAME XYZ_X XYZ_Y XYZ_Z",
                   "END_DATA_FORMAT", f"NUMBER_OF_SETS {len(patches)}", "BEGIN_DATA"]
