@@ -184,3 +184,44 @@ def test_unknown_suffix(tmp_path):
     p.write_text("x")
     with pytest.raises(MeasurementError, match=r"chart.sp: .*'.sp'"):
         read_measurements(p)
+
+
+@pytest.mark.parametrize("name", sorted(p.name for p in DATA.iterdir()))
+def test_cut_and_corrupted_files_fail_only_with_one_line(tmp_path, name):
+    # every truncation point and single-byte corruption: read, or a MeasurementError of one
+    # line naming the file; never another exception
+    data = (DATA / name).read_bytes()
+    rng = np.random.default_rng(len(data))
+    variants = [data[:c] for c in range(0, len(data), max(1, len(data) // 60))]
+    for _ in range(60):
+        b = bytearray(data)
+        b[rng.integers(len(b))] = int(rng.choice(list(b'0 .-"<>/\n#x')))
+        variants.append(bytes(b))
+    path = tmp_path / name
+    for v in variants:
+        path.write_bytes(v)
+        try:
+            read_measurements(path, **({"geometry": "45:0"} if name.endswith(".ti3") else {}))
+        except MeasurementError as exc:
+            assert str(exc).startswith(f"{name}: ") and "\n" not in str(exc)
+
+
+def test_cgats_geometry_field_and_cxf_lab_geometry_in_id(tmp_path):
+    cg = tmp_path / "rows.txt"
+    cg.write_text('CGATS.17\nNUMBER_OF_FIELDS 5\nBEGIN_DATA_FORMAT\nSAMPLE_ID GEOMETRY XYZ_X XYZ_Y XYZ_Z\n'
+                  'END_DATA_FORMAT\nNUMBER_OF_SETS 2\nBEGIN_DATA\np1 45as25 40 41 42\np1 15as80 30 31 32\nEND_DATA\n')
+    s = read_cgats(cg)
+    np.testing.assert_allclose(s.theta_h, [12.5, 40.0])
+    np.testing.assert_allclose(s.theta_d, [32.5, 25.0])
+    cx = tmp_path / "lab.cxf"
+    cx.write_text('<cc:CxF xmlns:cc="http://colorexchangeformat.com/CxF3-core"><cc:Resources>'
+                  '<cc:ObjectCollection><cc:Object Id="a" Name="white"><cc:ColorValues>'
+                  '<cc:ColorCIELab ColorSpecification="MA_D50_2_45as75"><cc:L>90</cc:L><cc:A>0</cc:A><cc:B>0</cc:B>'
+                  '</cc:ColorCIELab></cc:ColorValues></cc:Object></cc:ObjectCollection>'
+                  '<cc:ColorSpecificationCollection><cc:ColorSpecification Id="MA_D50_2_45as75"><cc:TristimulusSpec>'
+                  '<cc:Illuminant>D50</cc:Illuminant><cc:Observer>2_Degree</cc:Observer></cc:TristimulusSpec>'
+                  '</cc:ColorSpecification></cc:ColorSpecificationCollection></cc:Resources></cc:CxF>')
+    s = read_cxf(cx)
+    assert s.geometry == ("45as75",) and s.composite == ("white",)
+    y = colour.Lab_to_XYZ([90, 0, 0])[1]  # neutral: adapted to D65 it stays grey at Y
+    np.testing.assert_allclose(s.rgb[0] * np.pi, y, atol=5e-4)  # Bradford of the rounded D50 white
