@@ -367,7 +367,7 @@ def fsync_tree(folder: str | os.PathLike) -> None:
 
     What makes a folder durable before it is published by a rename or by its manifest.
     """
-    for root, _dirs, files in os.walk(folder, topdown=False):
+    for root, _dirs, files in os.walk(os.fspath(folder), topdown=False):
         for name in files:
             path = os.path.join(root, name)
             if not stat.S_ISREG(os.lstat(path).st_mode):

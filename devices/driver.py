@@ -601,7 +601,7 @@ class Printer:
         except queue.Empty:
             link = self.link
             if link is not None and link.failure is not None:
-                raise _Lost(str(link.failure))
+                raise _Lost(str(link.failure)) from None
             return None
         if isinstance(item, ProtocolError):
             raise DeviceProtocolError(f"printer sent a malformed message: {item}")

@@ -164,8 +164,8 @@ def run_jobs(jobs: list[ComparisonJob], data: Path, out: Path, inkset: str = "al
         tiles, rows, cols, dist, _ = compare_material(rho, gamut, job.metrics, env, size)
         path = out / f"{job.material}{_suffix(job)}.png"
         _figure(path, f"{job.material} on {gamut.name} ({len(gamut)} composites)", tiles, rows, cols,
-                [f"Columns: the MERL target and its projections onto the gamut under each metric; "
-                 f"\u0394E = distance from the target under the row's light."])
+                ["Columns: the MERL target and its projections onto the gamut under each metric; "
+                 "\u0394E = distance from the target under the row's light."])
         written.append(path)
         for used, row in dist.items():
             for measured, value in row.items():

@@ -149,7 +149,6 @@ def check_row(weights, r, tol, largest, lanes):  # pragma: no cover - compiled
     """
     width = weights.shape[1]
     n = weights.shape[2]
-    whole = n - n % 8
     for x in range(width):
         s = 0.0
         negative = 0

@@ -120,7 +120,7 @@ class Dots:
 
     @property
     def shape(self) -> tuple[int, int]:
-        return tuple(self.indices.shape)  # type: ignore[return-value]
+        return tuple(self.indices.shape)
 
 
 def _stack_lookup(inkset) -> NDArray[np.int16]:
@@ -206,12 +206,14 @@ def read_dots(folder: str | os.PathLike, inkset, *, rows: int = 512) -> Dots:
         return Dots(idx, job.dpi, job.height, job.print_order, dict(job.metadata))
     reader = hf.GrowingReader(folder)
     available = reader.poll()
+    if reader.height is None or reader.width is None:
+        raise hf.SeparationFolderError(f"{folder}: the growing folder has no header yet")
     idx = np.full((reader.height, reader.width), _substrate(inkset), dtype=np.int16)
     if available:
         band = {ink: np.unpackbits(reader.packed(ink)[:available], axis=1, count=reader.width).astype(bool)
                 for ink in reader.print_order}
         idx[:available] = composite_indices(band, inkset, where=str(folder))
-    return Dots(idx, reader.dpi, available, reader.print_order, dict(reader.metadata))
+    return Dots(idx, reader.dpi, available, reader.print_order, dict(reader.metadata or {}))
 
 
 def dot_cells(n_dots: int, n_pixels: int | None = None, factor: int = 1) -> NDArray[np.int64]:
@@ -450,7 +452,7 @@ def render_sheet(path: str | os.PathLike, coverage: NDArray, inkset, *, title: s
         row = [ps.Tile(_enlarge(img, 0), caption=view.label(env_name)) for view, img in zip(views, pictures)]
         tiles.append(row + [None] * (n_cols - len(row)))
         rows.append(name)
-    ps.write_sheet(path, tiles, rows, [f"view {j + 1}" for j in range(n_cols)], title=title, notes=list(notes))
+    ps.write_sheet(Path(path), tiles, rows, [f"view {j + 1}" for j in range(n_cols)], title=title, notes=list(notes))
     return {name: [view.label(env_name) for view in views] for name, views in groups}
 
 
@@ -581,7 +583,7 @@ def _inkset_for(dots_folder: Path, requested: str | None):
             meta = hf.read_job(dots_folder).metadata
         except hf.SeparationFolderError:
             try:
-                meta = hf.GrowingReader(dots_folder).metadata
+                meta = hf.GrowingReader(dots_folder).metadata or {}
             except hf.SeparationFolderError:
                 pass
         name = meta.get("inkset") or DEFAULT_INKSET

@@ -22,6 +22,7 @@ import os
 import socket
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from types import EllipsisType
 from typing import IO, Any
 from urllib.parse import quote, urlencode
 
@@ -130,7 +131,7 @@ class Client:
 
     # ------------------------------------------------------------------ transport
     def _open(self, method: str, target: str, body: Any = None, headers: dict | None = None,
-              timeout: float | None = ...) -> tuple[_UnixConnection, http.client.HTTPResponse]:
+              timeout: float | None | EllipsisType = ...) -> tuple[_UnixConnection, http.client.HTTPResponse]:
         conn = _UnixConnection(os.fspath(self.path), self.timeout if timeout is ... else timeout)
         headers = dict(headers or {})
         try:

@@ -161,7 +161,7 @@ class _Display:
 
     def __init__(self, tty: bool) -> None:
         self.tty = tty
-        self._progress = None
+        self._progress: Any = None  # a rich Progress once entered on a terminal
         self._tasks: dict[str, Any] = {}
         self._last: dict[str, str] = {}
         self._lock = threading.Lock()
@@ -310,7 +310,7 @@ def run_demo(out: str | os.PathLike, *, tty: bool = False, documents: dict | Non
                 key = f"proof {name}"
                 try:
                     proofs[name] = make_proof(path, out / name, ProofSettings(),
-                                              progress=lambda s, f, d, key=key: display.update(key, _overall(s, f), f"{s}: {d}"),
+                                              progress=lambda s, f, d, key=key: display.update(key, _overall(s, f), f"{s}: {d}"),  # type: ignore[misc] # key bound per page
                                               title=path.name)
                     display.update(key, 1.0, "done")
                 except Exception as exc:  # noqa: BLE001 - reported, the rest of the demo goes on

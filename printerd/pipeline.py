@@ -230,10 +230,10 @@ def _reporter(progress: ProgressCallback | None) -> ProgressCallback:
 def load_inkset(inkset: "InkSet | str | os.PathLike") -> "InkSet":
     """An :class:`~gamut.inks.InkSet` as given, or loaded by shipped name or file path."""
     if hasattr(inkset, "stacks"):
-        return inkset  # type: ignore[return-value]
+        return inkset  # type: ignore[return-value] # an InkSet (duck-typed: gamut is imported lazily)
     from gamut.inks import load_inkset as _load
 
-    return _load(inkset)  # type: ignore[arg-type]
+    return _load(inkset)  # type: ignore[arg-type] # a name or a path here, the InkSet case returned above
 
 
 def check_document(path: str | os.PathLike, *, source: str | None = None) -> dict[str, Any]:
@@ -369,7 +369,7 @@ def streamed_mapping(document: "str | os.PathLike", inkset: "InkSet | str", sett
         height, width = (int(s) for s in stream.shape)
         weights = RowStream((band for _, _, band in stream.bands(band_rows)),
                             (height, width, len(inks.names)))
-        yield Mapped(weights, float(doc.ppi), (height, width), tuple(inks.names), settings)  # type: ignore[arg-type]
+        yield Mapped(weights, float(doc.ppi), (height, width), tuple(inks.names), settings)  # type: ignore[arg-type] # a RowStream stands in for the weights array, band by band
 
 
 def halftone_to_folder(mapped: Mapped, inkset: "InkSet | str", out_dir: str | os.PathLike, *, dpi: float,

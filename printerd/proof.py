@@ -257,7 +257,7 @@ def make_proof(document: str | os.PathLike, out: str | os.PathLike, settings: Pr
     timings["render"] = time.perf_counter() - t0
     report_cb("rendering", 1.0, "done")
 
-    report = {
+    report: dict[str, Any] = {
         "document": {"file": src.name, "width": int(width), "height": int(height), "ppi": float(mapped.ppi),
                      "form": info.get("form"), "materials": info.get("materials")},
         "inkset": {"name": inks.name, "composites": len(inks.names), "physical": list(inks.physical)},
@@ -454,7 +454,7 @@ class _Bar:
 
     def __init__(self, enabled: bool) -> None:
         self.enabled = enabled
-        self._progress = None
+        self._progress: Any = None  # a rich Progress once entered on a terminal
         self._tasks: dict[str, Any] = {}
 
     def __enter__(self) -> "_Bar":

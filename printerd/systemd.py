@@ -193,6 +193,7 @@ def notify(*lines: str, unset_environment: bool = False) -> bool:
             # Unset and never consumed here: no manager. Validate the lines all the same.
             return Notifier("").notify(*lines)
         notifier = _default
+        assert notifier is not None  # made above whenever NOTIFY_SOCKET is set
         if unset_environment:
             os.environ.pop("NOTIFY_SOCKET", None)
             _default_kept = True
@@ -414,20 +415,21 @@ def activated_unix_socket(path: str | os.PathLike[str] | None = None, *,
     passed = listen_fds() if passed is None else passed
     stream = [p for p in passed
               if p.socket is not None and p.socket.family == socket.AF_UNIX and p.socket.type == socket.SOCK_STREAM]
+    sockets = [p.socket for p in stream if p.socket is not None]  # all of them: the filter above
     for p in passed:
         if p not in stream:
             log.warning("ignoring passed descriptor %d (%s): not a Unix stream socket", p.fd, p.name)
     if not stream:
         return None
     want = os.fspath(path) if path is not None else None
-    for p in stream:
-        if want is not None and p.socket.getsockname() == want:
-            return p.socket
-    if len(stream) == 1:
+    for s in sockets:
+        if want is not None and s.getsockname() == want:
+            return s
+    if len(sockets) == 1:
         if want is not None:
             log.warning("socket activation passed %s, not the configured %s: listening on the passed one",
-                        stream[0].socket.getsockname() or "an unnamed socket", want)
-        return stream[0].socket
+                        sockets[0].getsockname() or "an unnamed socket", want)
+        return sockets[0]
     raise ValueError(f"socket activation passed {len(stream)} Unix stream sockets and none is bound to {want}")
 
 

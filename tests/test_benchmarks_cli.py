@@ -1,6 +1,5 @@
 """The benchmark runner's own behaviour (each benchmark's numbers are not asserted here)."""
 
-import json
 import subprocess
 import sys
 

@@ -12,7 +12,6 @@ came out different) keeps each preparation to seconds.
 from __future__ import annotations
 
 import os
-import signal
 import subprocess
 import sys
 from pathlib import Path

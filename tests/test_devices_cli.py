@@ -19,7 +19,6 @@ import select
 import signal
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import OpenImageIO as oiio

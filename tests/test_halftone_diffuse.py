@@ -8,7 +8,6 @@ import pytest
 import halftone
 from halftone import DIFFUSION_METHODS, Diffuser, diffuse
 from halftone.diffuse import index_dtype
-from tests.inkstacks import Stacks
 
 METHODS = sorted(DIFFUSION_METHODS)
 

@@ -670,7 +670,7 @@ class CorruptLargeWrites(Transport):
 
 def test_live_peer_on_a_line_that_eats_big_frames_is_not_called_silent(links):
     a, b = loopback_pair()
-    device = links(b, "device").start()
+    links(b, "device").start()
     # The frame's retries (61 of at most 0.05 s) outlast dead_after many times over: only the
     # peer's answers to the probes keep the host from calling it silent. 2 s, not less: the
     # host and device threads share this process, which a loaded machine may stall a while.

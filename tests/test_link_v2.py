@@ -340,8 +340,8 @@ def test_each_lane_delivers_exactly_once_in_order_over_a_bad_line(links, ber):
     b = ReorderWrites(FaultyTransport(b, seed=12, **faults), every=25, seed=2)
     bands: list = []
     controls: list = []
-    device = links(b, "device", window=16,
-                   on_message=lambda m: (bands if isinstance(m, Band) else controls).append(m)).start()
+    links(b, "device", window=16,
+          on_message=lambda m: (bands if isinstance(m, Band) else controls).append(m)).start()
     host = links(a, "host", max_rto=0.5, dead_after=10.0).start()
     host.connect(timeout=10)
     n = 300

@@ -217,4 +217,4 @@ def test_device_side_imports_do_not_load_numba():
 
     assert halftone.Diffuser is Diffuser and "Diffuser" in dir(halftone)
     with pytest.raises(AttributeError, match="no attribute 'nope'"):
-        halftone.nope
+        halftone.nope  # noqa: B018 - the attribute's lookup is what is tested

@@ -180,9 +180,10 @@ def test_growing_folder_contract(tmp_path):
 
 def test_a_failed_growing_halftone_removes_its_folder(tmp_path, mapped):
     wrong = pipeline.Mapped(mapped.weights[..., :-1], mapped.ppi, mapped.shape, (), mapped.settings)
-    with pytest.raises(Exception):
+    with pytest.raises(Exception) as raised:  # noqa: B017 - whatever the failure, checked below
         pipeline.halftone_to_folder(wrong, "alps-reference", tmp_path / "g", dpi=DPI, settings=SETTINGS,
                                     growing=True)
+    assert not isinstance(raised.value, (AssertionError, NameError, AttributeError)), raised.value
     assert not (tmp_path / "g").exists()
 
 

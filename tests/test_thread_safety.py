@@ -16,7 +16,7 @@ from collections.abc import Callable
 
 import pytest
 
-from devices.link import Lane, Link
+from devices.link import Lane
 from devices.messages import Band, Compression, Resume
 from devices.sizing import BandSizer, LossRateEstimator
 from devices.transport import loopback_pair

@@ -115,7 +115,6 @@ def one_over_f_kernel(
     ta = e[None, :-1, None]  # (1, T, 1) lower bin edge
     tb = e[None, 1:, None]  # upper bin edge
     co = np.cos(to)
-    so = np.sin(to)
     # Breakpoints in u where one of the constraints of G_t switches (see module docstring).
     with np.errstate(invalid="ignore", divide="ignore"):
         bps = [

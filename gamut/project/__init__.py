@@ -35,7 +35,7 @@ import threading
 from collections.abc import Callable
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from ..metric import resolve_metric
 from ..registry import Registry

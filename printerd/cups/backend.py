@@ -398,7 +398,7 @@ def _check() -> int:
     try:
         printers = _client().printers()
         reach = f"daemon reachable, {len(printers.get('printers', []) if isinstance(printers, dict) else printers)} printer(s)"
-    except Exception as exc:  # noqa: BLE001
+    except Exception as exc:  # noqa: BLE001 - --check reports any failure to reach the daemon, in one line
         reach = f"daemon not reachable: {_error_message(exc)}"
     print(f"printerd backend: uid {os.getuid()}, python {sys.version.split()[0]}, {reach}")
     return CUPS_BACKEND_OK
@@ -428,6 +428,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, _on_sigterm)
     # A file written to a closed stderr (cupsd gone) must not turn into a traceback.
     signal.signal(signal.SIGPIPE, signal.SIG_DFL)
+    document: IO[bytes]
     try:
         if len(args) == 6:
             try:

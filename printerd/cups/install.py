@@ -66,7 +66,7 @@ def default_serverroot() -> Path:
 def _cups_user(serverroot: Path) -> tuple[str, str | None]:
     """The ``User`` and ``Group`` cupsd runs backends as (cups-files.conf; ``lp`` and the
     user's own group by default)."""
-    found = {"User": "lp", "Group": None}
+    found: dict[str, str | None] = {"User": "lp", "Group": None}
     try:
         for line in (serverroot / "cups-files.conf").read_text().splitlines():
             words = line.split()
@@ -74,7 +74,7 @@ def _cups_user(serverroot: Path) -> tuple[str, str | None]:
                 found[words[0]] = words[1]
     except OSError:
         pass
-    return found["User"], found["Group"]
+    return found["User"] or "lp", found["Group"]
 
 
 # -- the backend file ------------------------------------------------------------------------

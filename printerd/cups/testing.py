@@ -15,7 +15,6 @@ that holds only what a test installs (so ``lpinfo -v`` does not wait on network 
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
 import socket
@@ -148,6 +147,8 @@ class Cupsd:
         self._launch()
 
     def _launch(self) -> None:
+        if _CUPSD is None:
+            raise CupsdUnavailable("cupsd not found (Debian package cups)")
         self.proc = subprocess.Popen(
             [_CUPSD, "-f", "-c", str(self.cupsd_conf), "-s", str(self.cups_files_conf)],
             stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,

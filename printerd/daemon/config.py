@@ -207,7 +207,8 @@ class _Table:
     def __init__(self, data: Any, where: str, source: str) -> None:
         if not isinstance(data, dict):
             raise ConfigError(f"{source}: {where or 'the file'} must be a table")
-        self.data, self.where, self.source, self.used = data, where, source, set()
+        self.used: set[str] = set()
+        self.data, self.where, self.source = data, where, source
 
     def key(self, name: str) -> str:
         return f"{self.where}.{name}" if self.where else name

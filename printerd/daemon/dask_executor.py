@@ -151,7 +151,7 @@ class DaskExecutor(Executor):
         client = self._client
         try:
             return client.scheduler.address if client is not None else self.address
-        except Exception:  # noqa: BLE001
+        except Exception:  # noqa: BLE001 - a client losing its scheduler raises anything; the configured address then
             return self.address
 
     def _warm(self, client: Any, workers: list[str] | None = None) -> None:
@@ -188,7 +188,7 @@ class DaskExecutor(Executor):
                     else "jobs wait until it is back")
         try:
             client.close(timeout=2)
-        except Exception:  # noqa: BLE001
+        except Exception:  # noqa: BLE001 - closing a client whose scheduler is gone: nothing left to do
             pass
 
     def _transfers(self, client: Any) -> None:
@@ -293,12 +293,12 @@ class DaskExecutor(Executor):
         if client is not None:
             try:
                 client.close(timeout=5)
-            except Exception:  # noqa: BLE001
+            except Exception:  # noqa: BLE001 - shutting down: a failed close must not stop the rest
                 pass
         if cluster is not None:
             try:
                 cluster.close(timeout=10)
-            except Exception:  # noqa: BLE001
+            except Exception:  # noqa: BLE001 - shutting down: a failed close must not stop the rest
                 pass
         self._drivers.shutdown(wait=False, cancel_futures=True)
         if self._local is not None:
@@ -316,7 +316,7 @@ class DaskExecutor(Executor):
             for f in futures:
                 try:
                     f.release()
-                except Exception:  # noqa: BLE001
+                except Exception:  # noqa: BLE001 - a future of a lost client: releasing it is best effort
                     pass
 
     def _wait(self, future: Any, request: PrepareRequest, client: Any, futures: list[Any],
@@ -413,7 +413,7 @@ class DaskExecutor(Executor):
         bands = [tuple(b) for b in plan["bands"]]
         # Spread over the workers in turn (a loose restriction: a worker gone, another runs
         # it): left to itself the scheduler may keep a short page's bands beside the document.
-        workers = sorted(self._info) or [None]
+        workers: list[str | None] = [*sorted(self._info)] or [None]
         parts = [client.submit(band_task, doc_f, fit_f, *args, b, key=f"{tag}-band{i}", priority=priority,
                                workers=workers[i % len(workers)], allow_other_workers=True)
                  for i, b in enumerate(bands)]

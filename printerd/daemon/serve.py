@@ -131,10 +131,10 @@ def status_line(status: dict) -> str:
 
 def _service_manager() -> ServiceManager:
     try:
-        from printerd.systemd import SystemdManager  # type: ignore[attr-defined]
+        from printerd.systemd import SystemdManager
     except ImportError:
         return ServiceManager()
-    return SystemdManager()
+    return SystemdManager()  # type: ignore[return-value] # has ServiceManager's methods; printerd.systemd must not import the daemon
 
 
 async def serve(config: Config, *, config_path: Path | None = None, drain_timeout: float = 60.0,

@@ -47,7 +47,7 @@ import inspect
 import math
 import os
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -184,7 +184,7 @@ def halftone_swath_task(mapped: Any, inkset: str, dpi: int, halftone: dict, rows
 
 # --- the cluster mapping as band tasks --------------------------------------------------------
 
-def uses_band_tasks(mapping: dict) -> bool:
+def uses_band_tasks(mapping: Mapping[str, Any]) -> bool:
     """Whether a job's mapping runs as band tasks: the cluster method with the quantised
     final clip (the exact clip re-reads every band after the solve: one task)."""
     from printerd.pipeline import MapSettings
@@ -360,5 +360,5 @@ def cells_swath_task(solution: Any, fit: ClusterFit, inkset: str, dpi: int, half
     height, width = fit.shape
     weights = _CellRows(solution, np.concatenate(cells), cell_rows[0], cell_rows[1],
                         (height, width, len(fit.inks)))
-    mapped = Mapped(weights, fit.ppi, fit.shape, fit.inks, fit.settings)  # type: ignore[arg-type]
+    mapped = Mapped(weights, fit.ppi, fit.shape, fit.inks, fit.settings)  # type: ignore[arg-type] # _CellRows stands in for the weights array, swath by swath
     return halftone_swath_task(mapped, inkset, dpi, halftone, rows, previous)

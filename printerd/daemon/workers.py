@@ -17,7 +17,6 @@ from __future__ import annotations
 import functools
 import multiprocessing
 import os
-import queue
 import threading
 from collections.abc import Callable
 from concurrent.futures import Future, ProcessPoolExecutor
@@ -70,7 +69,7 @@ def _thread_lock_for_numba_start() -> None:
     except ImportError:
         return
     if getattr(parallel, "_backend_init_process_lock", None) is None:  # numba's own is made lazily
-        parallel._backend_init_process_lock = threading.RLock()
+        parallel._backend_init_process_lock = threading.RLock()  # type: ignore[assignment] # numba's stub says None until it makes one
 
 
 def _exit_when_gone(pid: int) -> None:

@@ -264,9 +264,8 @@ def _job_id_param(request: web.Request) -> int:
 
 
 # --------------------------------------------------------------------------- the application
-_ENGINE = web.AppKey("engine", object)
-_CONFIG = web.AppKey("config", object)
-_STATE = web.AppKey("state", object)
+_ENGINE = web.AppKey("engine", PrintService)
+_CONFIG = web.AppKey("config", Config)
 
 
 class _State:
@@ -282,6 +281,9 @@ class _State:
     def close(self) -> None:
         self.submit_pool.shutdown(wait=False, cancel_futures=True)
         self.query_pool.shutdown(wait=False, cancel_futures=True)
+
+
+_STATE = web.AppKey("state", _State)
 
 
 async def _call(request: web.Request, fn: Callable, *args: Any, pool: str = "query", **kwargs: Any) -> Any:
@@ -683,7 +685,7 @@ class ApiServer:
         if path is None and sock is None:
             raise ValueError("ApiServer needs a socket path or a listening socket")
         self.app = app
-        self.path = Path(path) if path is not None else Path(sock.getsockname())
+        self.path = Path(path) if path is not None else Path(sock.getsockname())  # type: ignore[union-attr] # sock is set when path is not (checked above)
         self.mode, self.group = mode, group
         self._given = sock
         self._sock: socket.socket | None = None

@@ -79,7 +79,7 @@ def _supply(ink: dict[str, Any], index: int) -> bytes:
     color = ink.get("color", "#808080")
     return (f"index={index};class=supplyThatIsConsumed;type={ink.get('type', 'ribbon')};unit=percent;"
             f"maxcapacity=100;level={level};colorantname={ink['name']};").encode("ascii", "replace") \
-        + (f"coloranttonality=128;" if color else "").encode()
+        + ("coloranttonality=128;" if color else "").encode()
 
 
 class _Times:

@@ -156,7 +156,8 @@ def read_pwg_raster(data: bytes, *, max_pixels: int = 1 << 27) -> list[RasterPag
     view = memoryview(data)
     if bytes(view[:4]) != b"RaS2":
         raise FormatError("not a PWG raster document (no RaS2 sync word)")
-    pos, pages, total = 4, [], 0
+    pos, total = 4, 0
+    pages: list = []
     while pos < len(view):
         page = len(pages) + 1
         header = bytes(view[pos:pos + PWG_HEADER_BYTES])
