@@ -100,11 +100,18 @@ class MapSettings:
     seed: int = 0
     params: tuple[tuple[str, Any], ...] = ()
 
-    def keywords(self) -> dict[str, Any]:
-        """The method's keyword arguments."""
+    def keywords(self, n_pixels: int | None = None) -> dict[str, Any]:
+        """The method's keyword arguments, for a page of ``n_pixels`` pixels if given.
+
+        A printer's cluster count is a default for every page: a page with fewer pixels
+        (a 1 x 1 or 3 x 5 px document) gets one cluster per pixel instead of failing, which
+        :func:`gamut.svbrdf.map_svbrdf` would do for a count asked of it explicitly.
+        """
         kw = dict(self.params)
         if self.method == "cluster":
             kw.setdefault("n_clusters", self.n_clusters)
+            if n_pixels is not None and kw["n_clusters"] > n_pixels:
+                kw["n_clusters"] = max(int(n_pixels), 1)
         return kw
 
     def as_dict(self) -> dict[str, Any]:
@@ -310,7 +317,7 @@ def map_document(document: "str | os.PathLike | Any", inkset: "InkSet | str", se
 
         report("mapping", 0.0, settings.method)
         result = map_svbrdf(doc, inks, method=settings.method, metric=settings.metric, seed=settings.seed,
-                            progress=mapping_progress, **settings.keywords())
+                            progress=mapping_progress, **settings.keywords(int(doc.width) * int(doc.height)))
         weights = np.asarray(result.weights)
         mapped = Mapped(weights, float(doc.ppi), (int(doc.height), int(doc.width)), tuple(inks.names), settings)
     finally:
@@ -363,7 +370,7 @@ def streamed_mapping(document: "str | os.PathLike", inkset: "InkSet | str", sett
 
         report("mapping", 0.0, settings.method)
         stream = stream_svbrdf(doc, inks, method=settings.method, metric=settings.metric, seed=settings.seed,
-                               progress=mapping_progress, **settings.keywords())
+                               progress=mapping_progress, **settings.keywords(int(doc.width) * int(doc.height)))
         global_steps = False
         report("mapping", 1.0, "global steps done; pixels are mapped band by band while halftoning")
         height, width = (int(s) for s in stream.shape)

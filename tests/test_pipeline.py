@@ -103,3 +103,27 @@ def test_settings_round_trip_through_plain_dicts():
     assert pipeline.MapSettings.from_dict(m.as_dict()) == m
     assert pipeline.HalftoneSettings.from_dict(h.as_dict()) == h
     assert m.keywords() == {"alpha": 32.0, "n_clusters": 8}
+
+
+def test_a_page_smaller_than_the_cluster_count_maps_with_a_cluster_per_pixel(tmp_path):
+    """A printer's n_clusters is a default for every page: a 1 x 1 and a 3 x 5 px document
+    map (issue 29 case 13: they were accepted, then aborted 'n_clusters = 16 exceeds the
+    number of pixels'); each pixel is then its own cluster. Checked against the clip of the
+    same pixels, computed separately: with no neighbour to keep a difference to, the
+    guarded cluster mapping of a lone pixel is its clip."""
+    from printerd.testing import small_document
+
+    settings = pipeline.MapSettings(method="cluster", n_clusters=16)
+    assert settings.keywords(1)["n_clusters"] == 1 and settings.keywords(15)["n_clusters"] == 15
+    assert settings.keywords(400)["n_clusters"] == 16 and settings.keywords()["n_clusters"] == 16
+    clip = pipeline.MapSettings(method="clip")
+    for width, height in ((1, 1), (5, 3)):
+        path = tmp_path / f"tiny-{width}x{height}.svbrdf"
+        path.write_bytes(small_document(width * height, size=(width, height)))
+        weights = np.asarray(pipeline.map_document(path, "alps-reference", settings).weights)
+        assert weights.shape[:2] == (height, width)
+        np.testing.assert_allclose(weights.sum(axis=-1), 1.0, atol=1e-6)
+        assert np.all(weights >= -1e-9)
+        if width * height == 1:
+            clipped = np.asarray(pipeline.map_document(path, "alps-reference", clip).weights)
+            np.testing.assert_allclose(weights, clipped, atol=1e-3)

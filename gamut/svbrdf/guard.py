@@ -145,7 +145,8 @@ def guard_edges(metric, ink_curves: NDArray, targets: NDArray, x0: NDArray, x: N
     by definition). Shares only fall, so the vertex bounds stay met."""
     x0, x, keep = np.asarray(x0, np.float64), np.asarray(x, np.float64), np.array(keep, np.float64)
     edges = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
-    edges = edges[metric.distance(targets[edges[:, 0]], targets[edges[:, 1]]) >= least]
+    if len(edges):  # a page of one region (a 1 x 1 document) has no edge to measure
+        edges = edges[metric.distance(targets[edges[:, 0]], targets[edges[:, 1]]) >= least]
     if len(edges) == 0:
         return (1 - keep)[:, None] * x0 + keep[:, None] * x, keep
     clip = np.tensordot(x0, ink_curves, axes=(1, 0))

@@ -193,13 +193,13 @@ def uses_band_tasks(mapping: Mapping[str, Any]) -> bool:
     return settings.method == "cluster" and settings.keywords().get("final_clip", "auto") in ("auto", "quantised")
 
 
-def _split_params(settings: Any) -> tuple[dict, dict]:
-    """The cluster parameters of ``settings``, checked as ``stream_svbrdf`` checks them,
-    split into those of the fit and those of the solve."""
+def _split_params(settings: Any, n_pixels: int) -> tuple[dict, dict]:
+    """The cluster parameters of ``settings`` for a page of ``n_pixels``, checked as
+    ``stream_svbrdf`` checks them, split into those of the fit and those of the solve."""
     from gamut.svbrdf import check_mapping_params
     from gamut.svbrdf.cluster import fit_cluster_model, solve_cluster_cells
 
-    kw = settings.keywords()
+    kw = settings.keywords(n_pixels)
     check_mapping_params("cluster", kw)
     fit = set(inspect.signature(fit_cluster_model).parameters)
     solve = set(inspect.signature(solve_cluster_cells).parameters)
@@ -275,7 +275,7 @@ def fit_task(document: bytes, title: str, inkset: str, mapping: dict) -> Cluster
     from gamut.svbrdf.cluster import cluster_bands, fit_cluster_model
 
     with _context(document, title, inkset, mapping) as (ctx, doc, settings):
-        fit_kw, _ = _split_params(settings)
+        fit_kw, _ = _split_params(settings, int(doc.width) * int(doc.height))
         model = fit_cluster_model(ctx, **fit_kw)
         return ClusterFit(model, cluster_bands(ctx, model), float(doc.ppi), (int(doc.height), int(doc.width)),
                           tuple(_inkset(inkset).names), settings)
@@ -309,8 +309,8 @@ def solve_task(document: bytes, fit: ClusterFit, title: str, inkset: str, mappin
     (``gamut.svbrdf.cluster.reduce_band_sums``, ``solve_cluster_cells``): the cell table."""
     from gamut.svbrdf.cluster import reduce_band_sums, solve_cluster_cells
 
-    with _context(document, title, inkset, mapping) as (ctx, _, settings):
-        _, solve_kw = _split_params(settings)
+    with _context(document, title, inkset, mapping) as (ctx, doc, settings):
+        _, solve_kw = _split_params(settings, int(doc.width) * int(doc.height))
         return solve_cluster_cells(ctx, fit.model, reduce_band_sums(fit.model, partials), **solve_kw)
 
 
