@@ -513,9 +513,13 @@ def test_the_scheduler_stopped_keeps_the_jobs_and_they_complete_on_the_fallback(
         for t in threads:
             t.join(120)
         assert [finals.get(j["id"], {}).get("state") for j in jobs] == ["completed", "completed"], finals
-        # the job on the cluster went back to pending, saying why, and was prepared locally
+        # the job on the cluster went back to pending, saying why, and was prepared locally;
+        # the event stream keeps the latest state of a job only, so a pending state that the
+        # fallback takes at once may not reach it: the daemon's log line is what is certain
         lost = [e for e in events[jobs[0]["id"]] if e["state"] == "pending" and e["message"]]
-        assert lost and "lost the Dask scheduler" in lost[0]["message"], events[jobs[0]["id"]][-5:]
+        assert not lost or "lost the Dask scheduler" in lost[0]["message"], events[jobs[0]["id"]][-5:]
+        assert f"job {jobs[0]['id']}: preparing again: lost the Dask scheduler" in daemon.log_text(), \
+            daemon.log_text()[-2000:]
         ex = client.status()["executor"]
         assert ex["state"] == "lost" and f"tcp://127.0.0.1:{standalone.port}" in ex["message"], ex
         assert ex["local"]["kind"] == "local" and ex["local"]["workers"]

@@ -376,6 +376,7 @@ class Scheduler:
                 fields: dict[str, Any] = dict(stage="queued", stage_detail="", progress=0.0)
                 if outcome is Preparation.UNAVAILABLE:  # not the job's fault: no death counted
                     fields["message"] = one_line(f"preparing again: {exc}")
+                    log.warning("job %d: preparing again: %s", job_id, one_line(str(exc)))
                 table.set(job_id, JobStatus.queued(), **fields)
             else:
                 self._halftoning.pop(job_id, None)
