@@ -425,14 +425,7 @@ class Engine:
         """
         size = len(document)
         name, title, runner, settings = self._admit(printer, title, size=size)
-        if not self.space.has_room():  # the reserve is the journal's, not a new document's
-            raise SpoolFull(f"the spool {self.spool.root} is full: the job was not accepted; submit it again "
-                            f"once space is freed")
-        try:
-            upload = self.spool.write_upload(document)
-        except OSError as exc:
-            self._refused_if_full(exc)
-            raise
+        upload = self._upload(document, "the job was not accepted; submit it again")
         try:
             with self.table.wlock, self._full_refused():
                 with self.journal.transaction() as db:
@@ -480,6 +473,17 @@ class Engine:
             created=time.time(), settings=settings.as_dict()))
         return self.table.public(row)
 
+    def _upload(self, document: bytes, refused: str):
+        """``document`` written durably in the spool's uploads (its path), or SpoolFull saying
+        ``refused`` when the disk is full (the reserve is the journal's, not a new document's)."""
+        if not self.space.has_room():
+            raise SpoolFull(f"the spool {self.spool.root} is full: {refused} once space is freed")
+        try:
+            return self.spool.write_upload(document)
+        except OSError as exc:
+            self._refused_if_full(exc)
+            raise
+
     def add_document(self, job_id: int, document: bytes) -> dict:
         """The document of a job made by :meth:`create`: durable in the spool, then the job
         is ``pending [job-queued]`` (Conflict if the job is not waiting for its document)."""
@@ -489,14 +493,7 @@ class Engine:
             row = self.table.row(job_id)
             if JobStatus.of(row) != JobStatus.incoming():
                 raise Conflict(f"job {row['id']} is {row['state']}; it is not waiting for a document")
-        if not self.space.has_room():
-            raise SpoolFull(f"the spool {self.spool.root} is full: the document was not accepted; send it again "
-                            f"once space is freed")
-        try:
-            upload = self.spool.write_upload(document)
-        except OSError as exc:
-            self._refused_if_full(exc)
-            raise
+        upload = self._upload(document, "the document was not accepted; send it again")
         try:
             with self.table.wlock, self._full_refused():
                 row = self.table.row(job_id)

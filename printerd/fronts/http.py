@@ -376,24 +376,23 @@ def _require_operator(request: web.Request, peer: Peer, what: str) -> None:
         raise Forbidden(f"only {who} may {what}; you are {peer.name}")
 
 
-async def _pause(request: web.Request) -> web.Response:
-    name = request.match_info["name"]
-    peer = peer_of(request)
-    _require_operator(request, peer, f"pause printer {name}")
-    engine = request.app[_ENGINE]
-    result = await _call(request, engine.pause, name)
-    log.info("printer %s paused by %s", name, peer)
-    return _json(result if isinstance(result, dict) else await _call(request, engine.printer, name))
+def _printer_action(verb: str, past: str) -> Callable[[web.Request], Any]:
+    """The handler of ``POST /v1/printers/NAME/VERB`` (``pause``, ``resume``): operators only."""
+
+    async def handler(request: web.Request) -> web.Response:
+        name = request.match_info["name"]
+        peer = peer_of(request)
+        _require_operator(request, peer, f"{verb} printer {name}")
+        engine = request.app[_ENGINE]
+        result = await _call(request, getattr(engine, verb), name)
+        log.info("printer %s %s by %s", name, past, peer)
+        return _json(result if isinstance(result, dict) else await _call(request, engine.printer, name))
+
+    return handler
 
 
-async def _resume(request: web.Request) -> web.Response:
-    name = request.match_info["name"]
-    peer = peer_of(request)
-    _require_operator(request, peer, f"resume printer {name}")
-    engine = request.app[_ENGINE]
-    result = await _call(request, engine.resume, name)
-    log.info("printer %s resumed by %s", name, peer)
-    return _json(result if isinstance(result, dict) else await _call(request, engine.printer, name))
+_pause = _printer_action("pause", "paused")
+_resume = _printer_action("resume", "resumed")
 
 
 async def _read_document(request: web.Request, limit: int) -> list[bytes]:
